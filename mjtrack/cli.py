@@ -1,0 +1,212 @@
+"""The ``mjtrack`` command line.
+
+    mjtrack run SCENARIO [--out DIR] [--duration S] [--seed N] [--set KEY=VALUE ...] [--plant NAME]
+    mjtrack fidelity SCENARIO [--out DIR]
+    mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario
+
+Bad input ends with one line on stderr, ``error: FILE: KEY: REASON``, and
+exit status 2. Outputs are written to a temporary name and renamed into
+place, so a file that exists is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .config import ScenarioError, load_scenario
+
+app = typer.Typer(
+    name="mjtrack",
+    help="Multi-UAV cooperative target tracking (Zhou et al. 2020) on MuJoCo physics.\n\n"
+         "Runs the Kalman consensus filter and the connectivity-preserving potential controller "
+         "for N fixed-wing UAVs tracking a moving target, on the MuJoCo plant or the ideal "
+         "kinematic (Eq. 10) reference. Scenarios are TOML files (see scenarios/).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+class UsageError(Exception):
+    """Bad command-line input (one line, exit 2)."""
+
+
+ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file, e.g. scenarios/paper_example1.toml.",
+                                             show_default=False)]
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", metavar="KEY=VALUE",
+    help="Override a scenario value by dotted key, e.g. --set estimation.consensus_gain=0 "
+         "(value parsed as TOML). Repeatable.")]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def _to_json(d: dict) -> str:
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+    return json.dumps(clean, indent=2, default=_json_default) + "\n"
+
+
+def _load(scenario: Path, overrides: list[str] | None, duration: float | None = None, seed: int | None = None):
+    extra = list(overrides or [])
+    if duration is not None:
+        extra.append(f"run.duration_s={duration!r}")
+    if seed is not None:
+        extra.append(f"run.seed={seed}")
+    return load_scenario(scenario, extra or None)
+
+
+def _prepare_out(out: Path) -> Path:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: --out: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+@app.command()
+def run(
+    scenario: ScenarioArg,
+    out: Annotated[Optional[Path], typer.Option(help="Output directory for summary.json, scenario.toml and model.xml.")] = None,
+    duration: Annotated[Optional[float], typer.Option(help="Simulated time in seconds (overrides run.duration_s).")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Random seed (overrides run.seed).")] = None,
+    set_: SetOpt = None,
+    plant: Annotated[str, typer.Option(help="Plant: mujoco (physics) or kinematic (ideal Eq. 10 reference).")] = "mujoco",
+    progress: Annotated[bool, typer.Option(help="Show a progress bar on runs longer than half a second.")] = True,
+) -> None:
+    """Run a scenario's closed loop and print a summary.
+
+    With --out DIR, writes DIR/summary.json (flat metrics, seed, plant, versions),
+    DIR/scenario.toml (the exact scenario that ran) and, on the MuJoCo plant,
+    DIR/model.xml (the composed MJCF).
+    """
+    from .plant import PLANTS
+    from .sim import Simulation
+
+    if plant not in PLANTS:
+        raise UsageError(f"--plant: unknown plant {plant!r}, choose one of: {', '.join(PLANTS)}")
+    s = _load(scenario, set_, duration, seed)
+    if out is not None:
+        _prepare_out(out)
+    sim = Simulation(s, plant)
+    summary = sim.run(progress=progress and sys.stderr.isatty())
+    if out is not None:
+        _write_atomic(out / "scenario.toml", s.text)
+        if hasattr(sim.plant, "to_xml"):
+            _write_atomic(out / "model.xml", sim.plant.to_xml())
+        _write_atomic(out / "summary.json", _to_json(summary))
+    _print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out)
+
+
+def _print_summary(m: dict, R: float, r: float, out: Path | None) -> None:
+    ok = lambda b: "yes" if b else "NO"
+    lines = [
+        f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, "
+        f"{m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.2f} s ({m['real_time_factor']:.0f}x real time)",
+        f"  mean estimation error after 10 s  {m['mean_error_after_10s_m']:8.2f} m   (final {m['final_mean_error_m']:.2f} m)",
+        f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   (> r = {r:g} m: {ok(m['safety_distance_kept'])})",
+        f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   (<= R = {R:g} m: {ok(m['initial_links_kept'])})",
+        f"  min lambda_2                      {m['min_lambda2']:8.3f}",
+        f"  mean centre-target distance       {m['mean_center_target_distance_m']:8.1f} m",
+    ]
+    if "mujoco_warnings" in m and m["mujoco_warnings"]:
+        lines.append(f"  MuJoCo warnings: {m['mujoco_warnings']}")
+    if out is not None:
+        lines.append(f"  wrote {out / 'summary.json'}")
+    typer.echo("\n".join(lines))
+
+
+@app.command()
+def fidelity(
+    scenario: ScenarioArg,
+    out: Annotated[Path, typer.Option(help="Output directory for fidelity.json and fidelity.png.")] = Path("out/fidelity"),
+    seed: Annotated[Optional[int], typer.Option(help="Random seed (overrides run.seed).")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Compare the MuJoCo plant with ideal Eq. (10).
+
+    Drives both plants with one command sequence (open loop: RMS speed and heading
+    error, position divergence at 10 s and 60 s, realised acceleration and turn rate
+    against their limits) and runs the closed loop on both. Writes DIR/fidelity.json
+    and DIR/fidelity.png.
+    """
+    from .fidelity import FIDELITY_GOAL, fidelity_report, plot_fidelity
+
+    s = _load(scenario, set_, None, seed)
+    _prepare_out(out)
+    report, ol = fidelity_report(s)
+    tmp = out / "fidelity.partial.png"
+    plot_fidelity(ol, tmp)
+    os.replace(tmp, out / "fidelity.png")
+    _write_atomic(out / "fidelity.json", _to_json({k: v for k, v in report.items() if k != "goal"}
+                                                  | {f"goal_{k}": v for k, v in FIDELITY_GOAL.items()}))
+    r = report
+    typer.echo("\n".join([
+        f"{r['scenario']}: MuJoCo vs kinematic over {r['duration_s']:.0f} s, open loop",
+        f"  speed RMS error     {r['speed_rms_error_mps']:.4f} m/s    (goal < {FIDELITY_GOAL['speed_rms_error_mps']})",
+        f"  heading RMS error   {r['heading_rms_error_rad']:.5f} rad   (goal < {FIDELITY_GOAL['heading_rms_error_rad']})",
+        f"  divergence 10 s / 60 s   {r['position_divergence_10s_m']:.2f} / {r['position_divergence_60s_m']:.2f} m",
+        f"  max |a| {r['max_accel_mps2']:.3f} of {r['accel_limit_mps2']:g} m/s^2, "
+        f"max |w| {r['max_turn_rate_rps']:.4f} of {r['turn_rate_limit_rps']:g} rad/s",
+        f"  closed loop mean error after 10 s: kinematic {r['closed_loop_kinematic_mean_error_after_10s_m']:.2f} m, "
+        f"MuJoCo {r['closed_loop_mujoco_mean_error_after_10s_m']:.2f} m",
+        f"  meets goal: {'yes' if r['meets_goal'] else 'NO'}",
+        f"  wrote {out / 'fidelity.json'} and {out / 'fidelity.png'}",
+    ]))
+
+
+@app.command("scenario")
+def show_scenario(scenario: ScenarioArg, set_: SetOpt = None) -> None:
+    """Validate a scenario and print it with every default filled in (TOML)."""
+    typer.echo(_load(scenario, set_).to_toml(), nl=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: runs the app and turns known errors into one line."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except ScenarioError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 2
+    except UsageError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 2
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        return 130
+    except Exception as e:  # click's own usage errors and anything unexpected
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            return e.exit_code
+        if isinstance(e, click.exceptions.Exit):
+            return e.exit_code
+        if isinstance(e, click.exceptions.Abort):
+            return 130
+        if os.environ.get("MJTRACK_DEBUG"):
+            raise
+        typer.echo(f"error: internal: {type(e).__name__}: {e} (set MJTRACK_DEBUG=1 for a traceback)", err=True)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,440 @@
+"""Scenarios: validated, frozen configuration loaded from TOML.
+
+A scenario file has one table per subsystem (see ``scenarios/`` and the
+README for every key). Every value carries its unit in its key name
+(``_m``, ``_s``, ``_mps``, ``_mps2``, ``_rps``, ``_kg``). Values the paper
+leaves open have documented defaults here, in one place.
+
+Errors are :class:`ScenarioError`: one line naming the file, the dotted key
+and the reason, e.g.::
+
+    scenarios/bad.toml: network.safety_distance_m: must be smaller than
+    network.repulsion_distance_m (r < r_a), got 120.0 >= 100.0
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, ValidationInfo, model_validator
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "parse_scenario",
+    "apply_overrides",
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run: ``source: key: reason`` on one line."""
+
+    def __init__(self, source: str, key: str, reason: str):
+        self.source, self.key, self.reason = source, key, reason
+        super().__init__(f"{source}: {key}: {reason}" if key else f"{source}: {reason}")
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Vec2 = tuple[FiniteFloat, FiniteFloat]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class RunSection(_Section):
+    """[run]: name, length and seed of a run."""
+
+    name: str = "unnamed"
+    description: str = ""
+    duration_s: PositiveFloat = 60.0
+    seed: Annotated[int, Field(ge=0)] = 0
+
+
+class TimingSection(_Section):
+    """[timing]: the sensor/control period T and the physics step.
+
+    ``sensor_period_s`` must be an integer multiple of ``physics_timestep_s``.
+    """
+
+    sensor_period_s: PositiveFloat = 0.1  # T, paper Section 7
+    physics_timestep_s: PositiveFloat = 0.005
+
+
+class NetworkSection(_Section):
+    """[network]: ranges of the proximity graph and the potentials, 0 < r < r_a < r_c < R."""
+
+    comm_range_m: PositiveFloat = 350.0  # R
+    safety_distance_m: PositiveFloat = 50.0  # r
+    repulsion_distance_m: PositiveFloat = 120.0  # r_a (paper leaves open)
+    attraction_distance_m: PositiveFloat = 250.0  # r_c (paper leaves open)
+
+
+class TargetSection(_Section):
+    """[target]: initial state and the random acceleration w(k) of the CV model.
+
+    ``accel_noise``:
+      * ``gaussian``: w ~ N(0, accel_std^2 I) (paper Section 7);
+      * ``truncated_gaussian``: the same, redrawn until ||w|| <= accel_bound
+        (truly bounded, the paper's b_w);
+      * ``uniform_disk``: uniform on the disk ||w|| <= accel_bound.
+    """
+
+    initial_position_m: Vec2 = (600.0, 600.0)
+    initial_velocity_mps: Vec2 = (15.0, 10.0)
+    accel_noise: Literal["gaussian", "truncated_gaussian", "uniform_disk"] = "gaussian"
+    accel_std_mps2: NonNegFloat = 5.0
+    accel_bound_mps2: PositiveFloat = 10.0  # b_w: 2 sigma of the paper's N(0, 5^2)
+
+
+class SensingSection(_Section):
+    """[sensing]: z_i = H x + v_i, R_i = (alpha (d_i - r_s)^2 + sigma_0^2) I.
+
+    ``noise`` is ``gaussian`` or ``truncated_gaussian`` (each component of v_i
+    redrawn until it lies within ``noise_bound_sigma`` standard deviations:
+    the paper's bounded measurement noise b_v).
+    """
+
+    alpha: NonNegFloat = 0.003  # dimensionless: m^2 of variance per m^2 of (d - r_s)^2
+    standoff_m: NonNegFloat = 150.0  # r_s
+    sigma0_m: NonNegFloat = 10.0  # sigma_0
+    noise: Literal["gaussian", "truncated_gaussian"] = "gaussian"
+    noise_bound_sigma: PositiveFloat = 3.0
+
+
+class EstimationSection(_Section):
+    """[estimation]: the Kalman consensus filter (Eqs. 3-5, discretised).
+
+    ``consensus_gain`` is eps in gamma_i = eps / (1 + ||M_i||_F) (Olfati-Saber
+    2009); with ``consensus_normalization = "degree"`` gamma_i is further
+    divided by max(1, |N_i|) so the consensus step stays a contraction in
+    dense graphs. ``initial_estimate``: ``sampled`` draws x_hat_i(0) ~
+    N(x(0), P0) independently per UAV; ``truth`` starts at x(0); ``fixed``
+    uses ``initial_estimate_value`` for every UAV.
+    """
+
+    process_noise_q: NonNegFloat = 100.0  # Q = q I_2, (m/s^2)^2
+    initial_covariance_diag: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat] = (
+        500.0, 500.0, 50.0, 50.0,
+    )  # P0: m^2, m^2, (m/s)^2, (m/s)^2
+    consensus_gain: NonNegFloat = 0.5  # eps
+    consensus_normalization: Literal["degree", "none"] = "degree"
+    initial_estimate: Literal["sampled", "truth", "fixed"] = "sampled"
+    initial_estimate_value: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] | None = None
+
+
+class ControlSection(_Section):
+    """[control]: the potential-function controller (Eqs. 14-16) and input limits."""
+
+    sigma_eps: PositiveFloat = 0.1  # eps of the sigma-norm (Olfati-Saber 2006)
+    repulsion_gain_mps2: NonNegFloat = 20.0  # alpha_1
+    attraction_gain_mps2: NonNegFloat = 20.0  # alpha_2
+    c1: PositiveFloat = 0.04  # position feedback gain, 1/s^2
+    c2: PositiveFloat = 0.4  # velocity feedback gain, 1/s
+    b: NonNegFloat = 0.5  # b_i of the sgn velocity term, m/s^2
+    accel_limits_mps2: Vec2 = (-5.0, 5.0)  # [a_min, a_max]
+    turn_rate_limits_rps: Vec2 = (-0.3, 0.3)  # [w_min, w_max]
+    speed_limits_mps: Vec2 = (20.0, 30.0)  # [p_v,min, p_v,max]
+
+
+class UavsSection(_Section):
+    """[uavs]: the team. Give ``positions_m`` or a ``grid``, not both."""
+
+    positions_m: list[Vec2] | None = None
+    grid: "GridLayout | None" = None
+    initial_speed_mps: PositiveFloat = 21.0
+    initial_heading_rad: FiniteFloat | list[FiniteFloat] = 0.79
+
+
+class GridLayout(_Section):
+    """A rows x cols grid of UAVs with spacing ``spacing_m``, lower-left at ``origin_m``."""
+
+    count: Annotated[int, Field(gt=0)]
+    spacing_m: PositiveFloat
+    origin_m: Vec2 = (0.0, 0.0)
+    columns: Annotated[int, Field(gt=0)] | None = None  # default: ceil(sqrt(count))
+
+
+UavsSection.model_rebuild()
+
+
+class MujocoSection(_Section):
+    """[mujoco]: the physical plant's parameters, which trade fidelity for realism.
+
+    * ``uav_mass_kg``: airframe mass m (also sets the servo gains kv = m / tau).
+    * ``speed_servo_tau_s``: time constant of the velocity-vector autopilot;
+      smaller follows Eq. (10) more closely, larger is softer.
+    * ``yaw_servo_tau_s``: time constant of the turn-rate servo.
+    * ``drag_coefficient_nspm``: linear aerodynamic drag c (N s/m), realised as
+      slide-joint damping and fed forward by the autopilot.
+    * ``thrust_margin``: actuator force limit as a multiple of m * u_max, where
+      u_max = sqrt(a_max^2 + (v_max w_max)^2) is the largest planar
+      acceleration Eq. (11) can ask for; below 1 the plant cannot follow.
+    * ``target_mass_kg``, ``target_servo_tau_s``: the same for the target.
+    """
+
+    integrator: Literal["implicitfast", "implicit", "euler", "rk4"] = "implicitfast"
+    altitude_m: PositiveFloat = 100.0
+    uav_mass_kg: PositiveFloat = 18.0
+    speed_servo_tau_s: PositiveFloat = 0.02
+    yaw_servo_tau_s: PositiveFloat = 0.02
+    drag_coefficient_nspm: NonNegFloat = 0.9
+    thrust_margin: PositiveFloat = 1.5
+    target_mass_kg: PositiveFloat = 1500.0
+    target_servo_tau_s: PositiveFloat = 0.02
+
+
+class Scenario(_Section):
+    """A whole scenario. Build with :func:`load_scenario` or :func:`parse_scenario`.
+
+    Frozen: change a field with :meth:`with_overrides` (dotted keys), which
+    re-validates and returns a new scenario.
+    """
+
+    run: RunSection = RunSection()
+    timing: TimingSection = TimingSection()
+    network: NetworkSection = NetworkSection()
+    target: TargetSection = TargetSection()
+    sensing: SensingSection = SensingSection()
+    estimation: EstimationSection = EstimationSection()
+    control: ControlSection = ControlSection()
+    uavs: UavsSection = UavsSection(positions_m=[(200.0, 200.0)])
+    mujoco: MujocoSection = MujocoSection()
+
+    # Where it came from and its raw table, kept for logs and overrides.
+    _source: str = PrivateAttr("<memory>")
+    _raw: dict = PrivateAttr(default_factory=dict)
+    _text: str | None = PrivateAttr(None)
+
+    @model_validator(mode="after")
+    def _cross_checks(self, info: ValidationInfo) -> "Scenario":
+        self._source = (info.context or {}).get("source", "<memory>")
+        _check(self)
+        return self
+
+    @property
+    def source(self) -> str:
+        """The file (or ``<memory>``) this scenario was read from."""
+        return self._source
+
+    @property
+    def text(self) -> str:
+        """The scenario file's exact text, or the canonical TOML if built in code."""
+        return self._text if self._text is not None else self.to_toml()
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n_uav(self) -> int:
+        return int(self.uav_positions().shape[0])
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per sensor period, T / dt (validated integer)."""
+        return int(round(self.timing.sensor_period_s / self.timing.physics_timestep_s))
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.run.duration_s / self.timing.sensor_period_s))
+
+    def uav_positions(self) -> np.ndarray:
+        """Initial UAV positions q_i(0), shape (N, 2), metres."""
+        u = self.uavs
+        if u.positions_m is not None:
+            return np.asarray(u.positions_m, dtype=float).reshape(-1, 2)
+        g = u.grid
+        cols = g.columns or math.ceil(math.sqrt(g.count))
+        k = np.arange(g.count)
+        return np.asarray(g.origin_m) + g.spacing_m * np.stack([k % cols, k // cols], axis=1)
+
+    def uav_headings(self) -> np.ndarray:
+        """Initial headings theta_i(0), shape (N,), radians."""
+        h = self.uavs.initial_heading_rad
+        n = self.n_uav
+        return np.full(n, float(h)) if not isinstance(h, list) else np.asarray(h, dtype=float)
+
+    def with_overrides(self, overrides: dict[str, Any] | list[str]) -> "Scenario":
+        """A new scenario with dotted keys replaced, e.g. ``{"run.seed": 3}``
+        or ``["run.seed=3"]``. Unknown keys are errors."""
+        raw = apply_overrides(self._raw or self.model_dump(mode="json", exclude_none=True), overrides, self.source)
+        return parse_scenario(raw, source=self.source)
+
+    def to_toml(self) -> str:
+        """The scenario as TOML text, every default made explicit."""
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+
+
+# ---------------------------------------------------------------------- checks
+def _check(s: Scenario) -> None:
+    src = s.source
+    net, tim, ctl, est, uav = s.network, s.timing, s.control, s.estimation, s.uavs
+
+    def fail(key: str, reason: str):
+        raise ScenarioError(src, key, reason)
+
+    r, ra, rc, R = (net.safety_distance_m, net.repulsion_distance_m,
+                    net.attraction_distance_m, net.comm_range_m)
+    if not r < ra:
+        fail("network.repulsion_distance_m", f"must be larger than network.safety_distance_m (r < r_a), got r_a={ra} <= r={r}")
+    if not ra < rc:
+        fail("network.repulsion_distance_m", f"must be smaller than network.attraction_distance_m (r_a < r_c), got r_a={ra} >= r_c={rc}")
+    if not rc < R:
+        fail("network.attraction_distance_m", f"must be smaller than network.comm_range_m (r_c < R), got r_c={rc} >= R={R}")
+    if not R > r:
+        fail("network.comm_range_m", f"must be larger than network.safety_distance_m (R > r), got R={R} <= r={r}")
+
+    T, dt = tim.sensor_period_s, tim.physics_timestep_s
+    ratio = T / dt
+    if dt > T or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+        fail("timing.sensor_period_s", f"must be an integer multiple of timing.physics_timestep_s, got {T} / {dt} = {ratio:.6g}")
+    d = s.run.duration_s / T
+    if abs(d - round(d)) > 1e-6 * max(1.0, d) or round(d) < 1:
+        fail("run.duration_s", f"must be a positive integer multiple of timing.sensor_period_s ({T}), got {s.run.duration_s}")
+
+    for key, (lo, hi) in (("control.accel_limits_mps2", ctl.accel_limits_mps2),
+                          ("control.turn_rate_limits_rps", ctl.turn_rate_limits_rps),
+                          ("control.speed_limits_mps", ctl.speed_limits_mps)):
+        if not lo < hi:
+            fail(key, f"must be [low, high] with low < high, got [{lo}, {hi}]")
+    a_lo, a_hi = ctl.accel_limits_mps2
+    w_lo, w_hi = ctl.turn_rate_limits_rps
+    if not (a_lo <= 0 <= a_hi):
+        fail("control.accel_limits_mps2", f"must contain 0, got [{a_lo}, {a_hi}]")
+    if not (w_lo <= 0 <= w_hi):
+        fail("control.turn_rate_limits_rps", f"must contain 0, got [{w_lo}, {w_hi}]")
+    v_lo, v_hi = ctl.speed_limits_mps
+    if v_lo <= 0:
+        fail("control.speed_limits_mps", f"minimum speed must be > 0 (Eq. 12 divides by the speed), got {v_lo}")
+    if not v_lo <= uav.initial_speed_mps <= v_hi:
+        fail("uavs.initial_speed_mps", f"must lie within control.speed_limits_mps [{v_lo}, {v_hi}], got {uav.initial_speed_mps}")
+
+    if (uav.positions_m is None) == (uav.grid is None):
+        fail("uavs", "give exactly one of uavs.positions_m and uavs.grid")
+    if uav.positions_m is not None and len(uav.positions_m) == 0:
+        fail("uavs.positions_m", "needs at least one UAV")
+    q = s.uav_positions()
+    if isinstance(uav.initial_heading_rad, list) and len(uav.initial_heading_rad) != len(q):
+        fail("uavs.initial_heading_rad", f"has {len(uav.initial_heading_rad)} entries for {len(q)} UAVs")
+    if len(q) > 1:
+        from scipy.spatial import cKDTree
+
+        dist, idx = cKDTree(q).query(q, k=2)
+        i = int(np.argmin(dist[:, 1]))
+        if dist[i, 1] <= r:
+            j = int(idx[i, 1])
+            fail("uavs.positions_m" if uav.positions_m is not None else "uavs.grid.spacing_m",
+                 f"UAVs {min(i, j)} and {max(i, j)} start {dist[i, 1]:.3g} m apart, not farther than "
+                 f"network.safety_distance_m ({r})")
+    if est.initial_estimate == "fixed" and est.initial_estimate_value is None:
+        fail("estimation.initial_estimate_value", "is required when estimation.initial_estimate = \"fixed\"")
+    tgt = s.target
+    if tgt.accel_noise != "gaussian" and tgt.accel_std_mps2 == 0 and tgt.accel_noise == "truncated_gaussian":
+        pass  # zero noise is a valid (deterministic) target
+    mj = s.mujoco
+    if mj.speed_servo_tau_s < dt or mj.yaw_servo_tau_s < dt or mj.target_servo_tau_s < dt:
+        fail("mujoco.speed_servo_tau_s", f"servo time constants must be at least timing.physics_timestep_s ({dt})")
+
+
+# ---------------------------------------------------------------------- loading
+def _format_validation_error(err: ValidationError, source: str) -> ScenarioError:
+    e = err.errors()[0]
+    key = ".".join(str(p) for p in e["loc"])
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif e["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+    inp = e.get("input")
+    if e["type"] not in ("extra_forbidden", "missing") and not isinstance(inp, dict):
+        msg = f"{msg}, got {inp!r}"
+    return ScenarioError(source, key, msg)
+
+
+def parse_scenario(raw: dict, source: str = "<memory>") -> Scenario:
+    """Validate a scenario from a plain dict (parsed TOML)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(source, "", "a scenario must be a table")
+    try:
+        scenario = Scenario.model_validate(raw, context={"source": source})
+    
+    except ScenarioError:
+        raise
+    except ValidationError as err:
+        # A ScenarioError raised inside a validator arrives wrapped; unwrap it.
+        for e in err.errors():
+            ctx = e.get("ctx") or {}
+            if isinstance(ctx.get("error"), ScenarioError):
+                raise ctx["error"] from None
+        raise _format_validation_error(err, source) from None
+    scenario._raw = raw
+    return scenario
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | list[str] | None = None) -> Scenario:
+    """Load and validate a scenario file, with optional dotted overrides."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(source, "", "no such file") from None
+    except OSError as e:
+        raise ScenarioError(source, "", f"cannot read: {e.strerror}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(source, "", f"not valid TOML: {e}") from None
+    if overrides:
+        raw = apply_overrides(raw, overrides, source)
+    scenario = parse_scenario(raw, source=source)
+    if not overrides:
+        scenario._text = text
+    return scenario
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string
+
+
+def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str], source: str = "<overrides>") -> dict:
+    """Return a deep copy of ``raw`` with dotted keys set.
+
+    ``overrides`` is a mapping ``{"a.b": value}`` or a list of ``"a.b=value"``
+    strings whose values are parsed as TOML (``3``, ``0.5``, ``[1, 2]``,
+    ``"text"``; anything unparsable is taken as a string).
+    """
+    import copy
+
+    out = copy.deepcopy(raw)
+    items: list[tuple[str, Any]]
+    if isinstance(overrides, dict):
+        items = list(overrides.items())
+    else:
+        items = []
+        for o in overrides:
+            if "=" not in o:
+                raise ScenarioError(source, o, "an override must look like KEY=VALUE")
+            k, v = o.split("=", 1)
+            items.append((k.strip(), _parse_value(v.strip())))
+    for key, value in items:
+        parts = key.split(".")
+        if not all(parts):
+            raise ScenarioError(source, key, "not a dotted key")
+        node = out
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(source, key, f"{p} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return out

@@ -1,0 +1,161 @@
+"""The potential-function tracking controller of Section 5 (Eqs. 12, 14-16).
+
+For every UAV i at once, with q_ij = q_j - q_i over the edges of the current
+graph:
+
+  u_i = sum_{j in N_i}         phi_a(||q_ij||_s) sigma_eps(q_ij)        (Eq. 15)
+      + sum_{j in N_i ^ N_i^0} phi_c(||q_ij||_s) sigma_eps(q_ij)
+      + b sgn( sum_{j in N_i ^ N_i^0} (p_j - p_i) )
+      - c1 (q_i - q_hat_i) - c2 (p_i - p_hat_i)                         (Eq. 16)
+
+(q_hat_i, p_hat_i) is UAV i's *own* estimate of the target, so estimation
+and control are coupled. Attraction acts only on links that existed at t = 0
+(N_i^0). The planar acceleration u_i is mapped to the unicycle inputs by
+Eq. (12) and clipped to the input limits; the speed limits are enforced by
+the plant, which integrates Eq. (10).
+
+phi_a, phi_c are the sine bumps of Section 7 (Wang et al. 2015):
+  phi_a(z) = -alpha_1 sin(pi (z - ||r||_s) / (||r_a||_s - ||r||_s))  on (||r||_s, ||r_a||_s)
+  phi_c(z) =  alpha_2 sin(pi (z - ||r_c||_s) / (||R||_s - ||r_c||_s)) on (||r_c||_s, ||R||_s)
+and 0 elsewhere. The potential part of u is minus the gradient of
+V(q) = 1/2 sum_i [sum_{N_i} varphi_a + sum_{N_i ^ N_i^0} varphi_c] (Section 6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .network import Graph, neighbour_sum, pair_keys
+
+__all__ = ["sigma_of_distance", "sigma_norm", "sigma_grad", "phi_a", "phi_c", "varphi_a", "varphi_c",
+           "ControlCommand", "PotentialController", "accel_to_unicycle"]
+
+
+def sigma_of_distance(d: np.ndarray | float, eps: float) -> np.ndarray:
+    """||z||_sigma = (sqrt(1 + eps ||z||^2) - 1) / eps as a function of d = ||z|| (m)."""
+    d = np.asarray(d, dtype=float)
+    return (np.sqrt(1.0 + eps * d * d) - 1.0) / eps
+
+
+def sigma_norm(z: np.ndarray, eps: float) -> np.ndarray:
+    """||z||_sigma of vectors z: (..., 2) -> (...)."""
+    return sigma_of_distance(np.linalg.norm(z, axis=-1), eps)
+
+
+def sigma_grad(z: np.ndarray, eps: float) -> np.ndarray:
+    """sigma_eps(z) = z / sqrt(1 + eps ||z||^2), the gradient of ||z||_sigma; z: (..., 2)."""
+    return z / np.sqrt(1.0 + eps * np.sum(z * z, axis=-1, keepdims=True))
+
+
+def _bump(z: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    inside = (z > lo) & (z < hi)
+    return np.where(inside, np.sin(np.pi * (z - lo) / (hi - lo)), 0.0)
+
+
+def phi_a(z, r: float, r_a: float, alpha1: float, eps: float) -> np.ndarray:
+    """Repulsive force profile (Eq. 14a) at sigma-distance z; <= 0."""
+    return -alpha1 * _bump(np.asarray(z, float), sigma_of_distance(r, eps), sigma_of_distance(r_a, eps))
+
+
+def phi_c(z, r_c: float, R: float, alpha2: float, eps: float) -> np.ndarray:
+    """Attractive force profile (Eq. 14b) at sigma-distance z; >= 0."""
+    return alpha2 * _bump(np.asarray(z, float), sigma_of_distance(r_c, eps), sigma_of_distance(R, eps))
+
+
+def varphi_a(h, r: float, r_a: float, alpha1: float, eps: float) -> np.ndarray:
+    """Repulsive potential varphi_a(h) = int_{||r_a||_s}^h phi_a(z) dz (closed form)."""
+    lo, hi = sigma_of_distance(r, eps), sigma_of_distance(r_a, eps)
+    L = hi - lo
+    h = np.clip(np.asarray(h, float), lo, hi)
+    return alpha1 * L / np.pi * (np.cos(np.pi * (h - lo) / L) + 1.0)
+
+
+def varphi_c(h, r_c: float, R: float, alpha2: float, eps: float) -> np.ndarray:
+    """Attractive potential varphi_c(h) = int_{||r_c||_s}^h phi_c(z) dz (closed form)."""
+    lo, hi = sigma_of_distance(r_c, eps), sigma_of_distance(R, eps)
+    L = hi - lo
+    h = np.clip(np.asarray(h, float), lo, hi)
+    return alpha2 * L / np.pi * (1.0 - np.cos(np.pi * (h - lo) / L))
+
+
+def accel_to_unicycle(u: np.ndarray, speed: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (12): planar acceleration u (N, 2) -> (a, w) for speed p_v (N,), heading theta (N,)."""
+    c, s = np.cos(theta), np.sin(theta)
+    a = u[:, 0] * c + u[:, 1] * s
+    w = (u[:, 1] * c - u[:, 0] * s) / speed
+    return a, w
+
+
+@dataclass(frozen=True)
+class ControlCommand:
+    """One tick's controller output for all N UAVs.
+
+    u: (N, 2) desired planar acceleration of Eq. (15), m/s^2 (unclipped).
+    a: (N,) commanded acceleration, clipped to [a_min, a_max], m/s^2.
+    w: (N,) commanded turn rate, clipped to [w_min, w_max], rad/s.
+    saturated: (N,) True where a or w was clipped.
+    """
+
+    u: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    saturated: np.ndarray
+
+
+class PotentialController:
+    """Eqs. (15)-(16) and (12) with input limits, vectorised over UAVs.
+
+    ``initial_graph`` fixes N_i^0, the links attraction keeps alive.
+    Distances in m, gains as in :class:`mjtrack.config.ControlSection`.
+    """
+
+    def __init__(self, initial_graph: Graph, *, r: float, r_a: float, r_c: float, R: float,
+                 eps: float, alpha1: float, alpha2: float, c1: float, c2: float, b: float,
+                 accel_limits: tuple[float, float], turn_rate_limits: tuple[float, float]):
+        self.n = initial_graph.n
+        self._initial_keys = np.sort(pair_keys(initial_graph.i, initial_graph.j, self.n))
+        self.r, self.r_a, self.r_c, self.R, self.eps = r, r_a, r_c, R, eps
+        self.alpha1, self.alpha2, self.c1, self.c2, self.b = alpha1, alpha2, c1, c2, b
+        self.a_lim, self.w_lim = accel_limits, turn_rate_limits
+        s = lambda d: float(sigma_of_distance(d, eps))
+        self._sr, self._sra, self._src, self._sR = s(r), s(r_a), s(r_c), s(R)
+
+    def initial_link_mask(self, graph: Graph) -> np.ndarray:
+        """(E,) True for edges of ``graph`` that were links at t = 0 (j in N_i ^ N_i^0)."""
+        keys = pair_keys(graph.i, graph.j, self.n)
+        init = self._initial_keys
+        if init.size == 0 or keys.size == 0:
+            return np.zeros(keys.size, dtype=bool)
+        pos = np.minimum(np.searchsorted(init, keys), init.size - 1)
+        return init[pos] == keys
+
+    def potential_force(self, q: np.ndarray, graph: Graph, initial_mask: np.ndarray | None = None) -> np.ndarray:
+        """The potential part of Eq. (15), -grad V(q): (N, 2), m/s^2."""
+        if initial_mask is None:
+            initial_mask = self.initial_link_mask(graph)
+        qij = q[graph.j] - q[graph.i]  # (E, 2)
+        s = sigma_of_distance(graph.dist, self.eps)
+        coef = -self.alpha1 * _bump(s, self._sr, self._sra)
+        coef = coef + initial_mask * (self.alpha2 * _bump(s, self._src, self._sR))
+        return neighbour_sum(graph, coef[:, None] * sigma_grad(qij, self.eps))
+
+    def __call__(self, q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray,
+                 x_hat: np.ndarray, graph: Graph) -> ControlCommand:
+        """Commands for all UAVs.
+
+        q, p: (N, 2) UAV positions (m) and velocities (m/s); speed, theta: (N,)
+        p_v (m/s) and heading (rad); x_hat: (N, 4) each UAV's own target
+        estimate; graph: the current proximity graph.
+        """
+        mask = self.initial_link_mask(graph)
+        u = self.potential_force(q, graph, mask)
+        if self.b and graph.i.size:
+            dp = neighbour_sum(graph, mask[:, None] * (p[graph.j] - p[graph.i]))
+            u = u + self.b * np.sign(dp)  # velocity consensus on initial links
+        u = u - self.c1 * (q - x_hat[:, :2]) - self.c2 * (p - x_hat[:, 2:])  # Eq. (16)
+        a_raw, w_raw = accel_to_unicycle(u, speed, theta)  # Eq. (12)
+        a = np.clip(a_raw, *self.a_lim)
+        w = np.clip(w_raw, *self.w_lim)
+        return ControlCommand(u, a, w, (a != a_raw) | (w != w_raw))

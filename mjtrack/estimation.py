@@ -1,0 +1,131 @@
+"""The distributed Kalman consensus filter (KCF) of Eqs. (3)-(5), discretised.
+
+The paper states the filter in continuous time (after Olfati-Saber 2007) and
+simulates it at T. We use Olfati-Saber's discrete KCF (2009, Algorithm 1)
+restricted, as the paper's Eq. (3) is, to each UAV's *own* measurement plus
+its current neighbours' estimates. Per tick, for every UAV i at once:
+
+  update   K_i = P_i H^T (H P_i H^T + R_i)^-1                       (Eq. 4)
+           M_i = P_i - K_i (H P_i H^T + R_i) K_i^T
+               = (P_i^-1 + H^T R_i^-1 H)^-1
+           x_hat_i = x_bar_i + K_i (z_i - H x_bar_i)
+                     + gamma_i M_i sum_{j in N_i} (x_bar_j - x_bar_i)    (Eq. 3)
+           gamma_i = eps / (1 + ||M_i||_F)   [/ max(1, |N_i|)]
+  predict  x_bar_i <- A x_hat_i,  P_i <- A M_i A^T + B Q B^T            (Eq. 5)
+
+Why this form: it is exact for the linear-Gaussian target between ticks
+(Eq. 5 integrated over T is the Riccati prediction above), and the
+Frobenius normalisation makes gamma_i M_i a bounded step (||gamma M|| < eps)
+whatever the covariance's scale. Dividing by the degree as well keeps the
+consensus step a contraction when a UAV has many neighbours (eps / |N_i| per
+neighbour), which the plain form is not once |N_i| eps > 1. With eps = 0
+each UAV runs a textbook Kalman filter on its own measurements.
+
+The measurement update uses the covariance form (a 2 x 2 inverse, no
+inversion of P); it equals the information form above exactly in exact
+arithmetic. Neighbour sums are over the graph's edge list (one bincount),
+so UAV i reads only x_bar_j of its current neighbours j: locality is a
+property of the data flow, and a test checks it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .network import Graph, neighbour_sum
+
+__all__ = ["kcf_update", "kcf_predict", "KalmanConsensusFilter"]
+
+
+def kcf_update(x_bar: np.ndarray, P: np.ndarray, z: np.ndarray, rho: np.ndarray, graph: Graph,
+               eps: float, degree_normalised: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Measurement and consensus update of all N filters.
+
+    Args:
+        x_bar: (N, 4) prior estimates [q, p] (m, m/s).
+        P: (N, 4, 4) prior covariances.
+        z: (N, 2) measurements of target position (m).
+        rho: (N,) measurement variances, R_i = rho_i I_2 (m^2).
+        graph: current proximity graph (neighbours N_i).
+        eps: consensus gain eps (dimensionless, >= 0).
+        degree_normalised: divide gamma_i by max(1, |N_i|).
+    Returns:
+        x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
+    """
+    # S_i = H P_i H^T + R_i, (N, 2, 2); H selects the position block.
+    S = P[:, :2, :2].copy()
+    S[:, 0, 0] += rho
+    S[:, 1, 1] += rho
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    S_inv = np.empty_like(S)
+    S_inv[:, 0, 0] = S[:, 1, 1] / det
+    S_inv[:, 1, 1] = S[:, 0, 0] / det
+    S_inv[:, 0, 1] = -S[:, 0, 1] / det
+    S_inv[:, 1, 0] = -S[:, 1, 0] / det
+    K = P[:, :, :2] @ S_inv  # Eq. (4): P H^T (H P H^T + R)^-1, (N, 4, 2)
+    M = P - K @ S @ K.transpose(0, 2, 1)
+    M = 0.5 * (M + M.transpose(0, 2, 1))
+
+    innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
+    x_hat = x_bar + np.einsum("nij,nj->ni", K, innovation)
+    if eps > 0.0 and graph.i.size:
+        disagreement = neighbour_sum(graph, x_bar[graph.j] - x_bar[graph.i])  # sum_j (x_bar_j - x_bar_i)
+        gamma = eps / (1.0 + np.sqrt(np.einsum("nij,nij->n", M, M)))
+        if degree_normalised:
+            gamma = gamma / np.maximum(graph.degree, 1)
+        x_hat = x_hat + gamma[:, None] * np.einsum("nij,nj->ni", M, disagreement)  # Eq. (3)
+    return x_hat, M
+
+
+def kcf_predict(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Time update of all N filters (Eq. 5 over one period T).
+
+    x_hat: (N, 4); M: (N, 4, 4); A: (4, 4); BQBt: (4, 4) = B Q B^T.
+    Returns x_bar (N, 4), P (N, 4, 4).
+    """
+    x_bar = x_hat @ A.T
+    P = A @ M @ A.T + BQBt
+    return x_bar, 0.5 * (P + P.transpose(0, 2, 1))
+
+
+@dataclass
+class KalmanConsensusFilter:
+    """Stateful wrapper holding every UAV's prior (x_bar, P) between ticks.
+
+    A: (4, 4) and B: (4, 2) of the target model; Q: (2, 2) process noise
+    covariance ((m/s^2)^2); x0: (N, 4) initial estimates; P0: (4, 4) or
+    (N, 4, 4) initial covariance.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    eps: float
+    degree_normalised: bool
+    x_bar: np.ndarray
+    P: np.ndarray
+
+    @classmethod
+    def create(cls, A, B, Q, eps, degree_normalised, x0, P0) -> "KalmanConsensusFilter":
+        x0 = np.array(x0, dtype=float)
+        P0 = np.broadcast_to(np.asarray(P0, dtype=float), (x0.shape[0], 4, 4)).copy()
+        return cls(np.asarray(A), np.asarray(B), np.asarray(Q), float(eps), bool(degree_normalised), x0, P0)
+
+    @property
+    def BQBt(self) -> np.ndarray:
+        return self.B @ self.Q @ self.B.T
+
+    def update(self, z: np.ndarray, rho: np.ndarray, graph: Graph) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior (x_hat, M) for this tick; the prior is kept until :meth:`predict`."""
+        self.x_hat, self.M = kcf_update(self.x_bar, self.P, z, rho, graph, self.eps, self.degree_normalised)
+        return self.x_hat, self.M
+
+    def predict(self) -> None:
+        """Advance the prior to the next tick from the last posterior."""
+        self.x_bar, self.P = kcf_predict(self.x_hat, self.M, self.A, self._BQBt)
+
+    def __post_init__(self):
+        self._BQBt = self.B @ self.Q @ self.B.T

@@ -1,0 +1,109 @@
+"""The proximity graph G(q) of Section 2: who hears whom.
+
+Edges (i, j) with ||q_i - q_j|| <= R, i != j. The graph is held as a directed
+edge list with both directions present, sorted by receiver ``i``: an agent's
+neighbourhood sums are one ``bincount`` over edges, never a dense N x N pass.
+Neighbour search uses a k-d tree (``scipy.spatial.cKDTree``), O(N log N).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+__all__ = ["Graph", "proximity_graph", "neighbour_sum", "laplacian", "algebraic_connectivity",
+           "pair_keys"]
+
+
+@dataclass(frozen=True)
+class Graph:
+    """A proximity graph over N agents as directed edges j -> i.
+
+    Attributes:
+        n: number of agents N.
+        i: (E,) receiving agent of each directed edge (sorted).
+        j: (E,) sending agent (a neighbour of i).
+        dist: (E,) ||q_j - q_i||, m.
+        degree: (N,) |N_i|.
+    """
+
+    n: int
+    i: np.ndarray
+    j: np.ndarray
+    dist: np.ndarray
+    degree: np.ndarray
+
+    @property
+    def n_links(self) -> int:
+        """Number of undirected links."""
+        return int(self.i.size // 2)
+
+    def undirected(self) -> tuple[np.ndarray, np.ndarray]:
+        """(i, j) with i < j, one entry per link."""
+        m = self.i < self.j
+        return self.i[m], self.j[m]
+
+
+def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """Unique int64 key of each directed pair (i, j)."""
+    return i.astype(np.int64) * n + j
+
+
+def proximity_graph(q: np.ndarray, R: float) -> Graph:
+    """G(q): edges between agents at most R (m) apart. q: (N, 2), m."""
+    n = q.shape[0]
+    pairs = cKDTree(q).query_pairs(R, output_type="ndarray")  # (L, 2), a < b
+    a, b = pairs[:, 0], pairs[:, 1]
+    i = np.concatenate([a, b])
+    j = np.concatenate([b, a])
+    order = np.argsort(i, kind="stable")
+    i, j = i[order], j[order]
+    dist = np.linalg.norm(q[j] - q[i], axis=1)
+    degree = np.bincount(i, minlength=n)
+    return Graph(n, i, j, dist, degree)
+
+
+def neighbour_sum(graph: Graph, values: np.ndarray, n: int | None = None) -> np.ndarray:
+    """sum over edges of ``values`` into their receivers: out[i] = sum_{e: i_e = i} values[e].
+
+    values: (E, d) per-edge quantities. Returns (N, d).
+    """
+    n = graph.n if n is None else n
+    E, d = values.shape
+    idx = (graph.i[:, None] * d + np.arange(d)).ravel()
+    return np.bincount(idx, weights=values.ravel(), minlength=n * d).reshape(n, d)
+
+
+def laplacian(graph: Graph) -> sparse.csr_matrix:
+    """L = Delta - A (Section 2), sparse (N, N)."""
+    A = sparse.csr_matrix((np.ones(graph.i.size), (graph.i, graph.j)), shape=(graph.n, graph.n))
+    return sparse.diags(graph.degree.astype(float)) - A
+
+
+def algebraic_connectivity(graph: Graph) -> float:
+    """lambda_2(L), the second-smallest Laplacian eigenvalue; 0 iff disconnected.
+
+    Dense ``eigvalsh`` up to 256 agents; beyond, the graph is checked for
+    connectivity first (0 if not) and lambda_2 comes from shift-invert Lanczos
+    on the sparse Laplacian.
+    """
+    n = graph.n
+    if n < 2:
+        return 0.0
+    if n <= 256:
+        L = np.zeros((n, n))
+        L[graph.i, graph.j] = -1.0
+        L[np.arange(n), np.arange(n)] = graph.degree
+        return float(max(np.linalg.eigvalsh(L)[1], 0.0))
+    L = laplacian(graph)
+    ncomp, _ = csgraph.connected_components(L, directed=False)
+    if ncomp > 1:
+        return 0.0
+    from scipy.sparse.linalg import eigsh
+
+    vals = eigsh(L.tocsc(), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False)
+    return float(max(np.sort(vals)[1], 0.0))

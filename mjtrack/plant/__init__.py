@@ -1,0 +1,61 @@
+"""Plants: what moves the UAVs and the target between sensor ticks.
+
+Both plants share one interface (:class:`Plant`): ``reset()`` returns the
+initial :class:`PlantState`; ``step(a, w, target_accel)`` holds the commands
+for one sensor period T (zero-order hold) and returns the state at the next
+tick. ``kinematic`` integrates the paper's Eq. (10) exactly and is the
+reference; ``mujoco`` simulates MJCF bodies moved by actuator forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+__all__ = ["PlantState", "Plant", "make_plant", "PLANTS"]
+
+PLANTS = ("mujoco", "kinematic")
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """True state of UAVs and target at one instant.
+
+    q: (N, 2) UAV positions, m (world x, y).
+    p: (N, 2) UAV velocities, m/s.
+    speed: (N,) p_v, m/s.
+    heading: (N,) theta, rad (unwrapped).
+    target: (4,) [q_xi, p_xi], m and m/s.
+    """
+
+    q: np.ndarray
+    p: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    target: np.ndarray
+
+
+class Plant(Protocol):
+    name: str
+
+    def reset(self) -> PlantState: ...
+
+    def step(self, a: np.ndarray, w: np.ndarray, target_accel: np.ndarray) -> PlantState:
+        """Advance one sensor period with a (N,) m/s^2, w (N,) rad/s and the
+        target acceleration (2,) m/s^2 held constant."""
+        ...
+
+
+def make_plant(name: str, scenario) -> Plant:
+    """The plant called ``name`` (``mujoco`` or ``kinematic``) for ``scenario``."""
+    if name == "kinematic":
+        from .kinematic import KinematicPlant
+
+        return KinematicPlant(scenario)
+    if name == "mujoco":
+        from .mujoco_plant import MujocoPlant
+
+        return MujocoPlant(scenario)
+    raise ValueError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")

@@ -1,0 +1,57 @@
+"""Distance-dependent position sensing (Section 7).
+
+    z_i = H x + v_i,  H = [I_2, 0],  v_i ~ N(0, R_i)
+    R_i = (alpha (d_i - r_s)^2 + sigma_0^2) I_2
+
+d_i is the distance from UAV i to the target (m); R_i is smallest at the
+stand-off range d_i = r_s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["H", "measurement_variance", "PositionSensor"]
+
+#: Measurement matrix H (2, 4): the UAVs measure target position only.
+H = np.hstack([np.eye(2), np.zeros((2, 2))])
+
+
+def measurement_variance(d: np.ndarray, alpha: float, r_s: float, sigma0: float) -> np.ndarray:
+    """Per-axis variance rho_i of R_i = rho_i I_2 (m^2), shape like ``d`` (m)."""
+    return alpha * (d - r_s) ** 2 + sigma0**2
+
+
+class PositionSensor:
+    """All N UAVs' position sensors at once.
+
+    ``noise='truncated_gaussian'`` redraws each component of v_i until it lies
+    within ``bound_sigma`` standard deviations (bounded noise b_v).
+    """
+
+    def __init__(self, alpha: float, r_s: float, sigma0: float, rng: np.random.Generator,
+                 noise: str = "gaussian", bound_sigma: float = 3.0):
+        self.alpha, self.r_s, self.sigma0 = float(alpha), float(r_s), float(sigma0)
+        self.rng, self.noise, self.bound_sigma = rng, noise, float(bound_sigma)
+
+    def measure(self, q_uav: np.ndarray, x_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Measurements of the target from every UAV.
+
+        Args:
+            q_uav: UAV positions q_i, (N, 2), m.
+            x_target: true target state x = [q, p], (4,).
+        Returns:
+            z: (N, 2) measured target positions, m; rho: (N,) variances with
+            R_i = rho_i I_2, m^2.
+        """
+        q_t = x_target[:2]
+        d = np.linalg.norm(q_uav - q_t, axis=1)
+        rho = measurement_variance(d, self.alpha, self.r_s, self.sigma0)
+        e = self.rng.standard_normal((q_uav.shape[0], 2))
+        if self.noise == "truncated_gaussian":
+            bad = np.abs(e) > self.bound_sigma
+            while bad.any():  # redraw only the out-of-bound components
+                e[bad] = self.rng.standard_normal(int(bad.sum()))
+                bad = np.abs(e) > self.bound_sigma
+        z = q_t + np.sqrt(rho)[:, None] * e
+        return z, rho
