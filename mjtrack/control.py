@@ -116,6 +116,11 @@ class PotentialController:
                  accel_limits: tuple[float, float], turn_rate_limits: tuple[float, float]):
         self.n = initial_graph.n
         self._initial_keys = np.sort(pair_keys(initial_graph.i, initial_graph.j, self.n))
+        # N^2-bit membership table of the initial links: an O(1) lookup per
+        # edge (N = 1024 needs 128 KiB).
+        table = np.zeros(self.n * self.n, dtype=bool)
+        table[self._initial_keys] = True
+        self._initial_bits = np.packbits(table, bitorder="little")
         self.r, self.r_a, self.r_c, self.R, self.eps = r, r_a, r_c, R, eps
         self.alpha1, self.alpha2, self.c1, self.c2, self.b = alpha1, alpha2, c1, c2, b
         self.a_lim, self.w_lim = accel_limits, turn_rate_limits
@@ -123,23 +128,31 @@ class PotentialController:
         self._sr, self._sra, self._src, self._sR = s(r), s(r_a), s(r_c), s(R)
 
     def initial_link_mask(self, graph: Graph) -> np.ndarray:
-        """(E,) True for edges of ``graph`` that were links at t = 0 (j in N_i ^ N_i^0)."""
-        keys = pair_keys(graph.i, graph.j, self.n)
-        init = self._initial_keys
-        if init.size == 0 or keys.size == 0:
-            return np.zeros(keys.size, dtype=bool)
-        pos = np.minimum(np.searchsorted(init, keys), init.size - 1)
-        return init[pos] == keys
+        """(L,) True for the links of ``graph`` (its first half of edges, a < b)
+        that were links at t = 0, i.e. b in N_a ^ N_a^0 (and a in N_b ^ N_b^0)."""
+        a, b = graph.undirected()
+        keys = pair_keys(a, b, self.n)
+        return (self._initial_bits[keys >> 3] >> (keys & 7).astype(np.uint8)) & 1 == 1
 
     def potential_force(self, q: np.ndarray, graph: Graph, initial_mask: np.ndarray | None = None) -> np.ndarray:
-        """The potential part of Eq. (15), -grad V(q): (N, 2), m/s^2."""
+        """The potential part of Eq. (15), -grad V(q): (N, 2), m/s^2.
+
+        Computed once per link (a, b) and mirrored: the pair force on b is
+        minus the force on a, since phi(.) sigma_eps(q_b - q_a) is odd in q_b - q_a.
+        """
         if initial_mask is None:
             initial_mask = self.initial_link_mask(graph)
-        qij = q[graph.j] - q[graph.i]  # (E, 2)
-        s = sigma_of_distance(graph.dist, self.eps)
-        coef = -self.alpha1 * _bump(s, self._sr, self._sra)
-        coef = coef + initial_mask * (self.alpha2 * _bump(s, self._src, self._sR))
-        return neighbour_sum(graph, coef[:, None] * sigma_grad(qij, self.eps))
+        a, b = graph.undirected()
+        d = graph.dist[: a.size]
+        root = np.sqrt(1.0 + self.eps * d * d)  # sqrt(1 + eps ||q_ab||^2)
+        s = (root - 1.0) / self.eps  # ||q_ab||_sigma
+        coef = np.zeros(a.size)
+        rep = (s > self._sr) & (s < self._sra)  # repulsion band, all neighbours
+        coef[rep] = -self.alpha1 * np.sin(np.pi * (s[rep] - self._sr) / (self._sra - self._sr))
+        att = initial_mask & (s > self._src) & (s < self._sR)  # attraction band, initial links
+        coef[att] += self.alpha2 * np.sin(np.pi * (s[att] - self._src) / (self._sR - self._src))
+        f = (coef / root)[:, None] * (q[b] - q[a])  # phi(||q_ab||_s) sigma_eps(q_ab), force on a
+        return neighbour_sum(graph, np.concatenate([f, -f]))
 
     def __call__(self, q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray,
                  x_hat: np.ndarray, graph: Graph) -> ControlCommand:
@@ -151,8 +164,10 @@ class PotentialController:
         """
         mask = self.initial_link_mask(graph)
         u = self.potential_force(q, graph, mask)
-        if self.b and graph.i.size:
-            dp = neighbour_sum(graph, mask[:, None] * (p[graph.j] - p[graph.i]))
+        if self.b and mask.any():
+            a, b = graph.undirected()
+            dp_ab = mask[:, None] * (p[b] - p[a])
+            dp = neighbour_sum(graph, np.concatenate([dp_ab, -dp_ab]))
             u = u + self.b * np.sign(dp)  # velocity consensus on initial links
         u = u - self.c1 * (q - x_hat[:, :2]) - self.c2 * (p - x_hat[:, 2:])  # Eq. (16)
         a_raw, w_raw = accel_to_unicycle(u, speed, theta)  # Eq. (12)

@@ -49,9 +49,10 @@ def versions() -> dict[str, str]:
 class SummaryMetrics:
     """Streaming summary of a run (the keys of ``summary.json``).
 
-    lambda_2 is computed every tick up to 256 UAVs and every
-    ``lambda2_every`` ticks beyond (a sparse eigen-solve is the one per-tick
-    cost that grows faster than N).
+    lambda_2 is computed every tick up to 64 UAVs and every
+    ``lambda2_every`` ticks (default 20, i.e. every 2 s at T = 0.1 s)
+    beyond: an eigen-solve is the one per-tick cost that grows faster than N
+    (about 15 ms at N = 1024), so large teams sample it.
     """
 
     def __init__(self, lambda2_every: int | None = None):
@@ -61,7 +62,7 @@ class SummaryMetrics:
     def start(self, sim) -> None:
         self.sim = sim
         n = sim.scenario.n_uav
-        self.every = self.lambda2_every or (1 if n <= 256 else 10)
+        self.every = self.lambda2_every or (1 if n <= 64 else 20)
         g0 = sim.initial_graph
         self.e0 = g0.undirected()
         self.t, self.err, self.min_d, self.max_link, self.lam2, self.centre = [], [], [], [], [], []

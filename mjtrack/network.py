@@ -1,7 +1,9 @@
 """The proximity graph G(q) of Section 2: who hears whom.
 
 Edges (i, j) with ||q_i - q_j|| <= R, i != j. The graph is held as a directed
-edge list with both directions present, sorted by receiver ``i``: an agent's
+edge list with both directions present: the first half holds each link once
+as (a, b) with a < b, the second half the same links reversed, so pairwise
+quantities can be computed once per link and mirrored. An agent's
 neighbourhood sums are one ``bincount`` over edges, never a dense N x N pass.
 Neighbour search uses a k-d tree (``scipy.spatial.cKDTree``), O(N log N).
 """
@@ -25,7 +27,8 @@ class Graph:
 
     Attributes:
         n: number of agents N.
-        i: (E,) receiving agent of each directed edge (sorted).
+        i: (E,) receiving agent of each directed edge; edges e and e + E/2
+           are the two directions of one link, and i[e] < j[e] for e < E/2.
         j: (E,) sending agent (a neighbour of i).
         dist: (E,) ||q_j - q_i||, m.
         degree: (N,) |N_i|.
@@ -43,9 +46,9 @@ class Graph:
         return int(self.i.size // 2)
 
     def undirected(self) -> tuple[np.ndarray, np.ndarray]:
-        """(i, j) with i < j, one entry per link."""
-        m = self.i < self.j
-        return self.i[m], self.j[m]
+        """(i, j) with i < j, one entry per link (the first half of the edges)."""
+        h = self.i.size // 2
+        return self.i[:h], self.j[:h]
 
 
 def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
@@ -56,13 +59,14 @@ def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
 def proximity_graph(q: np.ndarray, R: float) -> Graph:
     """G(q): edges between agents at most R (m) apart. q: (N, 2), m."""
     n = q.shape[0]
-    pairs = cKDTree(q).query_pairs(R, output_type="ndarray")  # (L, 2), a < b
+    # (L, 2) with a < b, in the tree's deterministic order: same q, same edge order.
+    pairs = cKDTree(q).query_pairs(R, output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
     i = np.concatenate([a, b])
     j = np.concatenate([b, a])
-    order = np.argsort(i, kind="stable")
-    i, j = i[order], j[order]
-    dist = np.linalg.norm(q[j] - q[i], axis=1)
+    dq = q[b] - q[a]
+    d = np.sqrt(dq[:, 0] ** 2 + dq[:, 1] ** 2)
+    dist = np.concatenate([d, d])
     degree = np.bincount(i, minlength=n)
     return Graph(n, i, j, dist, degree)
 

@@ -1,0 +1,179 @@
+"""Benchmarks: ``python -m mjtrack.bench [--quick]``.
+
+Prints, measured in one run on this machine:
+
+1. per-tick cost of sensing + network + KCF + controller for N UAVs, and its
+   ratio to a naive per-agent Python loop doing the same work;
+2. bare ``mj_step`` cost of the composed MuJoCo model per sensor tick, the
+   full closed loop per tick on the MuJoCo plant, their ratio, and the
+   real-time factor;
+3. wall time of paper Example 1 (60 s) on the MuJoCo plant.
+
+Team scenarios for N > 4: a square grid with 150 m spacing (about 17
+neighbours each at R = 350 m) with the target at its centre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .config import load_scenario, parse_scenario
+from .control import phi_a, phi_c, sigma_of_distance
+from .network import proximity_graph
+from .sim import Simulation
+
+EXAMPLE1 = Path(__file__).resolve().parent.parent / "scenarios" / "paper_example1.toml"
+
+
+def team_scenario(n: int, duration_s: float = 10.0):
+    """Example 1's parameters with n UAVs on a 150 m grid around the target."""
+    base = load_scenario(EXAMPLE1)
+    raw = base.model_dump(mode="json", exclude_none=True)
+    cols = math.ceil(math.sqrt(n))
+    raw["uavs"].pop("positions_m", None)
+    raw["uavs"]["grid"] = {"count": n, "spacing_m": 150.0, "origin_m": [0.0, 0.0]}
+    raw["target"]["initial_position_m"] = [75.0 * (cols - 1) + 300.0, 75.0 * (math.ceil(n / cols) - 1) + 300.0]
+    raw["run"]["duration_s"] = duration_s
+    raw["run"]["name"] = f"grid{n}"
+    return parse_scenario(raw, source=f"<bench grid{n}>")
+
+
+def _best(fn, reps: int, budget_s: float = 2.0) -> float:
+    """Smallest time of ``reps`` calls (fewer if the budget runs out), seconds."""
+    best = math.inf
+    t_end = time.perf_counter() + budget_s
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+        if time.perf_counter() > t_end:
+            break
+    return best
+
+
+def _tick_parts(sim: Simulation):
+    """A mid-run state and a closure running one tick of the numerical core."""
+    sim.reset()
+    it = sim.steps()
+    for _ in range(20):  # let the team start moving
+        rec = next(it)
+    truth, sampler, sensor, kcf, controller = sim._build()
+    R = sim.scenario.network.comm_range_m
+    st = rec.truth
+
+    def tick():
+        g = proximity_graph(st.q, R)
+        z, rho = sensor.measure(st.q, st.target)
+        x_hat, M = kcf.update(z, rho, g)
+        controller(st.q, st.p, st.speed, st.heading, x_hat, g)
+        kcf.predict()
+
+    return st, sensor, kcf, controller, tick
+
+
+def _naive_tick(st, sensor, kcf, controller, scenario):
+    """The same tick, agent by agent, as a straightforward port would write it."""
+    n = st.q.shape[0]
+    net, ctl = scenario.network, scenario.control
+    eps, R = ctl.sigma_eps, net.comm_range_m
+    H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    A, BQB = kcf.A, kcf._BQBt
+    x_bar, P = kcf.x_bar, kcf.P
+    init = set(zip(*(k.tolist() for k in divmod(controller._initial_keys, n))))
+    z, rho = sensor.measure(st.q, st.target)
+    x_hat = np.empty_like(x_bar)
+    for i in range(n):
+        nb = [j for j in range(n) if j != i and np.hypot(*(st.q[j] - st.q[i])) <= R]
+        Rm = rho[i] * np.eye(2)
+        K = P[i] @ H.T @ np.linalg.inv(H @ P[i] @ H.T + Rm)
+        M = (np.eye(4) - K @ H) @ P[i]
+        x = x_bar[i] + K @ (z[i] - H @ x_bar[i])
+        if nb:
+            gamma = kcf.eps / (1 + np.linalg.norm(M)) / len(nb)
+            x = x + gamma * M @ sum(x_bar[j] - x_bar[i] for j in nb)
+        x_hat[i] = x
+        u = np.zeros(2)
+        vel = np.zeros(2)
+        for j in nb:
+            dq = st.q[j] - st.q[i]
+            s = float(sigma_of_distance(np.hypot(*dq), eps))
+            grad = dq / math.sqrt(1 + eps * dq @ dq)
+            u += phi_a(s, net.safety_distance_m, net.repulsion_distance_m, ctl.repulsion_gain_mps2, eps) * grad
+            if (i, j) in init:
+                u += phi_c(s, net.attraction_distance_m, R, ctl.attraction_gain_mps2, eps) * grad
+                vel += st.p[j] - st.p[i]
+        u += ctl.b * np.sign(vel) - ctl.c1 * (st.q[i] - x[:2]) - ctl.c2 * (st.p[i] - x[2:])
+        c, s_ = math.cos(st.heading[i]), math.sin(st.heading[i])
+        np.clip(u[0] * c + u[1] * s_, *ctl.accel_limits_mps2)
+        np.clip((u[1] * c - u[0] * s_) / st.speed[i], *ctl.turn_rate_limits_rps)
+        _ = A @ M @ A.T + BQB
+
+
+def bench_core(sizes) -> list[dict]:
+    rows = []
+    for n in sizes:
+        s = team_scenario(n)
+        st, sensor, kcf, controller, tick = _tick_parts(Simulation(s, "kinematic"))
+        vec = _best(tick, 200)
+        naive = _best(lambda: _naive_tick(st, sensor, kcf, controller, s), 20, budget_s=6.0)
+        deg = proximity_graph(st.q, s.network.comm_range_m).degree.mean()
+        rows.append({"n": n, "mean_degree": deg, "tick_ms": vec * 1e3, "naive_ms": naive * 1e3,
+                     "speedup": naive / vec})
+    return rows
+
+
+def bench_mujoco(sizes, ticks: int = 100) -> list[dict]:
+    rows = []
+    for n in sizes:
+        s = team_scenario(n, duration_s=ticks * 0.1)
+        sim = Simulation(s, "mujoco")
+        m, d = sim.plant.model, sim.plant.data
+        nsub = s.substeps
+
+        def bare():
+            for _ in range(20):
+                mujoco.mj_step(m, d, nstep=nsub)
+
+        sim.plant.reset()
+        bare_tick = _best(bare, 5) / 20
+        walls = []
+        for _ in range(2 if n >= 256 else 3):
+            summ = Simulation(s, "mujoco").run()
+            walls.append(summ["wall_time_s"])
+        full_tick = min(walls) / ticks
+        rows.append({"n": n, "bare_step_us": bare_tick / nsub * 1e6, "bare_tick_ms": bare_tick * 1e3,
+                     "full_tick_ms": full_tick * 1e3, "ratio": full_tick / bare_tick,
+                     "real_time_factor": 0.1 / full_tick})
+    return rows
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m mjtrack.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only")
+    args = ap.parse_args(argv)
+    sizes = [4, 64] if args.quick else [4, 64, 256, 1024]
+
+    print("1. Numerical core per tick (sensing + network + KCF + controller)")
+    print(f"{'N':>6} {'degree':>7} {'vectorised ms':>14} {'naive loop ms':>14} {'speed-up':>9}")
+    for r in bench_core(sizes):
+        print(f"{r['n']:>6} {r['mean_degree']:>7.1f} {r['tick_ms']:>14.3f} {r['naive_ms']:>14.2f} {r['speedup']:>8.1f}x")
+
+    print("\n2. MuJoCo plant per sensor tick (T = 0.1 s, 20 physics steps)")
+    print(f"{'N':>6} {'mj_step us':>11} {'bare ms':>9} {'full loop ms':>13} {'full/bare':>10} {'x real time':>12}")
+    for r in bench_mujoco(sizes):
+        print(f"{r['n']:>6} {r['bare_step_us']:>11.1f} {r['bare_tick_ms']:>9.3f} {r['full_tick_ms']:>13.3f} "
+              f"{r['ratio']:>9.2f}x {r['real_time_factor']:>11.1f}x")
+
+    s = load_scenario(EXAMPLE1)
+    walls = [Simulation(s, "mujoco").run()["wall_time_s"] for _ in range(3)]
+    print(f"\n3. Paper Example 1, 60 s on the MuJoCo plant: {min(walls):.3f} s wall (best of 3)")
+
+
+if __name__ == "__main__":
+    main()

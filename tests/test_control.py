@@ -1,0 +1,168 @@
+"""The potential controller: gradient of the potential, per-agent reference, symmetry."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.integrate import quad
+
+from mjtrack.control import (PotentialController, accel_to_unicycle, phi_a, phi_c, sigma_grad,
+                             sigma_of_distance, varphi_a, varphi_c)
+from mjtrack.network import proximity_graph
+
+P = dict(r=50.0, r_a=120.0, r_c=250.0, R=350.0, eps=0.1, alpha1=20.0, alpha2=20.0)
+
+
+def make(q0, **kw):
+    params = dict(P, c1=0.04, c2=0.4, b=0.5, accel_limits=(-5, 5), turn_rate_limits=(-0.3, 0.3))
+    params.update(kw)
+    return PotentialController(proximity_graph(q0, P["R"]), **params)
+
+
+def potential(q, init_pairs):
+    """V(q) of Section 6 by numerical quadrature of phi (independent of the closed forms)."""
+    eps = P["eps"]
+    sa = lambda d: float(sigma_of_distance(d, eps))
+
+    def va(h):
+        return quad(lambda z: phi_a(z, P["r"], P["r_a"], P["alpha1"], eps), sa(P["r_a"]), h, limit=200)[0]
+
+    def vc(h):
+        return quad(lambda z: phi_c(z, P["r_c"], P["R"], P["alpha2"], eps), sa(P["r_c"]), h, limit=200)[0]
+
+    V = 0.0
+    n = len(q)
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            d = np.linalg.norm(q[j] - q[i])
+            if d <= P["R"]:
+                h = sa(d)
+                V += 0.5 * va(h)
+                if (i, j) in init_pairs:
+                    V += 0.5 * vc(h)
+    return V
+
+
+def test_closed_form_potentials_match_quadrature():
+    eps = P["eps"]
+    for d in [40, 60, 90, 119, 150, 260, 300, 349, 400]:
+        h = float(sigma_of_distance(d, eps))
+        qa = quad(lambda z: phi_a(z, P["r"], P["r_a"], P["alpha1"], eps), float(sigma_of_distance(P["r_a"], eps)), h, limit=200)[0]
+        qc = quad(lambda z: phi_c(z, P["r_c"], P["R"], P["alpha2"], eps), float(sigma_of_distance(P["r_c"], eps)), h, limit=200)[0]
+        assert np.isclose(varphi_a(h, P["r"], P["r_a"], P["alpha1"], eps), qa, rtol=1e-6, atol=1e-6)
+        assert np.isclose(varphi_c(h, P["r_c"], P["R"], P["alpha2"], eps), qc, rtol=1e-6, atol=1e-6)
+
+
+def test_potential_force_is_minus_gradient():
+    # Initial graph: a path 0-1-2-3 plus the link 0-2; all pairs inside R now,
+    # so the current graph is complete and attraction acts on initial links only.
+    q0 = np.array([[0.0, 0.0], [300.0, 0.0], [300.0, 200.0], [700.0, 600.0]])
+    ctl = make(q0)
+    init = {(int(i), int(j)) for i, j in zip(ctl._initial_keys // 4, ctl._initial_keys % 4)}
+    q = np.array([[0.0, 0.0], [100.0, 20.0], [180.0, 240.0], [-30.0, 290.0]])
+    g = proximity_graph(q, P["R"])
+    f = ctl.potential_force(q, g)
+    h = 1e-3
+    grad = np.zeros_like(q)
+    for i in range(4):
+        for c in range(2):
+            qp, qm = q.copy(), q.copy()
+            qp[i, c] += h
+            qm[i, c] -= h
+            grad[i, c] = (potential(qp, init) - potential(qm, init)) / (2 * h)
+    assert np.abs(f).max() > 1.0  # the configuration exercises the potentials
+    np.testing.assert_allclose(f, -grad, rtol=1e-5, atol=1e-5)
+
+
+def reference_controller(q0, q, p, speed, theta, x_hat, c1=0.04, c2=0.4, b=0.5):
+    """Eqs. (15), (16), (12) agent by agent, with plain loops."""
+    n = len(q)
+    eps = P["eps"]
+    R = P["R"]
+    N0 = [{j for j in range(n) if j != i and np.linalg.norm(q0[i] - q0[j]) <= R} for i in range(n)]
+    a, w = np.zeros(n), np.zeros(n)
+    for i in range(n):
+        Ni = [j for j in range(n) if j != i and np.linalg.norm(q[i] - q[j]) <= R]
+        u = np.zeros(2)
+        vel = np.zeros(2)
+        for j in Ni:
+            z = q[j] - q[i]
+            s = float(sigma_of_distance(np.linalg.norm(z), eps))
+            grad = z / np.sqrt(1 + eps * z @ z)
+            u += phi_a(s, P["r"], P["r_a"], P["alpha1"], eps) * grad
+            if j in N0[i]:
+                u += phi_c(s, P["r_c"], R, P["alpha2"], eps) * grad
+                vel += p[j] - p[i]
+        u += b * np.sign(vel)
+        u += -c1 * (q[i] - x_hat[i, :2]) - c2 * (p[i] - x_hat[i, 2:])
+        ai = u[0] * np.cos(theta[i]) + u[1] * np.sin(theta[i])
+        wi = (u[1] * np.cos(theta[i]) - u[0] * np.sin(theta[i])) / speed[i]
+        a[i], w[i] = np.clip(ai, -5, 5), np.clip(wi, -0.3, 0.3)
+    return a, w
+
+
+def _random_team(rng, n):
+    q0 = rng.uniform(0, 800, (n, 2))
+    q = q0 + rng.normal(0, 60, (n, 2))
+    theta = rng.uniform(-np.pi, np.pi, n)
+    speed = rng.uniform(20, 30, n)
+    p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+    x_hat = np.hstack([rng.normal(600, 50, (n, 2)), rng.normal(10, 5, (n, 2))])
+    return q0, q, p, speed, theta, x_hat
+
+
+def test_vectorised_controller_equals_per_agent_reference(rng):
+    q0, q, p, speed, theta, x_hat = _random_team(rng, 25)
+    cmd = make(q0)(q, p, speed, theta, x_hat, proximity_graph(q, P["R"]))
+    a_ref, w_ref = reference_controller(q0, q, p, speed, theta, x_hat)
+    np.testing.assert_allclose(cmd.a, a_ref, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(cmd.w, w_ref, rtol=1e-10, atol=1e-10)
+    assert np.all(np.abs(cmd.a) <= 5) and np.all(np.abs(cmd.w) <= 0.3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 12))
+def test_permuting_agents_permutes_outputs(seed, n):
+    rng = np.random.default_rng(seed)
+    q0, q, p, speed, theta, x_hat = _random_team(rng, n)
+    perm = rng.permutation(n)
+    cmd = make(q0)(q, p, speed, theta, x_hat, proximity_graph(q, P["R"]))
+    cmd_p = make(q0[perm])(q[perm], p[perm], speed[perm], theta[perm], x_hat[perm],
+                           proximity_graph(q[perm], P["R"]))
+    np.testing.assert_allclose(cmd_p.u, cmd.u[perm], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(cmd_p.a, cmd.a[perm], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(cmd_p.w, cmd.w[perm], rtol=1e-12, atol=1e-9)
+
+
+def test_eq12_inverts_eq11(rng):
+    u = rng.normal(0, 3, (50, 2))
+    v = rng.uniform(20, 30, 50)
+    th = rng.uniform(-np.pi, np.pi, 50)
+    a, w = accel_to_unicycle(u, v, th)
+    # Eq. (11): u = [cos -v sin; sin v cos] [a, w]
+    u_back = np.stack([np.cos(th) * a - v * np.sin(th) * w, np.sin(th) * a + v * np.cos(th) * w], 1)
+    np.testing.assert_allclose(u_back, u, atol=1e-12)
+
+
+def test_sigma_gradient_is_gradient_of_sigma_norm(rng):
+    z = rng.normal(0, 100, (20, 2))
+    h = 1e-5
+    num = np.stack([(sigma_of_distance(np.linalg.norm(z + h * e, axis=1), 0.1)
+                     - sigma_of_distance(np.linalg.norm(z - h * e, axis=1), 0.1)) / (2 * h)
+                    for e in np.eye(2)], 1)
+    np.testing.assert_allclose(sigma_grad(z, 0.1), num, rtol=1e-6, atol=1e-8)
+
+
+def test_force_signs_repel_close_attract_far_on_initial_links():
+    q0 = np.array([[0.0, 0.0], [300.0, 0.0]])
+    ctl = make(q0)
+    close = np.array([[0.0, 0.0], [80.0, 0.0]])
+    f = ctl.potential_force(close, proximity_graph(close, 350))
+    assert f[0, 0] < 0 < f[1, 0]  # pushed apart
+    far = np.array([[0.0, 0.0], [320.0, 0.0]])
+    f = ctl.potential_force(far, proximity_graph(far, 350))
+    assert f[0, 0] > 0 > f[1, 0]  # pulled together
+    # No attraction on a link that was not there at t = 0.
+    ctl2 = make(np.array([[0.0, 0.0], [500.0, 0.0]]))
+    assert np.allclose(ctl2.potential_force(far, proximity_graph(far, 350)), 0)

@@ -1,0 +1,90 @@
+"""The closed loop: determinism, the paper's claims on both plants, the CLI outputs."""
+
+import json
+
+import numpy as np
+import pytest
+
+import mjtrack
+from mjtrack.cli import main
+from mjtrack.config import load_scenario
+from mjtrack.motion import TargetAccelSampler
+
+from conftest import EXAMPLES
+
+#: Bound on the mean position-estimation error averaged over t >= 10 s. A
+#: single measurement at the stand-off range has sigma_0 = 10 m per axis
+#: (about 12.5 m of error norm); the team's filtered error must beat one raw
+#: measurement, so 10 m. Runs give about 3-4 m.
+ERROR_BOUND_M = 10.0
+
+
+def test_same_seed_identical_different_seed_differs(example1):
+    s = example1.with_overrides({"run.duration_s": 20.0})
+    a = mjtrack.run(s, plant="mujoco")
+    b = mjtrack.run(s, plant="mujoco")
+    c = mjtrack.run(s, plant="mujoco", seed=2)
+    for f in ("q", "x_hat", "z", "target", "a", "w"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert not np.allclose(a.z, c.z) and not np.allclose(a.target, c.target)
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("wall_time_s", "real_time_factor")}
+    assert strip(a.summary) == strip(b.summary)
+
+
+def test_rng_streams_are_independent(example1):
+    """Changing the sensing noise does not move the target (separate streams)."""
+    s = example1.with_overrides({"run.duration_s": 5.0})
+    a = mjtrack.run(s, plant="kinematic")
+    b = mjtrack.run(s.with_overrides({"sensing.sigma0_m": 30.0}), plant="kinematic")
+    np.testing.assert_array_equal(a.target[:20], b.target[:20])
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=["example1", "example2"])
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
+def test_paper_claims_hold(path, plant):
+    s = load_scenario(path)
+    res = mjtrack.run(s, plant=plant)
+    m = res.summary
+    assert m["sim_time_s"] == 60.0 and m["plant"] == plant
+    assert m["initial_links_kept"] and m["max_initial_link_distance_m"] < s.network.comm_range_m
+    assert m["min_pair_distance_m"] > s.network.safety_distance_m
+    assert m["mean_error_after_10s_m"] < ERROR_BOUND_M
+    assert m["min_lambda2"] > 0  # stays connected
+    # The error settles: its late mean is far below its start (P0 gives tens of m).
+    err = res.error.mean(axis=1)
+    assert err[res.t >= 10].mean() < 0.5 * err[:10].mean()
+    # The group keeps pace with the target (Proposition 4): bounded deviation.
+    assert m["max_center_target_distance_m"] < 600
+
+
+def test_bounded_target_noise_is_bounded():
+    for kind in ("truncated_gaussian", "uniform_disk"):
+        smp = TargetAccelSampler(kind, 5.0, 7.0, np.random.default_rng(0))
+        w = np.array([smp() for _ in range(4000)])
+        assert np.linalg.norm(w, axis=1).max() <= 7.0
+        assert np.abs(w.mean(axis=0)).max() < 0.3
+    g = TargetAccelSampler("gaussian", 5.0, 7.0, np.random.default_rng(0))
+    w = np.array([g() for _ in range(4000)])
+    assert abs(w.std() - 5.0) < 0.2
+
+
+def test_cli_run_writes_summary_with_required_keys(tmp_path, capsys):
+    out = tmp_path / "e1"
+    rc = main(["run", str(EXAMPLES[0]), "--plant", "kinematic", "--out", str(out), "--duration", "15",
+               "--seed", "4", "--set", "estimation.consensus_gain=0.3"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("n_uav", "seed", "plant", "sim_time_s", "wall_time_s", "real_time_factor",
+                "mean_error_after_10s_m", "final_mean_error_m", "min_pair_distance_m",
+                "max_initial_link_distance_m", "initial_links_kept", "min_lambda2",
+                "mean_center_target_distance_m", "version_mjtrack", "version_mujoco"):
+        assert key in summary, key
+    assert summary["seed"] == 4 and summary["plant"] == "kinematic" and summary["sim_time_s"] == 15.0
+    ran = load_scenario(out / "scenario.toml")
+    assert ran.estimation.consensus_gain == 0.3 and ran.run.seed == 4
+    assert not list(out.glob("*.partial"))
+    assert "min pair distance" in capsys.readouterr().out
+    # The recorded scenario reproduces the run.
+    rc = main(["run", str(out / "scenario.toml"), "--plant", "kinematic", "--out", str(tmp_path / "again")])
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert again["mean_error_after_10s_m"] == summary["mean_error_after_10s_m"]

@@ -1,0 +1,112 @@
+"""Scenario loading, validation errors, overrides, and every shipped scenario."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mjtrack
+from mjtrack.cli import main
+from mjtrack.config import ScenarioError, load_scenario
+
+from conftest import EXAMPLES, SCENARIOS
+
+GOOD = EXAMPLES[0].read_text()
+
+# (name, text of the scenario, key that the error must name, words of the reason)
+BAD = [
+    ("unknown_key", GOOD.replace("[timing]", "[timing]\nfoo = 1"), "timing.foo", "unknown key"),
+    ("unknown_section", GOOD + "\n[radar]\nx = 1\n", "radar", "unknown key"),
+    ("wrong_type", GOOD.replace("comm_range_m = 350.0", 'comm_range_m = "far"'), "network.comm_range_m", "number"),
+    ("R_not_above_r", GOOD.replace("comm_range_m = 350.0", "comm_range_m = 40.0"), "network.", "R"),
+    ("ra_not_below_rc", GOOD.replace("repulsion_distance_m = 120.0", "repulsion_distance_m = 260.0"),
+     "network.repulsion_distance_m", "r_c"),
+    ("r_not_below_ra", GOOD.replace("safety_distance_m = 50.0", "safety_distance_m = 130.0"),
+     "network.repulsion_distance_m", "r_a"),
+    ("negative_noise", GOOD.replace("sigma0_m = 10.0", "sigma0_m = -1.0"), "sensing.sigma0_m", "greater than or equal"),
+    ("negative_q", GOOD.replace("process_noise_q = 100.0", "process_noise_q = -5.0"), "estimation.process_noise_q", "greater"),
+    ("rate_not_multiple", GOOD.replace("physics_timestep_s = 0.005", "physics_timestep_s = 0.003"),
+     "timing.sensor_period_s", "integer multiple"),
+    ("uavs_too_close", GOOD.replace("[400.0, 200.0]", "[220.0, 200.0]"), "uavs.positions_m", "apart"),
+    ("speed_outside_limits", GOOD.replace("initial_speed_mps = 21.0", "initial_speed_mps = 35.0"),
+     "uavs.initial_speed_mps", "speed_limits"),
+    ("limits_reversed", GOOD.replace("accel_limits_mps2 = [-5.0, 5.0]", "accel_limits_mps2 = [5.0, -5.0]"),
+     "control.accel_limits_mps2", "low < high"),
+    ("bad_enum", GOOD.replace('accel_noise = "gaussian"', 'accel_noise = "pink"'), "target.accel_noise", "gaussian"),
+    ("bad_vector", GOOD.replace("initial_position_m = [600.0, 600.0]", "initial_position_m = [600.0]"),
+     "target.initial_position_m", ""),
+    ("duration_not_multiple", GOOD.replace("duration_s = 60.0", "duration_s = 60.05"), "run.duration_s", "multiple"),
+    ("not_toml", GOOD.replace("[run]", "[run"), "", "not valid TOML"),
+    ("negative_seed", GOOD.replace("seed = 1", "seed = -3"), "run.seed", "greater"),
+]
+
+
+@pytest.mark.parametrize("name,text,key,reason", BAD, ids=[b[0] for b in BAD])
+def test_bad_scenario_gives_one_line_error(tmp_path, capsys, name, text, key, reason):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(path)
+    msg = str(e.value)
+    assert msg.startswith(str(path)) and key in msg and reason in msg, msg
+    assert "\n" not in msg
+    rc = main(["run", str(path), "--plant", "kinematic"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert err.count("\n") == 0 and err.startswith("error: ") and key in err and "Traceback" not in err
+
+
+def test_missing_file_and_bad_override(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["run", str(EXAMPLES[0]), "--set", "control.c9=1"]) == 2
+    assert "control.c9: unknown key" in capsys.readouterr().err
+    assert main(["run", str(EXAMPLES[0]), "--set", "nokey"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_console_script_exits_nonzero_without_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(GOOD.replace("comm_range_m = 350.0", "comm_range_m = -1.0"))
+    p = subprocess.run([sys.executable, "-m", "mjtrack", "run", str(bad)], capture_output=True, text=True)
+    assert p.returncode == 2
+    assert p.stderr.strip().count("\n") == 0 and "network.comm_range_m" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_overrides_make_new_validated_scenarios(example1):
+    s2 = example1.with_overrides(["estimation.consensus_gain=0.1", "run.name=\"x\""])
+    assert s2.estimation.consensus_gain == 0.1 and s2.run.name == "x"
+    assert example1.estimation.consensus_gain == 0.5  # frozen original unchanged
+    with pytest.raises(ScenarioError, match="network.attraction_distance_m"):
+        example1.with_overrides({"network.attraction_distance_m": 400.0})
+
+
+def test_defaults_round_trip_through_toml(example1, tmp_path):
+    p = tmp_path / "full.toml"
+    p.write_text(example1.to_toml())
+    again = load_scenario(p)
+    assert again.model_dump() == example1.model_dump()
+
+
+def test_paper_example_values():
+    s1, s2 = (load_scenario(p) for p in EXAMPLES)
+    np.testing.assert_array_equal(s1.uav_positions(), [[200, 200], [400, 200], [400, 400], [200, 400]])
+    np.testing.assert_array_equal(s2.uav_positions(), [[50, 500], [220, 300], [400, 100], [590, -100]])
+    for s in (s1, s2):
+        assert s.network.comm_range_m == 350 and s.network.safety_distance_m == 50
+        assert s.control.accel_limits_mps2 == (-5, 5) and s.control.turn_rate_limits_rps == (-0.3, 0.3)
+        assert s.control.speed_limits_mps == (20, 30) and s.uavs.initial_speed_mps == 21
+        assert s.target.initial_position_m == (600, 600) and s.target.initial_velocity_mps == (15, 10)
+        assert s.target.accel_std_mps2 == 5 and s.estimation.process_noise_q == 100
+        assert (s.sensing.alpha, s.sensing.standoff_m, s.sensing.sigma0_m) == (0.003, 150, 10)
+        assert s.estimation.initial_covariance_diag == (500, 500, 50, 50)
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
+def test_every_shipped_scenario_runs_finite(path, plant):
+    res = mjtrack.run(load_scenario(path), plant=plant, duration_s=3.0)
+    assert np.isfinite(res.x_hat).all() and np.isfinite(res.q).all()
+    assert res.summary.get("mujoco_warnings", 0) == 0
