@@ -334,12 +334,11 @@ def _check(s: Scenario) -> None:
                  f"network.safety_distance_m ({r})")
     if est.initial_estimate == "fixed" and est.initial_estimate_value is None:
         fail("estimation.initial_estimate_value", "is required when estimation.initial_estimate = \"fixed\"")
-    tgt = s.target
-    if tgt.accel_noise != "gaussian" and tgt.accel_std_mps2 == 0 and tgt.accel_noise == "truncated_gaussian":
-        pass  # zero noise is a valid (deterministic) target
     mj = s.mujoco
-    if mj.speed_servo_tau_s < dt or mj.yaw_servo_tau_s < dt or mj.target_servo_tau_s < dt:
-        fail("mujoco.speed_servo_tau_s", f"servo time constants must be at least timing.physics_timestep_s ({dt})")
+    for key in ("speed_servo_tau_s", "yaw_servo_tau_s", "target_servo_tau_s"):
+        if getattr(mj, key) < dt:
+            fail(f"mujoco.{key}", f"must be at least timing.physics_timestep_s ({dt}) for the servo to resolve, "
+                                  f"got {getattr(mj, key)}")
 
 
 # ---------------------------------------------------------------------- loading

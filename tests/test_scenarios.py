@@ -38,6 +38,7 @@ BAD = [
      "target.initial_position_m", ""),
     ("duration_not_multiple", GOOD.replace("duration_s = 60.0", "duration_s = 60.05"), "run.duration_s", "multiple"),
     ("not_toml", GOOD.replace("[run]", "[run"), "", "not valid TOML"),
+    ("servo_faster_than_step", GOOD + "\n[mujoco]\nyaw_servo_tau_s = 0.001\n", "mujoco.yaw_servo_tau_s", "at least"),
     ("negative_seed", GOOD.replace("seed = 1", "seed = -3"), "run.seed", "greater"),
 ]
 
