@@ -6,7 +6,7 @@ restricted, as the paper's Eq. (3) is, to each UAV's *own* measurement plus
 its current neighbours' estimates. Per tick, for every UAV i at once:
 
   update   K_i = P_i H^T (H P_i H^T + R_i)^-1                       (Eq. 4)
-           M_i = P_i - K_i (H P_i H^T + R_i) K_i^T
+           M_i = P_i - K_i (H P_i H^T + R_i) K_i^T = P_i - K_i H P_i
                = (P_i^-1 + H^T R_i^-1 H)^-1
            x_hat_i = x_bar_i + K_i (z_i - H x_bar_i)
                      + gamma_i M_i sum_{j in N_i} (x_bar_j - x_bar_i)    (Eq. 3)
@@ -65,7 +65,7 @@ def kcf_update(x_bar: np.ndarray, P: np.ndarray, z: np.ndarray, rho: np.ndarray,
     S_inv[:, 0, 1] = -S[:, 0, 1] / det
     S_inv[:, 1, 0] = -S[:, 1, 0] / det
     K = P[:, :, :2] @ S_inv  # Eq. (4): P H^T (H P H^T + R)^-1, (N, 4, 2)
-    M = P - K @ S @ K.transpose(0, 2, 1)
+    M = P - K @ P[:, :2, :]  # P - K S K^T = P - K H P
     M = 0.5 * (M + M.transpose(0, 2, 1))
 
     innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
