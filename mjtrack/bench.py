@@ -83,7 +83,7 @@ def _naive_tick(st, sensor, kcf, controller, scenario):
     net, ctl = scenario.network, scenario.control
     eps, R = ctl.sigma_eps, net.comm_range_m
     H = np.hstack([np.eye(2), np.zeros((2, 2))])
-    A, BQB = kcf.A, kcf._BQBt
+    A, BQB = kcf.A, kcf.BQBt
     x_bar, P = kcf.x_bar, kcf.P
     init = set(zip(*(k.tolist() for k in divmod(controller._initial_keys, n))))
     z, rho = sensor.measure(st.q, st.target)

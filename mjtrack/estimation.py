@@ -116,7 +116,8 @@ class KalmanConsensusFilter:
 
     @property
     def BQBt(self) -> np.ndarray:
-        return self.B @ self.Q @ self.B.T
+        """B Q B^T (4, 4), computed once at construction."""
+        return self._BQBt
 
     def update(self, z: np.ndarray, rho: np.ndarray, graph: Graph) -> tuple[np.ndarray, np.ndarray]:
         """Posterior (x_hat, M) for this tick; the prior is kept until :meth:`predict`."""

@@ -15,7 +15,7 @@ give identical records.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable, Iterator, Protocol
 
 import numpy as np
