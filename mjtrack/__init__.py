@@ -16,7 +16,14 @@ Modules, one per domain: ``config`` (scenarios), ``motion`` (target model),
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os as _os
+import sys as _sys
+
+# MuJoCo chooses its OpenGL backend when it is first imported; headless Linux
+# renders offscreen through EGL (Mesa llvmpipe on a CPU, the driver on a GPU).
+if _sys.platform.startswith("linux") and "mujoco" not in _sys.modules:
+    _os.environ.setdefault("MUJOCO_GL", "egl")
+    _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
 
 from .config import Scenario, ScenarioError, load_scenario, parse_scenario
 from .metrics import TrajectoryRecorder

@@ -7,7 +7,13 @@ Prints, measured in one run on this machine:
 2. bare ``mj_step`` cost of the composed MuJoCo model per sensor tick, the
    full closed loop per tick on the MuJoCo plant, their ratio, and the
    real-time factor;
-3. wall time of paper Example 1 (60 s) on the MuJoCo plant.
+3. wall time of paper Example 1 (60 s) on the MuJoCo plant;
+4. what the MCAP and Rerun recorders add to that run (medians of
+   alternating runs with and without them, and their ratio);
+5. video of Example 1 at 640x480, 30 fps: the bare ``mujoco.Renderer``
+   render-and-read cost per frame of the same scene, the full recorder's
+   cost per frame (simulation + overlays + text + H.264, both cores), and a
+   serial one-process render + encode for comparison.
 
 Team scenarios for N > 4: a square grid with 150 m spacing (about 17
 neighbours each at R = 350 m) with the target at its centre.
@@ -17,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from pathlib import Path
 
@@ -85,7 +92,8 @@ def _naive_tick(st, sensor, kcf, controller, scenario):
     H = np.hstack([np.eye(2), np.zeros((2, 2))])
     A, BQB = kcf.A, kcf.BQBt
     x_bar, P = kcf.x_bar, kcf.P
-    init = set(zip(*(k.tolist() for k in divmod(controller._initial_keys, n))))
+    li, lj = controller.initial_links.i.tolist(), controller.initial_links.j.tolist()
+    init = set(zip(li, lj)) | set(zip(lj, li))
     z, rho = sensor.measure(st.q, st.target)
     x_hat = np.empty_like(x_bar)
     for i in range(n):
@@ -153,6 +161,81 @@ def bench_mujoco(sizes, ticks: int = 100) -> list[dict]:
     return rows
 
 
+def bench_recorders(reps: int = 7) -> dict:
+    """Example 1 with and without MCAP + Rerun recorders, alternating, in one process."""
+    import statistics
+    import tempfile
+
+    from .record.writer import Recorders
+
+    s = load_scenario(EXAMPLE1)
+    with tempfile.TemporaryDirectory() as tmp:
+        Simulation(s, "mujoco").run([Recorders(tmp)])  # warm imports and caches
+        bare, rec = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            Simulation(s, "mujoco").run()
+            bare.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            Simulation(s, "mujoco").run([Recorders(tmp)])
+            rec.append(time.perf_counter() - t0)
+        sizes = {k: (Path(tmp) / f).stat().st_size for k, f in (("mcap", "run.mcap"), ("rrd", "run.rrd"))}
+    b, r = statistics.median(bare), statistics.median(rec)
+    return {"bare_s": b, "recorded_s": r, "added_ratio": (r - b) / b, "mcap_bytes": sizes["mcap"],
+            "rrd_bytes": sizes["rrd"]}
+
+
+def bench_video(duration_s: float = 60.0, width: int = 640, height: int = 480, fps: int = 30) -> dict:
+    """Per-frame cost of the video recorder against the bare renderer, one run."""
+    import tempfile
+
+    import av
+
+    from .record.tick import header_from_sim, tick_from_record
+    from .record.video import FrameRenderer, VideoOptions, VideoRecorder, frame_states
+
+    s = load_scenario(EXAMPLE1)
+    opts = VideoOptions(width=width, height=height, fps=fps)
+    sim = Simulation(s, "mujoco", duration_s=duration_s)
+    sim.reset()
+    ticks, prev = [], None
+    for rec in sim.steps():
+        prev = tick_from_record(rec, sim.controller.initial_link_mask(rec.graph), prev, sim.T)
+        ticks.append(prev)
+    header = header_from_sim(sim)
+    states = list(frame_states(ticks, fps))
+    fr = FrameRenderer(header, opts)
+    for f in states[:10]:
+        fr.bare_frame(f)
+    t0 = time.perf_counter()
+    for f in states:
+        fr.bare_frame(f)
+    bare = (time.perf_counter() - t0) / len(states)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # Serial: one process, one renderer, encoding inline.
+        fr = FrameRenderer(header, opts)
+        t0 = time.perf_counter()
+        c = av.open(f"{tmp}/serial.mp4", mode="w", format="mp4")
+        st = c.add_stream("libx264", rate=fps, options={"crf": str(opts.crf), "preset": opts.preset})
+        st.width, st.height, st.pix_fmt = width, height, "yuv420p"
+        for f in states:
+            for pkt in st.encode(av.VideoFrame.from_ndarray(fr.frame(f), format="rgb24")):
+                c.mux(pkt)
+        for pkt in st.encode():
+            c.mux(pkt)
+        c.close()
+        serial = (time.perf_counter() - t0) / len(states)
+        # The recorder as a run uses it: simulation + render workers + encoder thread.
+        vr = VideoRecorder(f"{tmp}/run.mp4", opts)
+        t0 = time.perf_counter()
+        Simulation(s, "mujoco", duration_s=duration_s).run([vr])
+        full_wall = time.perf_counter() - t0
+    return {"frames": vr.frames, "bare_ms": bare * 1e3, "full_ms": full_wall / vr.frames * 1e3,
+            "serial_ms": serial * 1e3, "full_wall_s": full_wall, "serial_wall_s": serial * len(states),
+            "ratio": full_wall / vr.frames / bare, "serial_ratio": serial / bare}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m mjtrack.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only")
@@ -173,6 +256,20 @@ def main(argv=None) -> None:
     s = load_scenario(EXAMPLE1)
     walls = [Simulation(s, "mujoco").run()["wall_time_s"] for _ in range(3)]
     print(f"\n3. Paper Example 1, 60 s on the MuJoCo plant: {min(walls):.3f} s wall (best of 3)")
+
+    r = bench_recorders(reps=3 if args.quick else 7)
+    print("\n4. Recorders on paper Example 1 (60 s, MuJoCo plant), medians of alternating runs")
+    print(f"   no recorders {r['bare_s']:.3f} s, MCAP + Rerun {r['recorded_s']:.3f} s: they add "
+          f"{r['added_ratio']:.2f}x the recorder-free loop (goal <= 1x); "
+          f"run.mcap {r['mcap_bytes'] / 1e6:.2f} MB, run.rrd {r['rrd_bytes'] / 1e6:.2f} MB")
+
+    v = bench_video(20.0 if args.quick else 60.0)
+    print(f"\n5. Video of Example 1, 640x480 at 30 fps, {v['frames']} frames (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
+    print(f"   bare mujoco.Renderer render + read   {v['bare_ms']:7.2f} ms/frame")
+    print(f"   video recorder, whole run            {v['full_ms']:7.2f} ms/frame  = {v['ratio']:.2f}x bare "
+          f"(goal <= 1.3x), {v['full_wall_s']:.1f} s wall")
+    print(f"   serial render + overlays + encode    {v['serial_ms']:7.2f} ms/frame  = {v['serial_ratio']:.2f}x bare, "
+          f"{v['serial_wall_s']:.1f} s wall")
 
 
 if __name__ == "__main__":

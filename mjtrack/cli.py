@@ -1,6 +1,8 @@
 """The ``mjtrack`` command line.
 
     mjtrack run SCENARIO [--out DIR] [--duration S] [--seed N] [--set KEY=VALUE ...] [--plant NAME]
+                [--no-mcap] [--no-rerun] [--video [--fps N] [--resolution WxH] [--camera NAME]]
+    mjtrack render LOG.mcap [--out FILE.mp4] [--fps N] [--resolution WxH] [--camera NAME]
     mjtrack fidelity SCENARIO [--out DIR]
     mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario
 
@@ -81,41 +83,129 @@ def _prepare_out(out: Path) -> Path:
     return out
 
 
+def _video_options(fps: int, resolution: str, camera: str):
+    from .record.video import VideoOptions
+
+    try:
+        w, h = (int(x) for x in resolution.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--resolution: {resolution!r} is not WIDTHxHEIGHT, e.g. 640x480") from None
+    opts = VideoOptions(width=w, height=h, fps=fps, camera=camera)
+    try:
+        opts.check()
+    except ValueError as e:
+        raise UsageError(f"--{e}") from None
+    return opts
+
+
+FpsOpt = Annotated[int, typer.Option(help="Video frames per second of simulated time.")]
+ResOpt = Annotated[str, typer.Option(help="Video size WIDTHxHEIGHT (even numbers, at most 1920x1080).")]
+CamOpt = Annotated[str, typer.Option(help="Video camera: overview, group (chase view) or topdown.")]
+
+
 @app.command()
 def run(
     scenario: ScenarioArg,
-    out: Annotated[Optional[Path], typer.Option(help="Output directory for summary.json, scenario.toml and model.xml.")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output directory: summary.json, scenario.toml, model.xml "
+                                                     "and the recordings.")] = None,
     duration: Annotated[Optional[float], typer.Option(help="Simulated time in seconds (overrides run.duration_s).")] = None,
     seed: Annotated[Optional[int], typer.Option(help="Random seed (overrides run.seed).")] = None,
     set_: SetOpt = None,
     plant: Annotated[str, typer.Option(help="Plant: mujoco (physics) or kinematic (ideal Eq. 10 reference).")] = "mujoco",
+    mcap: Annotated[bool, typer.Option(help="Write DIR/run.mcap (Foxglove).")] = True,
+    rerun: Annotated[bool, typer.Option(help="Write DIR/run.rrd (Rerun).")] = True,
+    video: Annotated[bool, typer.Option(help="Write DIR/run.mp4 and DIR/run.png (slow without a GPU).")] = False,
+    fps: FpsOpt = 30,
+    resolution: ResOpt = "640x480",
+    camera: CamOpt = "overview",
     progress: Annotated[bool, typer.Option(help="Show a progress bar on runs longer than half a second.")] = True,
 ) -> None:
     """Run a scenario's closed loop and print a summary.
 
     With --out DIR, writes DIR/summary.json (flat metrics, seed, plant, versions),
-    DIR/scenario.toml (the exact scenario that ran) and, on the MuJoCo plant,
-    DIR/model.xml (the composed MJCF).
+    DIR/scenario.toml (the exact scenario that ran), DIR/model.xml (the composed
+    MJCF, MuJoCo plant), DIR/run.mcap and DIR/run.rrd (unless --no-mcap /
+    --no-rerun) and, with --video, DIR/run.mp4 and DIR/run.png.
     """
     from .plant import PLANTS
     from .sim import Simulation
 
     if plant not in PLANTS:
         raise UsageError(f"--plant: unknown plant {plant!r}, choose one of: {', '.join(PLANTS)}")
+    opts = _video_options(fps, resolution, camera) if video else None
+    if out is None and video:
+        raise UsageError("--video: needs --out DIR")
     s = _load(scenario, set_, duration, seed)
+    consumers = []
     if out is not None:
         _prepare_out(out)
+        from .record import Recorders, VideoRecorder
+
+        sinks = [k for k, on in (("mcap", mcap), ("rerun", rerun)) if on]
+        if sinks:
+            consumers.append(Recorders(out, sinks))
+        if opts is not None:
+            consumers.append(VideoRecorder(out / "run.mp4", opts, still=out / "run.png"))
     sim = Simulation(s, plant)
-    summary = sim.run(progress=progress and sys.stderr.isatty())
+    files = [f for c in consumers for f in c.files]
+    try:
+        summary = sim.run(consumers, progress=progress and sys.stderr.isatty())
+    except KeyboardInterrupt:
+        done = [str(f) for f in files if f.exists()]
+        raise Interrupted(f"interrupted at t = {sim.ticks_done * sim.T:.1f} s of {sim.sim_time_s:.1f} s; "
+                          + (f"finalised (completed = false): {', '.join(done)}; " if done else "")
+                          + "summary.json not written") from None
+    except Exception as e:
+        from .record import RecorderError
+
+        if isinstance(e, RecorderError):
+            left = ", ".join(str(p) for p in e.incomplete) or "none"
+            raise UsageError(f"{e}; incomplete files: {left}; summary.json not written") from None
+        raise
     if out is not None:
         _write_atomic(out / "scenario.toml", s.text)
         if hasattr(sim.plant, "to_xml"):
             _write_atomic(out / "model.xml", sim.plant.to_xml())
         _write_atomic(out / "summary.json", _to_json(summary))
-    _print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out)
+    _print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out, files)
 
 
-def _print_summary(m: dict, R: float, r: float, out: Path | None) -> None:
+class Interrupted(Exception):
+    """Ctrl-C: the message says what was finalised (exit 130)."""
+
+
+@app.command()
+def render(
+    log: Annotated[Path, typer.Argument(help="A run.mcap written by mjtrack run.", show_default=False)],
+    out: Annotated[Optional[Path], typer.Option(help="Video file (default: next to the log, .mp4; "
+                                                     "a .png still beside it).")] = None,
+    fps: FpsOpt = 30,
+    resolution: ResOpt = "640x480",
+    camera: CamOpt = "overview",
+) -> None:
+    """Re-render a video from a recorded run, without re-simulating."""
+    from .logs import LogError, iter_ticks, read_header
+    from .record.video import VideoError, render_ticks
+
+    opts = _video_options(fps, resolution, camera)
+    try:
+        header = read_header(log)
+    except LogError as e:
+        raise UsageError(str(e)) from None
+    out = out or log.with_suffix(".mp4")
+    if out.suffix.lower() != ".mp4":
+        raise UsageError(f"--out: {out}: must end in .mp4")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    still = out.with_suffix(".png")
+    try:
+        n = render_ticks(iter_ticks(log), header, opts, out, still)
+    except (LogError, VideoError) as e:
+        raise UsageError(f"{out}: {e}; incomplete: {out.with_name(out.name + '.partial')}") from None
+    typer.echo(f"{log}: {n} frames at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}\n"
+               f"  wrote {out} and {still}")
+
+
+def _print_summary(m: dict, R: float, r: float, out: Path | None, files=()) -> None:
     ok = lambda b: "yes" if b else "NO"
     lines = [
         f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, "
@@ -129,7 +219,7 @@ def _print_summary(m: dict, R: float, r: float, out: Path | None) -> None:
     if "mujoco_warnings" in m and m["mujoco_warnings"]:
         lines.append(f"  MuJoCo warnings: {m['mujoco_warnings']}")
     if out is not None:
-        lines.append(f"  wrote {out / 'summary.json'}")
+        lines.append(f"  wrote {out / 'summary.json'}" + "".join(f", {f.name}" for f in files if f.exists()))
     typer.echo("\n".join(lines))
 
 
@@ -188,6 +278,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         typer.echo(f"error: {e}", err=True)
         return 2
+    except Interrupted as e:
+        typer.echo(f"error: {e}", err=True)
+        return 130
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         return 130

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .network import Graph, neighbour_sum, pair_keys
+from .network import Graph, LinkSet, neighbour_sum
 
 __all__ = ["sigma_of_distance", "sigma_norm", "sigma_grad", "phi_a", "phi_c", "varphi_a", "varphi_c",
            "ControlCommand", "PotentialController", "accel_to_unicycle"]
@@ -115,12 +115,7 @@ class PotentialController:
                  eps: float, alpha1: float, alpha2: float, c1: float, c2: float, b: float,
                  accel_limits: tuple[float, float], turn_rate_limits: tuple[float, float]):
         self.n = initial_graph.n
-        self._initial_keys = np.sort(pair_keys(initial_graph.i, initial_graph.j, self.n))
-        # N^2-bit membership table of the initial links: an O(1) lookup per
-        # edge (N = 1024 needs 128 KiB).
-        table = np.zeros(self.n * self.n, dtype=bool)
-        table[self._initial_keys] = True
-        self._initial_bits = np.packbits(table, bitorder="little")
+        self.initial_links = LinkSet(self.n, *initial_graph.undirected())
         self.r, self.r_a, self.r_c, self.R, self.eps = r, r_a, r_c, R, eps
         self.alpha1, self.alpha2, self.c1, self.c2, self.b = alpha1, alpha2, c1, c2, b
         self.a_lim, self.w_lim = accel_limits, turn_rate_limits
@@ -130,9 +125,7 @@ class PotentialController:
     def initial_link_mask(self, graph: Graph) -> np.ndarray:
         """(L,) True for the links of ``graph`` (its first half of edges, a < b)
         that were links at t = 0, i.e. b in N_a ^ N_a^0 (and a in N_b ^ N_b^0)."""
-        a, b = graph.undirected()
-        keys = pair_keys(a, b, self.n)
-        return (self._initial_bits[keys >> 3] >> (keys & 7).astype(np.uint8)) & 1 == 1
+        return self.initial_links.contains(*graph.undirected())
 
     def potential_force(self, q: np.ndarray, graph: Graph, initial_mask: np.ndarray | None = None) -> np.ndarray:
         """The potential part of Eq. (15), -grad V(q): (N, 2), m/s^2.

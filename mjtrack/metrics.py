@@ -12,9 +12,6 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
-
-from .network import algebraic_connectivity
 
 __all__ = ["SummaryMetrics", "TrajectoryRecorder", "versions", "ERROR_SETTLE_TIME_S"]
 
@@ -47,51 +44,32 @@ def versions() -> dict[str, str]:
 
 
 class SummaryMetrics:
-    """Streaming summary of a run (the keys of ``summary.json``).
+    """Streaming summary of a run (the keys of ``summary.json``), aggregated
+    from each record's :class:`~mjtrack.sim.TeamMetrics`; lambda_2 is sampled
+    as the simulation samples it (``Simulation.lambda2_every``)."""
 
-    lambda_2 is computed every tick up to 64 UAVs and every
-    ``lambda2_every`` ticks (default 20, i.e. every 2 s at T = 0.1 s)
-    beyond: an eigen-solve is the one per-tick cost that grows faster than N
-    (about 15 ms at N = 1024), so large teams sample it.
-    """
-
-    def __init__(self, lambda2_every: int | None = None):
-        self.lambda2_every = lambda2_every
+    def __init__(self):
         self.wall_time_s = float("nan")
 
     def start(self, sim) -> None:
         self.sim = sim
-        n = sim.scenario.n_uav
-        self.every = self.lambda2_every or (1 if n <= 64 else 20)
-        g0 = sim.initial_graph
-        self.e0 = g0.undirected()
+        self.n = sim.scenario.n_uav
+        self.every = sim.lambda2_every
+        self.e0 = sim.initial_graph.undirected()
         self.t, self.err, self.min_d, self.max_link, self.lam2, self.centre = [], [], [], [], [], []
         self.min_d_pair: list[tuple[int, int]] = []
         self.sat = 0
-        self.n = n
 
     def __call__(self, rec) -> None:
-        q, xt = rec.truth.q, rec.truth.target
+        m = rec.team
         self.t.append(rec.t)
-        self.err.append(float(np.mean(np.linalg.norm(rec.x_hat[:, :2] - xt[:2], axis=1))))
-        g = rec.graph
-        if g.dist.size:
-            e = int(np.argmin(g.dist))
-            self.min_d.append(float(g.dist[e]))
-            self.min_d_pair.append((int(g.i[e]), int(g.j[e])))
-        elif self.n > 1:
-            dist, idx = cKDTree(q).query(q, k=2)
-            i = int(np.argmin(dist[:, 1]))
-            self.min_d.append(float(dist[i, 1]))
-            self.min_d_pair.append((i, int(idx[i, 1])))
-        else:
-            self.min_d.append(float("inf"))
-            self.min_d_pair.append((0, 0))
-        a, b = self.e0
-        self.max_link.append(float(np.max(np.linalg.norm(q[a] - q[b], axis=1))) if a.size else 0.0)
-        if rec.k % self.every == 0:
-            self.lam2.append(algebraic_connectivity(g))
-        self.centre.append(float(np.linalg.norm(q.mean(axis=0) - xt[:2])))
+        self.err.append(m.mean_error)
+        self.min_d.append(m.min_pair_distance)
+        self.min_d_pair.append(m.min_pair)
+        self.max_link.append(m.max_initial_link_distance)
+        if not np.isnan(m.lambda2):
+            self.lam2.append(m.lambda2)
+        self.centre.append(m.centre_target_distance)
         self.sat += int(rec.command.saturated.sum())
 
     def finish(self) -> None:

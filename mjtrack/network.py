@@ -18,7 +18,7 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 __all__ = ["Graph", "proximity_graph", "neighbour_sum", "laplacian", "algebraic_connectivity",
-           "pair_keys"]
+           "pair_keys", "LinkSet"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,29 @@ class Graph:
 def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
     """Unique int64 key of each directed pair (i, j)."""
     return i.astype(np.int64) * n + j
+
+
+class LinkSet:
+    """A fixed set of undirected links with O(1) membership per pair.
+
+    An N^2-bit table (N = 1024 needs 128 KiB), so a lookup over all edges of
+    a graph is two gathers and a shift, with no sorting or hashing.
+    i, j: (L,) the links' agents (either order).
+    """
+
+    def __init__(self, n: int, i: np.ndarray, j: np.ndarray):
+        self.n = n
+        table = np.zeros(n * n, dtype=bool)
+        table[pair_keys(i, j, n)] = True
+        table[pair_keys(j, i, n)] = True
+        self._bits = np.packbits(table, bitorder="little")
+        self.i, self.j = np.asarray(i).copy(), np.asarray(j).copy()
+        self.size = int(self.i.size)
+
+    def contains(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """(E,) bool: (i[e], j[e]) is one of the links."""
+        keys = pair_keys(np.asarray(i), np.asarray(j), self.n)
+        return (self._bits[keys >> 3] >> (keys & 7).astype(np.uint8)) & 1 == 1
 
 
 def proximity_graph(q: np.ndarray, R: float) -> Graph:

@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-__all__ = ["models_dir", "build_scene", "Scene", "SceneIndex", "UAV_PREFIX", "TARGET_PREFIX",
+__all__ = ["models_dir", "build_scene", "resolve_index", "Scene", "SceneIndex", "UAV_PREFIX", "TARGET_PREFIX",
            "uav_colours"]
 
 # MJCF names (see models/*.xml).
@@ -90,7 +90,8 @@ class Scene:
         return self.spec.to_xml()
 
 
-def _resolve(model: mujoco.MjModel, n: int) -> SceneIndex:
+def resolve_index(model: mujoco.MjModel, n: int) -> SceneIndex:
+    """Resolve the names of a composed model with n UAVs to index arrays."""
     def jq(name):
         return model.jnt_qposadr[model.joint(name).id]
 
@@ -214,7 +215,7 @@ def build_scene(scenario) -> Scene:
     arena.attach(target, frame=arena.worldbody.add_frame(pos=[tx, ty, 0.0]), prefix=TARGET_PREFIX)
 
     model = arena.compile()
-    idx = _resolve(model, n)
+    idx = resolve_index(model, n)
 
     # Initial state as a keyframe, so a saved model reproduces the run's start.
     qpos, qvel, act = model.qpos0.copy(), np.zeros(model.nv), np.zeros(model.na)

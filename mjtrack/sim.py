@@ -19,19 +19,62 @@ from dataclasses import dataclass
 from typing import Iterable, Iterator, Protocol
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .config import Scenario
 from .control import ControlCommand, PotentialController
 from .estimation import KalmanConsensusFilter
 from .motion import TargetAccelSampler, cv_matrices
-from .network import Graph, proximity_graph
+from .network import Graph, algebraic_connectivity, proximity_graph
 from .plant import Plant, PlantState, make_plant
 from .sensing import PositionSensor
 
-__all__ = ["StepRecord", "Consumer", "Simulation", "RNG_STREAMS"]
+__all__ = ["StepRecord", "TeamMetrics", "Consumer", "Simulation", "RNG_STREAMS", "team_metrics"]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
 RNG_STREAMS = ("target", "sensing", "initial_estimate")
+
+
+@dataclass(frozen=True)
+class TeamMetrics:
+    """Team-level quantities at one tick (computed once, in the loop).
+
+    error: (N,) ||q_xi - q_hat_i||, m. mean_error: its mean, m.
+    min_pair_distance: closest pair, m (inf for one UAV); min_pair: its (i, j).
+    max_initial_link_distance: largest ||q_i - q_j|| over the links of G_0, m.
+    lambda2: algebraic connectivity of G(q), NaN on ticks where it is not sampled.
+    centre_target_distance: ||mean_i q_i - q_xi||, m. n_links: links of G(q).
+    """
+
+    error: np.ndarray
+    mean_error: float
+    min_pair_distance: float
+    min_pair: tuple[int, int]
+    max_initial_link_distance: float
+    lambda2: float
+    centre_target_distance: float
+    n_links: int
+
+
+def team_metrics(q: np.ndarray, target: np.ndarray, x_hat: np.ndarray, graph: Graph,
+                 initial_links: tuple[np.ndarray, np.ndarray], with_lambda2: bool) -> TeamMetrics:
+    """Compute :class:`TeamMetrics`. q: (N, 2) m; target: (4,); x_hat: (N, 4)."""
+    err = np.linalg.norm(x_hat[:, :2] - target[:2], axis=1)
+    n = q.shape[0]
+    if graph.dist.size:
+        e = int(np.argmin(graph.dist))
+        dmin, pair = float(graph.dist[e]), (int(graph.i[e]), int(graph.j[e]))
+    elif n > 1:  # nobody within R: the closest pair is found by the tree
+        dist, idx = cKDTree(q).query(q, k=2)
+        i = int(np.argmin(dist[:, 1]))
+        dmin, pair = float(dist[i, 1]), (i, int(idx[i, 1]))
+    else:
+        dmin, pair = float("inf"), (0, 0)
+    a, b = initial_links
+    max_link = float(np.max(np.linalg.norm(q[a] - q[b], axis=1))) if a.size else 0.0
+    lam2 = algebraic_connectivity(graph) if with_lambda2 else float("nan")
+    centre = float(np.linalg.norm(q.mean(axis=0) - target[:2]))
+    return TeamMetrics(err, float(err.mean()), dmin, pair, max_link, lam2, centre, graph.n_links)
 
 
 @dataclass(frozen=True)
@@ -45,6 +88,7 @@ class StepRecord:
     x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
     command: controller output applied over [t, t + T).
     target_accel: (2,) target acceleration w(k) over [t, t + T), m/s^2.
+    team: team-level metrics at t (:class:`TeamMetrics`).
     """
 
     k: int
@@ -57,6 +101,7 @@ class StepRecord:
     M: np.ndarray
     command: ControlCommand
     target_accel: np.ndarray
+    team: TeamMetrics
 
 
 class Consumer(Protocol):
@@ -77,10 +122,14 @@ class Simulation:
         plant: ``"mujoco"``, ``"kinematic"`` or a :class:`~mjtrack.plant.Plant`.
         seed: overrides ``scenario.run.seed``.
         duration_s: overrides ``scenario.run.duration_s``.
+        lambda2_every: compute lambda_2 every this many ticks; default every
+            tick up to 64 UAVs and every 20 ticks (2 s at T = 0.1 s) beyond,
+            since the eigen-solve is the one per-tick cost that grows faster
+            than N (about 15 ms at N = 1024).
     """
 
     def __init__(self, scenario: Scenario, plant: str | Plant = "mujoco", seed: int | None = None,
-                 duration_s: float | None = None):
+                 duration_s: float | None = None, lambda2_every: int | None = None):
         self.scenario = scenario
         self.seed = int(scenario.run.seed if seed is None else seed)
         T = scenario.timing.sensor_period_s
@@ -91,6 +140,7 @@ class Simulation:
         self.T = T
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         self.plant_name = self.plant.name
+        self.lambda2_every = int(lambda2_every or (1 if scenario.n_uav <= 64 else 20))
 
     @property
     def sim_time_s(self) -> float:
@@ -139,19 +189,24 @@ class Simulation:
         parts, self._pending = getattr(self, "_pending", None), None
         truth, sampler, sensor, kcf, controller = parts or self._build()
         R = self.scenario.network.comm_range_m
+        e0 = self.initial_graph.undirected()
         for k in range(self.n_ticks):
             graph = proximity_graph(truth.q, R)
             z, rho = sensor.measure(truth.q, truth.target)
             x_hat, M = kcf.update(z, rho, graph)
             cmd = controller(truth.q, truth.p, truth.speed, truth.heading, x_hat, graph)
             w_target = sampler()
-            yield StepRecord(k, k * self.T, truth, graph, z, rho, x_hat, M, cmd, w_target)
+            team = team_metrics(truth.q, truth.target, x_hat, graph, e0, k % self.lambda2_every == 0)
+            yield StepRecord(k, k * self.T, truth, graph, z, rho, x_hat, M, cmd, w_target, team)
             kcf.predict()
             truth = self.plant.step(cmd.a, cmd.w, w_target)
 
     def run(self, consumers: Iterable[Consumer] = (), progress: bool = False) -> dict:
         """Run to the end, feeding every record to ``consumers``.
 
+        Every consumer's ``finish`` is called also when the run stops early
+        (Ctrl-C, an exception), with ``self.completed`` False, so recorders
+        can finalise their files; the exception then propagates.
         Returns the summary dict of the run (see :class:`mjtrack.metrics.SummaryMetrics`).
         """
         from .metrics import SummaryMetrics
@@ -159,25 +214,37 @@ class Simulation:
         summary = SummaryMetrics()
         consumers = [summary, *consumers]
         self.reset()
-        for c in consumers:
-            c.start(self)
-        ticks: Iterable[StepRecord] = self.steps()
+        self.completed = False
+        self.ticks_done = 0
+        started = []
         bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=self.n_ticks, unit="tick", delay=0.5, leave=False,
-                       desc=f"{self.scenario.run.name} [{self.plant_name}]")
-        t0 = time.perf_counter()
-        for rec in ticks:
+        try:
             for c in consumers:
-                c(rec)
+                c.start(self)
+                started.append(c)
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=self.n_ticks, unit="tick", delay=0.5, leave=False,
+                           desc=f"{self.scenario.run.name} [{self.plant_name}]")
+            t0 = time.perf_counter()
+            for rec in self.steps():
+                for c in consumers:
+                    c(rec)
+                self.ticks_done += 1
+                if bar is not None:
+                    bar.update()
+            summary.wall_time_s = time.perf_counter() - t0
+            self.completed = True
+        finally:
             if bar is not None:
-                bar.update()
-        wall = time.perf_counter() - t0
-        if bar is not None:
-            bar.close()
-        summary.wall_time_s = wall
-        for c in consumers:
-            c.finish()
+                bar.close()
+            errors = []
+            for c in started:
+                try:
+                    c.finish()
+                except Exception as e:  # finish the others, then report the first
+                    errors.append(e)
+            if errors and self.completed:
+                raise errors[0]
         return summary.result

@@ -59,7 +59,8 @@ def test_potential_force_is_minus_gradient():
     # so the current graph is complete and attraction acts on initial links only.
     q0 = np.array([[0.0, 0.0], [300.0, 0.0], [300.0, 200.0], [700.0, 600.0]])
     ctl = make(q0)
-    init = {(int(i), int(j)) for i, j in zip(ctl._initial_keys // 4, ctl._initial_keys % 4)}
+    li, lj = ctl.initial_links.i.tolist(), ctl.initial_links.j.tolist()
+    init = set(zip(li, lj)) | set(zip(lj, li))
     q = np.array([[0.0, 0.0], [100.0, 20.0], [180.0, 240.0], [-30.0, 290.0]])
     g = proximity_graph(q, P["R"])
     f = ctl.potential_force(q, g)

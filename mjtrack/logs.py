@@ -1,0 +1,146 @@
+"""Reading runs back from their ``run.mcap`` (the log is the source of truth).
+
+:func:`read_header` gives what produced the run; :func:`iter_ticks` yields
+the run's :class:`~mjtrack.record.tick.Tick` s in time order, decoded with
+the protobuf schemas embedded in the file (no mjtrack schema code needed).
+A log cut short by a hard kill has no index: it is then read sequentially
+up to the last complete chunk, with a warning.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .record.tick import RunHeader, Tick
+
+__all__ = ["LogError", "read_header", "iter_ticks", "NUMERIC_TOPICS"]
+
+NUMERIC_TOPICS = ("/uavs/state", "/uavs/links", "/target/state", "/team/metrics")
+
+
+class LogError(Exception):
+    """A log that cannot be read (one line: file and reason)."""
+
+
+def _reader(f, path: Path):
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader, SeekingReader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    try:
+        r = SeekingReader(f, decoder_factories=[DecoderFactory()])
+        r.get_summary()
+        if r.get_summary() is None:
+            raise McapError("no summary")
+        return r, True
+    except (McapError, ValueError, EOFError, OSError, Exception):  # no footer/summary: read as a stream
+        f.seek(0)
+        return NonSeekingReader(f, decoder_factories=[DecoderFactory()]), False
+
+
+def _open(path) -> tuple:
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    f = open(path, "rb")
+    magic = f.read(8)
+    if magic[:5] != b"\x89MCAP":
+        f.close()
+        raise LogError(f"{path}: not an MCAP file")
+    f.seek(0)
+    return path, f
+
+
+def read_header(path) -> RunHeader:
+    """The run's header from the log's metadata, attachments and first tick."""
+    path, f = _open(path)
+    with f:
+        r, indexed = _reader(f, path)
+        meta, att = {}, {}
+        if indexed:
+            for m in r.iter_metadata():
+                meta[m.name] = dict(m.metadata)
+            for a in r.iter_attachments():
+                att[a.name] = bytes(a.data)
+            first = next(iter(r.iter_decoded_messages(topics=["/uavs/links"])), None)
+        else:
+            from mcap.records import Attachment, Metadata
+
+            first = None
+            for rec in r.iter_records():
+                if isinstance(rec, Metadata):
+                    meta[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    att[rec.name] = bytes(rec.data)
+                if "mjtrack" in meta and "scenario.toml" in att:
+                    break
+            f.seek(0)
+            r2, _ = _reader(f, path)
+            first = next(iter(r2.iter_decoded_messages(topics=["/uavs/links"])), None)
+    if "mjtrack" not in meta or "scenario.toml" not in att:
+        raise LogError(f"{path}: not an mjtrack run log (no 'mjtrack' metadata or scenario attachment)")
+    md = meta["mjtrack"]
+    text = att["scenario.toml"].decode()
+    raw = tomllib.loads(text)
+    net = raw.get("network", {})
+    links = first[3] if first is not None else None
+    ii = np.asarray(links.i, np.int64) if links is not None else np.empty(0, np.int64)
+    jj = np.asarray(links.j, np.int64) if links is not None else np.empty(0, np.int64)
+    return RunHeader(
+        metadata=md | {"end": json.dumps(meta.get("mjtrack.end", {}))}, scenario_toml=text,
+        model_xml=att.get("model.xml", b"").decode(), n=int(md["n_uav"]), T=float(md["sensor_period_s"]),
+        n_ticks=int(md["n_ticks"]), altitude_m=float(raw.get("mujoco", {}).get("altitude_m", 100.0)),
+        R=float(net["comm_range_m"]), r=float(net["safety_distance_m"]),
+        r_a=float(net["repulsion_distance_m"]), initial_i=ii, initial_j=jj)
+
+
+def _tick(k: int, s, lk, tg, tm) -> Tick:
+    a = lambda v, dt=float: np.asarray(v, dt)  # noqa: E731
+    n = len(s.x)
+    return Tick(
+        k=k, t=s.t, q=np.column_stack([a(s.x), a(s.y)]), p=np.column_stack([a(s.vx), a(s.vy)]),
+        speed=a(s.speed), heading=a(s.heading), target=np.array([tg.x, tg.y, tg.vx, tg.vy]),
+        target_accel=np.array([tg.ax, tg.ay]), z=np.column_stack([a(s.z_x), a(s.z_y)]), rho=a(s.r),
+        x_hat=np.column_stack([a(s.est_x), a(s.est_y), a(s.est_vx), a(s.est_vy)]),
+        M=a(s.cov).reshape(n, 4, 4), a_cmd=a(s.a_cmd), w_cmd=a(s.w_cmd), a=a(s.a), w=a(s.w),
+        u=np.column_stack([a(s.ux), a(s.uy)]), saturated=a(s.saturated, bool), degree=a(s.degree, np.int64),
+        link_i=a(lk.i, np.int64), link_j=a(lk.j, np.int64), link_dist=a(lk.distance),
+        link_initial=a(lk.initial, bool), error=a(s.error), mean_error=tm.mean_error,
+        min_pair_distance=tm.min_pair_distance, min_pair=(tm.min_pair_i, tm.min_pair_j),
+        max_initial_link_distance=tm.max_initial_link_distance, lambda2=tm.lambda2, n_links=tm.n_links,
+        centre_target_distance=tm.centre_target_distance)
+
+
+def iter_ticks(path) -> Iterator[Tick]:
+    """Every tick of the log in time order (a tick needs all four numeric topics)."""
+    path, f = _open(path)
+    with f:
+        r, indexed = _reader(f, path)
+        if not indexed:
+            warnings.warn(f"{path}: no index (the run was cut short?): reading up to the last complete chunk",
+                          stacklevel=2)
+        cur_t, parts, k = None, {}, 0
+        try:
+            it = r.iter_decoded_messages(topics=list(NUMERIC_TOPICS), log_time_order=True) if indexed else \
+                r.iter_decoded_messages(topics=list(NUMERIC_TOPICS))
+            for _schema, _channel, msg, dec in it:
+                if msg.log_time != cur_t:
+                    if len(parts) == 4:
+                        yield _tick(k, *(parts[t] for t in NUMERIC_TOPICS))
+                        k += 1
+                    cur_t, parts = msg.log_time, {}
+                parts[_channel.topic] = dec
+        except Exception as e:  # a truncated stream ends in a decode error
+            if indexed:
+                raise LogError(f"{path}: unreadable at t = {cur_t / 1e9 if cur_t else 0:.2f} s: {e}") from None
+            warnings.warn(f"{path}: stopped at t = {cur_t / 1e9 if cur_t else 0:.2f} s: {type(e).__name__}",
+                          stacklevel=2)
+            parts = {}
+        if len(parts) == 4:
+            yield _tick(k, *(parts[t] for t in NUMERIC_TOPICS))

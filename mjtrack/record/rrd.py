@@ -1,0 +1,198 @@
+"""``run.rrd``: the run as a Rerun recording, saved without a viewer.
+
+Entities (timeline ``sim_time``, a duration in seconds from 0):
+
+    world/target            Points2D   true target (red)
+    world/target/path       LineStrips2D  the target's true path so far (1 s knots)
+    world/uavs              Points2D   UAVs, one colour each, labelled uav{i}
+    world/uavs/trails       LineStrips2D  last 30 s of each UAV's path (1 s knots)
+    world/links/initial     LineStrips2D  links of G_0 (blue, thick)
+    world/links/other       LineStrips2D  links formed later (grey, thin)
+    world/estimates         Points2D   each UAV's estimate of the target
+    world/estimates/ellipses  LineStrips2D  their 2-sigma ellipses
+    plots/error/mean, plots/error/uav   Scalars  estimation error, m
+    plots/distance/min_pair             Scalars  closest pair, m (with R and r)
+    plots/distance/max_initial_link     Scalars  largest initial-link length, m
+    plots/lambda2, plots/n_links, plots/centre_target_distance
+
+The scene is logged per tick; the time series are buffered and sent
+column-wise (``send_columns``) every ``flush_ticks`` ticks and at the end.
+The default blueprint opens on the map beside the error, distance and
+lambda_2 plots. Units: m, s.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas  # noqa: F401  rerun's arrow conversion imports it lazily on first save (0.2 s); import
+import rerun as rr  # it here so a forked recorder worker starts warm
+import rerun.blueprint as rrb
+
+from ..scene import uav_colours
+from .ellipse import cov_ellipses
+from .style import INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA
+from .tick import RunHeader, Tick
+
+__all__ = ["RerunSink", "ENTITIES", "TIMELINE"]
+
+TIMELINE = "sim_time"
+TRAIL_S = 30.0
+ENTITIES = ("world/target", "world/target/path", "world/uavs", "world/uavs/trails", "world/links/initial",
+            "world/links/other", "world/estimates", "world/estimates/ellipses", "plots/error/mean",
+            "plots/error/uav", "plots/distance/min_pair", "plots/distance/max_initial_link", "plots/lambda2",
+            "plots/n_links", "plots/centre_target_distance")
+_ELLIPSE_PTS = 33
+
+
+def _u8(rgba) -> np.ndarray:
+    return (np.asarray(rgba, float) * 255).round().astype(np.uint8)
+
+
+def _strip_array(rows: list[np.ndarray]):
+    """Arrow LineStrip2D array of every strip in ``rows`` (each (S, P, 2)),
+    built in one pass (rerun's generic converter walks strip by strip)."""
+    import pyarrow as pa
+    from rerun.components import LineStrip2DBatch
+
+    pts = np.concatenate([r.reshape(-1, 2) for r in rows]).astype(np.float32)
+    lens = np.concatenate([np.full(r.shape[0], r.shape[1], np.int32) for r in rows])
+    offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(pts.reshape(-1)), 2)
+    dtype = LineStrip2DBatch._ARROW_DATATYPE
+    return pa.ListArray.from_arrays(pa.array(offsets), inner.cast(dtype.value_type), type=dtype)
+
+
+def blueprint():
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="world", name="Map (top-down, m)"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="plots/error", name="Estimation error (m)"),
+                rrb.TimeSeriesView(origin="plots/distance", name="Distances (m)"),
+                rrb.TimeSeriesView(origin="plots/lambda2", name="lambda_2"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunSink:
+    """Writes ``run.rrd`` from a header and ticks (see the module doc)."""
+
+    def __init__(self, path: str | Path, header: RunHeader, flush_ticks: int = 200):
+        self.rr = rr
+        self.path = Path(path)
+        self.h = header
+        md = header.metadata
+        self.rec = rr.RecordingStream("mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}"
+                                      f"-{md.get('plant', '')}")
+        self.rec.save(str(self.path), default_blueprint=blueprint())
+        self.flush_ticks = flush_ticks
+        n = header.n
+        self.colours = _u8(uav_colours(n))
+        self.labels = [f"uav{i}" for i in range(n)]
+        log = self.rec.log
+        log("run", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in md.items())
+                                   + "\n\nscenario:\n" + header.scenario_toml), static=True)
+        # Styles are static; per-tick data are only positions and strips.
+        log("world/target", rr.Points2D.from_fields(colors=[_u8(TARGET_RGBA)], radii=[8.0]), static=True)
+        log("world/target/path", rr.LineStrips2D.from_fields(colors=[_u8(TARGET_RGBA)], radii=[0.8]), static=True)
+        log("world/uavs", rr.Points2D.from_fields(colors=self.colours, radii=[7.0], labels=self.labels,
+                                                  show_labels=False), static=True)
+        log("world/uavs/trails", rr.LineStrips2D.from_fields(colors=self.colours, radii=[0.8]), static=True)
+        log("world/estimates", rr.Points2D.from_fields(colors=self.colours, radii=[3.0]), static=True)
+        log("world/estimates/ellipses", rr.LineStrips2D.from_fields(colors=self.colours, radii=[1.0]), static=True)
+        log("world/links/initial", rr.LineStrips2D.from_fields(colors=[_u8(INITIAL_LINK_RGBA)], radii=[2.0]),
+            static=True)
+        log("world/links/other", rr.LineStrips2D.from_fields(colors=[_u8(OTHER_LINK_RGBA)], radii=[1.0]),
+            static=True)
+        log("plots/distance/R", rr.SeriesLines(colors=[[120, 120, 120]], names=["R (comm range)"]), static=True)
+        log("plots/distance/r", rr.SeriesLines(colors=[[200, 40, 40]], names=["r (safety)"]), static=True)
+        log("plots/error/mean", rr.SeriesLines(colors=[[20, 20, 20]], names=["mean"], widths=[2.5]), static=True)
+        log("plots/error/uav", rr.SeriesLines(colors=self.colours[:, :3], names=self.labels), static=True)
+        self._knots_t: list[float] = []
+        self._knots_q: list[np.ndarray] = []
+        self._knots_target: list[np.ndarray] = []
+        th = np.linspace(0, 2 * np.pi, _ELLIPSE_PTS)
+        self._circle = np.stack([np.cos(th), np.sin(th)], axis=1)
+        self._reset_buffers()
+        self.ticks = 0
+
+    def _reset_buffers(self) -> None:
+        self._t: list[float] = []
+        self._series: dict[str, list] = {}
+        self._points: dict[str, list[np.ndarray]] = {"world/target": [], "world/uavs": [], "world/estimates": []}
+        # Per tick an (S, P, 2) array: S strips of P points each.
+        self._strips: dict[str, list[np.ndarray]] = {
+            "world/target/path": [], "world/uavs/trails": [], "world/estimates/ellipses": [],
+            "world/links/initial": [], "world/links/other": []}
+
+    def write(self, k: Tick) -> None:
+        self._t.append(k.t)
+        P, S = self._points, self._strips
+        P["world/target"].append(k.target[None, :2])
+        P["world/uavs"].append(k.q)
+        P["world/estimates"].append(k.x_hat[:, :2])
+        ax, ay, ang = cov_ellipses(k.M[:, :2, :2], 2.0)
+        c, s = np.cos(ang), np.sin(ang)
+        # (N, P, 2): unit circle scaled by the semi-axes, rotated, moved to the estimate.
+        ex = self._circle[None, :, 0] * ax[:, None]
+        ey = self._circle[None, :, 1] * ay[:, None]
+        ell = np.stack([c[:, None] * ex - s[:, None] * ey, s[:, None] * ex + c[:, None] * ey], axis=2)
+        S["world/estimates/ellipses"].append(ell + k.x_hat[:, None, :2])
+        for name, sel in (("initial", k.link_initial), ("other", ~k.link_initial)):
+            S[f"world/links/{name}"].append(np.stack([k.q[k.link_i[sel]], k.q[k.link_j[sel]]], axis=1))
+        # Trails: 1 s knots plus the current point.
+        if not self._knots_t or k.t - self._knots_t[-1] >= 1.0 - 1e-9:
+            self._knots_t.append(k.t)
+            self._knots_q.append(k.q.copy())
+            self._knots_target.append(k.target[:2].copy())
+        keep = int(TRAIL_S) + 1
+        S["world/uavs/trails"].append(np.concatenate([np.stack(self._knots_q[-keep:], axis=1),
+                                                      k.q[:, None, :]], axis=1))
+        S["world/target/path"].append(np.vstack([np.asarray(self._knots_target), k.target[None, :2]])[None])
+        for key, v in (("plots/error/mean", k.mean_error), ("plots/error/uav", k.error),
+                       ("plots/distance/min_pair", k.min_pair_distance),
+                       ("plots/distance/max_initial_link", k.max_initial_link_distance),
+                       ("plots/lambda2", k.lambda2), ("plots/n_links", float(k.n_links)),
+                       ("plots/centre_target_distance", k.centre_target_distance)):
+            self._series.setdefault(key, []).append(v)
+        self.ticks += 1
+        if len(self._t) >= self.flush_ticks:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._t:
+            return
+        rr, send = self.rr, self.rec.send_columns
+        t = np.asarray(self._t)
+        times = [rr.TimeColumn(TIMELINE, duration=t)]
+        for key, rows in self._points.items():
+            send(key, indexes=times, columns=rr.Points2D.columns(positions=np.concatenate(rows)).partition(
+                [len(r) for r in rows]))
+        for key, rows in self._strips.items():
+            send(key, indexes=times, columns=rr.LineStrips2D.columns(strips=_strip_array(rows)).partition(
+                [len(r) for r in rows]))
+        for key, vals in self._series.items():
+            arr = np.asarray(vals, float)
+            if key == "plots/lambda2":  # sampled: drop the ticks without a value
+                ok = ~np.isnan(arr)
+                if ok.any():
+                    send(key, indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+                         columns=rr.Scalars.columns(scalars=arr[ok]))
+                continue
+            send(key, indexes=times, columns=rr.Scalars.columns(scalars=arr))
+        const = np.ones_like(t)
+        send("plots/distance/R", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.R))
+        send("plots/distance/r", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.r))
+        self._reset_buffers()
+
+    def close(self, completed: bool) -> None:
+        self._flush()
+        self.rec.log("run/end", self.rr.TextDocument(f"completed: {str(completed).lower()}\nticks: {self.ticks}"),
+                     static=True)
+        self.rec.flush()
+        self.rec.disconnect()

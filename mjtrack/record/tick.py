@@ -1,0 +1,121 @@
+"""What recorders see of a run: a header once, then one :class:`Tick` per sensor tick.
+
+Both are plain data (numpy arrays, strings, numbers), so they cross process
+boundaries cheaply: recorders run in worker processes and never touch the
+simulation. A :class:`Tick` is built from a :class:`~mjtrack.sim.StepRecord`
+while the run goes, or read back from a ``run.mcap`` (``mjtrack render``),
+and every recorder consumes it the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["RunHeader", "Tick", "header_from_sim", "tick_from_record"]
+
+
+@dataclass(frozen=True)
+class RunHeader:
+    """What produced the run and the constants every view needs.
+
+    metadata: string key/values (seed, plant, scenario text, versions, ...).
+    scenario_toml: the exact scenario text; model_xml: composed MJCF or "".
+    n: UAVs; T: sensor period, s; altitude_m: UAV altitude, m.
+    R, r, r_a: communication range, safety and repulsion distances, m.
+    initial_i, initial_j: links of G_0 (i < j).
+    """
+
+    metadata: dict
+    scenario_toml: str
+    model_xml: str
+    n: int
+    T: float
+    n_ticks: int
+    altitude_m: float
+    R: float
+    r: float
+    r_a: float
+    initial_i: np.ndarray
+    initial_j: np.ndarray
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One sensor tick. Shapes: N UAVs, L links of G(q) (i < j).
+
+    t: s. q, p: (N, 2) m, m/s. speed, heading: (N,) m/s, rad.
+    target: (4,) [x, y, vx, vy]; target_accel: (2,) m/s^2 over [t, t+T).
+    z: (N, 2) m; rho: (N,) m^2. x_hat: (N, 4); M: (N, 4, 4).
+    a_cmd, w_cmd: (N,) commands over [t, t+T); a, w: (N,) realised over
+    [t-T, t] (zeros at the first tick); u: (N, 2); saturated: (N,) bool.
+    degree: (N,). link_i, link_j, link_dist, link_initial: (L,).
+    error: (N,) m; the team scalars as in :class:`mjtrack.sim.TeamMetrics`.
+    """
+
+    k: int
+    t: float
+    q: np.ndarray
+    p: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    target: np.ndarray
+    target_accel: np.ndarray
+    z: np.ndarray
+    rho: np.ndarray
+    x_hat: np.ndarray
+    M: np.ndarray
+    a_cmd: np.ndarray
+    w_cmd: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    saturated: np.ndarray
+    degree: np.ndarray
+    link_i: np.ndarray
+    link_j: np.ndarray
+    link_dist: np.ndarray
+    link_initial: np.ndarray
+    error: np.ndarray
+    mean_error: float
+    min_pair_distance: float
+    min_pair: tuple[int, int]
+    max_initial_link_distance: float
+    lambda2: float
+    n_links: int
+    centre_target_distance: float
+    extra: dict = field(default_factory=dict)
+
+
+def header_from_sim(sim) -> RunHeader:
+    from ..metrics import versions
+    import json
+
+    s = sim.scenario
+    v = versions()
+    md = {
+        "scenario": s.run.name, "scenario_file": str(s.source or ""), "seed": str(sim.seed),
+        "plant": sim.plant_name, "n_uav": str(s.n_uav), "sensor_period_s": repr(sim.T),
+        "n_ticks": str(sim.n_ticks), "lambda2_every_ticks": str(sim.lambda2_every),
+        "versions": json.dumps(v), "git_revision": v.get("git_revision", ""),
+    }
+    i, j = sim.initial_graph.undirected()
+    net = s.network
+    return RunHeader(md, s.text, sim.plant.to_xml() if hasattr(sim.plant, "to_xml") else "", s.n_uav, sim.T,
+                     sim.n_ticks, s.mujoco.altitude_m, net.comm_range_m, net.safety_distance_m,
+                     net.repulsion_distance_m, i.copy(), j.copy())
+
+
+def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: float) -> Tick:
+    """Flatten a StepRecord; ``prev`` (the tick before) gives the realised a, w."""
+    st, cmd, g, tm = rec.truth, rec.command, rec.graph, rec.team
+    if prev is None:
+        a = w = np.zeros_like(st.speed)
+    else:
+        a, w = (st.speed - prev.speed) / T, (st.heading - prev.heading) / T
+    i, j = g.undirected()
+    return Tick(rec.k, rec.t, st.q, st.p, st.speed, st.heading, st.target, rec.target_accel, rec.z, rec.rho,
+                rec.x_hat, rec.M, cmd.a, cmd.w, a, w, cmd.u, cmd.saturated, g.degree, i, j, g.dist[: i.size],
+                link_initial, tm.error, tm.mean_error, tm.min_pair_distance, tm.min_pair,
+                tm.max_initial_link_distance, tm.lambda2, tm.n_links, tm.centre_target_distance)

@@ -1,0 +1,199 @@
+"""Running recorders beside the simulation, in a worker process.
+
+:class:`Recorders` is a simulation consumer. It turns each step record into
+a :class:`~mjtrack.record.tick.Tick` and ships ticks in batches over a pipe
+to a forked worker that owns the sinks (MCAP, Rerun): the protobuf and arrow
+work then runs on the second core while the loop goes on, and the loop's
+numbers cannot depend on the recorders (they only ever see copies).
+
+Files are written as ``NAME.partial`` and renamed when closed. On Ctrl-C
+the worker (which ignores SIGINT) still closes every sink, so the files are
+finalised and say ``completed = false``. If the worker dies or a sink fails,
+:class:`RecorderError` names the files left incomplete.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import traceback
+from pathlib import Path
+
+from .tick import RunHeader, header_from_sim, tick_from_record
+
+__all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
+
+#: sink name -> output file name.
+SINKS = {"mcap": "run.mcap", "rerun": "run.rrd"}
+
+
+class RecorderError(RuntimeError):
+    """A recorder failed; ``incomplete`` lists the files it left unfinished."""
+
+    def __init__(self, message: str, incomplete: list[Path]):
+        super().__init__(message)
+        self.incomplete = incomplete
+
+
+def open_sink(name: str, path: Path, header: RunHeader):
+    if name == "mcap":
+        from .mcaplog import McapSink
+
+        return McapSink(path, header)
+    if name == "rerun":
+        from .rrd import RerunSink
+
+        return RerunSink(path, header)
+    raise ValueError(f"unknown recorder {name!r}; choose from {', '.join(SINKS)}")
+
+
+def _partial(p: Path) -> Path:
+    return p.with_name(p.name + ".partial")
+
+
+class _SinkSet:
+    """The sinks of one run, driven the same way in-process or in the worker."""
+
+    def __init__(self, paths: dict[str, Path], header: RunHeader):
+        self.paths = paths
+        self.sinks = {}
+        for name, path in paths.items():
+            self.sinks[name] = open_sink(name, _partial(path), header)
+
+    def write(self, ticks) -> None:
+        for tick in ticks:
+            for s in self.sinks.values():
+                s.write(tick)
+
+    def close(self, completed: bool) -> list[str]:
+        """Close every sink (even if one fails) and rename the finished files."""
+        errors = []
+        for name, s in self.sinks.items():
+            try:
+                s.close(completed)
+                os.replace(_partial(self.paths[name]), self.paths[name])
+            except Exception as e:  # keep closing the others
+                errors.append(f"{_partial(self.paths[name])}: {type(e).__name__}: {e}")
+        return errors
+
+
+def _serve(conn, paths, header) -> None:
+    """Worker loop: open sinks, write ticks as they come, close on request."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    parent = os.getppid()
+    sinks = None
+    try:
+        sinks = _SinkSet(paths, header)
+        while True:
+            if not conn.poll(1.0):
+                if os.getppid() != parent:  # parent gone without a word: finalise what we have
+                    sinks.close(False)
+                    return
+                continue
+            kind, payload = conn.recv()
+            if kind == "ticks":
+                sinks.write(payload)
+            elif kind == "close":
+                errors = sinks.close(payload)
+                conn.send(("error", "; ".join(errors)) if errors else ("ok", None))
+                return
+    except Exception as e:
+        msg = f"{type(e).__name__}: {e}"
+        if os.environ.get("MJTRACK_DEBUG"):
+            msg += "\n" + traceback.format_exc()
+        if sinks is not None:
+            sinks.close(False)
+        try:
+            conn.send(("error", msg))
+        except OSError:
+            pass
+
+
+class Recorders:
+    """Simulation consumer writing ``run.mcap`` and/or ``run.rrd`` into ``out_dir``.
+
+    Args:
+        out_dir: output directory (must exist).
+        sinks: names from :data:`SINKS`.
+        background: run the sinks in a forked worker (default where fork
+            exists); False runs them inline (same files, slower loop).
+        batch: ticks per message to the worker.
+    """
+
+    def __init__(self, out_dir: str | Path, sinks=("mcap", "rerun"), background: bool | None = None,
+                 batch: int = 25):
+        self.out_dir = Path(out_dir)
+        for s in sinks:
+            if s not in SINKS:
+                raise ValueError(f"unknown recorder {s!r}; choose from {', '.join(SINKS)}")
+        self.paths = {s: self.out_dir / SINKS[s] for s in sinks}
+        self.background = ("fork" in mp.get_all_start_methods()) if background is None else background
+        self.batch = batch
+
+    @property
+    def files(self) -> list[Path]:
+        return list(self.paths.values())
+
+    def start(self, sim) -> None:
+        self.sim = sim
+        header = header_from_sim(sim)
+        self._initial = sim.controller.initial_links
+        self._prev = None
+        self._buf = []
+        if self.background:
+            if "mcap" in self.paths:  # import in the parent, so the fork inherits them
+                from . import mcaplog  # noqa: F401
+            if "rerun" in self.paths:
+                from . import rrd  # noqa: F401
+            ctx = mp.get_context("fork")
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_serve, args=(child, self.paths, header), daemon=True,
+                                     name="mjtrack-recorders")
+            self._proc.start()
+            child.close()
+        else:
+            self._sinks = _SinkSet(self.paths, header)
+
+    def __call__(self, rec) -> None:
+        tick = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev, self.sim.T)
+        self._prev = tick
+        self._buf.append(tick)
+        if len(self._buf) >= self.batch:
+            self._send()
+
+    def _send(self) -> None:
+        if not self._buf:
+            return
+        if self.background:
+            try:
+                self._conn.send(("ticks", self._buf))
+            except (BrokenPipeError, OSError):
+                self._fail("the recorder process stopped")
+        else:
+            self._sinks.write(self._buf)
+        self._buf = []
+
+    def finish(self) -> None:
+        completed = bool(getattr(self.sim, "completed", False))
+        self._send()
+        if not self.background:
+            errors = self._sinks.close(completed)
+            if errors:
+                raise RecorderError("; ".join(errors), self._incomplete())
+            return
+        try:
+            self._conn.send(("close", completed))
+            kind, msg = self._conn.recv()
+        except (EOFError, BrokenPipeError, OSError):
+            kind, msg = "error", "the recorder process stopped"
+        self._proc.join(timeout=60)
+        self._conn.close()
+        if kind != "ok":
+            self._fail(msg)
+
+    def _incomplete(self) -> list[Path]:
+        return [p for p in (_partial(q) for q in self.paths.values()) if p.exists()]
+
+    def _fail(self, msg: str):
+        raise RecorderError(f"recorder failed: {msg}", self._incomplete())

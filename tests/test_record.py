@@ -1,0 +1,236 @@
+"""Recorders: run.mcap, run.rrd and run.mp4 read back with readers that are not ours."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import av
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+import mjtrack
+from mjtrack.logs import iter_ticks, read_header
+from mjtrack.metrics import TrajectoryRecorder
+from mjtrack.record import Recorders, VideoOptions, VideoRecorder
+from mjtrack.record.events import ERROR, WARNING, EventDetector
+from mjtrack.record.mcaplog import TOPICS
+from mjtrack.record.rrd import ENTITIES
+from mjtrack.record.video import FrameRenderer, frame_states, render_ticks
+from mjtrack.sim import Simulation
+
+from conftest import EXAMPLES
+
+DURATION = 12.0
+VIDEO = VideoOptions(width=160, height=120, fps=10, camera="topdown")
+TIMING_KEYS = {"wall_time_s", "real_time_factor"}
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Example 1 for 12 s on the MuJoCo plant with every recorder, plus the in-memory records."""
+    out = tmp_path_factory.mktemp("rec")
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    traj = TrajectoryRecorder(covariances=True)
+    video = VideoRecorder(out / "run.mp4", VIDEO, still=out / "run.png")
+    summary = Simulation(s, "mujoco", duration_s=DURATION).run([traj, Recorders(out), video])
+    bare = Simulation(s, "mujoco", duration_s=DURATION).run()
+    return out, s, traj, summary, bare, video
+
+
+def _reader(path):
+    f = open(path, "rb")
+    return f, make_reader(f, decoder_factories=[DecoderFactory()])
+
+
+def test_outputs_complete(recorded):
+    out = recorded[0]
+    for name in ("run.mcap", "run.rrd", "run.mp4", "run.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert not list(out.glob("*.partial"))
+
+
+def test_recorders_do_not_change_results(recorded):
+    _, _, _, summary, bare, _ = recorded
+    strip = lambda d: {k: v for k, v in d.items() if k not in TIMING_KEYS}  # noqa: E731
+    assert strip(summary) == strip(bare)
+
+
+def test_mcap_topics_schemas_counts_and_times(recorded):
+    out, s, traj, *_ = recorded
+    f, r = _reader(out / "run.mcap")
+    with f:
+        summ = r.get_summary()
+        names = {c.topic: summ.schemas[c.schema_id].name for c in summ.channels.values()}
+        counts = {summ.channels[cid].topic: n for cid, n in summ.statistics.channel_message_counts.items()}
+        assert {k: v for k, v in names.items()} == TOPICS
+        K = traj.t.size
+        for topic in ("/tf", "/scene", "/uavs/state", "/uavs/links", "/target/state", "/team/metrics"):
+            assert counts[topic] == K, topic
+        assert {c.compression for c in summ.chunk_indexes} == {"zstd"}
+        for topic in ("/uavs/state", "/scene"):
+            t = np.array([m.log_time for _, _, m in r.iter_messages(topics=[topic])])
+            assert np.all(np.diff(t) > 0)
+            np.testing.assert_array_equal(t, np.round(traj.t * 1e9).astype(np.int64))
+        md = {m.name: m.metadata for m in r.iter_metadata()}
+        assert md["mjtrack"]["seed"] == str(s.run.seed) and md["mjtrack"]["plant"] == "mujoco"
+        assert "mujoco" in json.loads(md["mjtrack"]["versions"])
+        assert md["mjtrack.end"] == {"completed": "true", "ticks": str(K)}
+        att = {a.name: a.data for a in r.iter_attachments()}
+        assert att["scenario.toml"].decode() == s.text
+        assert att["model.xml"].startswith(b"<mujoco")
+
+
+def test_mcap_values_equal_the_records(recorded):
+    out, _, traj, *_ = recorded
+    f, r = _reader(out / "run.mcap")
+    with f:
+        msgs = [m for _, _, _, m in r.iter_decoded_messages(topics=["/uavs/state"])]
+        team = [m for _, _, _, m in r.iter_decoded_messages(topics=["/team/metrics"])]
+        tgt = [m for _, _, _, m in r.iter_decoded_messages(topics=["/target/state"])]
+    q = np.array([np.column_stack([m.x, m.y]) for m in msgs])
+    np.testing.assert_array_equal(q, traj.q)
+    np.testing.assert_array_equal(np.array([m.est_x for m in msgs]), traj.x_hat[:, :, 0])
+    np.testing.assert_array_equal(np.array([np.reshape(m.cov, (-1, 4, 4)) for m in msgs]), traj.M)
+    np.testing.assert_array_equal(np.array([m.r for m in msgs]), traj.rho)
+    np.testing.assert_array_equal(np.array([m.a_cmd for m in msgs]), traj.a)
+    np.testing.assert_array_equal(np.array([[m.x, m.y, m.vx, m.vy] for m in tgt]), traj.target)
+    err = np.linalg.norm(traj.x_hat[:, :, :2] - traj.target[:, None, :2], axis=2).mean(axis=1)
+    np.testing.assert_allclose([m.mean_error for m in team], err, rtol=1e-12)
+    # Realised acceleration: backward difference of the logged speed.
+    sp = np.array([m.speed for m in msgs])
+    np.testing.assert_allclose(np.array([m.a for m in msgs])[1:], np.diff(sp, axis=0) / 0.1, atol=1e-9)
+
+
+def test_mcap_read_by_rerun_independent_decoder(recorded):
+    from rerun.chunk import McapReader
+
+    r = McapReader(recorded[0] / "run.mcap")
+    info = {c.topic: (c.schema.name, c.message_count) for c in r.info().channels}
+    assert info["/tf"] == ("foxglove.FrameTransforms", recorded[2].t.size)
+    assert info["/scene"][0] == "foxglove.SceneUpdate"
+    ents = {c.entity_path for c in r.stream().to_chunks()}
+    assert {"/tf", "/scene", "/uavs/state", "/team/metrics"} <= ents
+    lo, hi = r.time_bounds()
+    assert lo == 0 and hi == int(round(recorded[2].t[-1] * 1e9))
+
+
+def test_mjtrack_log_reader_round_trip(recorded):
+    out, s, traj, *_ = recorded
+    h = read_header(out / "run.mcap")
+    assert h.n == 4 and h.metadata["plant"] == "mujoco" and h.scenario_toml == s.text
+    ticks = list(iter_ticks(out / "run.mcap"))
+    assert len(ticks) == traj.t.size
+    np.testing.assert_array_equal(np.array([t.heading for t in ticks]), traj.heading)
+    assert h.initial_i.size == 6  # example 1: complete graph on 4 UAVs
+
+
+def test_rrd_loads_with_entities_and_time_range(recorded):
+    from rerun.chunk import RrdReader
+
+    rd = RrdReader(recorded[0] / "run.rrd")
+    assert [s.application_id for s in rd.recordings()] == ["mjtrack"]
+    chunks = rd.stream().to_chunks()
+    ents = {c.entity_path.lstrip("/") for c in chunks}
+    assert set(ENTITIES) <= ents
+    times = np.concatenate([np.asarray(c.to_record_batch().column("sim_time").to_numpy()).astype("int64")
+                            for c in chunks if c.entity_path == "/world/uavs" and not c.is_static])
+    K = recorded[2].t.size
+    assert times.size == K
+    assert times.min() == 0 and times.max() == int(round(recorded[2].t[-1] * 1e9))
+    assert len(rd.blueprints()) == 1
+
+
+def test_video_frames_size_and_content(recorded):
+    out, _, traj, _, _, video = recorded
+    with av.open(str(out / "run.mp4")) as c:
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    expected = int(np.floor(traj.t[-1] * VIDEO.fps + 1e-9)) + 1
+    assert len(frames) == expected == video.frames
+    assert frames[0].shape == (VIDEO.height, VIDEO.width, 3)
+    assert all(f.std() > 10 for f in frames[:: len(frames) // 5])  # not blank
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 2  # changes over time
+
+
+def test_frame_shows_uavs_and_links_where_the_state_says(recorded):
+    out, *_ = recorded
+    header = read_header(out / "run.mcap")
+    ticks = list(iter_ticks(out / "run.mcap"))[:11]
+    opts = VideoOptions(width=320, height=240, fps=10, camera="topdown")
+    fr = FrameRenderer(header, opts)
+    st = list(frame_states(ticks, opts.fps))[-1]
+    img = fr.frame(st, text=False)
+    z = header.altitude_m
+    uv = fr.project(np.column_stack([st.q, np.full(4, z)])).round().astype(int)
+    colours = (fr.colours[:, :3] * 255).astype(int)
+    ground = img[uv[:, 1].max() + 30:, :].reshape(-1, 3).astype(float).mean(axis=0)
+    for (u, v), c in zip(uv, colours):
+        # Lighting darkens the marker, so compare chromaticity (direction in RGB).
+        patch = img[max(v - 2, 0):v + 3, max(u - 2, 0):u + 3].reshape(-1, 3).astype(float)
+        cos = patch @ c / (np.linalg.norm(patch, axis=1) * np.linalg.norm(c) + 1e-9)
+        assert cos.max() > 0.995, (u, v, c, patch)
+        assert ground @ c / (np.linalg.norm(ground) * np.linalg.norm(c)) < 0.97  # the ground alone would fail
+    # Midpoint of an initial link: the link's blue.
+    i, j = ticks[-1].link_i[0], ticks[-1].link_j[0]
+    mid = fr.project(np.array([[*(st.q[i] + st.q[j]) / 2, z]]))[0].round().astype(int)
+    patch = img[mid[1] - 1:mid[1] + 2, mid[0] - 1:mid[0] + 2].reshape(-1, 3).astype(int)
+    assert np.any((patch[:, 2] > patch[:, 0] + 60) & (patch[:, 2] > 150)), patch
+
+
+def test_render_from_log(recorded, tmp_path):
+    out, *_ = recorded
+    n = render_ticks(iter_ticks(out / "run.mcap"), read_header(out / "run.mcap"),
+                     VideoOptions(width=96, height=64, fps=5, camera="group"), tmp_path / "re.mp4",
+                     tmp_path / "re.png", workers=1)
+    with av.open(str(tmp_path / "re.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == n > 30
+    assert (tmp_path / "re.png").stat().st_size > 100
+
+
+class _T:
+    def __init__(self, t, i, j, d, sat):
+        self.t, self.link_i, self.link_j, self.link_dist = t, np.array(i), np.array(j), np.array(d, float)
+        self.saturated = np.array(sat)
+        self.a_cmd = self.w_cmd = np.zeros(3)
+
+
+def test_events_from_synthetic_ticks():
+    det = EventDetector(3, r_a=120.0, r=50.0, initial_i=np.array([0, 1]), initial_j=np.array([1, 2]))
+    assert det(_T(0.0, [0, 1], [1, 2], [200, 200], [0, 0, 0])) == []
+    ev = det(_T(0.1, [0, 0], [1, 2], [110, 300], [0, 1, 0]))  # 1-2 lost (initial), 0-2 formed, 0-1 < r_a
+    kinds = sorted(e.kind for e in ev)
+    assert kinds == ["initial_link_lost", "link_formed", "saturation", "within_r_a"]
+    assert [e.level for e in ev if e.kind == "initial_link_lost"] == [WARNING]
+    ev = det(_T(0.2, [0, 0], [1, 2], [40, 300], [0, 1, 0]))
+    assert [(e.kind, e.level) for e in ev] == [("within_r", ERROR)]
+    assert det(_T(0.3, [0, 0], [1, 2], [40, 300], [0, 1, 0])) == []
+
+
+def test_ctrl_c_leaves_a_finalised_mcap(tmp_path):
+    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "3000", "--out", str(tmp_path),
+           "--plant", "kinematic"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "run.mcap.partial").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.5)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "interrupted at t =" in err and "Traceback" not in err
+    assert not (tmp_path / "summary.json").exists()
+    assert not list(tmp_path.glob("*.partial"))
+    f, r = _reader(tmp_path / "run.mcap")
+    with f:
+        md = {m.name: m.metadata for m in r.iter_metadata()}
+        assert md["mjtrack.end"]["completed"] == "false"
+        n = r.get_summary().statistics.channel_message_counts
+        assert min(n.values()) > 10
+    ticks = list(iter_ticks(tmp_path / "run.mcap"))
+    assert len(ticks) == int(md["mjtrack.end"]["ticks"])
