@@ -46,7 +46,7 @@ __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "FrameRenderer", "r
 
 CAMERAS = ("overview", "group", "topdown")
 _MARKER_PX = 16.0      # on-screen length of a UAV marker, pixels
-_TRAIL_POINTS = 80     # trail knots kept per UAV
+_TRAIL_POINTS = 40     # trail knots kept per UAV (each is one line geom to draw)
 
 
 class VideoError(RuntimeError):
@@ -195,7 +195,7 @@ class FrameRenderer:
             if len(self._trail) > _TRAIL_POINTS:
                 self._trail.pop(0)
                 self._trail_t.pop(0)
-            if len(self._path) > 4 * _TRAIL_POINTS:  # the target's path: keep every other knot
+            if len(self._path) > 2 * _TRAIL_POINTS:  # the target's path: keep every other knot
                 self._path = self._path[::2]
 
     # -- overlays ----------------------------------------------------------------
