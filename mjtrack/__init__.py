@@ -11,7 +11,8 @@ Quick use::
 Modules, one per domain: ``config`` (scenarios), ``motion`` (target model),
 ``sensing``, ``network`` (proximity graph), ``estimation`` (KCF),
 ``control`` (potential controller), ``plant`` (kinematic and MuJoCo),
-``scene`` (MJCF composition), ``sim`` (the loop), ``metrics``, ``fidelity``.
+``scene`` (MJCF composition), ``sim`` (the loop), ``metrics``, ``fidelity``,
+``record`` (MCAP, Rerun and video recorders), ``logs`` (reading runs back).
 """
 
 from __future__ import annotations
