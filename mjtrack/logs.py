@@ -18,6 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from .record.tick import RunHeader, Tick
+from .sim import TeamMetrics
 
 __all__ = ["LogError", "read_header", "iter_ticks", "NUMERIC_TOPICS"]
 
@@ -28,20 +29,20 @@ class LogError(Exception):
     """A log that cannot be read (one line: file and reason)."""
 
 
-def _reader(f, path: Path):
-    from mcap.exceptions import McapError
+def _reader(f):
+    """(reader, indexed): an indexed (seeking) reader if the file has its
+    summary, else a sequential one (a log cut short has no footer)."""
     from mcap.reader import NonSeekingReader, SeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
     try:
         r = SeekingReader(f, decoder_factories=[DecoderFactory()])
-        r.get_summary()
-        if r.get_summary() is None:
-            raise McapError("no summary")
-        return r, True
-    except (McapError, ValueError, EOFError, OSError, Exception):  # no footer/summary: read as a stream
-        f.seek(0)
-        return NonSeekingReader(f, decoder_factories=[DecoderFactory()]), False
+        if r.get_summary() is not None:
+            return r, True
+    except Exception:  # mcap raises assorted errors on a truncated footer
+        pass
+    f.seek(0)
+    return NonSeekingReader(f, decoder_factories=[DecoderFactory()]), False
 
 
 def _open(path) -> tuple:
@@ -61,7 +62,7 @@ def read_header(path) -> RunHeader:
     """The run's header from the log's metadata, attachments and first tick."""
     path, f = _open(path)
     with f:
-        r, indexed = _reader(f, path)
+        r, indexed = _reader(f)
         meta, att = {}, {}
         if indexed:
             for m in r.iter_metadata():
@@ -81,7 +82,7 @@ def read_header(path) -> RunHeader:
                 if "mjtrack" in meta and "scenario.toml" in att:
                     break
             f.seek(0)
-            r2, _ = _reader(f, path)
+            r2, _ = _reader(f)
             first = next(iter(r2.iter_decoded_messages(topics=["/uavs/links"])), None)
     if "mjtrack" not in meta or "scenario.toml" not in att:
         raise LogError(f"{path}: not an mjtrack run log (no 'mjtrack' metadata or scenario attachment)")
@@ -111,17 +112,17 @@ def _tick(k: int, s, lk, tg, tm) -> Tick:
         M=a(s.cov).reshape(n, 4, 4), a_cmd=a(s.a_cmd), w_cmd=a(s.w_cmd), a=a(s.a), w=a(s.w),
         u=np.column_stack([a(s.ux), a(s.uy)]), saturated=a(s.saturated, bool), degree=a(s.degree, np.int64),
         link_i=a(lk.i, np.int64), link_j=a(lk.j, np.int64), link_dist=a(lk.distance),
-        link_initial=a(lk.initial, bool), error=a(s.error), mean_error=tm.mean_error,
-        min_pair_distance=tm.min_pair_distance, min_pair=(tm.min_pair_i, tm.min_pair_j),
-        max_initial_link_distance=tm.max_initial_link_distance, lambda2=tm.lambda2, n_links=tm.n_links,
-        centre_target_distance=tm.centre_target_distance)
+        link_initial=a(lk.initial, bool), team=TeamMetrics(
+            error=a(s.error), mean_error=tm.mean_error, min_pair_distance=tm.min_pair_distance,
+            min_pair=(tm.min_pair_i, tm.min_pair_j), max_initial_link_distance=tm.max_initial_link_distance,
+            lambda2=tm.lambda2, centre_target_distance=tm.centre_target_distance, n_links=tm.n_links))
 
 
 def iter_ticks(path) -> Iterator[Tick]:
     """Every tick of the log in time order (a tick needs all four numeric topics)."""
     path, f = _open(path)
     with f:
-        r, indexed = _reader(f, path)
+        r, indexed = _reader(f)
         if not indexed:
             warnings.warn(f"{path}: no index (the run was cut short?): reading up to the last complete chunk",
                           stacklevel=2)

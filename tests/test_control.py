@@ -1,7 +1,6 @@
 """The potential controller: gradient of the potential, per-agent reference, symmetry."""
 
 import numpy as np
-import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.integrate import quad
 

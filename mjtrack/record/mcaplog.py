@@ -126,7 +126,7 @@ class McapSink:
             "heading": k.heading, "a_cmd": k.a_cmd, "w_cmd": k.w_cmd, "a": k.a, "w": k.w,
             "ux": k.u[:, 0], "uy": k.u[:, 1], "est_x": x[:, 0], "est_y": x[:, 1], "est_vx": x[:, 2],
             "est_vy": x[:, 3], "cov": M.reshape(-1), "cov_trace": np.trace(M, axis1=1, axis2=2),
-            "z_x": k.z[:, 0], "z_y": k.z[:, 1], "r": k.rho, "error": k.error,
+            "z_x": k.z[:, 0], "z_y": k.z[:, 1], "r": k.rho, "error": k.team.error,
             "degree": k.degree, "saturated": k.saturated,
         }
         for name, v in cols.items():
@@ -142,10 +142,11 @@ class McapSink:
         tg, wa = k.target.tolist(), k.target_accel.tolist()
         w("/target/state", TargetState(t=k.t, x=tg[0], y=tg[1], vx=tg[2], vy=tg[3], ax=wa[0], ay=wa[1]),
           log_time=t_ns, publish_time=t_ns)
+        tm = k.team
         w("/team/metrics", TeamMetrics(
-            t=k.t, mean_error=k.mean_error, min_pair_distance=k.min_pair_distance, min_pair_i=k.min_pair[0],
-            min_pair_j=k.min_pair[1], max_initial_link_distance=k.max_initial_link_distance, lambda2=k.lambda2,
-            n_links=k.n_links, centre_target_distance=k.centre_target_distance,
+            t=k.t, mean_error=tm.mean_error, min_pair_distance=tm.min_pair_distance, min_pair_i=tm.min_pair[0],
+            min_pair_j=tm.min_pair[1], max_initial_link_distance=tm.max_initial_link_distance, lambda2=tm.lambda2,
+            n_links=tm.n_links, centre_target_distance=tm.centre_target_distance,
             saturated_count=int(np.count_nonzero(k.saturated))), log_time=t_ns, publish_time=t_ns)
 
     def _write_tf(self, st: Tick, t_ns: int) -> None:

@@ -154,11 +154,12 @@ class RerunSink:
         S["world/uavs/trails"].append(np.concatenate([np.stack(self._knots_q[-keep:], axis=1),
                                                       k.q[:, None, :]], axis=1))
         S["world/target/path"].append(np.vstack([np.asarray(self._knots_target), k.target[None, :2]])[None])
-        for key, v in (("plots/error/mean", k.mean_error), ("plots/error/uav", k.error),
-                       ("plots/distance/min_pair", k.min_pair_distance),
-                       ("plots/distance/max_initial_link", k.max_initial_link_distance),
-                       ("plots/lambda2", k.lambda2), ("plots/n_links", float(k.n_links)),
-                       ("plots/centre_target_distance", k.centre_target_distance)):
+        tm = k.team
+        for key, v in (("plots/error/mean", tm.mean_error), ("plots/error/uav", tm.error),
+                       ("plots/distance/min_pair", tm.min_pair_distance),
+                       ("plots/distance/max_initial_link", tm.max_initial_link_distance),
+                       ("plots/lambda2", tm.lambda2), ("plots/n_links", float(tm.n_links)),
+                       ("plots/centre_target_distance", tm.centre_target_distance)):
             self._series.setdefault(key, []).append(v)
         self.ticks += 1
         if len(self._t) >= self.flush_ticks:

@@ -9,11 +9,13 @@ and every recorder consumes it the same way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RunHeader", "Tick", "header_from_sim", "tick_from_record"]
+from ..sim import TeamMetrics
+
+__all__ = ["RunHeader", "Tick", "TickConsumer", "header_from_sim", "tick_from_record"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,8 @@ class Tick:
     a_cmd, w_cmd: (N,) commands over [t, t+T); a, w: (N,) realised over
     [t-T, t] (zeros at the first tick); u: (N, 2); saturated: (N,) bool.
     degree: (N,). link_i, link_j, link_dist, link_initial: (L,).
-    error: (N,) m; the team scalars as in :class:`mjtrack.sim.TeamMetrics`.
+    team: the loop's :class:`mjtrack.sim.TeamMetrics` (per-UAV error, mean
+    error, closest pair, lambda_2, ...).
     """
 
     k: int
@@ -77,15 +80,7 @@ class Tick:
     link_j: np.ndarray
     link_dist: np.ndarray
     link_initial: np.ndarray
-    error: np.ndarray
-    mean_error: float
-    min_pair_distance: float
-    min_pair: tuple[int, int]
-    max_initial_link_distance: float
-    lambda2: float
-    n_links: int
-    centre_target_distance: float
-    extra: dict = field(default_factory=dict)
+    team: TeamMetrics
 
 
 def header_from_sim(sim) -> RunHeader:
@@ -109,7 +104,7 @@ def header_from_sim(sim) -> RunHeader:
 
 def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: float) -> Tick:
     """Flatten a StepRecord; ``prev`` (the tick before) gives the realised a, w."""
-    st, cmd, g, tm = rec.truth, rec.command, rec.graph, rec.team
+    st, cmd, g = rec.truth, rec.command, rec.graph
     if prev is None:
         a = w = np.zeros_like(st.speed)
     else:
@@ -117,5 +112,43 @@ def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: floa
     i, j = g.undirected()
     return Tick(rec.k, rec.t, st.q, st.p, st.speed, st.heading, st.target, rec.target_accel, rec.z, rec.rho,
                 rec.x_hat, rec.M, cmd.a, cmd.w, a, w, cmd.u, cmd.saturated, g.degree, i, j, g.dist[: i.size],
-                link_initial, tm.error, tm.mean_error, tm.min_pair_distance, tm.min_pair,
-                tm.max_initial_link_distance, tm.lambda2, tm.n_links, tm.centre_target_distance)
+                link_initial, rec.team)
+
+
+class TickConsumer:
+    """Base of the recorders: turns step records into ticks and hands them
+    on in batches of ``batch`` to :meth:`ship` (subclasses), ending with
+    :meth:`close` (``completed`` says whether the run got to its end)."""
+
+    batch = 25
+
+    def start(self, sim) -> None:
+        self.sim = sim
+        self._initial = sim.controller.initial_links
+        self._prev: Tick | None = None
+        self._buf: list[Tick] = []
+        self.open(header_from_sim(sim))
+
+    def __call__(self, rec) -> None:
+        tick = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev, self.sim.T)
+        self._prev = tick
+        self._buf.append(tick)
+        if len(self._buf) >= self.batch:
+            self.ship(self._buf)
+            self._buf = []
+
+    def finish(self) -> None:
+        if self._buf:
+            self.ship(self._buf)
+            self._buf = []
+        self.close(bool(getattr(self.sim, "completed", False)))
+
+    # -- for subclasses -------------------------------------------------------
+    def open(self, header: RunHeader) -> None:
+        raise NotImplementedError
+
+    def ship(self, ticks: list[Tick]) -> None:
+        raise NotImplementedError
+
+    def close(self, completed: bool) -> None:
+        raise NotImplementedError

@@ -39,7 +39,7 @@ import numpy as np
 
 from .ellipse import cov_ellipses
 from .style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA
-from .tick import RunHeader, Tick, header_from_sim, tick_from_record
+from .tick import RunHeader, Tick, TickConsumer
 
 __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "FrameRenderer", "render_ticks", "frame_states", "CAMERAS",
            "VideoError"]
@@ -282,7 +282,7 @@ class FrameRenderer:
     def _text(self, img: np.ndarray, f: FrameState) -> np.ndarray:
         """Status box top left (time, mean error, lambda_2, links) and legend
         bottom left, drawn on small patches and blended in (the legend once)."""
-        tk = f.tick
+        tk = f.tick.team
         lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
         lines = (f"t = {f.t:6.1f} s", f"mean error {tk.mean_error:6.2f} m", f"lambda_2 {lam}",
                  f"links {tk.n_links}   UAVs {self.h.n}")
@@ -520,13 +520,13 @@ def _iter_conn(conn):
             return
 
 
-class VideoRecorder:
+class VideoRecorder(TickConsumer):
     """Simulation consumer writing ``path`` (MP4) and ``still`` (PNG of the last frame).
 
-    Rendering runs in forked workers (see :class:`VideoPipeline`), fed
+    Rendering runs in worker processes (see :class:`VideoPipeline`), fed
     batches of ticks. MuJoCo picks its GL backend at ``import mujoco``;
     ``import mjtrack`` sets ``MUJOCO_GL=egl`` on Linux unless it is already
-    set, so import mjtrack before mujoco (or set MUJOCO_GL yourself).
+    set, and the workers get MUJOCO_GL=egl unless it is set otherwise.
     """
 
     def __init__(self, path: str | Path, opts: VideoOptions = VideoOptions(), still: str | Path | None = None,
@@ -541,24 +541,13 @@ class VideoRecorder:
     def files(self) -> list[Path]:
         return [self.path] + ([self.still] if self.still else [])
 
-    def start(self, sim) -> None:
-        self.sim = sim
-        self._pipe = VideoPipeline(header_from_sim(sim), self.opts, self.path, self.still, self.workers)
-        self._initial = sim.controller.initial_links
-        self._prev = None
-        self._buf = []
+    def open(self, header: RunHeader) -> None:
+        self._pipe = VideoPipeline(header, self.opts, self.path, self.still, self.workers)
 
-    def __call__(self, rec) -> None:
-        tick = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev, self.sim.T)
-        self._prev = tick
-        self._buf.append(tick)
-        if len(self._buf) >= self.batch:
-            self._pipe.feed(self._buf)
-            self._buf = []
+    def ship(self, ticks) -> None:
+        self._pipe.feed(ticks)
 
-    def finish(self) -> None:
-        self._pipe.feed(self._buf)
-        self._buf = []
+    def close(self, completed: bool) -> None:
         try:
             self.frames = self._pipe.close()
         except VideoError as e:

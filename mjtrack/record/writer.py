@@ -20,7 +20,7 @@ import signal
 import traceback
 from pathlib import Path
 
-from .tick import RunHeader, header_from_sim, tick_from_record
+from .tick import RunHeader, TickConsumer
 
 __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 
@@ -110,7 +110,7 @@ def _serve(conn, paths, header) -> None:
             pass
 
 
-class Recorders:
+class Recorders(TickConsumer):
     """Simulation consumer writing ``run.mcap`` and/or ``run.rrd`` into ``out_dir``.
 
     Args:
@@ -135,48 +135,31 @@ class Recorders:
     def files(self) -> list[Path]:
         return list(self.paths.values())
 
-    def start(self, sim) -> None:
-        self.sim = sim
-        header = header_from_sim(sim)
-        self._initial = sim.controller.initial_links
-        self._prev = None
-        self._buf = []
-        if self.background:
-            if "mcap" in self.paths:  # import in the parent, so the fork inherits them
-                from . import mcaplog  # noqa: F401
-            if "rerun" in self.paths:
-                from . import rrd  # noqa: F401
-            ctx = mp.get_context("fork")
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_serve, args=(child, self.paths, header), daemon=True,
-                                     name="mjtrack-recorders")
-            self._proc.start()
-            child.close()
-        else:
+    def open(self, header: RunHeader) -> None:
+        if not self.background:
             self._sinks = _SinkSet(self.paths, header)
-
-    def __call__(self, rec) -> None:
-        tick = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev, self.sim.T)
-        self._prev = tick
-        self._buf.append(tick)
-        if len(self._buf) >= self.batch:
-            self._send()
-
-    def _send(self) -> None:
-        if not self._buf:
             return
-        if self.background:
-            try:
-                self._conn.send(("ticks", self._buf))
-            except (BrokenPipeError, OSError):
-                self._fail("the recorder process stopped")
-        else:
-            self._sinks.write(self._buf)
-        self._buf = []
+        if "mcap" in self.paths:  # import in the parent, so the fork inherits them
+            from . import mcaplog  # noqa: F401
+        if "rerun" in self.paths:
+            from . import rrd  # noqa: F401
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, self.paths, header), daemon=True,
+                                 name="mjtrack-recorders")
+        self._proc.start()
+        child.close()
 
-    def finish(self) -> None:
-        completed = bool(getattr(self.sim, "completed", False))
-        self._send()
+    def ship(self, ticks) -> None:
+        if not self.background:
+            self._sinks.write(ticks)
+            return
+        try:
+            self._conn.send(("ticks", ticks))
+        except (BrokenPipeError, OSError):
+            self._fail("the recorder process stopped")
+
+    def close(self, completed: bool) -> None:
         if not self.background:
             errors = self._sinks.close(completed)
             if errors:
