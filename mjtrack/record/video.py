@@ -400,17 +400,28 @@ class VideoPipeline:
         opts.check()
         self.opts, self.path, self.still = opts, Path(path), (Path(still) if still else None)
         self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.k = workers or min(2, os.cpu_count() or 1)
+        # One more worker than cores keeps both cores busy while one worker
+        # waits for the encoder to take its frame (2 cores: 3 workers measured
+        # 25.1 ms/frame against 26.6 with 2).
+        self.k = workers or min(4, (os.cpu_count() or 1) + 1)
         self.tick_conns, self.frame_conns, self.procs = [], [], []
         env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
         env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
         if self.k > 1:
-            env["LP_NUM_THREADS"] = "1"  # llvmpipe: one thread per worker, the workers share the cores
+            # llvmpipe: rasterise in the worker's own thread (0 = no helper threads;
+            # measured 35.6 ms/frame against 45.4 with 1 helper), the workers share the cores.
+            env["LP_NUM_THREADS"] = "0"
         for rank in range(self.k):
             # A fresh interpreter per worker (not a fork: a parent that has a GL
             # context, or threads, must not be forked), talking over socket pairs.
             t_parent, t_child = socket.socketpair()
             f_parent, f_child = socket.socketpair()
+            # Room for a few frames in flight, so a worker that is ahead does not
+            # wait for the encoder to take its previous frame.
+            frame_bytes = opts.width * opts.height * 3
+            for sock in (f_parent, f_child):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 * frame_bytes)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * frame_bytes)
             fds = [t_child.fileno(), f_child.fileno()]
             p = subprocess.Popen([sys.executable, "-m", "mjtrack.record.render_worker", str(fds[0]), str(fds[1])],
                                  pass_fds=fds, env=env, stdin=subprocess.DEVNULL,
@@ -433,7 +444,10 @@ class VideoPipeline:
         o = self.opts
         try:
             c = av.open(str(self.tmp), mode="w", format="mp4")
-            s = c.add_stream("libx264", rate=o.fps, options={"crf": str(o.crf), "preset": o.preset})
+            # One x264 thread: the cores are busy rendering, and frame threads cost
+            # CPU (5.6 against 3.6 ms a frame measured here).
+            s = c.add_stream("libx264", rate=o.fps, options={"crf": str(o.crf), "preset": o.preset,
+                                                             "threads": "1"})
             s.width, s.height, s.pix_fmt = o.width, o.height, "yuv420p"
             f = 0
             while True:
