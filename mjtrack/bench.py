@@ -13,7 +13,10 @@ Prints, measured in one run on this machine:
 5. video of Example 1 at 640x480, 30 fps: the bare ``mujoco.Renderer``
    render-and-read cost per frame of the same scene, the full recorder's
    cost per frame (simulation + overlays + text + H.264, both cores), and a
-   serial one-process render + encode for comparison.
+   serial one-process render + encode for comparison;
+6. a sweep of 32 runs of Example 1 (60 s, MuJoCo, no recordings): serial,
+   the local process pool and Ray on all cores, the speed-up and each
+   engine's overhead per run.
 
 Team scenarios for N > 4: a square grid with 150 m spacing (about 17
 neighbours each at R = 350 m) with the target at its centre.
@@ -236,6 +239,36 @@ def bench_video(duration_s: float = 60.0, width: int = 640, height: int = 480, f
             "ratio": full_wall / vr.frames / bare, "serial_ratio": serial / bare}
 
 
+def bench_sweep(runs: int = 32, engines=("serial", "local", "ray")) -> dict:
+    """Wall time of the same sweep on each engine, in one process."""
+    import tempfile
+
+    from .sweep import Sweep, run_sweep
+
+    s = load_scenario(EXAMPLE1)
+    out = {"runs": runs, "cores": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp:
+        for eng in engines:
+            if eng == "ray":
+                import ray
+
+                t0 = time.perf_counter()
+                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+                out["ray_start_s"] = time.perf_counter() - t0
+            try:
+                res = run_sweep(Sweep(s, runs, (), ["mujoco"]), Path(tmp) / eng, engine=eng, progress=False)
+            finally:
+                if eng == "ray":
+                    ray.shutdown()
+            busy = float(res["rows"]["run_wall_s"].sum())
+            workers = 1 if eng == "serial" else os.cpu_count()
+            out[eng] = {"wall_s": res["wall_s"], "overhead_per_run_s": (res["wall_s"] * workers - busy) / runs,
+                        "failed": res["failed"]}
+    for eng in engines:
+        out[eng]["speedup"] = out["serial"]["wall_s"] / out[eng]["wall_s"]
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m mjtrack.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only")
@@ -270,6 +303,14 @@ def main(argv=None) -> None:
           f"(goal <= 1.3x), {v['full_wall_s']:.1f} s wall")
     print(f"   serial render + overlays + encode    {v['serial_ms']:7.2f} ms/frame  = {v['serial_ratio']:.2f}x bare, "
           f"{v['serial_wall_s']:.1f} s wall")
+
+    sw = bench_sweep(8 if args.quick else 32)
+    print(f"\n6. Sweep of {sw['runs']} runs of Example 1 (60 s, MuJoCo), {sw['cores']} cores")
+    for eng in ("serial", "local", "ray"):
+        r = sw[eng]
+        extra = f" (+ {sw['ray_start_s']:.1f} s to start the local Ray cluster)" if eng == "ray" else ""
+        print(f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x (goal >= 1.8x)  "
+              f"overhead {r['overhead_per_run_s'] * 1e3:6.1f} ms/run{extra}")
 
 
 if __name__ == "__main__":

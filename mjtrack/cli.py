@@ -4,6 +4,8 @@
                 [--no-mcap] [--no-rerun] [--video [--fps N] [--resolution WxH] [--camera NAME]]
     mjtrack render LOG.mcap [--out FILE.mp4] [--fps N] [--resolution WxH] [--camera NAME]
     mjtrack fidelity SCENARIO [--out DIR]
+    mjtrack sweep SCENARIO --seeds N [--grid KEY=V1,V2 ...] [--plant P1,P2] [--workers K]
+                  [--engine local|ray|serial] [--address RAY_ADDRESS] --out DIR
     mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario
 
 Bad input ends with one line on stderr, ``error: FILE: KEY: REASON``, and
@@ -260,6 +262,53 @@ def fidelity(
         f"  meets goal: {'yes' if r['meets_goal'] else 'NO'}",
         f"  wrote {out / 'fidelity.json'} and {out / 'fidelity.png'}",
     ]))
+
+
+@app.command()
+def sweep(
+    scenario: ScenarioArg,
+    out: Annotated[Path, typer.Option(help="Output directory: runs/, results.parquet, results.csv, "
+                                           "aggregate.csv, error_bands.png, boxplots.png.")],
+    seeds: Annotated[int, typer.Option(help="Seeds per grid point and plant (seed i from base seed and i).")] = 8,
+    grid: Annotated[Optional[list[str]], typer.Option(
+        metavar="KEY=V1,V2", help="Scenario values to sweep, e.g. estimation.consensus_gain=0,0.5. "
+                                  "Repeatable; every combination is a grid point.")] = None,
+    plant: Annotated[str, typer.Option(help="Plant(s), comma-separated: mujoco, kinematic.")] = "mujoco",
+    workers: Annotated[Optional[int], typer.Option(help="Parallel runs (default: all cores).")] = None,
+    engine: Annotated[str, typer.Option(help="local (process pool), ray, or serial.")] = "local",
+    address: Annotated[Optional[str], typer.Option(help="Ray cluster address (engine ray); "
+                                                        "default starts a local cluster.")] = None,
+    duration: Annotated[Optional[float], typer.Option(help="Simulated time per run, s.")] = None,
+    set_: SetOpt = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Run many seeds over a grid of scenario values and plants, in parallel.
+
+    Re-running into the same DIR skips runs already finished. Every row of
+    results.parquet says how to repeat that run alone with mjtrack run.
+    """
+    from .sweep import ENGINES, Sweep, parse_grid, run_sweep
+
+    if engine not in ENGINES:
+        raise UsageError(f"--engine: unknown engine {engine!r}, choose one of: {', '.join(ENGINES)}")
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers: must be >= 1, got {workers}")
+    if address and engine != "ray":
+        raise UsageError("--address: only with --engine ray")
+    s = _load(scenario, set_)
+    sw = Sweep(s, seeds, parse_grid(grid or []), [p.strip() for p in plant.split(",") if p.strip()], duration)
+    _prepare_out(out)
+    res = run_sweep(sw, out, engine, workers, address, progress=progress and sys.stderr.isatty())
+    rows = res["rows"]
+    failed = rows[rows["status"] != "ok"] if len(rows) else rows
+    lines = [f"{s.run.name}: {len(rows)} runs ({res['done']} run now in {res['wall_s']:.1f} s with engine "
+             f"{engine}, {res['skipped']} already done), {len(failed)} failed"]
+    for _, r in failed.iterrows():
+        lines.append(f"  failed {r['run_id']} (seed {r['seed']}): {str(r['error']).splitlines()[0]}")
+    lines.append(f"  wrote {out / 'results.parquet'}, results.csv, aggregate.csv, error_bands.png, boxplots.png")
+    typer.echo("\n".join(lines))
+    if len(failed):
+        raise typer.Exit(1)
 
 
 @app.command("scenario")

@@ -1,0 +1,456 @@
+"""Monte-Carlo and parameter sweeps: many independent runs of one scenario.
+
+A sweep is the product of a grid of scenario values (``--grid KEY=V1,V2``,
+any number of keys), plants and seed indices 0..S-1. Run seed i is derived
+from the scenario's base seed and i alone (:func:`run_seed`), so every grid
+point and plant sees the same random draws for seed i (paired comparisons),
+and any run is repeated alone by ``mjtrack run SCENARIO --set KEY=V --seed
+SEED --plant P`` (each row holds that command).
+
+Engines, all behind one :class:`concurrent.futures.Executor`-shaped loop:
+``serial`` (in-process), ``local`` (a process pool over the cores) and
+``ray`` (an existing cluster via ``address``, or a local one). Workers get a
+small spec (scenario TOML text, plant, seed) and send back one small row
+(summary metrics, wall time) plus the mean-error curve; no logs travel.
+
+Each finished run is written at once to ``DIR/runs/RUN_ID.json`` (atomic
+rename), so re-running the same sweep into the same directory skips what is
+done, and an interrupted sweep leaves only whole files. The tables
+(``results.parquet``, ``results.csv``, ``aggregate.csv``) and figures are
+rebuilt from those files at the end, also atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .config import Scenario, ScenarioError, parse_scenario
+
+__all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES",
+           "claims", "CLAIMS"]
+
+ENGINES = ("local", "ray", "serial")
+
+#: The paper's claims, as tests on one run's summary (and its scenario).
+CLAIMS = {
+    "links_kept": "every initial link stays within R",
+    "no_pair_closer_than_r": "no two UAVs closer than the safety distance r",
+    "bounded_error": "mean estimation error after 10 s stays below 3 sigma_0",
+    "group_follows_target": "mean distance of the group centre from the target below R",
+}
+
+
+def claims(summary: dict, scenario: Scenario) -> dict[str, bool]:
+    """Pass/fail of each of :data:`CLAIMS` for one run."""
+    bound = 3.0 * scenario.sensing.sigma0_m
+    err = summary.get("max_mean_error_after_10s_m", float("nan"))
+    return {
+        "links_kept": bool(summary["initial_links_kept"]),
+        "no_pair_closer_than_r": bool(summary["safety_distance_kept"]),
+        "bounded_error": bool(err == err and err <= bound),
+        "group_follows_target": bool(summary["mean_center_target_distance_m"] <= scenario.network.comm_range_m),
+    }
+
+
+def run_seed(base_seed: int, index: int) -> int:
+    """Seed of seed index ``index`` of a sweep with base seed ``base_seed``."""
+    return int(np.random.SeedSequence([int(base_seed), int(index)]).generate_state(1, np.uint32)[0])
+
+
+def parse_grid(items: Iterable[str], source: str = "--grid") -> list[tuple[str, list[Any]]]:
+    """``["a.b=1,2", "c.d=x,y"]`` -> ``[("a.b", [1, 2]), ("c.d", ["x", "y"])]`` (values as TOML)."""
+    out = []
+    for item in items:
+        key, sep, vals = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not vals.strip():
+            raise ScenarioError(source, key or item, "expected KEY=V1,V2,...")
+        parsed = []
+        for v in vals.split(","):
+            v = v.strip()
+            try:
+                parsed.append(tomllib.loads(f"v = {v}")["v"])
+            except tomllib.TOMLDecodeError:
+                parsed.append(v)
+        if any(k == key for k, _ in out):
+            raise ScenarioError(source, key, "given twice")
+        out.append((key, parsed))
+    return out
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: what a worker needs (small, picklable)."""
+
+    run_id: str
+    point: int                 # grid point index
+    params: dict               # grid key -> value
+    plant: str
+    seed_index: int
+    seed: int
+    scenario_toml: str         # the grid point's full scenario
+    scenario_file: str
+    duration_s: float | None
+
+
+def run_one(spec: RunSpec) -> dict:
+    """Run one spec; never raises: a failure is a row with status 'failed'."""
+    from .sim import Simulation
+
+    row = {"run_id": spec.run_id, "point": spec.point, "plant": spec.plant, "seed_index": spec.seed_index,
+           "seed": spec.seed, **{f"param.{k}": v for k, v in spec.params.items()}}
+    sets = " ".join(f"--set {k}={json.dumps(v) if isinstance(v, str) else v}" for k, v in spec.params.items())
+    row["repeat"] = (f"mjtrack run {spec.scenario_file} {sets} --seed {spec.seed} --plant {spec.plant}"
+                     + (f" --duration {spec.duration_s:g}" if spec.duration_s else "")).replace("  ", " ")
+    t0 = time.perf_counter()
+    try:
+        s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
+        curve: list[float] = []
+
+        class _Curve:  # the mean-error curve, for error bands across seeds
+            def start(self, sim):
+                pass
+
+            def __call__(self, rec):
+                curve.append(rec.team.mean_error)
+
+            def finish(self):
+                pass
+
+        summary = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s).run([_Curve()])
+        row.update({k: v for k, v in summary.items() if not k.startswith("version_") and k not in
+                    ("scenario_file", "min_pair")})
+        row.update({f"claim.{k}": v for k, v in claims(summary, s).items()})
+        row["status"], row["error"] = "ok", ""
+        row["curve_mean_error_m"] = curve
+    except Exception as e:  # reported per run; the sweep goes on
+        row["status"] = "failed"
+        row["error"] = f"{type(e).__name__}: {e}"
+        if os.environ.get("MJTRACK_DEBUG"):
+            row["error"] += "\n" + traceback.format_exc()
+    row["run_wall_s"] = time.perf_counter() - t0
+    row["worker_pid"] = os.getpid()
+    return row
+
+
+class Sweep:
+    """The runs of a sweep and where they go.
+
+    Args:
+        scenario: the base scenario; grid values override it.
+        seeds: seed indices per grid point and plant.
+        grid: [(dotted key, values)]; every combination is a grid point.
+        plants: plant names.
+        duration_s: overrides run.duration_s for every run.
+    """
+
+    def __init__(self, scenario: Scenario, seeds: int, grid=(), plants=("mujoco",), duration_s=None):
+        from .plant import PLANTS
+
+        if seeds < 1:
+            raise ScenarioError("--seeds", "seeds", f"must be >= 1, got {seeds}")
+        for p in plants:
+            if p not in PLANTS:
+                raise ScenarioError("--plant", "plant", f"unknown plant {p!r}, choose from {', '.join(PLANTS)}")
+        self.scenario, self.seeds, self.grid, self.plants = scenario, int(seeds), list(grid), list(plants)
+        self.duration_s = duration_s
+        keys = [k for k, _ in self.grid]
+        self.points = [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in self.grid))]
+        # Validate every grid point now: a bad value is one line before anything runs.
+        src = scenario.source
+        self.point_scenarios = [scenario.with_overrides(p) if p else scenario for p in self.points]
+        if duration_s is not None:
+            self.point_scenarios = [s.with_overrides({"run.duration_s": float(duration_s)})
+                                    for s in self.point_scenarios]
+        self.base_seed = scenario.run.seed
+        self.scenario_file = src
+
+    def key(self) -> dict:
+        """What identifies this sweep (its directory must hold the same one)."""
+        return {"scenario_sha256": hashlib.sha256(self.scenario.text.encode()).hexdigest(),
+                "scenario_file": self.scenario_file, "grid": self.grid, "plants": self.plants,
+                "seeds": self.seeds, "base_seed": self.base_seed, "duration_s": self.duration_s}
+
+    def specs(self) -> list[RunSpec]:
+        out = []
+        for j, (params, s) in enumerate(zip(self.points, self.point_scenarios)):
+            text = s.to_toml()
+            for plant in self.plants:
+                for i in range(self.seeds):
+                    out.append(RunSpec(f"g{j:03d}-{plant}-s{i:04d}", j, params, plant, i,
+                                       run_seed(self.base_seed, i), text, self.scenario_file, self.duration_s))
+        return out
+
+
+def _write_atomic(path: Path, data: str | bytes) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    (tmp.write_bytes if isinstance(data, bytes) else tmp.write_text)(data)
+    os.replace(tmp, path)
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        return v.item()
+    return v
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _one_thread() -> None:
+    """Pool worker start-up: one BLAS thread per worker. The runs are parallel
+    already; a forked worker inherits the parent's BLAS pool, which would
+    oversubscribe the cores (measured: 1.80x -> 1.98x speed-up on 2 cores)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _executor(engine: str, workers: int, address: str | None):
+    """(submit(fn, spec) -> future-like, wait-iterator, shutdown). Futures are
+    concurrent.futures ones for local/serial and wrapped Ray refs for ray."""
+    import concurrent.futures as cf
+
+    if engine == "serial":
+        class _Now:
+            def submit(self, fn, arg):
+                f = cf.Future()
+                f.set_result(fn(arg))
+                return f
+
+            def shutdown(self, cancel_futures=False):
+                pass
+
+        return _Now(), cf.as_completed
+    if engine == "local":
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_one_thread), cf.as_completed
+    if engine == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            kw = {"address": address} if address else {"num_cpus": workers}
+            ray.init(include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {v: "1" for v in _THREAD_VARS}}, **kw)
+        remote = ray.remote(num_cpus=1)(run_one)
+
+        class _Ray:
+            def submit(self, fn, arg):
+                return remote.remote(arg).future()  # a concurrent.futures.Future
+
+            def shutdown(self, cancel_futures=False):
+                pass
+
+        return _Ray(), cf.as_completed
+    raise ScenarioError("--engine", "engine", f"unknown engine {engine!r}, choose from {', '.join(ENGINES)}")
+
+
+def run_sweep(sweep: Sweep, out: Path, engine: str = "local", workers: int | None = None,
+              address: str | None = None, progress: bool = True) -> dict:
+    """Run what is not yet done into ``out`` and rebuild the tables and figures.
+
+    Returns {"done": ..., "skipped": ..., "failed": ..., "wall_s": ..., "rows": DataFrame}.
+    """
+    out = Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    key_path = out / "sweep.json"
+    key = sweep.key()
+    if key_path.exists():
+        old = json.loads(key_path.read_text())
+        if old != json.loads(json.dumps(key)):
+            raise ScenarioError(str(key_path), "", "this directory holds a different sweep (scenario, grid, "
+                                "plants, seeds or duration differ): use another --out")
+    else:
+        _write_atomic(key_path, json.dumps(key, indent=2) + "\n")
+    specs = sweep.specs()
+    todo = [s for s in specs if not _finished(runs_dir / f"{s.run_id}.json")]
+    workers = workers or os.cpu_count() or 1
+    failed = 0
+    t0 = time.perf_counter()
+    if todo:
+        ex, as_completed = _executor(engine, min(workers, len(todo)), address)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), unit="run", desc="sweep", delay=0.5)
+        try:
+            futs = {ex.submit(run_one, s): s for s in todo}
+            for f in as_completed(futs):
+                spec = futs[f]
+                try:
+                    row = f.result()
+                except Exception as e:  # the worker itself died
+                    row = {"run_id": spec.run_id, "point": spec.point, "plant": spec.plant,
+                           "seed_index": spec.seed_index, "seed": spec.seed, "status": "failed",
+                           "error": f"worker lost: {type(e).__name__}: {e}"}
+                failed += row["status"] != "ok"
+                _write_atomic(runs_dir / f"{spec.run_id}.json",
+                              json.dumps({k: _clean(v) for k, v in row.items()}) + "\n")
+                if bar is not None:
+                    bar.update()
+                    bar.set_postfix(failed=failed)
+        finally:
+            if bar is not None:
+                bar.close()
+            ex.shutdown(cancel_futures=True)
+    wall = time.perf_counter() - t0
+    rows = load_rows(runs_dir, [s.run_id for s in specs])
+    write_tables(rows, out, sweep)
+    return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall,
+            "rows": rows}
+
+
+def _finished(path: Path) -> bool:
+    if not path.exists():
+        return False
+    try:
+        return json.loads(path.read_text()).get("status") == "ok"
+    except (json.JSONDecodeError, OSError):
+        return False
+
+
+def load_rows(runs_dir: Path, run_ids: list[str]):
+    """One row per run (DataFrame, sorted by run id), curves excluded."""
+    import pandas as pd
+
+    rows = []
+    for rid in run_ids:
+        p = runs_dir / f"{rid}.json"
+        if p.exists():
+            r = json.loads(p.read_text())
+            r.pop("curve_mean_error_m", None)
+            rows.append(r)
+    return pd.DataFrame(rows).sort_values("run_id").reset_index(drop=True) if rows else pd.DataFrame()
+
+
+def load_curves(runs_dir: Path, run_ids: list[str]) -> dict[str, np.ndarray]:
+    out = {}
+    for rid in run_ids:
+        p = runs_dir / f"{rid}.json"
+        if p.exists():
+            c = json.loads(p.read_text()).get("curve_mean_error_m")
+            if c:
+                out[rid] = np.asarray(c, float)
+    return out
+
+
+KEY_METRICS = ("mean_error_after_10s_m", "min_pair_distance_m", "max_initial_link_distance_m", "min_lambda2",
+               "mean_center_target_distance_m", "saturated_fraction")
+
+
+def aggregate(rows, sweep: Sweep):
+    """Per grid point and plant: count, failures, mean/std/quantiles of the
+    key metrics and the fraction of runs in which each claim held."""
+    import pandas as pd
+
+    if rows.empty:
+        return pd.DataFrame()
+    params = [c for c in rows.columns if c.startswith("param.")]
+    out = []
+    for (point, plant), g in rows.groupby(["point", "plant"], sort=True):
+        ok = g[g["status"] == "ok"]
+        rec = {"point": point, "plant": plant, **{p: g[p].iloc[0] for p in params},
+               "runs": len(g), "failed": int((g["status"] != "ok").sum())}
+        for m in KEY_METRICS:
+            v = ok[m].astype(float) if m in ok else pd.Series(dtype=float)
+            rec.update({f"{m}.mean": v.mean(), f"{m}.std": v.std(ddof=1) if len(v) > 1 else float("nan"),
+                        f"{m}.q10": v.quantile(0.1), f"{m}.median": v.median(), f"{m}.q90": v.quantile(0.9)})
+        for c in CLAIMS:
+            col = f"claim.{c}"
+            rec[f"{col}.fraction"] = float(ok[col].astype(bool).mean()) if col in ok and len(ok) else float("nan")
+        out.append(rec)
+    return pd.DataFrame(out)
+
+
+def write_tables(rows, out: Path, sweep: Sweep) -> None:
+    """results.parquet, results.csv, aggregate.csv and the figures, each atomically."""
+    if rows.empty:
+        return
+    tmp = out / "results.parquet.partial"
+    rows.to_parquet(tmp, index=False)
+    os.replace(tmp, out / "results.parquet")
+    _write_atomic(out / "results.csv", rows.to_csv(index=False))
+    agg = aggregate(rows, sweep)
+    _write_atomic(out / "aggregate.csv", agg.to_csv(index=False))
+    plot_sweep(rows, load_curves(out / "runs", list(rows["run_id"])), sweep, out)
+
+
+def _label(row, params) -> str:
+    """Short grid-point label: the last part of each key (``consensus_gain=0.5``)."""
+    return ", ".join(f"{p.rsplit('.', 1)[-1]}={row[p]}" for p in params) or "base"
+
+
+def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
+    """error_bands.png: mean error over time, median and 10-90 % band per grid
+    point and plant; boxplots.png: key metrics per grid point and plant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    params = [c for c in rows.columns if c.startswith("param.")]
+    ok = rows[rows["status"] == "ok"]
+    groups = list(ok.groupby(["point", "plant"], sort=True))
+    T = sweep.scenario.timing.sensor_period_s
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for (point, plant), g in groups:
+        cs = [curves[r] for r in g["run_id"] if r in curves]
+        if not cs:
+            continue
+        n = min(len(c) for c in cs)
+        arr = np.stack([c[:n] for c in cs])
+        t = np.arange(n) * T
+        lo, med, hi = np.quantile(arr, [0.1, 0.5, 0.9], axis=0)
+        line, = ax.plot(t, med, lw=1.6, ls="--" if plant == "kinematic" else "-",
+                        label=f"{_label(g.iloc[0], params)} [{plant}] (n={len(cs)})")
+        ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("mean estimation error (m)")
+    ax.set_title(f"{sweep.scenario.run.name}: median and 10-90 % band over seeds")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, out / "error_bands.png")
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4), constrained_layout=True)
+    labels = [f"{_label(g.iloc[0], params)}\n[{plant}]" for (point, plant), g in groups]
+    for ax, (m, unit) in zip(axes, (("mean_error_after_10s_m", "m"), ("min_pair_distance_m", "m"),
+                                    ("max_initial_link_distance_m", "m"))):
+        ax.boxplot([g[m].astype(float).to_numpy() for _, g in groups], tick_labels=labels)
+        ax.set_title(m.removesuffix("_m").replace("_", " "))
+        ax.set_ylabel(unit)
+        ax.tick_params(axis="x", labelsize=7, labelrotation=25)
+        ax.grid(alpha=0.3)
+    r, R = sweep.scenario.network.safety_distance_m, sweep.scenario.network.comm_range_m
+    axes[1].axhline(r, color="r", ls="--", lw=1, label=f"r = {r:g} m")
+    axes[2].axhline(R, color="k", ls="--", lw=1, label=f"R = {R:g} m")
+    axes[1].legend(fontsize=8)
+    axes[2].legend(fontsize=8)
+    _save(fig, out / "boxplots.png")
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(path.stem + ".partial.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

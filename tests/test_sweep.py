@@ -1,0 +1,132 @@
+"""Sweeps: engines agree, failures are contained, resume, repeatability."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import mjtrack
+from conftest import EXAMPLES
+from mjtrack.cli import main
+from mjtrack.config import ScenarioError
+from mjtrack.sim import Simulation
+from mjtrack.sweep import Sweep, parse_grid, run_seed, run_sweep
+
+VOLATILE = ["run_wall_s", "worker_pid", "wall_time_s", "real_time_factor"]
+
+
+def small_sweep(seeds=3):
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    return Sweep(s, seeds, parse_grid(["estimation.consensus_gain=0,0.5"]), ["kinematic"], duration_s=12.0)
+
+
+def rows_of(res):
+    return res["rows"].drop(columns=VOLATILE).sort_values("run_id").reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    return out, run_sweep(small_sweep(), out, engine="serial", progress=False)
+
+
+def test_serial_local_and_ray_rows_identical(serial, tmp_path):
+    _, ser = serial
+    loc = run_sweep(small_sweep(), tmp_path / "local", engine="local", workers=2, progress=False)
+    assert loc["failed"] == 0 and len(loc["rows"]) == 6
+    pd.testing.assert_frame_equal(rows_of(ser), rows_of(loc))
+    assert loc["rows"]["worker_pid"].nunique() == 2  # really ran in two processes
+    import ray
+
+    try:
+        ray_res = run_sweep(small_sweep(), tmp_path / "ray", engine="ray", workers=2, progress=False)
+    finally:
+        ray.shutdown()
+    pd.testing.assert_frame_equal(rows_of(ser), rows_of(ray_res))
+
+
+def test_tables_and_figures(serial):
+    out, res = serial
+    df = pd.read_parquet(out / "results.parquet")
+    assert len(df) == 6 and set(df["status"]) == {"ok"}
+    assert {"param.estimation.consensus_gain", "seed", "mean_error_after_10s_m", "claim.links_kept",
+            "run_wall_s", "repeat"} <= set(df.columns)
+    agg = pd.read_csv(out / "aggregate.csv")
+    assert list(agg["param.estimation.consensus_gain"]) == [0.0, 0.5]
+    assert (agg["runs"] == 3).all() and (agg["claim.links_kept.fraction"] == 1.0).all()
+    g = df.groupby("param.estimation.consensus_gain")["mean_error_after_10s_m"]
+    np.testing.assert_allclose(agg["mean_error_after_10s_m.mean"], g.mean().to_numpy())
+    # Consensus helps: the filter with eps = 0.5 beats isolated filters on the same seeds.
+    assert agg["mean_error_after_10s_m.mean"][1] < agg["mean_error_after_10s_m.mean"][0]
+    from PIL import Image
+
+    for f in ("error_bands.png", "boxplots.png"):
+        px = np.asarray(Image.open(out / f).convert("L"), float)
+        assert px.std() > 10, f
+
+
+def test_a_run_repeats_alone(serial):
+    _, res = serial
+    row = res["rows"].iloc[4]
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"estimation.consensus_gain": row["param.estimation.consensus_gain"]})
+    alone = Simulation(s, "kinematic", seed=int(row["seed"]), duration_s=12.0).run()
+    assert alone["mean_error_after_10s_m"] == row["mean_error_after_10s_m"]
+    assert alone["min_pair_distance_m"] == row["min_pair_distance_m"]
+    assert f"--seed {row['seed']}" in row["repeat"] and "--set estimation.consensus_gain=" in row["repeat"]
+    assert row["seed"] == run_seed(s.run.seed, int(row["seed_index"]))
+
+
+def test_failing_run_is_reported_and_others_complete(tmp_path, monkeypatch):
+    bad_seed = run_seed(1, 1)
+    real = Simulation.run
+
+    def flaky(self, *a, **k):
+        if self.seed == bad_seed:
+            raise FloatingPointError("diverged (injected)")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Simulation, "run", flaky)  # forked pool workers inherit it
+    res = run_sweep(small_sweep(), tmp_path, engine="local", workers=2, progress=False)
+    rows = res["rows"]
+    bad = rows[rows["status"] == "failed"]
+    assert res["failed"] == 2 and set(bad["seed"]) == {bad_seed}
+    assert bad["error"].str.contains("FloatingPointError: diverged").all()
+    assert (rows[rows["status"] == "ok"]["seed"] != bad_seed).all() and (rows["status"] == "ok").sum() == 4
+
+
+def test_resume_skips_finished_runs(tmp_path):
+    first = run_sweep(small_sweep(2), tmp_path, engine="serial", progress=False)
+    assert (first["done"], first["skipped"]) == (4, 0)
+    again = run_sweep(small_sweep(2), tmp_path, engine="serial", progress=False)
+    assert (again["done"], again["skipped"]) == (0, 4)
+    victim = sorted((tmp_path / "runs").glob("*.json"))[1]
+    victim.unlink()
+    (tmp_path / "runs" / "g000-kinematic-s0000.json").write_text("{truncated")  # a corrupt leftover reruns
+    third = run_sweep(small_sweep(2), tmp_path, engine="serial", progress=False)
+    assert (third["done"], third["skipped"]) == (2, 2)
+    pd.testing.assert_frame_equal(rows_of(first), rows_of(third))
+    assert not list(tmp_path.rglob("*.partial"))
+    with pytest.raises(ScenarioError, match="different sweep"):
+        run_sweep(small_sweep(3), tmp_path, engine="serial", progress=False)
+
+
+def test_bad_grid_is_one_line_before_running(tmp_path, capsys):
+    with pytest.raises(ScenarioError, match="estimation.consensus_gain"):
+        Sweep(mjtrack.load_scenario(EXAMPLES[0]), 2, parse_grid(["estimation.consensus_gain=0,-1"]))
+    rc = main(["sweep", str(EXAMPLES[0]), "--seeds", "2", "--grid", "network.nope=1,2", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "network.nope" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_cli_sweep(tmp_path, capsys):
+    rc = main(["sweep", str(EXAMPLES[0]), "--seeds", "2", "--plant", "kinematic", "--duration", "11",
+               "--grid", "control.b=0,1", "--out", str(tmp_path), "--workers", "2"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "4 runs" in out and "0 failed" in out
+    key = json.loads((tmp_path / "sweep.json").read_text())
+    assert key["grid"] == [["control.b", [0, 1]]] and key["seeds"] == 2
