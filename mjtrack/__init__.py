@@ -26,13 +26,14 @@ if _sys.platform.startswith("linux") and "mujoco" not in _sys.modules:
     _os.environ.setdefault("MUJOCO_GL", "egl")
     _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
 
+from .analysis import RunLog, load_run
 from .config import Scenario, ScenarioError, load_scenario, parse_scenario
 from .metrics import TrajectoryRecorder
 from .sim import Simulation, StepRecord
 
 __version__ = "0.1.0"
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "Simulation", "StepRecord",
-           "TrajectoryRecorder", "RunResult", "run"]
+           "TrajectoryRecorder", "RunResult", "run", "load_run", "RunLog"]
 
 
 class RunResult:

@@ -16,7 +16,9 @@ Prints, measured in one run on this machine:
    serial one-process render + encode for comparison;
 6. a sweep of 32 runs of Example 1 (60 s, MuJoCo, no recordings): serial,
    the local process pool and Ray on all cores, the speed-up and each
-   engine's overhead per run.
+   engine's overhead per run;
+7. reading logs back (``mjtrack.load_run``): Example 1 (60 s, 4 UAVs) and a
+   10-minute, 256-UAV run, whole and with only the team topic.
 
 Team scenarios for N > 4: a square grid with 150 m spacing (about 17
 neighbours each at R = 350 m) with the target at its centre.
@@ -269,6 +271,33 @@ def bench_sweep(runs: int = 32, engines=("serial", "local", "ray")) -> dict:
     return out
 
 
+def bench_logs(big_minutes: float = 10.0, big_n: int = 256) -> dict:
+    """Seconds to load a log: Example 1, and a big run (kinematic plant)."""
+    import tempfile
+
+    from .analysis import load_run
+    from .record.writer import Recorders
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, s, plant in (("example1", load_scenario(EXAMPLE1), "mujoco"),
+                               (f"grid{big_n}_{big_minutes:g}min", team_scenario(big_n, big_minutes * 60), "kinematic")):
+            d = Path(tmp) / name
+            d.mkdir()
+            Simulation(s, plant).run([Recorders(d, ("mcap",))])
+            f = d / "run.mcap"
+            t0 = time.perf_counter()
+            run = load_run(f)
+            full = time.perf_counter() - t0
+            shape = run.q.shape
+            del run
+            t0 = time.perf_counter()
+            load_run(f, topics=["/team/metrics"])
+            team = time.perf_counter() - t0
+            out[name] = {"mb": f.stat().st_size / 1e6, "shape": shape, "all_s": full, "team_s": team}
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m mjtrack.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only")
@@ -311,6 +340,12 @@ def main(argv=None) -> None:
         extra = f" (+ {sw['ray_start_s']:.1f} s to start the local Ray cluster)" if eng == "ray" else ""
         print(f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x (goal >= 1.8x)  "
               f"overhead {r['overhead_per_run_s'] * 1e3:6.1f} ms/run{extra}")
+
+    lg = bench_logs(1.0 if args.quick else 10.0)
+    print("\n7. Reading logs back with mjtrack.load_run")
+    for name, r in lg.items():
+        print(f"   {name:<16} {r['mb']:7.1f} MB, q {r['shape']}: all topics {r['all_s']:6.2f} s, "
+              f"/team/metrics only {r['team_s']:6.2f} s")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@
     mjtrack fidelity SCENARIO [--out DIR]
     mjtrack sweep SCENARIO --seeds N [--grid KEY=V1,V2 ...] [--plant P1,P2] [--workers K]
                   [--engine local|ray|serial] [--address RAY_ADDRESS] --out DIR
+    mjtrack analyze RUN.mcap [MORE.mcap ...] --out DIR
+    mjtrack export RUN.mcap --format csv|parquet [--out DIR]
     mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario
 
 Bad input ends with one line on stderr, ``error: FILE: KEY: REASON``, and
@@ -309,6 +311,81 @@ def sweep(
     typer.echo("\n".join(lines))
     if len(failed):
         raise typer.Exit(1)
+
+
+def _load_logs(logs: list[Path]):
+    import warnings
+
+    from .analysis import LogError, load_run
+
+    runs = []
+    for p in logs:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                runs.append(load_run(p))
+            except LogError as e:
+                raise UsageError(str(e)) from None
+        for w in caught:
+            typer.echo(f"warning: {w.message}", err=True)
+    return runs
+
+
+@app.command()
+def analyze(
+    logs: Annotated[list[Path], typer.Argument(help="run.mcap files written by mjtrack run.", show_default=False)],
+    out: Annotated[Path, typer.Option(help="Output directory: metrics.json, figures (PNG + SVG), report.html.")],
+) -> None:
+    """Metrics, the paper's figures and a one-page report from logged runs (no re-simulation).
+
+    With several logs: a side-by-side table, overlaid error curves and, for
+    the same scenario and seed on two plants, a fidelity figure.
+    """
+    from .analysis import run_metrics
+    from .report import comparison_figures, run_figures, write_report
+
+    runs = _load_logs(logs)
+    _prepare_out(out)
+    metrics = [run_metrics(r) | {"log": str(r.path)} for r in runs]
+    if len(runs) == 1:
+        figures = [run_figures(runs[0], out)]
+        comparison = {}
+        doc = metrics[0]
+    else:
+        figures = [run_figures(r, out / f"run{k}") for k, r in enumerate(runs)]
+        comparison = comparison_figures(runs, out)
+        doc = {"runs": metrics}
+    _write_atomic(out / "metrics.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+    report = write_report(runs, metrics, figures, comparison, out)
+    lines = []
+    for m in metrics:
+        verdict = ", ".join(f"{k}: {'pass' if c['holds'] else 'FAIL'}" for k, c in m["claims"].items())
+        e10 = m["mean_error_after_10s_m"]
+        e10 = "n/a (shorter than 10 s)" if e10 is None else f"{e10:.2f} m"
+        lines.append(f"{m['log']}: {m['scenario']} / {m['plant']} / seed {m['seed']}, {m['n_ticks']} ticks"
+                     f"{'' if m['completed'] else ' (log incomplete)'}; mean error after 10 s {e10}; {verdict}")
+    lines.append(f"  wrote {out / 'metrics.json'}, {report.name} and {sum(len(f) for f in figures) + len(comparison)}"
+                 " figures (PNG + SVG)")
+    typer.echo("\n".join(lines))
+
+
+@app.command()
+def export(
+    log: Annotated[Path, typer.Argument(help="A run.mcap written by mjtrack run.", show_default=False)],
+    format: Annotated[str, typer.Option("--format", help="csv or parquet.")] = "csv",
+    out: Annotated[Optional[Path], typer.Option(help="Output directory (default: next to the log, "
+                                                     "<log name>_tables).")] = None,
+) -> None:
+    """Write a logged run's time series as tables: uavs, target, team, links."""
+    from .report import export_tables
+
+    if format not in ("csv", "parquet"):
+        raise UsageError(f"--format: {format!r}: choose csv or parquet")
+    run = _load_logs([log])[0]
+    out = out or log.with_name(log.stem + "_tables")
+    _prepare_out(out)
+    paths = export_tables(run, out, format)
+    typer.echo(f"{log}: {run.t.size} ticks, {run.n} UAVs\n  wrote " + ", ".join(str(p) for p in paths))
 
 
 @app.command("scenario")

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SummaryMetrics", "TrajectoryRecorder", "versions", "ERROR_SETTLE_TIME_S"]
+__all__ = ["SummaryMetrics", "TrajectoryRecorder", "versions", "summarize", "run_context", "claims", "CLAIMS",
+           "ERROR_SETTLE_TIME_S"]
 
 #: Time after which the mean estimation error is averaged (the paper's Figs. 4
 #: and 8 show it settling within 10 s).
@@ -43,33 +44,87 @@ def versions() -> dict[str, str]:
     return out
 
 
+#: The paper's claims, as tests on one run's summary (and its scenario).
+CLAIMS = {
+    "links_kept": "every initial link stays within R",
+    "no_pair_closer_than_r": "no two UAVs closer than the safety distance r",
+    "bounded_error": "mean estimation error after 10 s stays below 3 sigma_0",
+    "group_follows_target": "mean distance of the group centre from the target after 10 s below R",
+}
+
+
+def claims(summary: dict, sigma0_m: float, R: float) -> dict[str, bool]:
+    """Pass/fail of each of :data:`CLAIMS` for one run's summary."""
+    err = summary.get("max_mean_error_after_10s_m", float("nan"))
+    return {
+        "links_kept": bool(summary["initial_links_kept"]),
+        "no_pair_closer_than_r": bool(summary["safety_distance_kept"]),
+        "bounded_error": bool(err == err and err <= 3.0 * sigma0_m),
+        "group_follows_target": bool(summary["mean_center_target_distance_after_10s_m"] <= R),
+    }
+
+
+def summarize(ctx: dict, t, mean_error, min_pair_distance, min_pair, max_initial_link_distance, lambda2,
+              centre_target_distance, saturated_count: int) -> dict:
+    """The ``summary.json`` dict from per-tick team series (all (K,); min_pair
+    (K, 2); lambda2 NaN where not sampled) and the run context ``ctx``
+    (scenario, scenario_file, n_uav, seed, plant, sensor_period_s,
+    wall_time_s, R, r, initial_links, lambda2_every_ticks, versions and,
+    optionally, mujoco_warnings). Used on a live run and on a log alike."""
+    t = np.asarray(t, float)
+    err = np.asarray(mean_error, float)
+    min_d = np.asarray(min_pair_distance, float)
+    lam = np.asarray(lambda2, float)
+    centre = np.asarray(centre_target_distance, float)
+    late = t >= ERROR_SETTLE_TIME_S
+    k_min = int(np.argmin(min_d))
+    max_link = float(np.max(max_initial_link_distance))
+    K, T, wall = t.size, float(ctx["sensor_period_s"]), float(ctx["wall_time_s"])
+    out = {
+        "scenario": ctx["scenario"], "scenario_file": ctx["scenario_file"], "n_uav": int(ctx["n_uav"]),
+        "seed": int(ctx["seed"]), "plant": ctx["plant"], "n_ticks": K, "sensor_period_s": T,
+        "sim_time_s": K * T, "wall_time_s": wall,
+        "real_time_factor": K * T / wall if wall > 0 else float("inf"),
+        "mean_error_after_10s_m": float(err[late].mean()) if late.any() else float("nan"),
+        "final_mean_error_m": float(err[-1]),
+        "max_mean_error_after_10s_m": float(err[late].max()) if late.any() else float("nan"),
+        "min_pair_distance_m": float(min_d[k_min]),
+        "min_pair_distance_time_s": float(t[k_min]),
+        "min_pair": [int(x) for x in np.asarray(min_pair)[k_min]],
+        "max_initial_link_distance_m": max_link,
+        "initial_links": int(ctx["initial_links"]),
+        "initial_links_kept": bool(max_link <= ctx["R"]),
+        "safety_distance_kept": bool(min_d[k_min] > ctx["r"]),
+        "min_lambda2": float(np.nanmin(lam)),
+        "lambda2_every_ticks": int(ctx["lambda2_every_ticks"]),
+        "mean_center_target_distance_m": float(np.mean(centre)),
+        "mean_center_target_distance_after_10s_m": float(np.mean(centre[late])) if late.any() else float("nan"),
+        "max_center_target_distance_m": float(np.max(centre)),
+        "saturated_fraction": saturated_count / (int(ctx["n_uav"]) * K),
+    }
+    if ctx.get("mujoco_warnings") is not None:
+        out["mujoco_warnings"] = int(ctx["mujoco_warnings"])
+    out.update({f"version_{k}": v for k, v in ctx["versions"].items()})
+    return out
+
+
 class SummaryMetrics:
     """Streaming summary of a run (the keys of ``summary.json``), aggregated
-    from each record's :class:`~mjtrack.sim.TeamMetrics`; lambda_2 is sampled
-    as the simulation samples it (``Simulation.lambda2_every``)."""
+    from each record's :class:`~mjtrack.sim.TeamMetrics` (O(ticks) scalars);
+    lambda_2 is sampled as the simulation samples it."""
 
     def __init__(self):
         self.wall_time_s = float("nan")
 
     def start(self, sim) -> None:
         self.sim = sim
-        self.n = sim.scenario.n_uav
-        self.every = sim.lambda2_every
-        self.e0 = sim.initial_graph.undirected()
-        self.t, self.err, self.min_d, self.max_link, self.lam2, self.centre = [], [], [], [], [], []
-        self.min_d_pair: list[tuple[int, int]] = []
+        self.rows: list[tuple] = []
         self.sat = 0
 
     def __call__(self, rec) -> None:
         m = rec.team
-        self.t.append(rec.t)
-        self.err.append(m.mean_error)
-        self.min_d.append(m.min_pair_distance)
-        self.min_d_pair.append(m.min_pair)
-        self.max_link.append(m.max_initial_link_distance)
-        if not np.isnan(m.lambda2):
-            self.lam2.append(m.lambda2)
-        self.centre.append(m.centre_target_distance)
+        self.rows.append((rec.t, m.mean_error, m.min_pair_distance, m.min_pair, m.max_initial_link_distance,
+                          m.lambda2, m.centre_target_distance))
         self.sat += int(rec.command.saturated.sum())
 
     def finish(self) -> None:
@@ -77,45 +132,20 @@ class SummaryMetrics:
 
     @property
     def result(self) -> dict:
-        s, sim = self.sim.scenario, self.sim
-        t = np.asarray(self.t)
-        err = np.asarray(self.err)
-        late = t >= ERROR_SETTLE_TIME_S
-        k_min = int(np.argmin(self.min_d))
-        R = s.network.comm_range_m
-        max_link = float(np.max(self.max_link))
-        out = {
-            "scenario": s.run.name,
-            "scenario_file": s.source,
-            "n_uav": self.n,
-            "seed": sim.seed,
-            "plant": sim.plant_name,
-            "n_ticks": sim.n_ticks,
-            "sensor_period_s": sim.T,
-            "sim_time_s": sim.sim_time_s,
-            "wall_time_s": self.wall_time_s,
-            "real_time_factor": sim.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf"),
-            "mean_error_after_10s_m": float(err[late].mean()) if late.any() else float("nan"),
-            "final_mean_error_m": float(err[-1]),
-            "max_mean_error_after_10s_m": float(err[late].max()) if late.any() else float("nan"),
-            "min_pair_distance_m": float(self.min_d[k_min]),
-            "min_pair_distance_time_s": float(t[k_min]),
-            "min_pair": list(self.min_d_pair[k_min]),
-            "max_initial_link_distance_m": max_link,
-            "initial_links": int(self.e0[0].size),
-            "initial_links_kept": bool(max_link <= R),
-            "safety_distance_kept": bool(self.min_d[k_min] > s.network.safety_distance_m),
-            "min_lambda2": float(np.min(self.lam2)),
-            "lambda2_every_ticks": self.every,
-            "mean_center_target_distance_m": float(np.mean(self.centre)),
-            "max_center_target_distance_m": float(np.max(self.centre)),
-            "saturated_fraction": self.sat / (self.n * len(t)),
-        }
-        warn = getattr(sim.plant, "warnings", None)
-        if warn is not None:
-            out["mujoco_warnings"] = sum(warn().values())
-        out.update({f"version_{k}": v for k, v in versions().items()})
-        return out
+        sim = self.sim
+        cols = list(zip(*self.rows))
+        return summarize(run_context(sim, self.wall_time_s), *cols[:3], np.asarray(cols[3]), *cols[4:], self.sat)
+
+
+def run_context(sim, wall_time_s: float) -> dict:
+    """The context :func:`summarize` needs, from a simulation."""
+    s = sim.scenario
+    warn = getattr(sim.plant, "warnings", None)
+    return {"scenario": s.run.name, "scenario_file": s.source, "n_uav": s.n_uav, "seed": sim.seed,
+            "plant": sim.plant_name, "sensor_period_s": sim.T, "wall_time_s": wall_time_s,
+            "R": s.network.comm_range_m, "r": s.network.safety_distance_m,
+            "initial_links": sim.initial_graph.n_links, "lambda2_every_ticks": sim.lambda2_every,
+            "mujoco_warnings": sum(warn().values()) if warn is not None else None, "versions": versions()}
 
 
 class TrajectoryRecorder:

@@ -216,6 +216,7 @@ class Simulation:
         self.reset()
         self.completed = False
         self.ticks_done = 0
+        self.wall_time_s = float("nan")
         started = []
         bar = None
         try:
@@ -234,7 +235,7 @@ class Simulation:
                 self.ticks_done += 1
                 if bar is not None:
                     bar.update()
-            summary.wall_time_s = time.perf_counter() - t0
+            summary.wall_time_s = self.wall_time_s = time.perf_counter() - t0
             self.completed = True
         finally:
             if bar is not None:

@@ -37,32 +37,11 @@ from typing import Any, Iterable
 import numpy as np
 
 from .config import Scenario, ScenarioError, parse_scenario
+from .metrics import CLAIMS, claims
 
-__all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES",
-           "claims", "CLAIMS"]
+__all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES"]
 
 ENGINES = ("local", "ray", "serial")
-
-#: The paper's claims, as tests on one run's summary (and its scenario).
-CLAIMS = {
-    "links_kept": "every initial link stays within R",
-    "no_pair_closer_than_r": "no two UAVs closer than the safety distance r",
-    "bounded_error": "mean estimation error after 10 s stays below 3 sigma_0",
-    "group_follows_target": "mean distance of the group centre from the target below R",
-}
-
-
-def claims(summary: dict, scenario: Scenario) -> dict[str, bool]:
-    """Pass/fail of each of :data:`CLAIMS` for one run."""
-    bound = 3.0 * scenario.sensing.sigma0_m
-    err = summary.get("max_mean_error_after_10s_m", float("nan"))
-    return {
-        "links_kept": bool(summary["initial_links_kept"]),
-        "no_pair_closer_than_r": bool(summary["safety_distance_kept"]),
-        "bounded_error": bool(err == err and err <= bound),
-        "group_follows_target": bool(summary["mean_center_target_distance_m"] <= scenario.network.comm_range_m),
-    }
-
 
 def run_seed(base_seed: int, index: int) -> int:
     """Seed of seed index ``index`` of a sweep with base seed ``base_seed``."""
@@ -132,7 +111,8 @@ def run_one(spec: RunSpec) -> dict:
         summary = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s).run([_Curve()])
         row.update({k: v for k, v in summary.items() if not k.startswith("version_") and k not in
                     ("scenario_file", "min_pair")})
-        row.update({f"claim.{k}": v for k, v in claims(summary, s).items()})
+        row.update({f"claim.{k}": v for k, v in claims(summary, s.sensing.sigma0_m,
+                                                        s.network.comm_range_m).items()})
         row["status"], row["error"] = "ok", ""
         row["curve_mean_error_m"] = curve
     except Exception as e:  # reported per run; the sweep goes on

@@ -80,7 +80,8 @@ def test_mcap_topics_schemas_counts_and_times(recorded):
         md = {m.name: m.metadata for m in r.iter_metadata()}
         assert md["mjtrack"]["seed"] == str(s.run.seed) and md["mjtrack"]["plant"] == "mujoco"
         assert "mujoco" in json.loads(md["mjtrack"]["versions"])
-        assert md["mjtrack.end"] == {"completed": "true", "ticks": str(K)}
+        assert md["mjtrack.end"]["completed"] == "true" and md["mjtrack.end"]["ticks"] == str(K)
+        assert md["mjtrack.end"]["mujoco_warnings"] == "0" and float(md["mjtrack.end"]["wall_time_s"]) > 0
         att = {a.name: a.data for a in r.iter_attachments()}
         assert att["scenario.toml"].decode() == s.text
         assert att["model.xml"].startswith(b"<mujoco")

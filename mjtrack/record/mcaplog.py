@@ -16,15 +16,16 @@ Topics (log time = simulation time, ns from 0; one message per tick each):
 
 Metadata record ``mjtrack`` holds the seed, plant, scenario name and file,
 versions and git revision; ``mjtrack.end`` is written on close (``completed``
-true or false, ``ticks``). Attachments: ``scenario.toml`` (the exact
+true or false, ``ticks``, ``wall_time_s``, ``mujoco_warnings``). Attachments: ``scenario.toml`` (the exact
 scenario) and, on the MuJoCo plant, ``model.xml`` (the composed MJCF).
-Chunks are zstd-compressed and flushed as they fill (1 MiB by default), so
+Chunks are zstd-compressed and flushed as they fill (256 KiB uncompressed by default, about 2 s of Example 1), so
 a hard kill loses at most the open chunk: ``mjtrack recover`` (or the Go
 ``mcap recover``) rebuilds a readable file from what reached the disk.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -79,7 +80,7 @@ class McapSink:
     whether or not the run completed; ``mjtrack.end`` says which.
     """
 
-    def __init__(self, path: str | Path, header: RunHeader, chunk_size: int = 1 << 20):
+    def __init__(self, path: str | Path, header: RunHeader, chunk_size: int = 1 << 18):
         self.path = Path(path)
         self.h = header
         self.n = n = header.n
@@ -111,9 +112,11 @@ class McapSink:
         self._prev = tick
         self.ticks += 1
 
-    def close(self, completed: bool) -> None:
-        self.w.add_metadata("mjtrack.end", {"completed": "true" if completed else "false",
-                                            "ticks": str(self.ticks)})
+    def close(self, end: dict) -> None:
+        """``end``: :func:`~mjtrack.record.tick.end_info`, written as the ``mjtrack.end`` metadata."""
+        self.w.add_metadata("mjtrack.end", {"completed": "true" if end["completed"] else "false",
+                                            "ticks": str(self.ticks), "wall_time_s": repr(end["wall_time_s"]),
+                                            "mujoco_warnings": json.dumps(end["mujoco_warnings"])})
         self.w.finish()
         self._f.close()
 

@@ -191,7 +191,8 @@ class RerunSink:
         send("plots/distance/r", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.r))
         self._reset_buffers()
 
-    def close(self, completed: bool) -> None:
+    def close(self, end: dict) -> None:
+        completed = end["completed"]
         self._flush()
         self.rec.log("run/end", self.rr.TextDocument(f"completed: {str(completed).lower()}\nticks: {self.ticks}"),
                      static=True)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..sim import TeamMetrics
 
-__all__ = ["RunHeader", "Tick", "TickConsumer", "header_from_sim", "tick_from_record"]
+__all__ = ["RunHeader", "Tick", "TickConsumer", "header_from_sim", "tick_from_record", "end_info"]
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,8 @@ def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: floa
 class TickConsumer:
     """Base of the recorders: turns step records into ticks and hands them
     on in batches of ``batch`` to :meth:`ship` (subclasses), ending with
-    :meth:`close` (``completed`` says whether the run got to its end)."""
+    :meth:`close` with :func:`end_info` (whether the run got to its end, its
+    wall time, MuJoCo warnings)."""
 
     batch = 25
 
@@ -141,7 +142,7 @@ class TickConsumer:
         if self._buf:
             self.ship(self._buf)
             self._buf = []
-        self.close(bool(getattr(self.sim, "completed", False)))
+        self.close(end_info(self.sim))
 
     # -- for subclasses -------------------------------------------------------
     def open(self, header: RunHeader) -> None:
@@ -150,5 +151,13 @@ class TickConsumer:
     def ship(self, ticks: list[Tick]) -> None:
         raise NotImplementedError
 
-    def close(self, completed: bool) -> None:
+    def close(self, end: dict) -> None:
         raise NotImplementedError
+
+
+def end_info(sim) -> dict:
+    """How a run ended, for the logs: completed, wall_time_s, mujoco_warnings (or None)."""
+    warn = getattr(sim.plant, "warnings", None)
+    return {"completed": bool(getattr(sim, "completed", False)),
+            "wall_time_s": float(getattr(sim, "wall_time_s", float("nan"))),
+            "mujoco_warnings": sum(warn().values()) if warn is not None else None}

@@ -561,7 +561,7 @@ class VideoRecorder(TickConsumer):
     def ship(self, ticks) -> None:
         self._pipe.feed(ticks)
 
-    def close(self, completed: bool) -> None:
+    def close(self, end: dict) -> None:
         try:
             self.frames = self._pipe.close()
         except VideoError as e:

@@ -66,16 +66,19 @@ class _SinkSet:
             for s in self.sinks.values():
                 s.write(tick)
 
-    def close(self, completed: bool) -> list[str]:
+    def close(self, end: dict) -> list[str]:
         """Close every sink (even if one fails) and rename the finished files."""
         errors = []
         for name, s in self.sinks.items():
             try:
-                s.close(completed)
+                s.close(end)
                 os.replace(_partial(self.paths[name]), self.paths[name])
             except Exception as e:  # keep closing the others
                 errors.append(f"{_partial(self.paths[name])}: {type(e).__name__}: {e}")
         return errors
+
+
+_ABANDONED = {"completed": False, "wall_time_s": float("nan"), "mujoco_warnings": None}
 
 
 def _serve(conn, paths, header) -> None:
@@ -88,7 +91,7 @@ def _serve(conn, paths, header) -> None:
         while True:
             if not conn.poll(1.0):
                 if os.getppid() != parent:  # parent gone without a word: finalise what we have
-                    sinks.close(False)
+                    sinks.close(_ABANDONED)
                     return
                 continue
             kind, payload = conn.recv()
@@ -103,7 +106,7 @@ def _serve(conn, paths, header) -> None:
         if os.environ.get("MJTRACK_DEBUG"):
             msg += "\n" + traceback.format_exc()
         if sinks is not None:
-            sinks.close(False)
+            sinks.close(_ABANDONED)
         try:
             conn.send(("error", msg))
         except OSError:
@@ -159,14 +162,14 @@ class Recorders(TickConsumer):
         except (BrokenPipeError, OSError):
             self._fail("the recorder process stopped")
 
-    def close(self, completed: bool) -> None:
+    def close(self, end: dict) -> None:
         if not self.background:
-            errors = self._sinks.close(completed)
+            errors = self._sinks.close(end)
             if errors:
                 raise RecorderError("; ".join(errors), self._incomplete())
             return
         try:
-            self._conn.send(("close", completed))
+            self._conn.send(("close", end))
             kind, msg = self._conn.recv()
         except (EOFError, BrokenPipeError, OSError):
             kind, msg = "error", "the recorder process stopped"

@@ -1,0 +1,202 @@
+"""Post-analysis from logs: synthetic logs with known answers, and real runs."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import mjtrack
+from conftest import EXAMPLES
+from mjtrack.analysis import LogError, load_run, run_metrics
+from mjtrack.cli import main
+from mjtrack.metrics import versions
+from mjtrack.network import proximity_graph
+from mjtrack.record import Recorders
+from mjtrack.record.mcaplog import McapSink
+from mjtrack.record.tick import RunHeader, Tick
+from mjtrack.sim import Simulation, team_metrics
+
+T = 0.1
+TEXT = EXAMPLES[0].read_text()  # sigma_0 = 10 m, R = 350 m, r = 50 m, r_a = 120 m
+
+
+def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
+    """A log of 4 UAVs whose positions follow q_of_t(t) -> (4, 2); every
+    estimate sits error_m east of the target (constant error by construction)."""
+    q0 = q_of_t(0.0)
+    g0 = proximity_graph(q0, 350.0)
+    i0, j0 = g0.undirected()
+    md = {"scenario": "synthetic", "scenario_file": "<synthetic>", "seed": "7", "plant": "kinematic",
+          "n_uav": "4", "sensor_period_s": repr(T), "n_ticks": str(n_ticks), "lambda2_every_ticks": "1",
+          "versions": json.dumps(versions()), "git_revision": ""}
+    h = RunHeader(md, TEXT, "", 4, T, n_ticks, 100.0, 350.0, 50.0, 120.0, i0.copy(), j0.copy())
+    sink = McapSink(path, h)
+    init = set(zip(i0.tolist(), j0.tolist()))
+    prev = None
+    for k in range(n_ticks):
+        t = k * T
+        q = q_of_t(t)
+        target = np.array([500.0 + 10 * t, 500.0, 10.0, 0.0])
+        x_hat = np.tile(target + [error_m, 0, 0, 0], (4, 1))
+        g = proximity_graph(q, 350.0)
+        i, j = g.undirected()
+        sp, hd = np.full(4, 25.0), np.zeros(4)
+        z = np.zeros(4)
+        tick = Tick(k, t, q, np.zeros((4, 2)), sp, hd, target, np.zeros(2), q * 0, np.ones(4), x_hat,
+                    np.tile(np.eye(4) * 4.0, (4, 1, 1)), z, z, z, z, np.zeros((4, 2)), np.zeros(4, bool),
+                    g.degree, i, j, g.dist[: i.size], np.array([(a, b) in init for a, b in zip(i, j)], bool),
+                    team_metrics(q, target, x_hat, g, (i0, j0), True))
+        sink.write(tick)
+        prev = tick
+    sink.close({"completed": True, "wall_time_s": 1.0, "mujoco_warnings": None})
+    return prev
+
+
+def square(side):
+    return np.array([[0, 0], [side, 0], [side, side], [0, side]], float)
+
+
+def test_pair_crossing_r_at_a_known_time(tmp_path):
+    # UAV 1 moves towards UAV 0 at 10 m/s from 200 m: 50 m (= r) at t = 15 s, then stops at 40 m.
+    def q_of_t(t):
+        q = square(200.0) + [1000, 1000]
+        q[1, 0] -= min(10.0 * t, 160.0)
+        return q
+
+    synthetic_log(tmp_path / "x.mcap", q_of_t)
+    m = run_metrics(load_run(tmp_path / "x.mcap"))
+    assert m["min_pair"] == [0, 1]
+    assert m["min_pair_distance_m"] == pytest.approx(40.0)
+    assert m["min_pair_distance_time_s"] == pytest.approx(16.0)  # first tick at the closest distance
+    assert m["safety_distance_kept"] is False and m["claim_no_pair_closer_than_r"] is False
+    assert m["claims"]["no_pair_closer_than_r"]["holds"] is False
+
+
+def test_link_breaking_at_a_known_tick(tmp_path):
+    # UAV 3 flies away along +y at 16 m/s from a 200 m square. Link 0-3 (200 + 16 t)
+    # passes R = 350 m at t = 9.375 s: last tick 9.3 s. Link 1-3 (diagonal,
+    # sqrt(200^2 + (200 + 16 t)^2)) passes R at t = 5.45 s: last tick 5.4 s.
+    def q_of_t(t):
+        q = square(200.0)
+        q[3, 1] += 16.0 * t
+        return q
+
+    synthetic_log(tmp_path / "x.mcap", q_of_t, n_ticks=120)
+    run = load_run(tmp_path / "x.mcap")
+    links = run.frame("links")
+    for (i, j), last in (((0, 3), 9.3), ((1, 3), 5.4)):
+        assert links[(links.i == i) & (links.j == j)].t.max() == pytest.approx(last)
+    n = dict(zip(np.round(run.t, 1), run.n_links))
+    assert (n[5.4], n[5.5], n[9.3], n[9.4]) == (6, 5, 5, 4)
+    m = run_metrics(run)
+    assert m["initial_links_kept"] is False and m["claim_links_kept"] is False
+    assert m["max_initial_link_distance_m"] == pytest.approx(np.hypot(200, 200 + 16 * 11.9))
+    assert (m["min_links"], m["max_links"]) == (4, 6)
+
+
+def test_constant_error(tmp_path):
+    synthetic_log(tmp_path / "x.mcap", lambda t: square(200.0), error_m=2.5)
+    m = run_metrics(load_run(tmp_path / "x.mcap"))
+    assert m["mean_error_after_10s_m"] == pytest.approx(2.5)
+    assert m["rms_mean_error_after_convergence_m"] == pytest.approx(2.5)
+    assert m["convergence_time_s"] == 0.0
+    # e = (2.5, 0, 0, 0), M = 4 I: NEES = 2.5^2 / 4.
+    assert m["nees_mean"] == pytest.approx(2.5 ** 2 / 4)
+    assert m["claim_bounded_error"] is True and m["initial_links_kept"] is True
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory):
+    out = tmp_path_factory.mktemp("real")
+    s = mjtrack.load_scenario(EXAMPLES[1])
+    runs = {}
+    for plant in ("mujoco", "kinematic"):
+        d = out / plant
+        d.mkdir()
+        summary = Simulation(s, plant, duration_s=20.0).run([Recorders(d, ("mcap",))])
+        (d / "summary.json").write_text(json.dumps(summary))
+        runs[plant] = d
+    return runs
+
+
+def test_metrics_from_log_equal_summary(real):
+    d = real["mujoco"]
+    summary = json.loads((d / "summary.json").read_text())
+    m = run_metrics(load_run(d / "run.mcap"))
+    assert {k: m[k] for k in summary} == summary
+
+
+def test_load_run_arrays_and_topic_subset(real):
+    run = load_run(real["mujoco"] / "run.mcap")
+    K = 200
+    assert run.t.shape == (K,) and run.q.shape == (K, 4, 2) and run.M.shape == (K, 4, 4, 4)
+    assert run.frame("uavs").shape[0] == K * 4
+    team = load_run(real["mujoco"] / "run.mcap", topics=["/team/metrics"])
+    np.testing.assert_array_equal(team.mean_error, run.mean_error)
+    with pytest.raises(AttributeError, match="topics read"):
+        team.q
+    with pytest.raises(LogError, match="unknown topic"):
+        load_run(real["mujoco"] / "run.mcap", topics=["/nope"])
+
+
+def test_analyze_cli_figures_and_report(real, tmp_path, capsys):
+    out = tmp_path / "an"
+    assert main(["analyze", str(real["mujoco"] / "run.mcap"), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["plant"] == "mujoco" and m["claims"]["links_kept"]["holds"]
+    from PIL import Image
+
+    for f in ("trajectories", "distances", "estimates", "error", "connectivity"):
+        px = np.asarray(Image.open(out / f"{f}.png").convert("L"), float)
+        assert px.std() > 10, f
+        svg = (out / f"{f}.svg").read_text()
+        assert ("time (s)" in svg or "x (m)" in svg), f
+    page = (out / "report.html").read_text()
+    assert "paper_example2" in page and "PASS" in page and "trajectories.png" in page and "numpy" in page
+
+
+def test_analyze_two_plants_side_by_side(real, tmp_path):
+    out = tmp_path / "cmp"
+    assert main(["analyze", str(real["mujoco"] / "run.mcap"), str(real["kinematic"] / "run.mcap"),
+                 "--out", str(out)]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert [r["plant"] for r in doc["runs"]] == ["mujoco", "kinematic"]
+    for f in ("comparison_error.png", "fidelity.png", "run0/error.png", "run1/error.png"):
+        assert (out / f).stat().st_size > 1000, f
+    assert (out / "report.html").read_text().count("<th>") == 2 * 3  # claims and metrics: a column per run
+
+
+def test_export_tables(real, tmp_path):
+    for fmt, read in (("csv", pd.read_csv), ("parquet", pd.read_parquet)):
+        out = tmp_path / fmt
+        assert main(["export", str(real["kinematic"] / "run.mcap"), "--format", fmt, "--out", str(out)]) == 0
+        uavs = read(out / f"uavs.{fmt}")
+        assert len(uavs) == 200 * 4 and {"t", "uav", "x", "est_x", "error"} <= set(uavs.columns)
+        assert len(read(out / f"team.{fmt}")) == 200
+
+
+def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
+    data = (real["mujoco"] / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        run = load_run(cut)
+    assert any("cut short" in str(x.message) for x in w)
+    assert 0 < run.t.size < 200
+    assert main(["analyze", str(cut), "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "Traceback" not in err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + b"\x00garbage" * 100)
+    assert main(["analyze", str(junk), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(junk) in err and err.count("\n") == 1
+    other = tmp_path / "not.mcap"
+    other.write_text("hello")
+    assert main(["analyze", str(other), "--out", str(tmp_path / "c")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
