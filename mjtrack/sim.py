@@ -123,9 +123,10 @@ class Simulation:
         seed: overrides ``scenario.run.seed``.
         duration_s: overrides ``scenario.run.duration_s``.
         lambda2_every: compute lambda_2 every this many ticks; default every
-            tick up to 64 UAVs and every 20 ticks (2 s at T = 0.1 s) beyond,
-            since the eigen-solve is the one per-tick cost that grows faster
-            than N (about 15 ms at N = 1024).
+            tick up to 64 UAVs, every 20 ticks up to 256 and every 50 beyond
+            (5 s at T = 0.1 s): it is a monitor, not an input of the loop, and
+            its eigen-solve is the one per-tick cost that grows faster than N
+            (8-15 ms at N = 1024).
     """
 
     def __init__(self, scenario: Scenario, plant: str | Plant = "mujoco", seed: int | None = None,
@@ -140,7 +141,8 @@ class Simulation:
         self.T = T
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         self.plant_name = self.plant.name
-        self.lambda2_every = int(lambda2_every or (1 if scenario.n_uav <= 64 else 20))
+        n = scenario.n_uav
+        self.lambda2_every = int(lambda2_every or (1 if n <= 64 else 20 if n <= 256 else 50))
 
     @property
     def sim_time_s(self) -> float:

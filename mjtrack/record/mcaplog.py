@@ -3,7 +3,7 @@
 Topics (log time = simulation time, ns from 0; one message per tick each):
 
     /tf            foxglove.FrameTransforms  world -> uav{i}, world -> target
-    /scene         foxglove.SceneUpdate      airframe and target glyphs, links (initial
+    /scene         foxglove.SceneUpdate      (every ceil(N/64) ticks) airframe and target glyphs, links (initial
                                              links thick blue, later ones thin grey), each
                                              UAV's estimate with its 2-sigma ellipse, and one
                                              trail segment per tick that expires after 30 s
@@ -94,14 +94,20 @@ class McapSink:
         self.events = EventDetector(n, header.r_a, header.r, header.initial_i, header.initial_j)
         self.colours = [_colour(c) for c in uav_colours(n)]
         self._templates()
-        self._prev: Tick | None = None
+        # The 3D scene is the bulk of a log (links grow as N^2 in dense teams);
+        # beyond 64 UAVs it is written every ceil(N / 64) ticks so that a log stays
+        # quick to read (all topics share chunks). /tf and the numbers stay per tick.
+        self.scene_every = max(1, -(-n // 64))
+        self._prev: Tick | None = None  # the last tick written to /scene
         self.ticks = 0
 
     def write(self, tick: Tick) -> None:
         t_ns = int(round(tick.t * 1e9))
         self._write_numeric(tick, t_ns)
         self._write_tf(tick, t_ns)
-        self._write_scene(tick, t_ns)
+        if tick.k % self.scene_every == 0:
+            self._write_scene(tick, t_ns)
+            self._prev = tick
         ev = self.events(tick)
         if ev:
             sec, ns = divmod(t_ns, 1_000_000_000)
@@ -109,7 +115,6 @@ class McapSink:
                 msg = Log(level=e.level, message=e.message, name=e.kind)
                 msg.timestamp.seconds, msg.timestamp.nanos = sec, ns
                 self.w.write_message("/events", msg, log_time=t_ns, publish_time=t_ns)
-        self._prev = tick
         self.ticks += 1
 
     def close(self, end: dict) -> None:
@@ -231,7 +236,7 @@ class McapSink:
             ell.pose.orientation.z, ell.pose.orientation.w = oz, ow
             ell.size.x, ell.size.y = sx, sy
         upd = SceneUpdate(entities=ents)
-        if self._prev is not None:  # one trail segment per tick, expiring after TRAIL_S
+        if self._prev is not None:  # one trail segment per scene update, expiring after TRAIL_S
             p0 = self._prev
             ends = np.stack([p0.q, q], axis=1).reshape(-1, 2).tolist()  # (2N, 2): start, end per UAV
             trail = upd.entities.add(frame_id="world", id=f"trail/{self.ticks}")
