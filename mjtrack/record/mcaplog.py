@@ -8,7 +8,8 @@ Topics (log time = simulation time, ns from 0; one message per tick each):
                                              UAV's estimate with its 2-sigma ellipse, and one
                                              trail segment per tick that expires after 30 s
     /events        foxglove.Log              link formed / lost, pair within r_a or r,
-                                             saturation start (only ticks with events)
+                                             saturation start (ticks with events; one line
+                                             per kind and tick)
     /uavs/state    mjtrack.UavStates         per-UAV arrays (see mjtrack.record.schemas)
     /uavs/links    mjtrack.Links             the graph G(q): links, lengths, initial or not
     /target/state  mjtrack.TargetState       true target state and acceleration
@@ -110,9 +111,15 @@ class McapSink:
             self._prev = tick
         ev = self.events(tick)
         if ev:
+            # One Log line per kind and tick: a large team changes dozens of links a
+            # tick, and one record each would dominate the log's read time.
             sec, ns = divmod(t_ns, 1_000_000_000)
+            kinds: dict[str, list] = {}
             for e in ev:
-                msg = Log(level=e.level, message=e.message, name=e.kind)
+                kinds.setdefault(e.kind, []).append(e)
+            for kind, es in kinds.items():
+                text = es[0].message if len(es) == 1 else f"{len(es)} x {kind}: " + "; ".join(e.message for e in es)
+                msg = Log(level=max(e.level for e in es), message=text, name=kind)
                 msg.timestamp.seconds, msg.timestamp.nanos = sec, ns
                 self.w.write_message("/events", msg, log_time=t_ns, publish_time=t_ns)
         self.ticks += 1

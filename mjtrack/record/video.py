@@ -17,9 +17,11 @@ kilometre-wide scene. Cameras: ``overview`` (oblique, fitted to the team
 and target), ``group`` (chase view behind the team's mean velocity) and
 ``topdown``; all follow smoothly.
 
-:class:`VideoRecorder` (a simulation consumer) runs the renderer and encoder
-in a spawned worker process, so simulation, rendering and encoding overlap
-on both cores; frames stream to the encoder (no whole-run frame buffer).
+:class:`VideoRecorder` (a simulation consumer) feeds ticks to
+:class:`VideoPipeline`: render worker subprocesses (one more than the cores,
+llvmpipe single-threaded in each) draw alternate frames, and an encoder
+thread streams them in order to PyAV, so simulation, rendering and encoding
+overlap on every core with no whole-run frame buffer.
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "FrameRenderer", "r
 CAMERAS = ("overview", "group", "topdown")
 _MARKER_PX = 16.0      # on-screen length of a UAV marker, pixels
 _TRAIL_POINTS = 40     # trail knots kept per UAV (each is one line geom to draw)
+
+
+_ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()  # placeholders mjv_connector overwrites
 
 
 class VideoError(RuntimeError):
@@ -204,7 +209,7 @@ class FrameRenderer:
             return
         g = scn.geoms[scn.ngeom]
         mj = self.mj
-        mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, np.float32))
+        mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_LINE, _ZERO3, _ZERO3, _EYE9, np.asarray(rgba, np.float32))
         mj.mjv_connector(g, mj.mjtGeom.mjGEOM_LINE, width, a, b)
         g.category = mj.mjtCatBit.mjCAT_DECOR
         scn.ngeom += 1
