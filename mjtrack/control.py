@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .network import Graph, LinkSet, neighbour_sum
+from .network import Graph, LinkSet, link_sum
 
 __all__ = ["sigma_of_distance", "sigma_norm", "sigma_grad", "phi_a", "phi_c", "varphi_a", "varphi_c",
            "ControlCommand", "PotentialController", "accel_to_unicycle"]
@@ -145,7 +145,7 @@ class PotentialController:
         att = initial_mask & (s > self._src) & (s < self._sR)  # attraction band, initial links
         coef[att] += self.alpha2 * np.sin(np.pi * (s[att] - self._src) / (self._sR - self._src))
         f = (coef / root)[:, None] * (q[b] - q[a])  # phi(||q_ab||_s) sigma_eps(q_ab), force on a
-        return neighbour_sum(graph, np.concatenate([f, -f]))
+        return link_sum(graph, f)
 
     def __call__(self, q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray,
                  x_hat: np.ndarray, graph: Graph) -> ControlCommand:
@@ -160,7 +160,7 @@ class PotentialController:
         if self.b and mask.any():
             a, b = graph.undirected()
             dp_ab = mask[:, None] * (p[b] - p[a])
-            dp = neighbour_sum(graph, np.concatenate([dp_ab, -dp_ab]))
+            dp = link_sum(graph, dp_ab)
             u = u + self.b * np.sign(dp)  # velocity consensus on initial links
         u = u - self.c1 * (q - x_hat[:, :2]) - self.c2 * (p - x_hat[:, 2:])  # Eq. (16)
         a_raw, w_raw = accel_to_unicycle(u, speed, theta)  # Eq. (12)

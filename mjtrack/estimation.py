@@ -23,7 +23,7 @@ each UAV runs a textbook Kalman filter on its own measurements.
 
 The measurement update uses the covariance form (a 2 x 2 inverse, no
 inversion of P); it equals the information form above exactly in exact
-arithmetic. Neighbour sums are over the graph's edge list (one bincount),
+arithmetic. Neighbour sums are over the graph's links (``network.link_sum``),
 so UAV i reads only x_bar_j of its current neighbours j: locality is a
 property of the data flow, and a test checks it.
 """
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .network import Graph, neighbour_sum
+from .network import Graph, link_sum
 
 __all__ = ["kcf_update", "kcf_predict", "KalmanConsensusFilter"]
 
@@ -71,7 +71,8 @@ def kcf_update(x_bar: np.ndarray, P: np.ndarray, z: np.ndarray, rho: np.ndarray,
     innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
     x_hat = x_bar + np.einsum("nij,nj->ni", K, innovation)
     if eps > 0.0 and graph.i.size:
-        disagreement = neighbour_sum(graph, x_bar[graph.j] - x_bar[graph.i])  # sum_j (x_bar_j - x_bar_i)
+        a, b = graph.undirected()
+        disagreement = link_sum(graph, x_bar[b] - x_bar[a])  # sum_{j in N_i} (x_bar_j - x_bar_i)
         gamma = eps / (1.0 + np.sqrt(np.einsum("nij,nij->n", M, M)))
         if degree_normalised:
             gamma = gamma / np.maximum(graph.degree, 1)

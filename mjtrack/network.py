@@ -4,7 +4,8 @@ Edges (i, j) with ||q_i - q_j|| <= R, i != j. The graph is held as a directed
 edge list with both directions present: the first half holds each link once
 as (a, b) with a < b, the second half the same links reversed, so pairwise
 quantities can be computed once per link and mirrored. An agent's
-neighbourhood sums are one ``bincount`` over edges, never a dense N x N pass.
+neighbourhood sums are ``bincount`` s over the links (:func:`link_sum`),
+never a dense N x N pass.
 Neighbour search uses a k-d tree (``scipy.spatial.cKDTree``), O(N log N).
 """
 
@@ -17,7 +18,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
-__all__ = ["Graph", "proximity_graph", "neighbour_sum", "laplacian", "algebraic_connectivity",
+__all__ = ["Graph", "proximity_graph", "link_sum", "laplacian", "algebraic_connectivity",
            "pair_keys", "LinkSet"]
 
 
@@ -94,16 +95,21 @@ def proximity_graph(q: np.ndarray, R: float) -> Graph:
     return Graph(n, i, j, dist, degree)
 
 
-def neighbour_sum(graph: Graph, values: np.ndarray, n: int | None = None) -> np.ndarray:
-    """sum over edges of ``values`` into their receivers: out[i] = sum_{e: i_e = i} values[e].
+def link_sum(graph: Graph, f: np.ndarray, n: int | None = None) -> np.ndarray:
+    """Neighbourhood sums of an odd pair quantity, from one value per link.
 
-    values: (E, d) per-edge quantities. Returns (N, d).
+    For each link (a, b) (a < b, the graph's first half of edges) ``f`` holds
+    the value at a, and b gets -f: out[a] += f, out[b] -= f. Every pair sum
+    of the loop is of this kind (q_ab terms, p_b - p_a, x_b - x_a), so it is
+    computed once per link, never per directed edge.
+
+    f: (L, d). Returns (N, d).
     """
     n = graph.n if n is None else n
-    # One bincount per column: same summation order as a single bincount over
-    # E*d flattened indices, without building those indices (2x faster at E = 19k).
-    return np.stack([np.bincount(graph.i, weights=values[:, c], minlength=n) for c in range(values.shape[1])],
-                    axis=1)
+    a, b = graph.undirected()
+    # One bincount per column (2x faster than one over flattened indices at L = 10k).
+    return np.stack([np.bincount(a, weights=f[:, c], minlength=n) - np.bincount(b, weights=f[:, c], minlength=n)
+                     for c in range(f.shape[1])], axis=1)
 
 
 def laplacian(graph: Graph) -> sparse.csr_matrix:
