@@ -242,7 +242,9 @@ def bench_video(duration_s: float = 60.0, width: int = 640, height: int = 480, f
 
 
 def bench_sweep(runs: int = 32, engines=("serial", "local", "ray")) -> dict:
-    """Wall time of the same sweep on each engine, in one process."""
+    """Wall time of the same sweep on each engine, in one process. The serial
+    baseline runs first and again last (the mean of the two is used), so a
+    drift in the shared machine's speed biases the ratios less."""
     import tempfile
 
     from .sweep import Sweep, run_sweep
@@ -250,7 +252,7 @@ def bench_sweep(runs: int = 32, engines=("serial", "local", "ray")) -> dict:
     s = load_scenario(EXAMPLE1)
     out = {"runs": runs, "cores": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp:
-        for eng in engines:
+        for k, eng in enumerate([*engines, "serial"]):
             if eng == "ray":
                 import ray
 
@@ -258,14 +260,18 @@ def bench_sweep(runs: int = 32, engines=("serial", "local", "ray")) -> dict:
                 ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
                 out["ray_start_s"] = time.perf_counter() - t0
             try:
-                res = run_sweep(Sweep(s, runs, (), ["mujoco"]), Path(tmp) / eng, engine=eng, progress=False)
+                res = run_sweep(Sweep(s, runs, (), ["mujoco"]), Path(tmp) / f"{eng}{k}", engine=eng,
+                                progress=False)
             finally:
                 if eng == "ray":
                     ray.shutdown()
             busy = float(res["rows"]["run_wall_s"].sum())
             workers = 1 if eng == "serial" else os.cpu_count()
-            out[eng] = {"wall_s": res["wall_s"], "overhead_per_run_s": (res["wall_s"] * workers - busy) / runs,
-                        "failed": res["failed"]}
+            r = {"wall_s": res["wall_s"], "overhead_per_run_s": (res["wall_s"] * workers - busy) / runs,
+                 "failed": res["failed"]}
+            if eng == "serial" and eng in out:  # the second serial pass: average the two
+                r = {key: (out[eng][key] + r[key]) / 2 for key in r}
+            out[eng] = r
     for eng in engines:
         out[eng]["speedup"] = out["serial"]["wall_s"] / out[eng]["wall_s"]
     return out
