@@ -14,6 +14,9 @@ give identical records.
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import Iterable, Iterator, Protocol
@@ -208,7 +211,10 @@ class Simulation:
 
         Every consumer's ``finish`` is called also when the run stops early
         (Ctrl-C, an exception), with ``self.completed`` False, so recorders
-        can finalise their files; the exception then propagates.
+        can finalise their files; the exception then propagates. A Ctrl-C
+        (SIGINT, when run from the main thread) stops the run between ticks,
+        so every consumer has seen exactly ``self.ticks_done`` records; a
+        second Ctrl-C interrupts at once.
         Returns the summary dict of the run (see :class:`mjtrack.metrics.SummaryMetrics`).
         """
         from .metrics import SummaryMetrics
@@ -231,12 +237,15 @@ class Simulation:
                 bar = tqdm(total=self.n_ticks, unit="tick", delay=0.5, leave=False,
                            desc=f"{self.scenario.run.name} [{self.plant_name}]")
             t0 = time.perf_counter()
-            for rec in self.steps():
-                for c in consumers:
-                    c(rec)
-                self.ticks_done += 1
-                if bar is not None:
-                    bar.update()
+            with _sigint_between_ticks() as stop:
+                for rec in self.steps():
+                    for c in consumers:
+                        c(rec)
+                    self.ticks_done += 1
+                    if bar is not None:
+                        bar.update()
+                    if stop.is_set():
+                        raise KeyboardInterrupt
             summary.wall_time_s = self.wall_time_s = time.perf_counter() - t0
             self.completed = True
         finally:
@@ -251,3 +260,32 @@ class Simulation:
             if errors and self.completed:
                 raise errors[0]
         return summary.result
+
+
+@contextlib.contextmanager
+def _sigint_between_ticks():
+    """Defer SIGINT to the next tick boundary; yields the event it sets.
+
+    An interrupt landing inside a consumer (say, halfway through sending a
+    batch to a recorder process) would leave consumers disagreeing about how
+    many ticks they saw. The first SIGINT only sets the event (the loop
+    raises KeyboardInterrupt after the tick); a second one raises at once.
+    Outside the main thread, where handlers cannot be installed, nothing is
+    deferred.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)

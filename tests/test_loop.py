@@ -88,3 +88,46 @@ def test_cli_run_writes_summary_with_required_keys(tmp_path, capsys):
     rc = main(["run", str(out / "scenario.toml"), "--plant", "kinematic", "--out", str(tmp_path / "again")])
     again = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert again["mean_error_after_10s_m"] == summary["mean_error_after_10s_m"]
+
+
+class _Counter:
+    """A consumer that counts records; ``kill_at`` sends this process SIGINT mid-call."""
+
+    def __init__(self, kill_at=None, times=1):
+        self.n, self.kill_at, self.times, self.finished = 0, kill_at, times, False
+
+    def start(self, sim):
+        pass
+
+    def __call__(self, rec):
+        if rec.k == self.kill_at:
+            import os
+            import signal
+
+            for _ in range(self.times):
+                os.kill(os.getpid(), signal.SIGINT)
+        self.n += 1
+
+    def finish(self):
+        self.finished = True
+
+
+def test_ctrl_c_stops_between_ticks(example1):
+    """SIGINT inside a consumer: the tick still reaches every consumer, then the run stops."""
+    from mjtrack.sim import Simulation
+
+    sim = Simulation(example1.with_overrides({"run.duration_s": 20.0}), plant="kinematic")
+    first, second = _Counter(kill_at=10), _Counter()
+    with pytest.raises(KeyboardInterrupt):
+        sim.run([first, second])
+    assert first.n == second.n == sim.ticks_done == 11
+    assert first.finished and second.finished and not sim.completed
+    # a second SIGINT interrupts at once, inside the tick
+    first, second = _Counter(kill_at=10, times=2), _Counter()
+    with pytest.raises(KeyboardInterrupt):
+        sim.run([first, second])
+    assert first.n == 10 and second.n == 10 and sim.ticks_done == 10
+    # the handler is restored afterwards
+    import signal
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
