@@ -142,6 +142,8 @@ def bench_core(sizes) -> list[dict]:
 
 
 def bench_mujoco(sizes, ticks: int = 100) -> list[dict]:
+    """Bare ``mj_step`` per tick against the full closed loop, in interleaved
+    rounds (this box is shared: each is the best of its rounds)."""
     rows = []
     for n in sizes:
         s = team_scenario(n, duration_s=ticks * 0.1)
@@ -154,12 +156,11 @@ def bench_mujoco(sizes, ticks: int = 100) -> list[dict]:
                 mujoco.mj_step(m, d, nstep=nsub)
 
         sim.plant.reset()
-        bare_tick = _best(bare, 5) / 20
-        walls = []
-        for _ in range(2 if n >= 256 else 3):
-            summ = Simulation(s, "mujoco").run()
-            walls.append(summ["wall_time_s"])
-        full_tick = min(walls) / ticks
+        bares, walls = [], []
+        for _ in range(2 if n >= 256 else 5):
+            bares.append(_best(bare, 3) / 20)
+            walls.append(Simulation(s, "mujoco").run()["wall_time_s"] / ticks)
+        bare_tick, full_tick = min(bares), min(walls)
         rows.append({"n": n, "bare_step_us": bare_tick / nsub * 1e6, "bare_tick_ms": bare_tick * 1e3,
                      "full_tick_ms": full_tick * 1e3, "ratio": full_tick / bare_tick,
                      "real_time_factor": 0.1 / full_tick})
@@ -306,52 +307,63 @@ def bench_logs(big_minutes: float = 10.0, big_n: int = 256) -> dict:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m mjtrack.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only")
+    ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only, shorter runs")
+    ap.add_argument("--only", type=lambda v: {int(x) for x in v.split(",")}, default=set(range(1, 8)),
+                    metavar="1,2,...", help="run only these sections (numbers as printed)")
     args = ap.parse_args(argv)
     sizes = [4, 64] if args.quick else [4, 64, 256, 1024]
+    want = args.only.__contains__
 
-    print("1. Numerical core per tick (sensing + network + KCF + controller)")
-    print(f"{'N':>6} {'degree':>7} {'vectorised ms':>14} {'naive loop ms':>14} {'speed-up':>9}")
-    for r in bench_core(sizes):
-        print(f"{r['n']:>6} {r['mean_degree']:>7.1f} {r['tick_ms']:>14.3f} {r['naive_ms']:>14.2f} {r['speedup']:>8.1f}x")
+    if want(1):
+        print("1. Numerical core per tick (sensing + network + KCF + controller)")
+        print(f"{'N':>6} {'degree':>7} {'vectorised ms':>14} {'naive loop ms':>14} {'speed-up':>9}")
+        for r in bench_core(sizes):
+            print(f"{r['n']:>6} {r['mean_degree']:>7.1f} {r['tick_ms']:>14.3f} {r['naive_ms']:>14.2f} {r['speedup']:>8.1f}x")
 
-    print("\n2. MuJoCo plant per sensor tick (T = 0.1 s, 20 physics steps)")
-    print(f"{'N':>6} {'mj_step us':>11} {'bare ms':>9} {'full loop ms':>13} {'full/bare':>10} {'x real time':>12}")
-    for r in bench_mujoco(sizes):
-        print(f"{r['n']:>6} {r['bare_step_us']:>11.1f} {r['bare_tick_ms']:>9.3f} {r['full_tick_ms']:>13.3f} "
-              f"{r['ratio']:>9.2f}x {r['real_time_factor']:>11.1f}x")
+    if want(2):
+        print("\n2. MuJoCo plant per sensor tick (T = 0.1 s, 20 physics steps)")
+        print(f"{'N':>6} {'mj_step us':>11} {'bare ms':>9} {'full loop ms':>13} {'full/bare':>10} {'x real time':>12}")
+        for r in bench_mujoco(sizes):
+            print(f"{r['n']:>6} {r['bare_step_us']:>11.1f} {r['bare_tick_ms']:>9.3f} {r['full_tick_ms']:>13.3f} "
+                  f"{r['ratio']:>9.2f}x {r['real_time_factor']:>11.1f}x")
+        print("   goals: full/bare <= 3x at N = 4 and <= 1.5x at N = 1024; N = 1024 >= 8x real time")
 
-    s = load_scenario(EXAMPLE1)
-    walls = [Simulation(s, "mujoco").run()["wall_time_s"] for _ in range(3)]
-    print(f"\n3. Paper Example 1, 60 s on the MuJoCo plant: {min(walls):.3f} s wall (best of 3)")
+    if want(3):
+        s = load_scenario(EXAMPLE1)
+        walls = [Simulation(s, "mujoco").run()["wall_time_s"] for _ in range(3)]
+        print(f"\n3. Paper Example 1, 60 s on the MuJoCo plant: {min(walls):.3f} s wall (best of 3)")
 
-    r = bench_recorders(reps=3 if args.quick else 7)
-    print("\n4. Recorders on paper Example 1 (60 s, MuJoCo plant), medians of alternating runs")
-    print(f"   no recorders {r['bare_s']:.3f} s, MCAP + Rerun {r['recorded_s']:.3f} s: they add "
-          f"{r['added_ratio']:.2f}x the recorder-free loop (goal <= 1x); "
-          f"run.mcap {r['mcap_bytes'] / 1e6:.2f} MB, run.rrd {r['rrd_bytes'] / 1e6:.2f} MB")
+    if want(4):
+        r = bench_recorders(reps=3 if args.quick else 7)
+        print("\n4. Recorders on paper Example 1 (60 s, MuJoCo plant), medians of alternating runs")
+        print(f"   no recorders {r['bare_s']:.3f} s, MCAP + Rerun {r['recorded_s']:.3f} s: they add "
+              f"{r['added_ratio']:.2f}x the recorder-free loop (goal <= 1x); "
+              f"run.mcap {r['mcap_bytes'] / 1e6:.2f} MB, run.rrd {r['rrd_bytes'] / 1e6:.2f} MB")
 
-    v = bench_video(20.0 if args.quick else 60.0)
-    print(f"\n5. Video of Example 1, 640x480 at 30 fps, {v['frames']} frames (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
-    print(f"   bare mujoco.Renderer render + read   {v['bare_ms']:7.2f} ms/frame")
-    print(f"   video recorder, whole run            {v['full_ms']:7.2f} ms/frame  = {v['ratio']:.2f}x bare "
-          f"(goal <= 1.3x), {v['full_wall_s']:.1f} s wall")
-    print(f"   serial render + overlays + encode    {v['serial_ms']:7.2f} ms/frame  = {v['serial_ratio']:.2f}x bare, "
-          f"{v['serial_wall_s']:.1f} s wall")
+    if want(5):
+        v = bench_video(20.0 if args.quick else 60.0)
+        print(f"\n5. Video of Example 1, 640x480 at 30 fps, {v['frames']} frames (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
+        print(f"   bare mujoco.Renderer render + read   {v['bare_ms']:7.2f} ms/frame")
+        print(f"   video recorder, whole run            {v['full_ms']:7.2f} ms/frame  = {v['ratio']:.2f}x bare "
+              f"(goal <= 1.3x), {v['full_wall_s']:.1f} s wall")
+        print(f"   serial render + overlays + encode    {v['serial_ms']:7.2f} ms/frame  = {v['serial_ratio']:.2f}x bare, "
+              f"{v['serial_wall_s']:.1f} s wall")
 
-    sw = bench_sweep(8 if args.quick else 32)
-    print(f"\n6. Sweep of {sw['runs']} runs of Example 1 (60 s, MuJoCo), {sw['cores']} cores")
-    for eng in ("serial", "local", "ray"):
-        r = sw[eng]
-        extra = f" (+ {sw['ray_start_s']:.1f} s to start the local Ray cluster)" if eng == "ray" else ""
-        print(f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x (goal >= 1.8x)  "
-              f"overhead {r['overhead_per_run_s'] * 1e3:6.1f} ms/run{extra}")
+    if want(6):
+        sw = bench_sweep(8 if args.quick else 32)
+        print(f"\n6. Sweep of {sw['runs']} runs of Example 1 (60 s, MuJoCo), {sw['cores']} cores")
+        for eng in ("serial", "local", "ray"):
+            r = sw[eng]
+            extra = f" (+ {sw['ray_start_s']:.1f} s to start the local Ray cluster)" if eng == "ray" else ""
+            print(f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x (goal >= 1.8x)  "
+                  f"overhead {r['overhead_per_run_s'] * 1e3:6.1f} ms/run{extra}")
 
-    lg = bench_logs(1.0 if args.quick else 10.0)
-    print("\n7. Reading logs back with mjtrack.load_run")
-    for name, r in lg.items():
-        print(f"   {name:<16} {r['mb']:7.1f} MB, q {r['shape']}: all topics {r['all_s']:6.2f} s, "
-              f"/team/metrics only {r['team_s']:6.2f} s")
+    if want(7):
+        lg = bench_logs(1.0 if args.quick else 10.0)
+        print("\n7. Reading logs back with mjtrack.load_run")
+        for name, r in lg.items():
+            print(f"   {name:<16} {r['mb']:7.1f} MB, q {r['shape']}: all topics {r['all_s']:6.2f} s, "
+                  f"/team/metrics only {r['team_s']:6.2f} s")
 
 
 if __name__ == "__main__":

@@ -23,11 +23,11 @@ V(q) = 1/2 sum_i [sum_{N_i} varphi_a + sum_{N_i ^ N_i^0} varphi_c] (Section 6).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from .network import Graph, LinkSet, link_sum
+from .network import Graph, LinkSet, link_diff, link_sum
 
 __all__ = ["sigma_of_distance", "sigma_norm", "sigma_grad", "phi_a", "phi_c", "varphi_a", "varphi_c",
            "ControlCommand", "PotentialController", "accel_to_unicycle"]
@@ -81,15 +81,17 @@ def varphi_c(h, r_c: float, R: float, alpha2: float, eps: float) -> np.ndarray:
 
 
 def accel_to_unicycle(u: np.ndarray, speed: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (12): planar acceleration u (N, 2) -> (a, w) for speed p_v (N,), heading theta (N,)."""
-    c, s = np.cos(theta), np.sin(theta)
-    a = u[:, 0] * c + u[:, 1] * s
-    w = (u[:, 1] * c - u[:, 0] * s) / speed
-    return a, w
+    """Eq. (12): planar acceleration u (N, 2) -> (a, w) for speed p_v (N,), heading theta (N,).
+
+    u rotated into the body frame, written with complex numbers
+    (u_x + i u_y) e^{-i theta} = a + i p_v w: the along-track part is the
+    speed rate a, the cross-track part p_v w.
+    """
+    body = np.ascontiguousarray(u, dtype=float).view(np.complex128)[:, 0] * np.exp(-1j * theta)
+    return body.real, body.imag / speed
 
 
-@dataclass(frozen=True)
-class ControlCommand:
+class ControlCommand(NamedTuple):
     """One tick's controller output for all N UAVs.
 
     u: (N, 2) desired planar acceleration of Eq. (15), m/s^2 (unclipped).
@@ -121,31 +123,35 @@ class PotentialController:
         self.a_lim, self.w_lim = accel_limits, turn_rate_limits
         s = lambda d: float(sigma_of_distance(d, eps))
         self._sr, self._sra, self._src, self._sR = s(r), s(r_a), s(r_c), s(R)
+        self._k_rep = np.pi / (self._sra - self._sr)  # phase per sigma-metre of the bumps
+        self._k_att = np.pi / (self._sR - self._src)
 
     def initial_link_mask(self, graph: Graph) -> np.ndarray:
-        """(L,) True for the links of ``graph`` (its first half of edges, a < b)
-        that were links at t = 0, i.e. b in N_a ^ N_a^0 (and a in N_b ^ N_b^0)."""
-        return self.initial_links.contains(*graph.undirected())
+        """(L,) True for the links (a, b) of ``graph`` that were links at t = 0,
+        i.e. b in N_a ^ N_a^0 (and a in N_b ^ N_b^0)."""
+        return self.initial_links.contains(graph.a, graph.b)
 
-    def potential_force(self, q: np.ndarray, graph: Graph, initial_mask: np.ndarray | None = None) -> np.ndarray:
+    def potential_force(self, graph: Graph, initial_mask: np.ndarray | None = None) -> np.ndarray:
         """The potential part of Eq. (15), -grad V(q): (N, 2), m/s^2.
 
         Computed once per link (a, b) and mirrored: the pair force on b is
-        minus the force on a, since phi(.) sigma_eps(q_b - q_a) is odd in q_b - q_a.
+        minus the force on a, since phi(.) sigma_eps(q_b - q_a) is odd in
+        q_b - q_a (the graph's pair vectors ``dq``).
         """
         if initial_mask is None:
             initial_mask = self.initial_link_mask(graph)
-        a, b = graph.undirected()
-        d = graph.dist[: a.size]
-        root = np.sqrt(1.0 + self.eps * d * d)  # sqrt(1 + eps ||q_ab||^2)
+        d = graph.dist
+        root = np.sqrt(1.0 + self.eps * (d * d))  # sqrt(1 + eps ||q_ab||^2)
         s = (root - 1.0) / self.eps  # ||q_ab||_sigma
-        coef = np.zeros(a.size)
-        rep = (s > self._sr) & (s < self._sra)  # repulsion band, all neighbours
-        coef[rep] = -self.alpha1 * np.sin(np.pi * (s[rep] - self._sr) / (self._sra - self._sr))
-        att = initial_mask & (s > self._src) & (s < self._sR)  # attraction band, initial links
-        coef[att] += self.alpha2 * np.sin(np.pi * (s[att] - self._src) / (self._sR - self._src))
-        f = (coef / root)[:, None] * (q[b] - q[a])  # phi(||q_ab||_s) sigma_eps(q_ab), force on a
-        return link_sum(graph, f)
+        coef = np.zeros(d.size)
+        rep = ((s > self._sr) & (s < self._sra)).nonzero()[0]  # repulsion band, all neighbours (14a)
+        if rep.size:
+            coef[rep] = -self.alpha1 * np.sin(self._k_rep * (s[rep] - self._sr))
+        att = (initial_mask & (s > self._src) & (s < self._sR)).nonzero()[0]  # attraction, initial links (14b)
+        if att.size:
+            coef[att] += self.alpha2 * np.sin(self._k_att * (s[att] - self._src))
+        # phi(||q_ab||_s) sigma_eps(q_ab): the force on a; sigma_eps(z) = z / root
+        return link_sum(graph, (coef / root)[:, None] * graph.dq)
 
     def __call__(self, q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray,
                  x_hat: np.ndarray, graph: Graph) -> ControlCommand:
@@ -153,17 +159,15 @@ class PotentialController:
 
         q, p: (N, 2) UAV positions (m) and velocities (m/s); speed, theta: (N,)
         p_v (m/s) and heading (rad); x_hat: (N, 4) each UAV's own target
-        estimate; graph: the current proximity graph.
+        estimate; graph: the current proximity graph G(q).
         """
         mask = self.initial_link_mask(graph)
-        u = self.potential_force(q, graph, mask)
-        if self.b and mask.any():
-            a, b = graph.undirected()
-            dp_ab = mask[:, None] * (p[b] - p[a])
-            dp = link_sum(graph, dp_ab)
-            u = u + self.b * np.sign(dp)  # velocity consensus on initial links
-        u = u - self.c1 * (q - x_hat[:, :2]) - self.c2 * (p - x_hat[:, 2:])  # Eq. (16)
+        u = self.potential_force(graph, mask)
+        if self.b:  # velocity consensus on initial links: b sgn(sum (p_j - p_i))
+            u += self.b * np.sign(link_sum(graph, mask[:, None] * link_diff(graph, p)))
+        u -= self.c1 * (q - x_hat[:, :2]) + self.c2 * (p - x_hat[:, 2:])  # Eq. (16)
         a_raw, w_raw = accel_to_unicycle(u, speed, theta)  # Eq. (12)
-        a = np.clip(a_raw, *self.a_lim)
-        w = np.clip(w_raw, *self.w_lim)
+        # input limits (np.minimum/maximum: np.clip's Python wrapper costs more than the clip at small N)
+        a = np.minimum(np.maximum(a_raw, self.a_lim[0]), self.a_lim[1])
+        w = np.minimum(np.maximum(w_raw, self.w_lim[0]), self.w_lim[1])
         return ControlCommand(u, a, w, (a != a_raw) | (w != w_raw))

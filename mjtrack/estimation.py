@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .network import Graph, link_sum
+from .network import Graph, link_diff, link_sum
 
 __all__ = ["kcf_update", "kcf_predict", "KalmanConsensusFilter"]
 
@@ -54,42 +54,48 @@ def kcf_update(x_bar: np.ndarray, P: np.ndarray, z: np.ndarray, rho: np.ndarray,
     Returns:
         x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
     """
-    # S_i = H P_i H^T + R_i, (N, 2, 2); H selects the position block.
-    S = P[:, :2, :2].copy()
-    S[:, 0, 0] += rho
-    S[:, 1, 1] += rho
-    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-    S_inv = np.empty_like(S)
-    S_inv[:, 0, 0] = S[:, 1, 1] / det
-    S_inv[:, 1, 1] = S[:, 0, 0] / det
-    S_inv[:, 0, 1] = -S[:, 0, 1] / det
-    S_inv[:, 1, 0] = -S[:, 1, 0] / det
-    K = P[:, :, :2] @ S_inv  # Eq. (4): P H^T (H P H^T + R)^-1, (N, 4, 2)
-    M = P - K @ P[:, :2, :]  # P - K S K^T = P - K H P
-    M = 0.5 * (M + M.transpose(0, 2, 1))
+    # S_i = H P_i H^T + R_i, (N, 2, 2): H selects the position block and S is
+    # symmetric, so its inverse is the 2 x 2 adjugate over the determinant.
+    s00, s01, s11 = P[:, 0, 0] + rho, P[:, 0, 1], P[:, 1, 1] + rho
+    S_inv = np.empty((P.shape[0], 2, 2))
+    S_inv[:, 0, 0], S_inv[:, 1, 1], S_inv[:, 0, 1] = s11, s00, -s01
+    S_inv[:, 1, 0] = S_inv[:, 0, 1]
+    S_inv /= (s00 * s11 - s01 * s01)[:, None, None]
+    HP = P[:, :2, :]  # (N, 2, 4)
+    Kt = S_inv @ HP  # K_i^T = (H P H^T + R)^-1 H P, Eq. (4) transposed (P symmetric), (N, 2, 4)
+    M = P - HP.transpose(0, 2, 1) @ Kt  # P - K H P
+    M = 0.5 * (M + M.transpose(0, 2, 1))  # exact symmetry (round-off would otherwise accumulate)
 
-    innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
-    x_hat = x_bar + np.einsum("nij,nj->ni", K, innovation)
-    if eps > 0.0 and graph.i.size:
-        a, b = graph.undirected()
-        disagreement = link_sum(graph, x_bar[b] - x_bar[a])  # sum_{j in N_i} (x_bar_j - x_bar_i)
-        gamma = eps / (1.0 + np.sqrt(np.einsum("nij,nij->n", M, M)))
+    innovation = (z - x_bar[:, :2])[:, None, :]  # z_i - H x_bar_i as a row, (N, 1, 2)
+    x_hat = x_bar + (innovation @ Kt)[:, 0]  # x_bar + K (z - H x_bar)
+    if eps > 0.0 and graph.a.size:
+        disagreement = link_sum(graph, link_diff(graph, x_bar))  # sum_{j in N_i} (x_bar_j - x_bar_i)
+        gamma = eps / (1.0 + np.sqrt(np.add.reduce(M * M, axis=(1, 2))))  # eps / (1 + ||M_i||_F)
         if degree_normalised:
-            gamma = gamma / np.maximum(graph.degree, 1)
-        x_hat = x_hat + gamma[:, None] * np.einsum("nij,nj->ni", M, disagreement)  # Eq. (3)
+            gamma /= np.maximum(graph.degree, 1)
+        # gamma_i M_i sum(...), as a row times M_i (M_i is symmetric)            Eq. (3)
+        x_hat += ((gamma[:, None] * disagreement)[:, None, :] @ M)[:, 0]
     return x_hat, M
 
 
-def kcf_predict(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+def kcf_predict(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.ndarray,
+                AkA_T: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Time update of all N filters (Eq. 5 over one period T).
 
-    x_hat: (N, 4); M: (N, 4, 4); A: (4, 4); BQBt: (4, 4) = B Q B^T.
+    x_hat: (N, 4); M: (N, 4, 4); A: (4, 4); BQBt: (4, 4) = B Q B^T;
+    AkA_T: (16, 16) (A kron A)^T, precomputed by the caller (else built here).
     Returns x_bar (N, 4), P (N, 4, 4).
     """
+    n = M.shape[0]
     x_bar = x_hat @ A.T
-    P = A @ M @ A.T + BQBt
-    return x_bar, 0.5 * (P + P.transpose(0, 2, 1))
+    # A M_i A^T for all i as one product on the flattened covariances:
+    # vec(A M A^T) = (A kron A) vec(M) in row-major order.
+    if AkA_T is None:
+        AkA_T = np.kron(A, A).T
+    P = (M.reshape(n, 16) @ AkA_T).reshape(n, 4, 4) + BQBt
+    P += P.transpose(0, 2, 1)
+    P *= 0.5
+    return x_bar, P
 
 
 @dataclass
@@ -127,7 +133,8 @@ class KalmanConsensusFilter:
 
     def predict(self) -> None:
         """Advance the prior to the next tick from the last posterior."""
-        self.x_bar, self.P = kcf_predict(self.x_hat, self.M, self.A, self._BQBt)
+        self.x_bar, self.P = kcf_predict(self.x_hat, self.M, self.A, self._BQBt, self._AkA_T)
 
     def __post_init__(self):
         self._BQBt = self.B @ self.Q @ self.B.T
+        self._AkA_T = np.ascontiguousarray(np.kron(self.A, self.A).T)

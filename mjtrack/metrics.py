@@ -109,32 +109,58 @@ def summarize(ctx: dict, t, mean_error, min_pair_distance, min_pair, max_initial
 
 
 class SummaryMetrics:
-    """Streaming summary of a run (the keys of ``summary.json``), aggregated
-    from each record's :class:`~mjtrack.sim.TeamMetrics` (O(ticks) scalars);
-    lambda_2 is sampled as the simulation samples it."""
+    """Streaming summary of a run (the keys of ``summary.json``).
+
+    Records are buffered in chunks and their team metrics computed with
+    :func:`mjtrack.sim.team_series`, vectorised over the chunk's ticks; the
+    chunk is at most 64 ticks and at most ~16k UAV-ticks, so memory stays
+    small at any team size and only O(ticks) scalars are kept. lambda_2 is
+    sampled as the simulation samples it. After ``finish``, :attr:`series`
+    holds the per-tick team metrics.
+    """
 
     def __init__(self):
         self.wall_time_s = float("nan")
 
     def start(self, sim) -> None:
         self.sim = sim
-        self.rows: list[tuple] = []
+        self._chunk = max(1, min(64, 16384 // max(1, sim.scenario.n_uav)))
+        self._buf: list = []
+        self._parts: list = []
         self.sat = 0
 
     def __call__(self, rec) -> None:
-        m = rec.team
-        self.rows.append((rec.t, m.mean_error, m.min_pair_distance, m.min_pair, m.max_initial_link_distance,
-                          m.lambda2, m.centre_target_distance))
-        self.sat += int(rec.command.saturated.sum())
+        self._buf.append(rec)
+        self.sat += int(np.count_nonzero(rec.command.saturated))
+        if len(self._buf) >= self._chunk:
+            self._flush()
+
+    def _flush(self) -> None:
+        from .sim import records_team_series
+
+        b, self._buf = self._buf, []
+        if b:
+            self._parts.append((np.array([r.t for r in b]), records_team_series(b)))
 
     def finish(self) -> None:
-        pass
+        self._flush()
+
+    @property
+    def series(self):
+        """(t (K,), :class:`~mjtrack.sim.TeamMetrics` of (K,)-arrays) of the ticks seen so far."""
+        from .sim import TeamMetrics
+
+        self._flush()
+        if not self._parts:
+            return np.empty(0), TeamMetrics(*(np.empty(0) for _ in TeamMetrics._fields))
+        t = np.concatenate([p[0] for p in self._parts])
+        return t, TeamMetrics(*(np.concatenate([p[1][f] for p in self._parts]) for f in range(len(TeamMetrics._fields))))
 
     @property
     def result(self) -> dict:
-        sim = self.sim
-        cols = list(zip(*self.rows))
-        return summarize(run_context(sim, self.wall_time_s), *cols[:3], np.asarray(cols[3]), *cols[4:], self.sat)
+        t, m = self.series
+        return summarize(run_context(self.sim, self.wall_time_s), t, m.mean_error, m.min_pair_distance, m.min_pair,
+                         m.max_initial_link_distance, m.lambda2, m.centre_target_distance, self.sat)
 
 
 def run_context(sim, wall_time_s: float) -> dict:

@@ -1,17 +1,19 @@
 """The proximity graph G(q) of Section 2: who hears whom.
 
-Edges (i, j) with ||q_i - q_j|| <= R, i != j. The graph is held as a directed
-edge list with both directions present: the first half holds each link once
-as (a, b) with a < b, the second half the same links reversed, so pairwise
-quantities can be computed once per link and mirrored. An agent's
-neighbourhood sums are ``bincount`` s over the links (:func:`link_sum`),
-never a dense N x N pass.
-Neighbour search uses a k-d tree (``scipy.spatial.cKDTree``), O(N log N).
+Edges (i, j) with ||q_i - q_j|| <= R, i != j. The graph is held as its
+links, each once as (a, b) with a < b, so pairwise quantities are computed
+once per link and mirrored; the directed edge list (both directions) is
+derived on demand. An agent's neighbourhood sums go over the links
+(:func:`link_sum`), never a dense N x N pass.
+
+Neighbour search: all pairs for small teams (N <= DENSE_MAX_N, where one
+vectorised pass beats building a tree), a k-d tree (``scipy.spatial.cKDTree``,
+O(N log N)) beyond.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import sparse
@@ -19,37 +21,74 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 __all__ = ["Graph", "proximity_graph", "link_sum", "laplacian", "algebraic_connectivity",
-           "pair_keys", "LinkSet"]
+           "Connectivity", "link_diff", "pair_keys", "LinkSet", "DENSE_MAX_N"]
+
+#: Up to this many agents, neighbour search and neighbourhood sums use dense
+#: all-pairs / incidence arrays (a handful of numpy calls, no per-call set-up);
+#: beyond it, the k-d tree and per-column ``bincount`` scale better.
+#: Measured at N = 4: all-pairs 5.5 us vs tree 10.8 us; the tree wins from N ~ 48.
+DENSE_MAX_N = 32
+
+_PAIRS: dict[int, tuple] = {}
 
 
-@dataclass(frozen=True)
-class Graph:
-    """A proximity graph over N agents as directed edges j -> i.
+def _all_pairs(n: int) -> tuple[np.ndarray, ...]:
+    """Every pair a < b of n agents in lexicographic order, with the complete
+    graph's link operators (see :class:`Graph`) and degrees: (a, b, scatter,
+    diff, degree). Cached; callers must not modify them."""
+    if n not in _PAIRS:
+        a, b = (x.astype(np.intp) for x in np.triu_indices(n, 1))
+        scatter = np.zeros((n, a.size))
+        scatter[a, np.arange(a.size)], scatter[b, np.arange(a.size)] = 1.0, -1.0
+        arrays = (a, b, scatter, np.ascontiguousarray(-scatter.T), np.full(n, n - 1, dtype=np.intp))
+        for x in arrays:  # shared by every complete graph of n agents
+            x.flags.writeable = False
+        _PAIRS[n] = arrays
+    return _PAIRS[n]
+
+
+class Graph(NamedTuple):
+    """A proximity graph over N agents, held as its L undirected links.
 
     Attributes:
         n: number of agents N.
-        i: (E,) receiving agent of each directed edge; edges e and e + E/2
-           are the two directions of one link, and i[e] < j[e] for e < E/2.
-        j: (E,) sending agent (a neighbour of i).
-        dist: (E,) ||q_j - q_i||, m.
+        a, b: (L,) the agents of each link, a < b.
+        dq: (L, 2) q_b - q_a, m (the pair vector q_ab the controller's forces act along).
+        dist: (L,) ||q_b - q_a||, m.
         degree: (N,) |N_i|.
+        scatter, diff: for teams up to :data:`DENSE_MAX_N`, the signed
+            incidence matrix (N, L) (+1 at a, -1 at b) and minus its
+            transpose (L, N), so that :func:`link_sum` and :func:`link_diff`
+            are one matrix product each; None for larger teams.
     """
 
     n: int
-    i: np.ndarray
-    j: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    dq: np.ndarray
     dist: np.ndarray
     degree: np.ndarray
+    scatter: np.ndarray | None = None
+    diff: np.ndarray | None = None
 
     @property
     def n_links(self) -> int:
-        """Number of undirected links."""
-        return int(self.i.size // 2)
+        """Number of undirected links L."""
+        return int(self.a.size)
 
     def undirected(self) -> tuple[np.ndarray, np.ndarray]:
-        """(i, j) with i < j, one entry per link (the first half of the edges)."""
-        h = self.i.size // 2
-        return self.i[:h], self.j[:h]
+        """(a, b) with a < b, one entry per link."""
+        return self.a, self.b
+
+    @property
+    def i(self) -> np.ndarray:
+        """(2L,) receiving agent of each directed edge j -> i: the links, then reversed."""
+        return np.concatenate([self.a, self.b])
+
+    @property
+    def j(self) -> np.ndarray:
+        """(2L,) sending agent of each directed edge (a neighbour of ``i``)."""
+        return np.concatenate([self.b, self.a])
 
 
 def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
@@ -60,56 +99,75 @@ def pair_keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
 class LinkSet:
     """A fixed set of undirected links with O(1) membership per pair.
 
-    An N^2-bit table (N = 1024 needs 128 KiB), so a lookup over all edges of
-    a graph is two gathers and a shift, with no sorting or hashing.
-    i, j: (L,) the links' agents (either order).
+    A flat N x N boolean table (N = 1024 needs 1 MiB), so a lookup over all
+    links of a graph is one multiply-add and one gather, with no sorting or
+    hashing. i, j: (L,) the links' agents (either order).
     """
 
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray):
         self.n = n
-        table = np.zeros(n * n, dtype=bool)
-        table[pair_keys(i, j, n)] = True
-        table[pair_keys(j, i, n)] = True
-        self._bits = np.packbits(table, bitorder="little")
+        self._table = np.zeros(n * n, dtype=bool)
+        self._table[pair_keys(i, j, n)] = True
+        self._table[pair_keys(j, i, n)] = True
         self.i, self.j = np.asarray(i).copy(), np.asarray(j).copy()
         self.size = int(self.i.size)
 
     def contains(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """(E,) bool: (i[e], j[e]) is one of the links."""
-        keys = pair_keys(np.asarray(i), np.asarray(j), self.n)
-        return (self._bits[keys >> 3] >> (keys & 7).astype(np.uint8)) & 1 == 1
+        return self._table[np.asarray(i) * self.n + np.asarray(j)]
 
 
 def proximity_graph(q: np.ndarray, R: float) -> Graph:
-    """G(q): edges between agents at most R (m) apart. q: (N, 2), m."""
+    """G(q): links between agents at most R (m) apart. q: (N, 2), m.
+
+    The link order is deterministic for the same q (lexicographic for small
+    teams, the tree's order beyond), so runs repeat exactly.
+    """
     n = q.shape[0]
-    # (L, 2) with a < b, in the tree's deterministic order: same q, same edge order.
+    if n <= DENSE_MAX_N:
+        a, b, scatter, diff, degree = _all_pairs(n)
+        dq = diff @ q  # q_b - q_a of every pair
+        d = np.hypot(dq[:, 0], dq[:, 1])
+        keep = (d <= R).nonzero()[0]
+        if keep.size < a.size:  # (a complete graph, common in small teams, keeps the cached arrays)
+            a, b, dq, d = a.take(keep), b.take(keep), dq.take(keep, axis=0), d.take(keep)
+            scatter, diff = scatter.take(keep, axis=1), diff.take(keep, axis=0)
+            degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+        return Graph(n, a, b, dq, d, degree, scatter, diff)
     pairs = cKDTree(q).query_pairs(R, output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
-    i = np.concatenate([a, b])
-    j = np.concatenate([b, a])
-    dq = q[b] - q[a]
-    d = np.sqrt(dq[:, 0] ** 2 + dq[:, 1] ** 2)
-    dist = np.concatenate([d, d])
-    degree = np.bincount(i, minlength=n)
-    return Graph(n, i, j, dist, degree)
+    dq = q.take(b, axis=0) - q.take(a, axis=0)
+    d = np.hypot(dq[:, 0], dq[:, 1])
+    degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+    return Graph(n, a, b, dq, d, degree)
 
 
-def link_sum(graph: Graph, f: np.ndarray, n: int | None = None) -> np.ndarray:
+def link_sum(graph: Graph, f: np.ndarray) -> np.ndarray:
     """Neighbourhood sums of an odd pair quantity, from one value per link.
 
-    For each link (a, b) (a < b, the graph's first half of edges) ``f`` holds
-    the value at a, and b gets -f: out[a] += f, out[b] -= f. Every pair sum
-    of the loop is of this kind (q_ab terms, p_b - p_a, x_b - x_a), so it is
-    computed once per link, never per directed edge.
+    For each link (a, b) (a < b) ``f`` holds the value at a, and b gets -f:
+    out[a] += f, out[b] -= f. Every pair sum of the loop is of this kind
+    (q_ab terms, p_b - p_a, x_b - x_a), so it is computed once per link,
+    never per directed edge. Small teams multiply by the graph's incidence
+    matrix; large ones use one ``bincount`` per column (2x faster than one
+    over flattened indices at L = 10k).
 
     f: (L, d). Returns (N, d).
     """
-    n = graph.n if n is None else n
-    a, b = graph.undirected()
-    # One bincount per column (2x faster than one over flattened indices at L = 10k).
+    if graph.scatter is not None:
+        return graph.scatter @ f
+    n, a, b = graph.n, graph.a, graph.b
     return np.stack([np.bincount(a, weights=f[:, c], minlength=n) - np.bincount(b, weights=f[:, c], minlength=n)
                      for c in range(f.shape[1])], axis=1)
+
+
+def link_diff(graph: Graph, x: np.ndarray) -> np.ndarray:
+    """x_b - x_a for every link (a, b): x (N, d) -> (L, d). The adjoint of
+    :func:`link_sum` up to sign: link_sum(g, f) summed against x equals
+    -sum(f * link_diff(g, x))."""
+    if graph.diff is not None:
+        return graph.diff @ x
+    return x.take(graph.b, axis=0) - x.take(graph.a, axis=0)
 
 
 def laplacian(graph: Graph) -> sparse.csr_matrix:
@@ -141,3 +199,21 @@ def algebraic_connectivity(graph: Graph) -> float:
 
     vals = eigsh(L.tocsc(), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False)
     return float(max(np.sort(vals)[1], 0.0))
+
+
+class Connectivity:
+    """lambda_2 of a run's successive graphs, re-solved only when the link set changes.
+
+    The Laplacian depends on the links alone, and a team that keeps its
+    formation keeps them for long stretches; the cached value is exact.
+    """
+
+    def __init__(self):
+        self._key: tuple | None = None
+        self._value = float("nan")
+
+    def __call__(self, graph: Graph) -> float:
+        key = (graph.n, graph.a.tobytes(), graph.b.tobytes())
+        if key != self._key:
+            self._key, self._value = key, algebraic_connectivity(graph)
+        return self._value

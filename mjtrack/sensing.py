@@ -45,7 +45,7 @@ class PositionSensor:
             R_i = rho_i I_2, m^2.
         """
         q_t = x_target[:2]
-        d = np.linalg.norm(q_uav - q_t, axis=1)
+        d = np.hypot(q_uav[:, 0] - q_t[0], q_uav[:, 1] - q_t[1])
         rho = measurement_variance(d, self.alpha, self.r_s, self.sigma0)
         e = self.rng.standard_normal((q_uav.shape[0], 2))
         if self.noise == "truncated_gaussian":

@@ -18,8 +18,7 @@ import contextlib
 import signal
 import threading
 import time
-from dataclasses import dataclass
-from typing import Iterable, Iterator, Protocol
+from typing import Iterable, Iterator, NamedTuple, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -28,19 +27,20 @@ from .config import Scenario
 from .control import ControlCommand, PotentialController
 from .estimation import KalmanConsensusFilter
 from .motion import TargetAccelSampler, cv_matrices
-from .network import Graph, algebraic_connectivity, proximity_graph
+from .network import Connectivity, Graph, proximity_graph
 from .plant import Plant, PlantState, make_plant
 from .sensing import PositionSensor
 
-__all__ = ["StepRecord", "TeamMetrics", "Consumer", "Simulation", "RNG_STREAMS", "team_metrics"]
+__all__ = ["StepRecord", "TeamMetrics", "Consumer", "Simulation", "RNG_STREAMS", "team_metrics", "team_series",
+           "records_team_series"]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
 RNG_STREAMS = ("target", "sensing", "initial_estimate")
 
 
-@dataclass(frozen=True)
-class TeamMetrics:
-    """Team-level quantities at one tick (computed once, in the loop).
+class TeamMetrics(NamedTuple):
+    """Team-level quantities at one tick, or over K ticks (:func:`team_series`:
+    every field then gains a leading tick axis K).
 
     error: (N,) ||q_xi - q_hat_i||, m. mean_error: its mean, m.
     min_pair_distance: closest pair, m (inf for one UAV); min_pair: its (i, j).
@@ -58,40 +58,75 @@ class TeamMetrics:
     centre_target_distance: float
     n_links: int
 
+    def at(self, k: int) -> "TeamMetrics":
+        """Tick k of a series (from :func:`team_series`), as one tick's metrics (Python scalars)."""
+        return TeamMetrics(self.error[k], float(self.mean_error[k]), float(self.min_pair_distance[k]),
+                           (int(self.min_pair[k][0]), int(self.min_pair[k][1])),
+                           float(self.max_initial_link_distance[k]), float(self.lambda2[k]),
+                           float(self.centre_target_distance[k]), int(self.n_links[k]))
 
-def team_metrics(q: np.ndarray, target: np.ndarray, x_hat: np.ndarray, graph: Graph,
-                 initial_links: tuple[np.ndarray, np.ndarray], with_lambda2: bool) -> TeamMetrics:
-    """Compute :class:`TeamMetrics`. q: (N, 2) m; target: (4,); x_hat: (N, 4)."""
-    err = np.linalg.norm(x_hat[:, :2] - target[:2], axis=1)
-    n = q.shape[0]
-    if graph.dist.size:
-        e = int(np.argmin(graph.dist))
-        dmin, pair = float(graph.dist[e]), (int(graph.i[e]), int(graph.j[e]))
-    elif n > 1:  # nobody within R: the closest pair is found by the tree
-        dist, idx = cKDTree(q).query(q, k=2)
-        i = int(np.argmin(dist[:, 1]))
-        dmin, pair = float(dist[i, 1]), (i, int(idx[i, 1]))
+
+def team_series(q: np.ndarray, target: np.ndarray, x_hat: np.ndarray, graphs, initial: Graph,
+                lambda2) -> TeamMetrics:
+    """:class:`TeamMetrics` of K ticks at once, vectorised over ticks and UAVs.
+
+    q: (K, N, 2) m; target: (K, 4); x_hat: (K, N, 4); graphs: the K graphs
+    G(q_k); initial: G_0 (the links to keep); lambda2: (K,) the caller's
+    lambda_2 of each graph (NaN where not sampled). Returns arrays: error
+    (K, N), min_pair (K, 2), every other field (K,).
+
+    The loop's summary runs this on chunks of ticks rather than once per
+    tick: the metrics are a monitor, and a tick-at-a-time pass costs more in
+    numpy call overhead than its arithmetic at small N.
+    """
+    err = np.hypot(x_hat[..., 0] - target[:, None, 0], x_hat[..., 1] - target[:, None, 1])  # (K, N)
+    K, n = err.shape
+    dmin, pair = np.empty(K), np.zeros((K, 2), np.intp)
+    for k, g in enumerate(graphs):  # over ticks: each graph has its own links
+        if g.dist.size:
+            e = int(g.dist.argmin())
+            dmin[k], pair[k] = g.dist[e], (g.a[e], g.b[e])
+        elif n > 1:  # nobody within R: the closest pair is found by the tree
+            dist, idx = cKDTree(q[k]).query(q[k], k=2)
+            i = int(np.argmin(dist[:, 1]))
+            dmin[k], pair[k] = dist[i, 1], (i, idx[i, 1])
+        else:
+            dmin[k] = np.inf
+    if initial.a.size:
+        d0 = q[:, initial.b] - q[:, initial.a]  # q_b - q_a over the links of G_0, kept or not
+        max_link = np.hypot(d0[..., 0], d0[..., 1]).max(axis=1)
     else:
-        dmin, pair = float("inf"), (0, 0)
-    a, b = initial_links
-    max_link = float(np.max(np.linalg.norm(q[a] - q[b], axis=1))) if a.size else 0.0
-    lam2 = algebraic_connectivity(graph) if with_lambda2 else float("nan")
-    centre = float(np.linalg.norm(q.mean(axis=0) - target[:2]))
-    return TeamMetrics(err, float(err.mean()), dmin, pair, max_link, lam2, centre, graph.n_links)
+        max_link = np.zeros(K)
+    centre = np.hypot(q[..., 0].mean(axis=1) - target[:, 0], q[..., 1].mean(axis=1) - target[:, 1])
+    return TeamMetrics(err, err.mean(axis=1), dmin, pair, max_link, np.asarray(lambda2, float), centre,
+                       np.array([g.n_links for g in graphs]))
 
 
-@dataclass(frozen=True)
-class StepRecord:
+def team_metrics(q: np.ndarray, target: np.ndarray, x_hat: np.ndarray, graph: Graph, initial: Graph,
+                 lambda2: float) -> TeamMetrics:
+    """One tick's :class:`TeamMetrics` (scalars; error (N,)): :func:`team_series`
+    of that tick alone. q: (N, 2) m; target: (4,); x_hat: (N, 4)."""
+    return team_series(q[None], target[None], x_hat[None], [graph], initial, [lambda2]).at(0)
+
+
+def records_team_series(recs) -> TeamMetrics:
+    """:func:`team_series` of a list of :class:`StepRecord` (one run's, in order)."""
+    return team_series(np.stack([r.truth.q for r in recs]), np.stack([r.truth.target for r in recs]),
+                       np.stack([r.x_hat for r in recs]), [r.graph for r in recs], recs[0].initial,
+                       [r.lambda2 for r in recs])
+
+
+class StepRecord(NamedTuple):
     """Everything that happened at one sensor tick (arrays are not reused).
 
     k: tick index; t: time, s.
     truth: plant state at t (UAVs and target).
-    graph: proximity graph at t.
+    graph: proximity graph G(q) at t; initial: G_0.
     z: (N, 2) measurements, m; rho: (N,) measurement variances, m^2.
     x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
     command: controller output applied over [t, t + T).
     target_accel: (2,) target acceleration w(k) over [t, t + T), m/s^2.
-    team: team-level metrics at t (:class:`TeamMetrics`).
+    lambda2: algebraic connectivity of ``graph`` (NaN on ticks where it is not sampled).
     """
 
     k: int
@@ -104,7 +139,13 @@ class StepRecord:
     M: np.ndarray
     command: ControlCommand
     target_accel: np.ndarray
-    team: TeamMetrics
+    lambda2: float
+    initial: Graph
+
+    @property
+    def team(self) -> TeamMetrics:
+        """Team-level metrics at t (:class:`TeamMetrics`), computed on access."""
+        return team_metrics(self.truth.q, self.truth.target, self.x_hat, self.graph, self.initial, self.lambda2)
 
 
 class Consumer(Protocol):
@@ -194,15 +235,15 @@ class Simulation:
         parts, self._pending = getattr(self, "_pending", None), None
         truth, sampler, sensor, kcf, controller = parts or self._build()
         R = self.scenario.network.comm_range_m
-        e0 = self.initial_graph.undirected()
+        connectivity, nan = Connectivity(), float("nan")
         for k in range(self.n_ticks):
             graph = proximity_graph(truth.q, R)
             z, rho = sensor.measure(truth.q, truth.target)
             x_hat, M = kcf.update(z, rho, graph)
             cmd = controller(truth.q, truth.p, truth.speed, truth.heading, x_hat, graph)
             w_target = sampler()
-            team = team_metrics(truth.q, truth.target, x_hat, graph, e0, k % self.lambda2_every == 0)
-            yield StepRecord(k, k * self.T, truth, graph, z, rho, x_hat, M, cmd, w_target, team)
+            lam2 = connectivity(graph) if k % self.lambda2_every == 0 else nan
+            yield StepRecord(k, k * self.T, truth, graph, z, rho, x_hat, M, cmd, w_target, lam2, self.initial_graph)
             kcf.predict()
             truth = self.plant.step(cmd.a, cmd.w, w_target)
 
@@ -214,7 +255,9 @@ class Simulation:
         can finalise their files; the exception then propagates. A Ctrl-C
         (SIGINT, when run from the main thread) stops the run between ticks,
         so every consumer has seen exactly ``self.ticks_done`` records; a
-        second Ctrl-C interrupts at once.
+        second Ctrl-C interrupts at once. Afterwards ``self.team_series``
+        holds the per-tick team metrics (:class:`TeamMetrics` of arrays,
+        tick k at t = k T).
         Returns the summary dict of the run (see :class:`mjtrack.metrics.SummaryMetrics`).
         """
         from .metrics import SummaryMetrics
@@ -257,6 +300,8 @@ class Simulation:
                     c.finish()
                 except Exception as e:  # finish the others, then report the first
                     errors.append(e)
+            if summary in started:
+                self.team_series = summary.series[1]
             if errors and self.completed:
                 raise errors[0]
         return summary.result

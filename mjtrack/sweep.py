@@ -96,19 +96,9 @@ def run_one(spec: RunSpec) -> dict:
     t0 = time.perf_counter()
     try:
         s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
-        curve: list[float] = []
-
-        class _Curve:  # the mean-error curve, for error bands across seeds
-            def start(self, sim):
-                pass
-
-            def __call__(self, rec):
-                curve.append(rec.team.mean_error)
-
-            def finish(self):
-                pass
-
-        summary = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s).run([_Curve()])
+        sim = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s)
+        summary = sim.run()
+        curve = sim.team_series.mean_error.tolist()  # the mean-error curve, for error bands across seeds
         row.update({k: v for k, v in summary.items() if not k.startswith("version_") and k not in
                     ("scenario_file", "min_pair")})
         row.update({f"claim.{k}": v for k, v in claims(summary, s.sensing.sigma0_m,

@@ -14,7 +14,7 @@ from conftest import EXAMPLES
 from mjtrack.analysis import LogError, load_run, run_metrics
 from mjtrack.cli import main
 from mjtrack.metrics import versions
-from mjtrack.network import proximity_graph
+from mjtrack.network import algebraic_connectivity, proximity_graph
 from mjtrack.record import Recorders
 from mjtrack.record.mcaplog import McapSink
 from mjtrack.record.tick import RunHeader, Tick
@@ -48,8 +48,8 @@ def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
         z = np.zeros(4)
         tick = Tick(k, t, q, np.zeros((4, 2)), sp, hd, target, np.zeros(2), q * 0, np.ones(4), x_hat,
                     np.tile(np.eye(4) * 4.0, (4, 1, 1)), z, z, z, z, np.zeros((4, 2)), np.zeros(4, bool),
-                    g.degree, i, j, g.dist[: i.size], np.array([(a, b) in init for a, b in zip(i, j)], bool),
-                    team_metrics(q, target, x_hat, g, (i0, j0), True))
+                    g.degree, i, j, g.dist, np.array([(a, b) in init for a, b in zip(i, j)], bool),
+                    team_metrics(q, target, x_hat, g, g0, algebraic_connectivity(g)))
         sink.write(tick)
         prev = tick
     sink.close({"completed": True, "wall_time_s": 1.0, "mujoco_warnings": None})

@@ -62,7 +62,7 @@ def test_potential_force_is_minus_gradient():
     init = set(zip(li, lj)) | set(zip(lj, li))
     q = np.array([[0.0, 0.0], [100.0, 20.0], [180.0, 240.0], [-30.0, 290.0]])
     g = proximity_graph(q, P["R"])
-    f = ctl.potential_force(q, g)
+    f = ctl.potential_force(g)
     h = 1e-3
     grad = np.zeros_like(q)
     for i in range(4):
@@ -158,11 +158,11 @@ def test_force_signs_repel_close_attract_far_on_initial_links():
     q0 = np.array([[0.0, 0.0], [300.0, 0.0]])
     ctl = make(q0)
     close = np.array([[0.0, 0.0], [80.0, 0.0]])
-    f = ctl.potential_force(close, proximity_graph(close, 350))
+    f = ctl.potential_force(proximity_graph(close, 350))
     assert f[0, 0] < 0 < f[1, 0]  # pushed apart
     far = np.array([[0.0, 0.0], [320.0, 0.0]])
-    f = ctl.potential_force(far, proximity_graph(far, 350))
+    f = ctl.potential_force(proximity_graph(far, 350))
     assert f[0, 0] > 0 > f[1, 0]  # pulled together
     # No attraction on a link that was not there at t = 0.
     ctl2 = make(np.array([[0.0, 0.0], [500.0, 0.0]]))
-    assert np.allclose(ctl2.potential_force(far, proximity_graph(far, 350)), 0)
+    assert np.allclose(ctl2.potential_force(proximity_graph(far, 350)), 0)

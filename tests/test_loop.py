@@ -131,3 +131,34 @@ def test_ctrl_c_stops_between_ticks(example1):
     import signal
 
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_team_series_equals_per_tick_reference(rng):
+    """team_series over K ticks against a plain loop over ticks and pairs."""
+    from mjtrack.network import proximity_graph
+    from mjtrack.sim import team_metrics, team_series
+
+    K, n, R = 7, 6, 300.0
+    q = rng.uniform(0, 700, (K, n, 2))
+    q[3] = np.stack([np.arange(n) * 1000.0, np.zeros(n)], axis=1)  # 1 km apart: no links at all
+    target = rng.normal(300, 50, (K, 4))
+    x_hat = rng.normal(300, 50, (K, n, 4))
+    g0 = proximity_graph(q[0], R)
+    graphs = [proximity_graph(q[k], R) for k in range(K)]
+    lam = rng.uniform(0, 1, K)
+    s = team_series(q, target, x_hat, graphs, g0, lam)
+    for k in range(K):
+        err = [np.hypot(*(x_hat[k, i, :2] - target[k, :2])) for i in range(n)]
+        pairs = [(np.hypot(*(q[k, i] - q[k, j])), i, j) for i in range(n) for j in range(i + 1, n)]
+        d, i, j = min(pairs)
+        link0 = max(np.hypot(*(q[k, a] - q[k, b])) for a, b in zip(g0.a, g0.b))
+        centre = np.hypot(*(q[k].mean(axis=0) - target[k, :2]))
+        np.testing.assert_allclose(s.error[k], err, rtol=1e-12)
+        assert s.mean_error[k] == pytest.approx(np.mean(err), rel=1e-12)
+        assert s.min_pair_distance[k] == pytest.approx(d, rel=1e-12) and tuple(s.min_pair[k]) == (i, j)
+        assert s.max_initial_link_distance[k] == pytest.approx(link0, rel=1e-12)
+        assert s.centre_target_distance[k] == pytest.approx(centre, rel=1e-12)
+        assert s.n_links[k] == graphs[k].n_links and s.lambda2[k] == lam[k]
+        one = team_metrics(q[k], target[k], x_hat[k], graphs[k], g0, lam[k])
+        assert all(np.array_equal(a, b) for a, b in zip(one, s.at(k)))
+    assert graphs[3].n_links == 0  # the tree found the closest pair

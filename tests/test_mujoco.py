@@ -162,3 +162,16 @@ def test_fidelity_degrades_when_servo_is_soft(example1):
     soft, _ = fidelity_report(s.with_overrides({"mujoco.speed_servo_tau_s": 0.5, "mujoco.yaw_servo_tau_s": 0.5}))
     assert soft["heading_rms_error_rad"] > 5 * stiff["heading_rms_error_rad"]
     assert soft["speed_rms_error_mps"] > 2 * stiff["speed_rms_error_mps"]
+
+
+def test_plant_views_are_mujoco_memory_and_layout_is_checked():
+    """The plant's (N, k) views alias MjData (writes reach MuJoCo); a non-block layout is refused."""
+    from mjtrack.plant.mujoco_plant import _block_view
+
+    arr = np.arange(12.0)
+    v = _block_view(arr, np.array([[0, 1], [3, 4], [6, 7], [9, 10]]), "qpos")
+    assert v.shape == (4, 2) and np.shares_memory(v, arr)
+    v[2, 1] = -1.0
+    assert arr[7] == -1.0
+    with pytest.raises(RuntimeError, match="not one block per UAV"):
+        _block_view(arr, np.array([[0, 1], [4, 3]]), "qpos")

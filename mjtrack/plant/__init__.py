@@ -9,8 +9,7 @@ reference; ``mujoco`` simulates MJCF bodies moved by actuator forces.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -19,8 +18,7 @@ __all__ = ["PlantState", "Plant", "make_plant", "PLANTS"]
 PLANTS = ("mujoco", "kinematic")
 
 
-@dataclass(frozen=True)
-class PlantState:
+class PlantState(NamedTuple):
     """True state of UAVs and target at one instant.
 
     q: (N, 2) UAV positions, m (world x, y).

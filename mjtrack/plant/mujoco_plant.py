@@ -13,12 +13,18 @@ Per sensor tick (zero-order hold over T = n_sub physics steps):
   servos, so its velocity ramps by T w(k) as the discrete CV model says; a
   yaw servo turns the body to face its velocity.
 
-State is read back from MuJoCo's own arrays through index gathers: position
-is the body's origin plus its slide qpos, velocity its slide qvel, heading
-its yaw qpos. Nothing writes qpos or qvel after the keyframe reset.
+State is read back from MuJoCo's own arrays: position is the body's origin
+plus its slide qpos, velocity its slide qvel, heading its yaw qpos. The
+scene lays every UAV's joints, actuators and activations out as one block
+per UAV, so the plant holds (N, k) *views* of qpos, qvel, ctrl and act
+(resolved once from names, checked to be blocks): a tick reads and writes
+them without index gathers. Nothing writes qpos or qvel after the keyframe
+reset.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import mujoco
@@ -42,15 +48,23 @@ class MujocoPlant:
         self.T = scenario.timing.sensor_period_s
         self.n_sub = scenario.substeps
         self.v_min, self.v_max = scenario.control.speed_limits_mps
-        ix = self.scene.index
-        self._q_xy, self._q_yaw = ix.uav_qpos[:, :2], ix.uav_qpos[:, 2]
-        self._v_xy = ix.uav_dof[:, :2]
-        self._c_xy, self._c_yaw = ix.uav_ctrl[:, :2], ix.uav_ctrl[:, 2]
-        self._act_xy = ix.uav_act
+        ix, d = self.scene.index, self.data
+        # views of MjData's arrays, taken once (each attribute access builds a new wrapper)
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        qpos = _block_view(d.qpos, ix.uav_qpos, "qpos")  # (N, 3) x, y, yaw
+        self._q_xy, self._q_yaw = qpos[:, :2], qpos[:, 2]
+        self._v_xy = _block_view(d.qvel, ix.uav_dof, "qvel")[:, :2]
+        ctrl = _block_view(d.ctrl, ix.uav_ctrl, "ctrl")
+        self._c_xy, self._c_yaw = ctrl[:, :2], ctrl[:, 2]
+        self._act_xy = _block_view(d.act, ix.uav_act, "act")  # velocity set-points, (N, 2)
+        # the same planar vectors as complex numbers x + i y, (N,) views
+        self._act_z = self._act_xy.view(np.complex128)[:, 0]
+        self._c_z = self._c_xy.view(np.complex128)[:, 0]
         self._origin = ix.uav_origin
-        self._t_qxy, self._t_yaw = ix.target_qpos[:2], ix.target_qpos[2]
-        self._t_vxy = ix.target_dof[:2]
-        self._t_cxy, self._t_cyaw = ix.target_ctrl[:2], ix.target_ctrl[2]
+        self._t_q = [int(k) for k in ix.target_qpos]  # x, y, yaw (scalars: the target is one body)
+        self._t_v = [int(k) for k in ix.target_dof[:2]]
+        self._t_c = [int(k) for k in ix.target_ctrl]
+        self._t_origin = [float(v) for v in ix.target_origin]
 
     def reset(self) -> PlantState:
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key(KEYFRAME).id)
@@ -58,30 +72,29 @@ class MujocoPlant:
         return self.state()
 
     def state(self) -> PlantState:
-        d = self.data
-        qpos, qvel = d.qpos, d.qvel
-        q = self._origin + qpos[self._q_xy]
-        p = qvel[self._v_xy]
-        speed = np.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2)
-        x = np.concatenate([self.scene.index.target_origin + qpos[self._t_qxy], qvel[self._t_vxy]])
-        return PlantState(q, p, speed, qpos[self._q_yaw].copy(), x)
+        q = self._origin + self._q_xy
+        p = self._v_xy.copy()
+        speed = np.hypot(p[:, 0], p[:, 1])
+        qpos, qvel, (ix, iy, _), (vx, vy) = self._qpos, self._qvel, self._t_q, self._t_v
+        x = np.array([self._t_origin[0] + qpos[ix], self._t_origin[1] + qpos[iy], qvel[vx], qvel[vy]])
+        return PlantState(q, p, speed, self._q_yaw.copy(), x)
 
     def step(self, a, w, target_accel) -> PlantState:
-        d, T = self.data, self.T
-        sp = d.act[self._act_xy]  # velocity set-points, (N, 2)
-        s = np.sqrt(sp[:, 0] ** 2 + sp[:, 1] ** 2)
-        s_des = np.clip(s + a * T, self.v_min, self.v_max)
-        psi = d.qpos[self._q_yaw] + w * T
-        p_des = s_des[:, None] * np.stack([np.cos(psi), np.sin(psi)], axis=1)
-        d.ctrl[self._c_xy] = (p_des - sp) / T
-        d.ctrl[self._c_yaw] = w
+        T = self.T
+        sp = self._act_z  # velocity set-points, x + i y
+        s_des = np.minimum(np.maximum(np.abs(sp) + a * T, self.v_min), self.v_max)
+        # planar acceleration taking the set-point to s_des e^{i psi} over T, psi = theta + w T
+        self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) - sp) / T
+        self._c_yaw[:] = w
 
-        d.ctrl[self._t_cxy] = target_accel
-        vt = d.qvel[self._t_vxy]
-        if vt @ vt > 1e-6:
-            err = np.arctan2(vt[1], vt[0]) - d.qpos[self._t_yaw]
-            d.ctrl[self._t_cyaw] = np.arctan2(np.sin(err), np.cos(err)) / T
-        mujoco.mj_step(self.model, d, nstep=self.n_sub)
+        ctrl, qpos, qvel = self._ctrl, self._qpos, self._qvel
+        cx, cy, cyaw = self._t_c
+        ctrl[cx], ctrl[cy] = target_accel
+        vx, vy = float(qvel[self._t_v[0]]), float(qvel[self._t_v[1]])
+        if vx * vx + vy * vy > 1e-6:  # yaw servo: face the velocity, turning the short way
+            err = math.atan2(vy, vx) - float(qpos[self._t_q[2]])
+            ctrl[cyaw] = math.atan2(math.sin(err), math.cos(err)) / T
+        mujoco.mj_step(self.model, self.data, nstep=self.n_sub)
         return self.state()
 
     def warnings(self) -> dict[str, int]:
@@ -92,3 +105,14 @@ class MujocoPlant:
     def to_xml(self) -> str:
         """The compiled scene as MJCF."""
         return self.scene.to_xml()
+
+
+def _block_view(arr: np.ndarray, idx: np.ndarray, what: str) -> np.ndarray:
+    """The (N, k) view of ``arr`` addressed by ``idx`` (N, k), which must be one
+    block per UAV with its k entries consecutive: idx[i, c] = idx[0, 0] + i s + c."""
+    n, k = idx.shape
+    stride = int(idx[1, 0] - idx[0, 0]) if n > 1 else k
+    start = int(idx[0, 0])
+    if stride < k or np.any(idx != start + stride * np.arange(n)[:, None] + np.arange(k)):
+        raise RuntimeError(f"the composed scene's UAV {what} addresses are not one block per UAV: {idx.tolist()}")
+    return arr[start:start + n * stride].reshape(n, stride)[:, :k]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim import TeamMetrics
+from ..sim import TeamMetrics, records_team_series
 
 __all__ = ["RunHeader", "Tick", "TickConsumer", "header_from_sim", "tick_from_record", "end_info"]
 
@@ -102,8 +102,10 @@ def header_from_sim(sim) -> RunHeader:
                      net.repulsion_distance_m, i.copy(), j.copy())
 
 
-def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: float) -> Tick:
-    """Flatten a StepRecord; ``prev`` (the tick before) gives the realised a, w."""
+def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: float,
+                     team: TeamMetrics | None = None) -> Tick:
+    """Flatten a StepRecord; ``prev`` (the tick before) gives the realised a, w;
+    ``team``: the record's metrics when already computed (else ``rec.team``)."""
     st, cmd, g = rec.truth, rec.command, rec.graph
     if prev is None:
         a = w = np.zeros_like(st.speed)
@@ -111,15 +113,16 @@ def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: floa
         a, w = (st.speed - prev.speed) / T, (st.heading - prev.heading) / T
     i, j = g.undirected()
     return Tick(rec.k, rec.t, st.q, st.p, st.speed, st.heading, st.target, rec.target_accel, rec.z, rec.rho,
-                rec.x_hat, rec.M, cmd.a, cmd.w, a, w, cmd.u, cmd.saturated, g.degree, i, j, g.dist[: i.size],
-                link_initial, rec.team)
+                rec.x_hat, rec.M, cmd.a, cmd.w, a, w, cmd.u, cmd.saturated, g.degree, i, j, g.dist,
+                link_initial, rec.team if team is None else team)
 
 
 class TickConsumer:
     """Base of the recorders: turns step records into ticks and hands them
     on in batches of ``batch`` to :meth:`ship` (subclasses), ending with
     :meth:`close` with :func:`end_info` (whether the run got to its end, its
-    wall time, MuJoCo warnings)."""
+    wall time, MuJoCo warnings). A batch's team metrics are computed at once
+    (:func:`mjtrack.sim.records_team_series`)."""
 
     batch = 25
 
@@ -127,22 +130,29 @@ class TickConsumer:
         self.sim = sim
         self._initial = sim.controller.initial_links
         self._prev: Tick | None = None
-        self._buf: list[Tick] = []
+        self._recs: list = []
         self.open(header_from_sim(sim))
 
     def __call__(self, rec) -> None:
-        tick = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev, self.sim.T)
-        self._prev = tick
-        self._buf.append(tick)
-        if len(self._buf) >= self.batch:
-            self.ship(self._buf)
-            self._buf = []
+        self._recs.append(rec)
+        if len(self._recs) >= self.batch:
+            self._ship_records()
 
     def finish(self) -> None:
-        if self._buf:
-            self.ship(self._buf)
-            self._buf = []
+        self._ship_records()
         self.close(end_info(self.sim))
+
+    def _ship_records(self) -> None:
+        recs, self._recs = self._recs, []
+        if not recs:
+            return
+        team = records_team_series(recs)
+        ticks = []
+        for k, rec in enumerate(recs):
+            self._prev = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev,
+                                          self.sim.T, team.at(k))
+            ticks.append(self._prev)
+        self.ship(ticks)
 
     # -- for subclasses -------------------------------------------------------
     def open(self, header: RunHeader) -> None:

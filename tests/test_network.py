@@ -1,0 +1,102 @@
+"""The proximity graph and its neighbourhood sums, on both sides of the dense/tree switch."""
+
+import numpy as np
+import pytest
+
+from mjtrack.network import DENSE_MAX_N, LinkSet, algebraic_connectivity, link_sum, proximity_graph
+
+SIZES = [1, 2, 5, DENSE_MAX_N, DENSE_MAX_N + 1, 200]
+
+
+def _brute_links(q, R):
+    n = len(q)
+    return {(a, b) for a in range(n) for b in range(a + 1, n) if np.hypot(*(q[a] - q[b])) <= R}
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_proximity_graph_equals_brute_force(rng, n):
+    q = rng.uniform(0, 1500, (n, 2))
+    g = proximity_graph(q, 350.0)
+    links = set(zip(g.a.tolist(), g.b.tolist()))
+    assert links == _brute_links(q, 350.0) and len(links) == g.n_links
+    assert np.all(g.a < g.b)
+    np.testing.assert_allclose(g.dist, np.hypot(*(q[g.b] - q[g.a]).T), rtol=1e-12)
+    deg = np.zeros(n, int)
+    for a, b in links:
+        deg[a] += 1
+        deg[b] += 1
+    np.testing.assert_array_equal(g.degree, deg)
+    # the directed view holds each link both ways
+    assert sorted(zip(g.i.tolist(), g.j.tolist())) == sorted(links | {(b, a) for a, b in links})
+
+
+@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("d", [2, 4])
+def test_link_sum_equals_loop(rng, n, d):
+    q = rng.uniform(0, 1500, (n, 2))
+    g = proximity_graph(q, 350.0)
+    f = rng.normal(size=(g.n_links, d))
+    ref = np.zeros((n, d))
+    for e, (a, b) in enumerate(zip(g.a, g.b)):
+        ref[a] += f[e]
+        ref[b] -= f[e]
+    np.testing.assert_allclose(link_sum(g, f), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_boundary_distance_is_a_link():
+    q = np.array([[0.0, 0.0], [350.0, 0.0], [700.0, 0.1]])
+    g = proximity_graph(q, 350.0)
+    assert list(zip(g.a.tolist(), g.b.tolist())) == [(0, 1)]
+
+
+def test_linkset_membership(rng):
+    n = 50
+    i, j = rng.integers(0, n, 80), rng.integers(0, n, 80)
+    keep = i != j
+    ls = LinkSet(n, i[keep], j[keep])
+    truth = set(zip(i[keep].tolist(), j[keep].tolist()))
+    truth |= {(b, a) for a, b in truth}
+    qi, qj = rng.integers(0, n, 500), rng.integers(0, n, 500)
+    np.testing.assert_array_equal(ls.contains(qi, qj), [(a, b) in truth for a, b in zip(qi.tolist(), qj.tolist())])
+
+
+@pytest.mark.parametrize("n", [6, 300])
+def test_algebraic_connectivity_of_a_path(n):
+    """Path graph P_n: lambda_2 = 2 (1 - cos(pi / n)); split in two, 0."""
+    q = np.stack([np.arange(n) * 100.0, np.zeros(n)], axis=1)
+    assert algebraic_connectivity(proximity_graph(q, 150.0)) == pytest.approx(2 * (1 - np.cos(np.pi / n)), rel=1e-6)
+    q[n // 2:, 0] += 1000.0
+    assert algebraic_connectivity(proximity_graph(q, 150.0)) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_connectivity_cache_is_exact(rng):
+    """Connectivity re-solves only when the link set changes, and always equals a fresh solve."""
+    from mjtrack.network import Connectivity
+
+    conn = Connectivity()
+    q = rng.uniform(0, 600, (12, 2))
+    calls = []
+    import mjtrack.network as net
+
+    real = net.algebraic_connectivity
+    net.algebraic_connectivity = lambda g: calls.append(1) or real(g)
+    try:
+        g1 = proximity_graph(q, 350.0)
+        v1 = conn(g1)
+        v1b = conn(proximity_graph(q + 1e-3, 350.0))  # same links, moved a millimetre
+        q2 = q.copy()
+        q2[0] += 5000.0  # UAV 0 leaves: links change
+        v2 = conn(proximity_graph(q2, 350.0))
+    finally:
+        net.algebraic_connectivity = real
+    assert len(calls) == 2
+    assert v1 == v1b == real(g1)
+    assert v2 == real(proximity_graph(q2, 350.0)) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_complete_graph_arrays_are_shared_read_only():
+    q = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    g1, g2 = proximity_graph(q, 350.0), proximity_graph(q + 1.0, 350.0)
+    assert g1.a is g2.a and g1.degree is g2.degree
+    with pytest.raises(ValueError):
+        g1.degree[0] = 7
