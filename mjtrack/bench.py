@@ -197,17 +197,14 @@ def bench_video(duration_s: float = 60.0, width: int = 640, height: int = 480, f
 
     import av
 
-    from .record.tick import header_from_sim, tick_from_record
+    from .record.tick import TickBatch, header_from_sim
     from .record.video import FrameRenderer, VideoOptions, VideoRecorder, frame_states
 
     s = load_scenario(EXAMPLE1)
     opts = VideoOptions(width=width, height=height, fps=fps)
     sim = Simulation(s, "mujoco", duration_s=duration_s)
     sim.reset()
-    ticks, prev = [], None
-    for rec in sim.steps():
-        prev = tick_from_record(rec, sim.controller.initial_link_mask(rec.graph), prev, sim.T)
-        ticks.append(prev)
+    ticks = list(TickBatch.from_records(list(sim.steps()), sim.controller.initial_links, None, sim.T))
     header = header_from_sim(sim)
     states = list(frame_states(ticks, fps))
     fr = FrameRenderer(header, opts)

@@ -7,6 +7,7 @@ per-tick arrays) and produces the flat ``summary.json`` dict.
 
 from __future__ import annotations
 
+import functools
 import platform
 import subprocess
 from pathlib import Path
@@ -22,7 +23,13 @@ ERROR_SETTLE_TIME_S = 10.0
 
 
 def versions() -> dict[str, str]:
-    """Versions of mjtrack and the libraries that shape its numbers."""
+    """Versions of mjtrack and the libraries that shape its numbers (a copy;
+    looked up once per process: the git calls cost tens of milliseconds)."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
     out = {"python": platform.python_version()}

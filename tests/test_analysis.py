@@ -50,7 +50,7 @@ def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
                     np.tile(np.eye(4) * 4.0, (4, 1, 1)), z, z, z, z, np.zeros((4, 2)), np.zeros(4, bool),
                     g.degree, i, j, g.dist, np.array([(a, b) in init for a, b in zip(i, j)], bool),
                     team_metrics(q, target, x_hat, g, g0, algebraic_connectivity(g)))
-        sink.write(tick)
+        sink.write([tick])
         prev = tick
     sink.close({"completed": True, "wall_time_s": 1.0, "mujoco_warnings": None})
     return prev

@@ -108,6 +108,44 @@ def test_mcap_values_equal_the_records(recorded):
     np.testing.assert_allclose(np.array([m.a for m in msgs])[1:], np.diff(sp, axis=0) / 0.1, atol=1e-9)
 
 
+def test_mcap_scene_equals_the_records(recorded):
+    """/scene and /tf decoded back: glyphs, links, estimates with 2-sigma ellipses, trails."""
+    out, _, traj, *_ = recorded
+    f, r = _reader(out / "run.mcap")
+    with f:
+        scenes = [m for _, _, _, m in r.iter_decoded_messages(topics=["/scene"])]
+        tfs = [m for _, _, _, m in r.iter_decoded_messages(topics=["/tf"])]
+    n = traj.q.shape[1]
+    for k in (0, 1, 61, len(scenes) - 1):
+        ents = {e.id.split("/")[0]: e for e in scenes[k].entities}
+        q, th = traj.q[k], traj.heading[k]
+        arrows = ents["uavs"].arrows
+        np.testing.assert_allclose([[a.pose.position.x, a.pose.position.y] for a in arrows], q, rtol=1e-12)
+        np.testing.assert_allclose([2 * np.arctan2(a.pose.orientation.z, a.pose.orientation.w) for a in arrows],
+                                   (th + np.pi) % (2 * np.pi) - np.pi, atol=1e-9)
+        tf = {t.child_frame_id: t for t in tfs[k].transforms}
+        np.testing.assert_allclose([[tf[f"uav{i}"].translation.x, tf[f"uav{i}"].translation.y] for i in range(n)], q)
+        assert tf["target"].translation.x == pytest.approx(traj.target[k, 0])
+        init = np.array([[p.x, p.y] for p in ents["links"].lines[0].points]).reshape(-1, 2, 2)
+        assert init.shape == (6, 2, 2) and not ents["links"].lines[1].points  # Example 1 keeps its 6 links
+        for a, b in init:
+            assert np.min(np.linalg.norm(q - a, axis=1)) < 1e-9 and np.min(np.linalg.norm(q - b, axis=1)) < 1e-9
+        sp = ents["estimates"].spheres
+        for i in range(n):
+            dot, ell = sp[2 * i], sp[2 * i + 1]
+            np.testing.assert_allclose([dot.pose.position.x, dot.pose.position.y], traj.x_hat[k, i, :2])
+            lam = np.linalg.eigvalsh(traj.M[k, i, :2, :2])  # ascending
+            np.testing.assert_allclose([ell.size.x, ell.size.y], 4 * np.sqrt(lam[::-1]), rtol=1e-9)
+        if k == 0:
+            assert "trail" not in ents
+        else:
+            tr = ents["trail"]
+            assert tr.lifetime.seconds == 30
+            pts = np.array([[p.x, p.y] for p in tr.lines[0].points]).reshape(n, 2, 2)
+            np.testing.assert_allclose(pts[:, 0], traj.q[k - 1]) and np.testing.assert_allclose(pts[:, 1], q)
+            assert len(tr.lines[0].colors) == 2 * n and len(tr.lines[1].points) == 2
+
+
 def test_mcap_read_by_rerun_independent_decoder(recorded):
     from rerun.chunk import McapReader
 
@@ -145,6 +183,56 @@ def test_rrd_loads_with_entities_and_time_range(recorded):
     assert times.size == K
     assert times.min() == 0 and times.max() == int(round(recorded[2].t[-1] * 1e9))
     assert len(rd.blueprints()) == 1
+
+
+def _rrd_rows(path, entity, column):
+    """{time_ns: value} of a temporal component column of ``entity`` in an .rrd."""
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for c in RrdReader(path).stream().to_chunks():
+        if c.entity_path == entity and not c.is_static:
+            rb = c.to_record_batch()
+            t = np.asarray(rb.column("sim_time").to_numpy()).astype("int64")
+            out.update(zip(t.tolist(), rb.column(column).to_pylist()))
+    return out
+
+
+def test_rrd_geometry_equals_the_records(recorded):
+    """Positions, link segments and 2-sigma ellipses read back from run.rrd, against the records."""
+    out, _, traj, *_ = recorded
+    path = out / "run.rrd"
+    t_ns = np.round(traj.t * 1e9).astype(np.int64)
+    uavs = _rrd_rows(path, "/world/uavs", "Points2D:positions")
+    links = _rrd_rows(path, "/world/links/initial", "LineStrips2D:strips")
+    ells = _rrd_rows(path, "/world/estimates/ellipses", "LineStrips2D:strips")
+    for k in (0, 37, traj.t.size - 1):
+        q = traj.q[k]
+        np.testing.assert_allclose(np.array(uavs[int(t_ns[k])]), q, rtol=1e-6)  # float32 in rerun
+        segs = np.array(links[int(t_ns[k])])  # (L, 2, 2): both ends of each initial link
+        assert segs.shape == (6, 2, 2)
+        ends = {tuple(sorted((int(np.argmin(np.linalg.norm(q - e, axis=1))) for e in seg))) for seg in segs}
+        assert ends == {(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)}
+        assert len(ells[int(t_ns[k])]) == 4
+        for i, strip in enumerate(ells[int(t_ns[k])]):  # every point has Mahalanobis distance 2
+            d = np.array(strip) - traj.x_hat[k, i, :2]
+            m2 = np.einsum("pi,ij,pj->p", d, np.linalg.inv(traj.M[k, i, :2, :2]), d)
+            np.testing.assert_allclose(m2, 4.0, rtol=1e-3)
+
+
+def test_tick_batch_round_trip(recorded):
+    """A TickBatch rebuilt from its own ticks (the path of ticks read from a log) is the same batch."""
+    from mjtrack.record.tick import TickBatch
+
+    out, *_ = recorded
+    ticks = list(iter_ticks(out / "run.mcap"))[:30]
+    b = TickBatch.from_ticks(ticks)
+    assert len(b) == 30
+    for k in (0, 13, 29):
+        a, c = ticks[k], b[k]
+        for f in ("k", "t", "q", "x_hat", "M", "link_i", "link_j", "link_dist", "link_initial", "a", "saturated"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f), err_msg=f)
+        assert a.team.mean_error == c.team.mean_error and a.team.min_pair == c.team.min_pair
 
 
 def test_video_frames_size_and_content(recorded):

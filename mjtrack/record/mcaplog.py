@@ -27,7 +27,6 @@ a hard kill loses at most the open chunk: ``mjtrack recover`` (or the Go
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +43,7 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.duration_pb2 import Duration
 from mcap.writer import CompressionType
 from mcap_protobuf.writer import Writer
 
@@ -52,7 +52,7 @@ from .ellipse import cov_ellipses
 from .events import EventDetector
 from .schemas import Links, TargetState, TeamMetrics, UavStates
 from .style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA
-from .tick import RunHeader, Tick
+from .tick import RunHeader, Tick, TickBatch
 
 __all__ = ["McapSink", "TOPICS"]
 
@@ -99,16 +99,26 @@ class McapSink:
         # beyond 64 UAVs it is written every ceil(N / 64) ticks so that a log stays
         # quick to read (all topics share chunks). /tf and the numbers stay per tick.
         self.scene_every = max(1, -(-n // 64))
-        self._prev: Tick | None = None  # the last tick written to /scene
+        self._prev: tuple | None = None  # (poses, target) of the last tick written to /scene
         self.ticks = 0
 
-    def write(self, tick: Tick) -> None:
+    def write(self, ticks) -> None:
+        """Write a batch of ticks (a :class:`~mjtrack.record.tick.TickBatch`, or a
+        list of :class:`~mjtrack.record.tick.Tick`). Everything numeric is
+        computed for the whole batch at once and turned into Python lists, so
+        per tick only the protobuf messages are filled in."""
+        b = ticks if isinstance(ticks, TickBatch) else TickBatch.from_ticks(list(ticks))
+        if len(b):
+            pre = _Prepared(b)
+            for k, tick in enumerate(b):
+                self._write_tick(tick, pre, k)
+
+    def _write_tick(self, tick: Tick, pre: "_Prepared", k: int) -> None:
         t_ns = int(round(tick.t * 1e9))
-        self._write_numeric(tick, t_ns)
-        self._write_tf(tick, t_ns)
+        self._write_numeric(pre, k, t_ns)
+        self._write_tf(pre, k, t_ns)
         if tick.k % self.scene_every == 0:
-            self._write_scene(tick, t_ns)
-            self._prev = tick
+            self._write_scene(pre, k, t_ns)
         ev = self.events(tick)
         if ev:
             # One Log line per kind and tick: a large team changes dozens of links a
@@ -133,46 +143,26 @@ class McapSink:
         self._f.close()
 
     # -- topics ---------------------------------------------------------------
-    def _write_numeric(self, k: Tick, t_ns: int) -> None:
-        m = UavStates(t=k.t)
-        x, M = k.x_hat, k.M
-        cols = {
-            "x": k.q[:, 0], "y": k.q[:, 1], "vx": k.p[:, 0], "vy": k.p[:, 1], "speed": k.speed,
-            "heading": k.heading, "a_cmd": k.a_cmd, "w_cmd": k.w_cmd, "a": k.a, "w": k.w,
-            "ux": k.u[:, 0], "uy": k.u[:, 1], "est_x": x[:, 0], "est_y": x[:, 1], "est_vx": x[:, 2],
-            "est_vy": x[:, 3], "cov": M.reshape(-1), "cov_trace": np.trace(M, axis1=1, axis2=2),
-            "z_x": k.z[:, 0], "z_y": k.z[:, 1], "r": k.rho, "error": k.team.error,
-            "degree": k.degree, "saturated": k.saturated,
-        }
-        for name, v in cols.items():
-            getattr(m, name).extend(v.tolist())
+    def _write_numeric(self, pre: "_Prepared", k: int, t_ns: int) -> None:
+        m = UavStates(t=pre.t[k])
+        for name, rows in pre.uav_cols.items():
+            getattr(m, name).extend(rows[k])
         w = self.w.write_message
         w("/uavs/state", m, log_time=t_ns, publish_time=t_ns)
-        lk = Links(t=k.t)
-        lk.i.extend(k.link_i.tolist())
-        lk.j.extend(k.link_j.tolist())
-        lk.distance.extend(k.link_dist.tolist())
-        lk.initial.extend(k.link_initial.tolist())
+        lo, hi = pre.link_lo[k], pre.link_hi[k]
+        lk = Links(t=pre.t[k], i=pre.link_i[lo:hi], j=pre.link_j[lo:hi], distance=pre.link_dist[lo:hi],
+                   initial=pre.link_initial[lo:hi])
         w("/uavs/links", lk, log_time=t_ns, publish_time=t_ns)
-        tg, wa = k.target.tolist(), k.target_accel.tolist()
-        w("/target/state", TargetState(t=k.t, x=tg[0], y=tg[1], vx=tg[2], vy=tg[3], ax=wa[0], ay=wa[1]),
+        (x, y, vx, vy), (ax, ay) = pre.target[k], pre.target_accel[k]
+        w("/target/state", TargetState(t=pre.t[k], x=x, y=y, vx=vx, vy=vy, ax=ax, ay=ay),
           log_time=t_ns, publish_time=t_ns)
-        tm = k.team
-        w("/team/metrics", TeamMetrics(
-            t=k.t, mean_error=tm.mean_error, min_pair_distance=tm.min_pair_distance, min_pair_i=tm.min_pair[0],
-            min_pair_j=tm.min_pair[1], max_initial_link_distance=tm.max_initial_link_distance, lambda2=tm.lambda2,
-            n_links=tm.n_links, centre_target_distance=tm.centre_target_distance,
-            saturated_count=int(np.count_nonzero(k.saturated))), log_time=t_ns, publish_time=t_ns)
+        w("/team/metrics", TeamMetrics(t=pre.t[k], **{f: v[k] for f, v in pre.team.items()}),
+          log_time=t_ns, publish_time=t_ns)
 
-    def _write_tf(self, st: Tick, t_ns: int) -> None:
+    def _write_tf(self, pre: "_Prepared", k: int, t_ns: int) -> None:
         msg = self._tf
-        qz, qw = np.sin(st.heading / 2), np.cos(st.heading / 2)
-        vt = st.target[2:]
-        th_t = math.atan2(vt[1], vt[0])
-        rows = np.column_stack([np.append(st.q[:, 0], st.target[0]), np.append(st.q[:, 1], st.target[1]),
-                                np.append(qz, math.sin(th_t / 2)), np.append(qw, math.cos(th_t / 2))])
         sec, ns = divmod(t_ns, 1_000_000_000)
-        for tf, (x, y, z, w) in zip(msg.transforms, rows.tolist()):
+        for tf, (x, y, z, w) in zip(msg.transforms, pre.poses[k]):
             tf.timestamp.seconds, tf.timestamp.nanos = sec, ns
             tf.translation.x, tf.translation.y = x, y
             tf.rotation.z, tf.rotation.w = z, w
@@ -207,54 +197,100 @@ class McapSink:
                 SpherePrimitive(pose=Pose(position=Vector3(z=0.5), orientation=Quaternion(w=1.0)),
                                 size=Vector3(z=0.2), color=Color(r=self.colours[k].r, g=self.colours[k].g,
                                                                  b=self.colours[k].b, a=ESTIMATE_ALPHA)))])
-        self._trail_colours = [c for c in self.colours for _ in (0, 1)]
+        self._trail = SceneEntity(frame_id="world", lifetime=Duration(seconds=int(TRAIL_S)), lines=[
+            LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True,
+                          colors=[c for c in self.colours for _ in (0, 1)]),
+            LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True,
+                          color=_colour(TARGET_RGBA))])
+        # One SceneUpdate, mutated in place each time (constructing one copies every entity).
+        self._upd = SceneUpdate(entities=[self._uavs, self._target, self._links, self._est])
+        self._uavs, self._target, self._links, self._est = self._upd.entities
 
-    def _write_scene(self, st: Tick, t_ns: int) -> None:
+    def _write_scene(self, pre: "_Prepared", k: int, t_ns: int) -> None:
         sec, ns = divmod(t_ns, 1_000_000_000)
         z = self.z_uav
-        i, j, initial = st.link_i, st.link_j, st.link_initial
-        ents = [self._uavs, self._target, self._links, self._est]
-        for e in ents:
+        upd = self._upd
+        del upd.entities[4:]  # the last update's trail segment
+        for e in upd.entities:
             e.timestamp.seconds, e.timestamp.nanos = sec, ns
-        qz, qw = np.sin(st.heading / 2), np.cos(st.heading / 2)
-        for arrow, (x, y, sz, cw) in zip(self._uavs.arrows, np.column_stack([st.q, qz, qw]).tolist()):
+        poses = pre.poses[k]  # N UAV rows, then the target's: x, y, qz, qw
+        for arrow, (x, y, qz, qw) in zip(self._uavs.arrows, poses):
             p, o = arrow.pose.position, arrow.pose.orientation
-            p.x, p.y, o.z, o.w = x, y, sz, cw
-        tg = st.target
-        th = math.atan2(tg[3], tg[2])
+            p.x, p.y, o.z, o.w = x, y, qz, qw
         cube = self._target.cubes[0].pose
-        cube.position.x, cube.position.y = float(tg[0]), float(tg[1])
-        cube.orientation.z, cube.orientation.w = math.sin(th / 2), math.cos(th / 2)
-        q = st.q
-        for line, sel in zip(self._links.lines, (initial, ~initial)):
-            a, b = i[sel], j[sel]
-            pts = np.empty((2 * a.size, 2))
-            pts[0::2], pts[1::2] = q[a], q[b]
+        cube.position.x, cube.position.y, cube.orientation.z, cube.orientation.w = poses[-1]
+        for line, segs in zip(self._links.lines, (pre.initial_segs[k], pre.other_segs[k])):
             del line.points[:]
-            for x, y in pts.tolist():
-                line.points.add(x=x, y=y, z=z)
-        ax, ay, ang = cov_ellipses(st.M[:, :2, :2], 2.0)
-        rows = np.column_stack([st.x_hat[:, :2], 2 * ax, 2 * ay, np.sin(ang / 2), np.cos(ang / 2)]).tolist()
+            add = line.points.add
+            for x0, y0, x1, y1 in segs:
+                add(x=x0, y=y0, z=z)
+                add(x=x1, y=y1, z=z)
         sp = self._est.spheres
-        for k, (x, y, sx, sy, oz, ow) in enumerate(rows):
-            dot, ell = sp[2 * k], sp[2 * k + 1]
+        for i, (x, y, sx, sy, oz, ow) in enumerate(pre.estimates[k]):
+            dot, ell = sp[2 * i], sp[2 * i + 1]
             dot.pose.position.x, dot.pose.position.y = x, y
             ell.pose.position.x, ell.pose.position.y = x, y
             ell.pose.orientation.z, ell.pose.orientation.w = oz, ow
             ell.size.x, ell.size.y = sx, sy
-        upd = SceneUpdate(entities=ents)
+        cur = (poses, pre.target[k])
         if self._prev is not None:  # one trail segment per scene update, expiring after TRAIL_S
-            p0 = self._prev
-            ends = np.stack([p0.q, q], axis=1).reshape(-1, 2).tolist()  # (2N, 2): start, end per UAV
-            trail = upd.entities.add(frame_id="world", id=f"trail/{self.ticks}")
+            (p0, tg0), tg = self._prev, pre.target[k]
+            trail = upd.entities.add()
+            trail.CopyFrom(self._trail)
+            trail.id = f"trail/{self.ticks}"
             trail.timestamp.seconds, trail.timestamp.nanos = sec, ns
-            trail.lifetime.seconds = int(TRAIL_S)
-            lu = trail.lines.add(type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True,
-                                 colors=self._trail_colours)
-            for x, y in ends:
-                lu.points.add(x=x, y=y, z=z)
-            lt = trail.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True,
-                                 color=_colour(TARGET_RGBA))
-            lt.points.add(x=float(p0.target[0]), y=float(p0.target[1]), z=0.5)
-            lt.points.add(x=float(tg[0]), y=float(tg[1]), z=0.5)
+            add = trail.lines[0].points.add
+            for (x0, y0, _, _), (x1, y1, _, _) in zip(p0[:-1], poses[:-1]):  # (the last rows are the target's)
+                add(x=x0, y=y0, z=z)
+                add(x=x1, y=y1, z=z)
+            lt = trail.lines[1].points
+            lt.add(x=tg0[0], y=tg0[1], z=0.5)
+            lt.add(x=tg[0], y=tg[1], z=0.5)
+        self._prev = cur
         self.w.write_message("/scene", upd, log_time=t_ns, publish_time=t_ns)
+
+
+class _Prepared:
+    """One batch's numbers as Python lists, indexed by the tick within the batch."""
+
+    UAV_FIELDS = ("x", "y", "vx", "vy", "speed", "heading", "a_cmd", "w_cmd", "a", "w", "ux", "uy", "est_x",
+                  "est_y", "est_vx", "est_vy", "cov", "cov_trace", "z_x", "z_y", "r", "error", "degree",
+                  "saturated")
+
+    def __init__(self, b: TickBatch):
+        K, n = b.q.shape[:2]
+        x, M = b.x_hat, b.M
+        cols = (b.q[..., 0], b.q[..., 1], b.p[..., 0], b.p[..., 1], b.speed, b.heading, b.a_cmd, b.w_cmd, b.a,
+                b.w, b.u[..., 0], b.u[..., 1], x[..., 0], x[..., 1], x[..., 2], x[..., 3], M.reshape(K, -1),
+                np.trace(M, axis1=2, axis2=3), b.z[..., 0], b.z[..., 1], b.rho, b.team.error, b.degree,
+                b.saturated)
+        self.uav_cols = {f: c.tolist() for f, c in zip(self.UAV_FIELDS, cols)}
+        self.t = b.t.tolist()
+        # Poses for /tf and the glyphs: (K, N + 1, 4) x, y, qz, qw; the target faces its velocity.
+        th = np.arctan2(b.target[:, 3], b.target[:, 2])
+        uav = np.concatenate([b.q, np.sin(b.heading / 2)[..., None], np.cos(b.heading / 2)[..., None]], axis=2)
+        tgt = np.stack([b.target[:, 0], b.target[:, 1], np.sin(th / 2), np.cos(th / 2)], axis=1)[:, None]
+        self.poses = np.concatenate([uav, tgt], axis=1).tolist()
+        self.target, self.target_accel = b.target.tolist(), b.target_accel.tolist()
+        # Estimates with their 2-sigma ellipses: x, y, diameters, orientation (qz, qw).
+        ax, ay, ang = cov_ellipses(M[:, :, :2, :2].reshape(-1, 2, 2), 2.0)
+        est = np.stack([x[..., 0].ravel(), x[..., 1].ravel(), 2 * ax, 2 * ay, np.sin(ang / 2), np.cos(ang / 2)],
+                       axis=1)
+        self.estimates = est.reshape(K, n, 6).tolist()
+        # Link segments x0, y0, x1, y1, per tick, split initial / later.
+        off = b.link_offsets
+        self.link_lo, self.link_hi = off[:-1].tolist(), off[1:].tolist()
+        self.link_i, self.link_j = b.link_i.tolist(), b.link_j.tolist()
+        self.link_dist, self.link_initial = b.link_dist.tolist(), b.link_initial.tolist()
+        kk = np.repeat(np.arange(K), np.diff(off))
+        segs = np.concatenate([b.q[kk, b.link_i], b.q[kk, b.link_j]], axis=1)  # (L, 4)
+        for name, sel in (("initial_segs", b.link_initial), ("other_segs", ~b.link_initial)):
+            cut = np.cumsum(np.bincount(kk[sel], minlength=K))[:-1]
+            setattr(self, name, [s.tolist() for s in np.split(segs[sel], cut)])
+        tm = b.team
+        self.team = {"mean_error": tm.mean_error.tolist(), "min_pair_distance": tm.min_pair_distance.tolist(),
+                     "min_pair_i": tm.min_pair[:, 0].tolist(), "min_pair_j": tm.min_pair[:, 1].tolist(),
+                     "max_initial_link_distance": tm.max_initial_link_distance.tolist(),
+                     "lambda2": tm.lambda2.tolist(), "n_links": tm.n_links.tolist(),
+                     "centre_target_distance": tm.centre_target_distance.tolist(),
+                     "saturated_count": np.count_nonzero(b.saturated, axis=1).tolist()}

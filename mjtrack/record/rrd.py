@@ -15,8 +15,9 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     plots/distance/max_initial_link     Scalars  largest initial-link length, m
     plots/lambda2, plots/n_links, plots/centre_target_distance
 
-The scene is logged per tick; the time series are buffered and sent
-column-wise (``send_columns``) every ``flush_ticks`` ticks and at the end.
+Everything is buffered and sent column-wise (``send_columns``) every
+``flush_ticks`` ticks and at the end; the geometry (ellipses, link
+segments) is computed per batch of ticks, vectorised over ticks and UAVs.
 The default blueprint opens on the map beside the error, distance and
 lambda_2 plots. Units: m, s.
 """
@@ -33,7 +34,7 @@ import rerun.blueprint as rrb
 from ..scene import uav_colours
 from .ellipse import cov_ellipses
 from .style import INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA
-from .tick import RunHeader, Tick
+from .tick import RunHeader, TickBatch
 
 __all__ = ["RerunSink", "ENTITIES", "TIMELINE"]
 
@@ -114,7 +115,7 @@ class RerunSink:
         log("plots/error/mean", rr.SeriesLines(colors=[[20, 20, 20]], names=["mean"], widths=[2.5]), static=True)
         log("plots/error/uav", rr.SeriesLines(colors=self.colours[:, :3], names=self.labels), static=True)
         self._knots_t: list[float] = []
-        self._knots_q: list[np.ndarray] = []
+        self._knots: np.ndarray | None = None  # (N, <= 31, 2): the trails' 1 s knots
         self._knots_target: list[np.ndarray] = []
         th = np.linspace(0, 2 * np.pi, _ELLIPSE_PTS)
         self._circle = np.stack([np.cos(th), np.sin(th)], axis=1)
@@ -122,63 +123,79 @@ class RerunSink:
         self.ticks = 0
 
     def _reset_buffers(self) -> None:
-        self._t: list[float] = []
-        self._series: dict[str, list] = {}
-        self._points: dict[str, list[np.ndarray]] = {"world/target": [], "world/uavs": [], "world/estimates": []}
-        # Per tick an (S, P, 2) array: S strips of P points each.
-        self._strips: dict[str, list[np.ndarray]] = {
+        self._t: list[np.ndarray] = []
+        self._series: dict[str, list[np.ndarray]] = {}
+        # Per entity: (points (S, 2), per-tick counts) pieces.
+        self._points: dict[str, list] = {"world/target": [], "world/uavs": [], "world/estimates": []}
+        # Per entity: (strips (S, P, 2), per-tick strip counts) pieces.
+        self._strips: dict[str, list] = {
             "world/target/path": [], "world/uavs/trails": [], "world/estimates/ellipses": [],
             "world/links/initial": [], "world/links/other": []}
+        self._buffered = 0
 
-    def write(self, k: Tick) -> None:
-        self._t.append(k.t)
+    def write(self, ticks) -> None:
+        """Buffer a :class:`~mjtrack.record.tick.TickBatch` (or any sequence of
+        ticks); the geometry is computed for the whole batch at once."""
+        b = ticks if isinstance(ticks, TickBatch) else TickBatch.from_ticks(list(ticks))
+        K, n = b.q.shape[:2]
+        if K == 0:
+            return
+        self._t.append(b.t)
         P, S = self._points, self._strips
-        P["world/target"].append(k.target[None, :2])
-        P["world/uavs"].append(k.q)
-        P["world/estimates"].append(k.x_hat[:, :2])
-        ax, ay, ang = cov_ellipses(k.M[:, :2, :2], 2.0)
-        c, s = np.cos(ang), np.sin(ang)
-        # (N, P, 2): unit circle scaled by the semi-axes, rotated, moved to the estimate.
-        ex = self._circle[None, :, 0] * ax[:, None]
-        ey = self._circle[None, :, 1] * ay[:, None]
-        ell = np.stack([c[:, None] * ex - s[:, None] * ey, s[:, None] * ex + c[:, None] * ey], axis=2)
-        S["world/estimates/ellipses"].append(ell + k.x_hat[:, None, :2])
-        for name, sel in (("initial", k.link_initial), ("other", ~k.link_initial)):
-            S[f"world/links/{name}"].append(np.stack([k.q[k.link_i[sel]], k.q[k.link_j[sel]]], axis=1))
-        # Trails: 1 s knots plus the current point.
-        if not self._knots_t or k.t - self._knots_t[-1] >= 1.0 - 1e-9:
-            self._knots_t.append(k.t)
-            self._knots_q.append(k.q.copy())
-            self._knots_target.append(k.target[:2].copy())
+        per_tick_n = np.full(K, n)
+        P["world/target"].append((b.target[:, :2], np.ones(K, int)))
+        P["world/uavs"].append((b.q.reshape(-1, 2), per_tick_n))
+        P["world/estimates"].append((b.x_hat[:, :, :2].reshape(-1, 2), per_tick_n))
+        # 2-sigma ellipses: unit circle scaled by the semi-axes, rotated, moved to the estimate.
+        ax, ay, ang = cov_ellipses(b.M[:, :, :2, :2].reshape(-1, 2, 2), 2.0)
+        c, s_ = np.cos(ang)[:, None], np.sin(ang)[:, None]
+        ex, ey = self._circle[None, :, 0] * ax[:, None], self._circle[None, :, 1] * ay[:, None]
+        ell = np.stack([c * ex - s_ * ey, s_ * ex + c * ey], axis=2) + b.x_hat[:, :, :2].reshape(-1, 1, 2)
+        S["world/estimates/ellipses"].append((ell, per_tick_n))
+        tick_of_link = np.repeat(np.arange(K), np.diff(b.link_offsets))
+        for name, sel in (("initial", b.link_initial), ("other", ~b.link_initial)):
+            kk = tick_of_link[sel]
+            seg = np.stack([b.q[kk, b.link_i[sel]], b.q[kk, b.link_j[sel]]], axis=1)  # (L, 2, 2)
+            S[f"world/links/{name}"].append((seg, np.bincount(kk, minlength=K)))
+        # Trails: 1 s knots plus the current point (a loop over the batch's ticks).
         keep = int(TRAIL_S) + 1
-        S["world/uavs/trails"].append(np.concatenate([np.stack(self._knots_q[-keep:], axis=1),
-                                                      k.q[:, None, :]], axis=1))
-        S["world/target/path"].append(np.vstack([np.asarray(self._knots_target), k.target[None, :2]])[None])
-        tm = k.team
+        for k in range(K):
+            t, q = float(b.t[k]), b.q[k]
+            if self._knots is None or t - self._knots_t[-1] >= 1.0 - 1e-9:
+                self._knots_t.append(t)
+                self._knots = q[:, None].copy() if self._knots is None else \
+                    np.concatenate([self._knots[:, -(keep - 1):], q[:, None]], axis=1)
+                self._knots_target.append(b.target[k, :2].copy())
+            S["world/uavs/trails"].append((np.concatenate([self._knots, q[:, None]], axis=1), [n]))
+            S["world/target/path"].append((np.vstack([np.asarray(self._knots_target), b.target[k, None, :2]])[None],
+                                           [1]))
+        tm = b.team
         for key, v in (("plots/error/mean", tm.mean_error), ("plots/error/uav", tm.error),
                        ("plots/distance/min_pair", tm.min_pair_distance),
                        ("plots/distance/max_initial_link", tm.max_initial_link_distance),
-                       ("plots/lambda2", tm.lambda2), ("plots/n_links", float(tm.n_links)),
+                       ("plots/lambda2", tm.lambda2), ("plots/n_links", tm.n_links),
                        ("plots/centre_target_distance", tm.centre_target_distance)):
-            self._series.setdefault(key, []).append(v)
-        self.ticks += 1
-        if len(self._t) >= self.flush_ticks:
+            self._series.setdefault(key, []).append(np.asarray(v, float))
+        self.ticks += K
+        self._buffered += K
+        if self._buffered >= self.flush_ticks:
             self._flush()
 
     def _flush(self) -> None:
         if not self._t:
             return
         rr, send = self.rr, self.rec.send_columns
-        t = np.asarray(self._t)
+        t = np.concatenate(self._t)
         times = [rr.TimeColumn(TIMELINE, duration=t)]
-        for key, rows in self._points.items():
-            send(key, indexes=times, columns=rr.Points2D.columns(positions=np.concatenate(rows)).partition(
-                [len(r) for r in rows]))
-        for key, rows in self._strips.items():
-            send(key, indexes=times, columns=rr.LineStrips2D.columns(strips=_strip_array(rows)).partition(
-                [len(r) for r in rows]))
+        for key, pieces in self._points.items():
+            pts = np.concatenate([p for p, _ in pieces])
+            send(key, indexes=times, columns=rr.Points2D.columns(positions=pts).partition(
+                np.concatenate([np.asarray(c) for _, c in pieces])))
+        for key, pieces in self._strips.items():
+            send(key, indexes=times, columns=rr.LineStrips2D.columns(strips=_strip_array([p for p, _ in pieces]))
+                 .partition(np.concatenate([np.asarray(c) for _, c in pieces])))
         for key, vals in self._series.items():
-            arr = np.asarray(vals, float)
+            arr = np.concatenate(vals)
             if key == "plots/lambda2":  # sampled: drop the ticks without a value
                 ok = ~np.isnan(arr)
                 if ok.any():

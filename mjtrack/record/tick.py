@@ -2,9 +2,9 @@
 
 Both are plain data (numpy arrays, strings, numbers), so they cross process
 boundaries cheaply: recorders run in worker processes and never touch the
-simulation. A :class:`Tick` is built from a :class:`~mjtrack.sim.StepRecord`
-while the run goes, or read back from a ``run.mcap`` (``mjtrack render``),
-and every recorder consumes it the same way.
+simulation. Ticks are built from :class:`~mjtrack.sim.StepRecord` s in batches
+(:class:`TickBatch`) while the run goes, or read back from a ``run.mcap``
+(``mjtrack render``), and every recorder consumes them the same way.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 
 from ..sim import TeamMetrics, records_team_series
 
-__all__ = ["RunHeader", "Tick", "TickConsumer", "header_from_sim", "tick_from_record", "end_info"]
+__all__ = ["RunHeader", "Tick", "TickBatch", "TickConsumer", "header_from_sim", "end_info"]
 
 
 @dataclass(frozen=True)
@@ -102,34 +102,108 @@ def header_from_sim(sim) -> RunHeader:
                      net.repulsion_distance_m, i.copy(), j.copy())
 
 
-def tick_from_record(rec, link_initial: np.ndarray, prev: "Tick | None", T: float,
-                     team: TeamMetrics | None = None) -> Tick:
-    """Flatten a StepRecord; ``prev`` (the tick before) gives the realised a, w;
-    ``team``: the record's metrics when already computed (else ``rec.team``)."""
-    st, cmd, g = rec.truth, rec.command, rec.graph
-    if prev is None:
-        a = w = np.zeros_like(st.speed)
-    else:
-        a, w = (st.speed - prev.speed) / T, (st.heading - prev.heading) / T
-    i, j = g.undirected()
-    return Tick(rec.k, rec.t, st.q, st.p, st.speed, st.heading, st.target, rec.target_accel, rec.z, rec.rho,
-                rec.x_hat, rec.M, cmd.a, cmd.w, a, w, cmd.u, cmd.saturated, g.degree, i, j, g.dist,
-                link_initial, rec.team if team is None else team)
+@dataclass(frozen=True)
+class TickBatch:
+    """K consecutive ticks held column-wise: each :class:`Tick` field as one
+    array with a leading tick axis (links concatenated, tick k's are
+    ``[link_offsets[k], link_offsets[k + 1])``; ``team`` a
+    :class:`~mjtrack.sim.TeamMetrics` series). A batch crosses a pipe as a
+    few dozen arrays rather than K x 24, and is built with one stack per
+    field. Iterating (or indexing) gives the ticks, as views.
+    """
+
+    k: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    p: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    target: np.ndarray
+    target_accel: np.ndarray
+    z: np.ndarray
+    rho: np.ndarray
+    x_hat: np.ndarray
+    M: np.ndarray
+    a_cmd: np.ndarray
+    w_cmd: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    saturated: np.ndarray
+    degree: np.ndarray
+    link_offsets: np.ndarray
+    link_i: np.ndarray
+    link_j: np.ndarray
+    link_dist: np.ndarray
+    link_initial: np.ndarray
+    team: TeamMetrics
+
+    @classmethod
+    def from_records(cls, recs, initial, prev: tuple | None, T: float) -> "TickBatch":
+        """Batch step records. initial: the run's :class:`~mjtrack.network.LinkSet`
+        of G_0; prev: (speed, heading) of the tick before the first (None at
+        the run's start, where realised a, w are zeros); T: sensor period, s."""
+        st = [r.truth for r in recs]
+        cmd = [r.command for r in recs]
+        g = [r.graph for r in recs]
+        col = lambda xs: np.stack(xs)  # noqa: E731
+        speed, heading = col([s.speed for s in st]), col([s.heading for s in st])
+        if prev is None:
+            prev = (speed[0], heading[0])
+        sp0, hd0 = np.concatenate([prev[0][None], speed[:-1]]), np.concatenate([prev[1][None], heading[:-1]])
+        i, j = np.concatenate([x.a for x in g]), np.concatenate([x.b for x in g])
+        offsets = np.zeros(len(g) + 1, np.intp)
+        np.cumsum([x.a.size for x in g], out=offsets[1:])
+        return cls(
+            np.array([r.k for r in recs]), np.array([r.t for r in recs]), col([s.q for s in st]),
+            col([s.p for s in st]), speed, heading, col([s.target for s in st]),
+            col([r.target_accel for r in recs]), col([r.z for r in recs]), col([r.rho for r in recs]),
+            col([r.x_hat for r in recs]), col([r.M for r in recs]), col([c.a for c in cmd]), col([c.w for c in cmd]),
+            (speed - sp0) / T, (heading - hd0) / T, col([c.u for c in cmd]), col([c.saturated for c in cmd]),
+            col([x.degree for x in g]), offsets, i, j, np.concatenate([x.dist for x in g]), initial.contains(i, j),
+            records_team_series(recs))
+
+    @classmethod
+    def from_ticks(cls, ticks: list) -> "TickBatch":
+        """Batch :class:`Tick` objects (e.g. read back from a log)."""
+        col = lambda f: np.stack([getattr(t, f) for t in ticks]) if ticks else np.empty(0)  # noqa: E731
+        offsets = np.zeros(len(ticks) + 1, np.intp)
+        np.cumsum([t.link_i.size for t in ticks], out=offsets[1:])
+        cat = lambda f: np.concatenate([getattr(t, f) for t in ticks]) if ticks else np.empty(0)  # noqa: E731
+        team = TeamMetrics(*(np.asarray([t.team[f] for t in ticks]) for f in range(len(TeamMetrics._fields))))
+        return cls(np.array([t.k for t in ticks]), np.array([t.t for t in ticks]),
+                   *(col(f) for f in ("q", "p", "speed", "heading", "target", "target_accel", "z", "rho", "x_hat",
+                                      "M", "a_cmd", "w_cmd", "a", "w", "u", "saturated", "degree")),
+                   offsets, *(cat(f) for f in ("link_i", "link_j", "link_dist", "link_initial")), team)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def __getitem__(self, k: int) -> Tick:
+        lo, hi = self.link_offsets[k], self.link_offsets[k + 1]
+        return Tick(int(self.k[k]), float(self.t[k]), self.q[k], self.p[k], self.speed[k], self.heading[k],
+                    self.target[k], self.target_accel[k], self.z[k], self.rho[k], self.x_hat[k], self.M[k],
+                    self.a_cmd[k], self.w_cmd[k], self.a[k], self.w[k], self.u[k], self.saturated[k],
+                    self.degree[k], self.link_i[lo:hi], self.link_j[lo:hi], self.link_dist[lo:hi],
+                    self.link_initial[lo:hi], self.team.at(k))
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
 
 
 class TickConsumer:
     """Base of the recorders: turns step records into ticks and hands them
-    on in batches of ``batch`` to :meth:`ship` (subclasses), ending with
-    :meth:`close` with :func:`end_info` (whether the run got to its end, its
-    wall time, MuJoCo warnings). A batch's team metrics are computed at once
-    (:func:`mjtrack.sim.records_team_series`)."""
+    on in batches of ``batch`` (a :class:`TickBatch`, iterable as ticks) to
+    :meth:`ship` (subclasses), ending with :meth:`close` with
+    :func:`end_info` (whether the run got to its end, its wall time, MuJoCo
+    warnings)."""
 
     batch = 25
 
     def start(self, sim) -> None:
         self.sim = sim
         self._initial = sim.controller.initial_links
-        self._prev: Tick | None = None
+        self._prev: tuple | None = None  # (speed, heading) of the last tick shipped
         self._recs: list = []
         self.open(header_from_sim(sim))
 
@@ -144,15 +218,10 @@ class TickConsumer:
 
     def _ship_records(self) -> None:
         recs, self._recs = self._recs, []
-        if not recs:
-            return
-        team = records_team_series(recs)
-        ticks = []
-        for k, rec in enumerate(recs):
-            self._prev = tick_from_record(rec, self._initial.contains(*rec.graph.undirected()), self._prev,
-                                          self.sim.T, team.at(k))
-            ticks.append(self._prev)
-        self.ship(ticks)
+        if recs:
+            batch = TickBatch.from_records(recs, self._initial, self._prev, self.sim.T)
+            self._prev = (batch.speed[-1], batch.heading[-1])
+            self.ship(batch)
 
     # -- for subclasses -------------------------------------------------------
     def open(self, header: RunHeader) -> None:

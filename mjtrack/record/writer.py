@@ -1,20 +1,23 @@
-"""Running recorders beside the simulation, in a worker process.
+"""Running recorders beside the simulation, in worker processes.
 
-:class:`Recorders` is a simulation consumer. It turns each step record into
-a :class:`~mjtrack.record.tick.Tick` and ships ticks in batches over a pipe
-to a forked worker that owns the sinks (MCAP, Rerun): the protobuf and arrow
-work then runs on the second core while the loop goes on, and the loop's
-numbers cannot depend on the recorders (they only ever see copies).
+:class:`Recorders` is a simulation consumer. It batches step records into
+:class:`~mjtrack.record.tick.TickBatch` es and ships each batch (pickled
+once) over pipes to one forked worker per sink (MCAP, Rerun): the protobuf
+and arrow work runs beside the loop, the sinks do not wait for each other,
+and the loop's numbers cannot depend on the recorders (they only ever see
+copies).
 
 Files are written as ``NAME.partial`` and renamed when closed. On Ctrl-C
-the worker (which ignores SIGINT) still closes every sink, so the files are
-finalised and say ``completed = false``. If the worker dies or a sink fails,
+the workers (which ignore SIGINT) still close their sinks, so the files are
+finalised and say ``completed = false``. If a worker dies or a sink fails,
 :class:`RecorderError` names the files left incomplete.
 """
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
+from multiprocessing.reduction import ForkingPickler
 import os
 import signal
 import traceback
@@ -23,6 +26,9 @@ from pathlib import Path
 from .tick import RunHeader, TickConsumer
 
 __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
+
+#: Scheduling niceness of the recorder workers (see ``os.nice``).
+WORKER_NICENESS = 10
 
 #: sink name -> output file name.
 SINKS = {"mcap": "run.mcap", "rerun": "run.rrd"}
@@ -62,9 +68,8 @@ class _SinkSet:
             self.sinks[name] = open_sink(name, _partial(path), header)
 
     def write(self, ticks) -> None:
-        for tick in ticks:
-            for s in self.sinks.values():
-                s.write(tick)
+        for s in self.sinks.values():
+            s.write(ticks)
 
     def close(self, end: dict) -> list[str]:
         """Close every sink (even if one fails) and rename the finished files."""
@@ -83,7 +88,15 @@ _ABANDONED = {"completed": False, "wall_time_s": float("nan"), "mujoco_warnings"
 
 def _serve(conn, paths, header) -> None:
     """Worker loop: open sinks, write ticks as they come, close on request."""
+    # Everything inherited from the parent stays out of this process's garbage
+    # collections: traversing it would touch, and so copy, every page of the
+    # parent's heap (measured: the MCAP worker's CPU doubled after a few runs).
+    gc.freeze()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    try:  # below the loop: on a busy machine the simulation keeps its core and the recorders catch up
+        os.nice(WORKER_NICENESS)
+    except (AttributeError, OSError):
+        pass
     parent = os.getppid()
     sinks = None
     try:
@@ -142,25 +155,30 @@ class Recorders(TickConsumer):
         if not self.background:
             self._sinks = _SinkSet(self.paths, header)
             return
-        if "mcap" in self.paths:  # import in the parent, so the fork inherits them
+        if "mcap" in self.paths:  # import in the parent, so the forks inherit them
             from . import mcaplog  # noqa: F401
         if "rerun" in self.paths:
             from . import rrd  # noqa: F401
         ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self.paths, header), daemon=True,
-                                 name="mjtrack-recorders")
-        self._proc.start()
-        child.close()
+        self._workers = {}  # sink name -> (connection, process)
+        for name, path in self.paths.items():
+            conn, child = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(child, {name: path}, header), daemon=True,
+                               name=f"mjtrack-{name}")
+            proc.start()
+            child.close()
+            self._workers[name] = (conn, proc)
 
     def ship(self, ticks) -> None:
         if not self.background:
             self._sinks.write(ticks)
             return
-        try:
-            self._conn.send(("ticks", ticks))
-        except (BrokenPipeError, OSError):
-            self._fail("the recorder process stopped")
+        data = ForkingPickler.dumps(("ticks", ticks))  # once for every worker
+        for name, (conn, _) in self._workers.items():
+            try:
+                conn.send_bytes(data)
+            except (BrokenPipeError, OSError):
+                self._fail(f"the {name} recorder process stopped")
 
     def close(self, end: dict) -> None:
         if not self.background:
@@ -168,15 +186,23 @@ class Recorders(TickConsumer):
             if errors:
                 raise RecorderError("; ".join(errors), self._incomplete())
             return
-        try:
-            self._conn.send(("close", end))
-            kind, msg = self._conn.recv()
-        except (EOFError, BrokenPipeError, OSError):
-            kind, msg = "error", "the recorder process stopped"
-        self._proc.join(timeout=60)
-        self._conn.close()
-        if kind != "ok":
-            self._fail(msg)
+        for conn, _ in self._workers.values():
+            try:
+                conn.send(("close", end))
+            except (BrokenPipeError, OSError):
+                pass  # reported below
+        errors = []
+        for name, (conn, proc) in self._workers.items():
+            try:
+                kind, msg = conn.recv()
+            except (EOFError, OSError):
+                kind, msg = "error", f"the {name} recorder process stopped"
+            proc.join(timeout=60)
+            conn.close()
+            if kind != "ok":
+                errors.append(msg)
+        if errors:
+            self._fail("; ".join(errors))
 
     def _incomplete(self) -> list[Path]:
         return [p for p in (_partial(q) for q in self.paths.values()) if p.exists()]
