@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m mjtrack.bench [--quick]``.
+"""Benchmarks: ``python -m mjtrack.bench [--quick] [--only 1,2,...]``.
 
 Prints, measured in one run on this machine:
 
@@ -19,6 +19,10 @@ Prints, measured in one run on this machine:
    engine's overhead per run;
 7. reading logs back (``mjtrack.load_run``): Example 1 (60 s, 4 UAVs) and a
    10-minute, 256-UAV run, whole and with only the team topic.
+
+Each section runs in a fresh process (sections that fork workers would
+otherwise pay for the heap an earlier section left behind); the ratios of a
+section are measured within that one process.
 
 Team scenarios for N > 4: a square grid with 150 m spacing (about 17
 neighbours each at R = 350 m) with the target at its centre.
@@ -308,6 +312,18 @@ def main(argv=None) -> None:
     ap.add_argument("--only", type=lambda v: {int(x) for x in v.split(",")}, default=set(range(1, 8)),
                     metavar="1,2,...", help="run only these sections (numbers as printed)")
     args = ap.parse_args(argv)
+    if len(args.only) > 1:
+        # One fresh process per section: an earlier section's heap (a 1024-UAV
+        # model alone leaves ~0.6 GB) would make every later fork slower, and
+        # the recorders, the video and the sweep all fork workers.
+        import subprocess
+        import sys
+
+        for k in sorted(args.only):
+            cmd = [sys.executable, "-m", "mjtrack.bench", "--only", str(k)] + (["--quick"] if args.quick else [])
+            if subprocess.run(cmd).returncode:
+                raise SystemExit(f"benchmark section {k} failed")
+        return
     sizes = [4, 64] if args.quick else [4, 64, 256, 1024]
     want = args.only.__contains__
 

@@ -10,6 +10,12 @@ Randomness comes from one ``numpy.random.SeedSequence(seed)`` spawned into
 named streams (target, sensing, initial estimates), so changing one
 subsystem's draws never shifts another's. The same scenario, plant and seed
 give identical records.
+
+Team-level metrics (estimation errors, closest pair, initial-link lengths,
+group-target distance) are monitors, not inputs of the loop: consumers
+compute them for batches of ticks with :func:`team_series`, vectorised over
+ticks and UAVs; lambda_2 is sampled in the loop and re-solved only when the
+link set changes (:class:`mjtrack.network.Connectivity`).
 """
 
 from __future__ import annotations

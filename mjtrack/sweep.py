@@ -181,12 +181,17 @@ def _clean(v):
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _one_thread() -> None:
-    """Pool worker start-up: one BLAS thread per worker. The runs are parallel
-    already; a forked worker inherits the parent's BLAS pool, which would
-    oversubscribe the cores (measured: 1.80x -> 1.98x speed-up on 2 cores)."""
+def _worker_init() -> None:
+    """Pool worker start-up. One BLAS thread per worker: the runs are parallel
+    already, and a forked worker inherits the parent's BLAS pool, which would
+    oversubscribe the cores (measured: 1.80x -> 1.98x speed-up on 2 cores).
+    And ``gc.freeze()``: the worker's collections would otherwise traverse
+    the heap inherited from the parent, copying every page of it."""
+    import gc
+
     from threadpoolctl import threadpool_limits
 
+    gc.freeze()
     threadpool_limits(1)
 
 
@@ -210,7 +215,7 @@ def _executor(engine: str, workers: int, address: str | None):
         import multiprocessing as mp
 
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_one_thread), cf.as_completed
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init), cf.as_completed
     if engine == "ray":
         import ray
 

@@ -132,7 +132,7 @@ class Recorders(TickConsumer):
     Args:
         out_dir: output directory (must exist).
         sinks: names from :data:`SINKS`.
-        background: run the sinks in a forked worker (default where fork
+        background: run each sink in its own forked worker (default where fork
             exists); False runs them inline (same files, slower loop).
         batch: ticks per message to the worker.
     """
