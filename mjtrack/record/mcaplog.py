@@ -50,7 +50,7 @@ from mcap_protobuf.writer import Writer
 from ..scene import uav_colours
 from .ellipse import cov_ellipses
 from .events import EventDetector
-from .schemas import Links, TargetState, TeamMetrics, UavStates
+from .schemas import UAV_FIELDS, Links, TargetState, TeamMetrics, UavStates
 from .style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA
 from .tick import RunHeader, Tick, TickBatch
 
@@ -107,8 +107,8 @@ class McapSink:
         list of :class:`~mjtrack.record.tick.Tick`). Everything numeric is
         computed for the whole batch at once and turned into Python lists, so
         per tick only the protobuf messages are filled in."""
-        b = ticks if isinstance(ticks, TickBatch) else TickBatch.from_ticks(list(ticks))
-        if len(b):
+        b = TickBatch.of(ticks)
+        if b is not None:
             pre = _Prepared(b)
             for k, tick in enumerate(b):
                 self._write_tick(tick, pre, k)
@@ -253,18 +253,15 @@ class McapSink:
 class _Prepared:
     """One batch's numbers as Python lists, indexed by the tick within the batch."""
 
-    UAV_FIELDS = ("x", "y", "vx", "vy", "speed", "heading", "a_cmd", "w_cmd", "a", "w", "ux", "uy", "est_x",
-                  "est_y", "est_vx", "est_vy", "cov", "cov_trace", "z_x", "z_y", "r", "error", "degree",
-                  "saturated")
-
     def __init__(self, b: TickBatch):
         K, n = b.q.shape[:2]
         x, M = b.x_hat, b.M
-        cols = (b.q[..., 0], b.q[..., 1], b.p[..., 0], b.p[..., 1], b.speed, b.heading, b.a_cmd, b.w_cmd, b.a,
-                b.w, b.u[..., 0], b.u[..., 1], x[..., 0], x[..., 1], x[..., 2], x[..., 3], M.reshape(K, -1),
-                np.trace(M, axis1=2, axis2=3), b.z[..., 0], b.z[..., 1], b.rho, b.team.error, b.degree,
-                b.saturated)
-        self.uav_cols = {f: c.tolist() for f, c in zip(self.UAV_FIELDS, cols)}
+        cols = {"x": b.q[..., 0], "y": b.q[..., 1], "vx": b.p[..., 0], "vy": b.p[..., 1], "speed": b.speed,
+                "heading": b.heading, "a_cmd": b.a_cmd, "w_cmd": b.w_cmd, "a": b.a, "w": b.w, "ux": b.u[..., 0],
+                "uy": b.u[..., 1], "est_x": x[..., 0], "est_y": x[..., 1], "est_vx": x[..., 2], "est_vy": x[..., 3],
+                "cov": M.reshape(K, -1), "cov_trace": np.trace(M, axis1=2, axis2=3), "z_x": b.z[..., 0],
+                "z_y": b.z[..., 1], "r": b.rho, "error": b.team.error, "degree": b.degree, "saturated": b.saturated}
+        self.uav_cols = {f: cols[f].tolist() for f in UAV_FIELDS}  # every field of the schema, or a KeyError
         self.t = b.t.tolist()
         # Poses for /tf and the glyphs: (K, N + 1, 4) x, y, qz, qw; the target faces its velocity.
         th = np.arctan2(b.target[:, 3], b.target[:, 2])

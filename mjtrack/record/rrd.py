@@ -136,10 +136,10 @@ class RerunSink:
     def write(self, ticks) -> None:
         """Buffer a :class:`~mjtrack.record.tick.TickBatch` (or any sequence of
         ticks); the geometry is computed for the whole batch at once."""
-        b = ticks if isinstance(ticks, TickBatch) else TickBatch.from_ticks(list(ticks))
-        K, n = b.q.shape[:2]
-        if K == 0:
+        b = TickBatch.of(ticks)
+        if b is None:
             return
+        K, n = b.q.shape[:2]
         self._t.append(b.t)
         P, S = self._points, self._strips
         per_tick_n = np.full(K, n)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim import TeamMetrics, records_team_series
+from ..sim import TeamMetrics, team_series
 
 __all__ = ["RunHeader", "Tick", "TickBatch", "TickConsumer", "header_from_sim", "end_info"]
 
@@ -102,6 +102,18 @@ def header_from_sim(sim) -> RunHeader:
                      net.repulsion_distance_m, i.copy(), j.copy())
 
 
+#: Tick fields with one array per tick (stacked in a batch), and with one entry per link (concatenated).
+_PER_TICK = ("q", "p", "speed", "heading", "target", "target_accel", "z", "rho", "x_hat", "M", "a_cmd", "w_cmd",
+             "a", "w", "u", "saturated", "degree")
+_PER_LINK = ("link_i", "link_j", "link_dist", "link_initial")
+
+
+def _offsets(sizes) -> np.ndarray:
+    out = np.zeros(len(sizes) + 1, np.intp)
+    np.cumsum(sizes, out=out[1:])
+    return out
+
+
 @dataclass(frozen=True)
 class TickBatch:
     """K consecutive ticks held column-wise: each :class:`Tick` field as one
@@ -148,44 +160,44 @@ class TickBatch:
         g = [r.graph for r in recs]
         col = lambda xs: np.stack(xs)  # noqa: E731
         speed, heading = col([s.speed for s in st]), col([s.heading for s in st])
+        q, target, x_hat = col([s.q for s in st]), col([s.target for s in st]), col([r.x_hat for r in recs])
         if prev is None:
             prev = (speed[0], heading[0])
         sp0, hd0 = np.concatenate([prev[0][None], speed[:-1]]), np.concatenate([prev[1][None], heading[:-1]])
         i, j = np.concatenate([x.a for x in g]), np.concatenate([x.b for x in g])
-        offsets = np.zeros(len(g) + 1, np.intp)
-        np.cumsum([x.a.size for x in g], out=offsets[1:])
         return cls(
-            np.array([r.k for r in recs]), np.array([r.t for r in recs]), col([s.q for s in st]),
-            col([s.p for s in st]), speed, heading, col([s.target for s in st]),
-            col([r.target_accel for r in recs]), col([r.z for r in recs]), col([r.rho for r in recs]),
-            col([r.x_hat for r in recs]), col([r.M for r in recs]), col([c.a for c in cmd]), col([c.w for c in cmd]),
-            (speed - sp0) / T, (heading - hd0) / T, col([c.u for c in cmd]), col([c.saturated for c in cmd]),
-            col([x.degree for x in g]), offsets, i, j, np.concatenate([x.dist for x in g]), initial.contains(i, j),
-            records_team_series(recs))
+            k=np.array([r.k for r in recs]), t=np.array([r.t for r in recs]), q=q, p=col([s.p for s in st]),
+            speed=speed, heading=heading, target=target, target_accel=col([r.target_accel for r in recs]),
+            z=col([r.z for r in recs]), rho=col([r.rho for r in recs]), x_hat=x_hat, M=col([r.M for r in recs]),
+            a_cmd=col([c.a for c in cmd]), w_cmd=col([c.w for c in cmd]), a=(speed - sp0) / T, w=(heading - hd0) / T,
+            u=col([c.u for c in cmd]), saturated=col([c.saturated for c in cmd]), degree=col([x.degree for x in g]),
+            link_offsets=_offsets([x.a.size for x in g]), link_i=i, link_j=j,
+            link_dist=np.concatenate([x.dist for x in g]), link_initial=initial.contains(i, j),
+            team=team_series(q, target, x_hat, g, recs[0].initial, [r.lambda2 for r in recs]))
+
+    @classmethod
+    def of(cls, ticks) -> "TickBatch | None":
+        """``ticks`` as a batch: a TickBatch as it is, a sequence of :class:`Tick`
+        batched; None when there are no ticks."""
+        b = ticks if isinstance(ticks, TickBatch) else (cls.from_ticks(list(ticks)) if len(ticks) else None)
+        return b if b is not None and len(b) else None
 
     @classmethod
     def from_ticks(cls, ticks: list) -> "TickBatch":
         """Batch :class:`Tick` objects (e.g. read back from a log)."""
-        col = lambda f: np.stack([getattr(t, f) for t in ticks]) if ticks else np.empty(0)  # noqa: E731
-        offsets = np.zeros(len(ticks) + 1, np.intp)
-        np.cumsum([t.link_i.size for t in ticks], out=offsets[1:])
-        cat = lambda f: np.concatenate([getattr(t, f) for t in ticks]) if ticks else np.empty(0)  # noqa: E731
-        team = TeamMetrics(*(np.asarray([t.team[f] for t in ticks]) for f in range(len(TeamMetrics._fields))))
-        return cls(np.array([t.k for t in ticks]), np.array([t.t for t in ticks]),
-                   *(col(f) for f in ("q", "p", "speed", "heading", "target", "target_accel", "z", "rho", "x_hat",
-                                      "M", "a_cmd", "w_cmd", "a", "w", "u", "saturated", "degree")),
-                   offsets, *(cat(f) for f in ("link_i", "link_j", "link_dist", "link_initial")), team)
+        return cls(k=np.array([t.k for t in ticks]), t=np.array([t.t for t in ticks]),
+                   **{f: np.stack([getattr(t, f) for t in ticks]) for f in _PER_TICK},
+                   link_offsets=_offsets([t.link_i.size for t in ticks]),
+                   **{f: np.concatenate([getattr(t, f) for t in ticks]) for f in _PER_LINK},
+                   team=TeamMetrics(*(np.asarray([t.team[f] for t in ticks]) for f in range(len(TeamMetrics._fields)))))
 
     def __len__(self) -> int:
         return int(self.t.size)
 
     def __getitem__(self, k: int) -> Tick:
         lo, hi = self.link_offsets[k], self.link_offsets[k + 1]
-        return Tick(int(self.k[k]), float(self.t[k]), self.q[k], self.p[k], self.speed[k], self.heading[k],
-                    self.target[k], self.target_accel[k], self.z[k], self.rho[k], self.x_hat[k], self.M[k],
-                    self.a_cmd[k], self.w_cmd[k], self.a[k], self.w[k], self.u[k], self.saturated[k],
-                    self.degree[k], self.link_i[lo:hi], self.link_j[lo:hi], self.link_dist[lo:hi],
-                    self.link_initial[lo:hi], self.team.at(k))
+        return Tick(k=int(self.k[k]), t=float(self.t[k]), **{f: getattr(self, f)[k] for f in _PER_TICK},
+                    **{f: getattr(self, f)[lo:hi] for f in _PER_LINK}, team=self.team.at(k))
 
     def __iter__(self):
         return (self[k] for k in range(len(self)))
