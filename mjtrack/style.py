@@ -1,7 +1,10 @@
 """Colours shared by every view of a run: the MuJoCo scene, the MCAP 3D
-scene, Rerun, the video and the figures (RGBA in [0, 1]).
+scene, Rerun, the video, the live viewer and the figures (RGBA in [0, 1]).
 
-UAV i has ``uav_colours(N)[i]`` everywhere.
+UAV i has ``uav_colours(N)[i]`` everywhere: saturated hues spread over the
+colour circle except the band around the target's red. Links are
+achromatic (white: the initial links G_0, which the controller keeps; grey:
+links formed later), so no link is ever mistaken for a UAV, whatever N.
 """
 
 from __future__ import annotations
@@ -10,16 +13,31 @@ import colorsys
 
 import numpy as np
 
-__all__ = ["uav_colours", "TARGET_RGBA", "INITIAL_LINK_RGBA", "OTHER_LINK_RGBA", "ESTIMATE_ALPHA"]
+__all__ = [
+    "uav_colours",
+    "TARGET_RGBA",
+    "INITIAL_LINK_RGBA",
+    "OTHER_LINK_RGBA",
+    "ESTIMATE_ALPHA",
+    "UAV_HUES",
+    "PANEL_RGBA",
+]
 
-TARGET_RGBA = (0.9, 0.15, 0.1, 1.0)
-INITIAL_LINK_RGBA = (0.15, 0.45, 1.0, 0.9)  # links of G_0, which the controller keeps
-OTHER_LINK_RGBA = (0.55, 0.55, 0.55, 0.6)  # links formed later
+TARGET_RGBA = (0.9, 0.15, 0.1, 1.0)  # hue 0.01: red
+INITIAL_LINK_RGBA = (0.97, 0.97, 0.97, 0.95)  # links of G_0, which the controller keeps: white, thick
+OTHER_LINK_RGBA = (0.45, 0.45, 0.45, 0.8)  # links formed later: grey, thin
 ESTIMATE_ALPHA = 0.25  # fill of the 2-sigma ellipses
+PANEL_RGBA = (0.0, 0.0, 0.0, 0.6)  # background of the video's text boxes
+
+#: The hues UAVs take, as (first, last) on the colour circle in [0, 1):
+#: everything but +-0.1 around the target's red.
+UAV_HUES = (0.1, 0.9)
 
 
 def uav_colours(n: int) -> np.ndarray:
-    """Distinct RGBA colours for n UAVs, (n, 4): evenly spaced hues."""
-    return np.array([[*colorsys.hsv_to_rgb((0.58 + k / max(n, 1)) % 1.0, 0.75, 0.95), 1.0] for k in range(n)]).reshape(
-        n, 4
-    )
+    """Distinct RGBA colours for n UAVs, (n, 4): evenly spaced hues within
+    :data:`UAV_HUES` (UAV 0 blue), saturation 0.75, value 0.95."""
+    lo, hi = UAV_HUES
+    frac = (0.6 + np.arange(n) / max(n, 1)) % 1.0  # UAV 0 at 0.6 of the band: blue
+    hues = lo + (hi - lo) * frac
+    return np.array([[*colorsys.hsv_to_rgb(h, 0.75, 0.95), 1.0] for h in hues]).reshape(n, 4)

@@ -276,11 +276,11 @@ def test_frame_shows_uavs_and_links_where_the_state_says(recorded):
         cos = patch @ c / (np.linalg.norm(patch, axis=1) * np.linalg.norm(c) + 1e-9)
         assert cos.max() > 0.995, (u, v, c, patch)
         assert ground @ c / (np.linalg.norm(ground) * np.linalg.norm(c)) < 0.97  # the ground alone would fail
-    # Midpoint of an initial link: the link's blue.
+    # Midpoint of an initial link: the link's white (no UAV is achromatic).
     i, j = ticks[-1].link_i[0], ticks[-1].link_j[0]
     mid = fr.project(np.array([[*(st.q[i] + st.q[j]) / 2, z]]))[0].round().astype(int)
     patch = img[mid[1] - 1 : mid[1] + 2, mid[0] - 1 : mid[0] + 2].reshape(-1, 3).astype(int)
-    assert np.any((patch[:, 2] > patch[:, 0] + 60) & (patch[:, 2] > 150)), patch
+    assert np.any((patch.min(axis=1) > 200) & (np.ptp(patch, axis=1) < 30)), patch
 
 
 @pytest.mark.video

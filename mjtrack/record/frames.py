@@ -1,21 +1,29 @@
-"""Drawing the frames of a run's video: offscreen MuJoCo rendering plus overlays.
+"""Drawing a run: offscreen MuJoCo frames for the video, and the overlays the live viewer shares.
 
 The composed model is rendered through ``mujoco.Renderer`` (``MUJOCO_GL=egl``:
 Mesa's llvmpipe on a CPU, the NVIDIA driver on a GPU). UAV and target poses
 come from the ticks (interpolated between sensor ticks to the video's frame
 times) and are written into a render-only ``MjData``; the simulation's own
-state is never touched. Overlays are added to the scene each frame:
+state is never touched. :class:`Overlays` adds to the scene each frame (the
+same drawing goes into the live viewer's scene, :mod:`mjtrack.viewer`):
 
-* communication links: initial links thick blue, later ones thin grey;
+* communication links: initial links (G_0) thick white, later ones thin grey
+  (achromatic, so never a UAV's colour);
 * trails of every UAV (its colour) and the target's true path (red);
 * each UAV's estimate of the target (a small sphere in its colour) and its
-  2-sigma ellipse (a flat translucent disc);
-* a text box with time, mean estimation error, lambda_2 and the link count.
+  2-sigma ellipse (a flat translucent disc in its colour);
+* each UAV's number beside its airframe; the target ringed in red, with a
+  line up to the team's altitude and its name;
+* a scale bar on the ground, labelled in metres.
 
-Markers are scaled with the view so a 3 m airframe stays visible on a
-kilometre-wide scene. Cameras: ``overview`` (oblique, fitted to the team
-and target), ``group`` (chase view behind the team's mean velocity) and
-``topdown``; all follow smoothly.
+The video adds two text boxes in a column on the left (time, mean error,
+lambda_2 and links; a legend whose swatches are drawn as the scene draws
+them); the camera keeps the team and the target in the rest of the image
+(:class:`CameraRig`), so the boxes never cover them. Markers are scaled with
+the view so a 3 m airframe stays visible on a kilometre-wide scene. Cameras:
+``overview`` (oblique, fitted to the team and target), ``group`` (chase view
+behind the team's mean heading, fitted to the team) and ``topdown``; all
+follow smoothly.
 
 The process pipeline that runs this beside the simulation and encodes
 the frames is :mod:`.video`.
@@ -25,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
@@ -33,15 +41,31 @@ import numpy as np
 from ..sim.fields import Tick
 from ..sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, build_scene, resolve_index
 from ..sim.records import RunHeader
-from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA, uav_colours
+from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, PANEL_RGBA, TARGET_RGBA, uav_colours
 from .ellipse import cov_ellipses
 from .video import VideoOptions
 
-__all__ = ["FrameRenderer", "FrameState", "frame_states"]
+__all__ = [
+    "FrameRenderer",
+    "FrameState",
+    "frame_states",
+    "View",
+    "CameraRig",
+    "Overlays",
+    "Layout",
+    "render_model",
+    "legend_entries",
+    "status_lines",
+    "panel_image",
+]
 
-_MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
+MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
 _TRAIL_POINTS = 40  # trail knots kept per UAV (each is one line geom to draw)
-
+_RING_SEGMENTS = 24  # segments of the target's ring
+_LABEL_CHAR_PX = 12.0  # width of a character of MuJoCo's label font, about, px
+#: The camera frames at least twice this across, m (a chase view comes closer).
+_MIN_HALF_EXTENT_M = {"overview": 150.0, "topdown": 150.0, "group": 80.0}
+LABELS_MIN_WIDTH = 320  # frames narrower than this, px, get no text labels in the scene
 
 _ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()  # placeholders mjv_connector overwrites
 
@@ -57,96 +81,237 @@ class FrameState:
     tick: Tick  # the latest tick at or before t: estimates, links, metrics
 
 
-def _model_from_header(h: RunHeader) -> mujoco.MjModel:
-    """The run's composed model: from its description, or composed again from
-    its scenario (a kinematic run has no MuJoCo model of its own)."""
-    if h.model_xml:
-        return mujoco.MjModel.from_xml_string(h.model_xml)
-    return build_scene(h.scenario()).model
+def render_model(h: RunHeader) -> mujoco.MjModel:
+    """The run's composed model for drawing: from its description, or composed
+    again from its scenario (a kinematic run has no MuJoCo model of its own),
+    with the markers in today's UAV colours (a log may hold older ones) and
+    clip planes for close framing."""
+    m = mujoco.MjModel.from_xml_string(h.model_xml) if h.model_xml else build_scene(h.scenario()).model
+    colours = uav_colours(h.n)
+    for i in range(h.n):
+        for g in UAV_MARKERS:
+            m.geom_rgba[m.geom(UAV_PREFIX.format(i=i) + g).id] = colours[i]
+    # Clip planes at 5 m and 50 km (the model's are relative to its extent, and a
+    # camera framing the team closely would clip the ground at 0.5 extent).
+    m.vis.map.znear, m.vis.map.zfar = 5.0 / m.stat.extent, 50_000.0 / m.stat.extent
+    return m
 
 
-class FrameRenderer:
-    """Renders frames of a run from :class:`FrameState` s. Not thread-safe."""
+# -- camera geometry ---------------------------------------------------------------
+@dataclass
+class View:
+    """A free camera (MuJoCo's ``mjCAMERA_FREE``) and the image it makes.
 
-    def __init__(self, header: RunHeader, opts: VideoOptions):
-        self.mj = mujoco
-        self.h, self.o = header, opts
-        self.model = m = _model_from_header(header)
-        self.data = mujoco.MjData(m)
-        if m.nkey:
-            mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.idx = resolve_index(m, header.n)
-        n = header.n
-        self.colours = uav_colours(n)
-        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
-        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
-        self.marker_size0 = m.geom_size[self.marker_ids].copy()
-        self.target_size0 = m.geom_size[self.target_marker].copy()
-        self._marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
-        max_geom = 2000 + n * (_TRAIL_POINTS + 8) + 4 * n * n
-        self.renderer = mujoco.Renderer(m, opts.height, opts.width, max_geom=min(max_geom, 200_000))
-        self.cam = mujoco.MjvCamera()
-        self.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        self.fovy = float(m.vis.global_.fovy)
-        self.opt = mujoco.MjvOption()
-        self._cam_state: np.ndarray | None = None
+    lookat: (3,) point looked at, m; distance: from the eye to it, m;
+    elevation, azimuth: degrees, as ``MjvCamera``; fovy: vertical field of
+    view, degrees; width, height: image size, px.
+    """
+
+    lookat: np.ndarray
+    distance: float
+    elevation: float
+    azimuth: float
+    fovy: float
+    width: int
+    height: int
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(forward, up, right) unit vectors, (3,) each, as MuJoCo's free camera has them."""
+        ca, sa = math.cos(math.radians(self.azimuth)), math.sin(math.radians(self.azimuth))
+        ce, se = math.cos(math.radians(self.elevation)), math.sin(math.radians(self.elevation))
+        fwd = np.array([ce * ca, ce * sa, se])
+        up = np.array([-se * ca, -se * sa, ce])
+        return fwd, up, np.cross(fwd, up)
+
+    def eye(self) -> np.ndarray:
+        return np.asarray(self.lookat, float) - self.distance * self.axes()[0]
+
+    def _tan(self) -> float:
+        return math.tan(math.radians(self.fovy) / 2)
+
+    def px_per_m(self) -> float:
+        """Pixels per metre at the look-at point's depth."""
+        return self.height / (2 * self.distance * self._tan())
+
+    def project(self, xyz: np.ndarray) -> np.ndarray:
+        """World points (P, 3), m -> pixels (col, row) (P, 2); NaN behind the camera."""
+        fwd, up, right = self.axes()
+        rel = np.atleast_2d(np.asarray(xyz, float)) - self.eye()
+        z = rel @ fwd
+        z = np.where(z > 1e-6, z, np.nan)
+        t = self._tan()
+        x = (rel @ right) / z / (t * self.width / self.height)
+        y = (rel @ up) / z / t
+        return np.stack([(1 + x) / 2 * self.width, (1 - y) / 2 * self.height], axis=1)
+
+    def ground_point(self, u: float, v: float, z: float = 0.0) -> np.ndarray | None:
+        """Where the ray through pixel (u, v) meets the plane at height z, (3,) m (None if it does not)."""
+        fwd, up, right = self.axes()
+        t = self._tan()
+        x, y = (2 * u / self.width - 1) * t * self.width / self.height, (1 - 2 * v / self.height) * t
+        d = fwd + x * right + y * up
+        eye = self.eye()
+        if abs(d[2]) < 1e-9 or (z - eye[2]) / d[2] <= 0:
+            return None
+        return eye + (z - eye[2]) / d[2] * d
+
+    def apply(self, cam: Any) -> None:
+        """Set an ``MjvCamera`` to this view (a free camera)."""
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = self.lookat
+        cam.distance, cam.elevation, cam.azimuth = self.distance, self.elevation, self.azimuth
+
+    @classmethod
+    def of(cls, cam: Any, fovy: float, width: int, height: int) -> View:
+        """The view of a free ``MjvCamera`` (e.g. the live viewer's)."""
+        return cls(
+            np.array(cam.lookat, float),
+            float(cam.distance),
+            float(cam.elevation),
+            float(cam.azimuth),
+            fovy,
+            width,
+            height,
+        )
+
+
+class CameraRig:
+    """Aims a camera so the team (and the target) stay inside ``rect`` of the image.
+
+    Args:
+        mode: ``overview`` (oblique from the south, team and target),
+            ``group`` (chase view behind the team's mean heading, the team)
+            or ``topdown`` (north up, team and target).
+        fps: frames per second (the smoothing is about 1 s).
+        fovy: vertical field of view, deg; width, height: image size, px.
+        altitude: the team's altitude, m.
+        rect: (u0, v0, u1, v1) pixels the points must stay in.
+
+    Each frame the camera that fits the points into ``rect`` is found by a few
+    fixed-point steps (shift the look-at point to centre their bounding box,
+    scale the distance to fit it) and followed with first-order smoothing;
+    when the smoothed camera would let a point out of ``rect``, it jumps to
+    the fitted one.
+    """
+
+    ELEVATION: ClassVar[dict[str, float]] = {"overview": -55.0, "group": -30.0, "topdown": -89.9}
+
+    def __init__(self, mode: str, fps: float, fovy: float, width: int, height: int, altitude: float, rect):
+        self.mode, self.fps, self.fovy, self.w, self.h, self.alt = mode, fps, fovy, width, height, altitude
+        self.rect = np.asarray(rect, float)
+        self.state: np.ndarray | None = None  # (x, y, distance, azimuth)
+
+    def points(self, f: FrameState) -> np.ndarray:
+        """(P, 3) the points to keep in view: UAVs at altitude, the target on the ground (not for ``group``)."""
+        uavs = np.column_stack([f.q, np.full(len(f.q), self.alt)])
+        if self.mode == "group":
+            return uavs
+        return np.vstack([uavs, [[f.target[0], f.target[1], 0.0]]])
+
+    def _view(self, s: np.ndarray) -> View:
+        z = self.alt if self.mode == "group" else 0.0
+        return View(
+            np.array([s[0], s[1], z]), float(s[2]), self.ELEVATION[self.mode], float(s[3]), self.fovy, self.w, self.h
+        )
+
+    def _azimuth(self, f: FrameState) -> float:
+        if self.mode != "group":
+            return 90.0  # looking north
+        v = np.mean(np.column_stack([np.cos(f.heading), np.sin(f.heading)]), axis=0)
+        return math.degrees(math.atan2(v[1], v[0])) if np.hypot(*v) > 1e-6 else 90.0
+
+    def fit(self, pts: np.ndarray, azimuth: float, start: np.ndarray | None = None) -> np.ndarray:
+        """The camera state (x, y, distance, azimuth) that fits ``pts`` into the rectangle."""
+        u0, v0, u1, v1 = self.rect
+        rw, rh = max(u1 - u0, 8.0), max(v1 - v0, 8.0)
+        lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
+        least = _MIN_HALF_EXTENT_M[self.mode]
+        half = max(float(np.max(hi - lo)) / 2, least)
+        tan = math.tan(math.radians(self.fovy) / 2)
+        d_min = least / tan * self.h / min(rw, rh)  # at least 2 * least across the rectangle
+        if start is None:
+            s = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, half / tan * self.h / rh + 100.0, azimuth])
+        else:
+            s = np.array([start[0], start[1], start[2], azimuth])
+        for _ in range(8):
+            v = self._view(s)
+            uv = v.project(pts)
+            if not np.isfinite(uv).all():  # a point behind the camera: back off
+                s[2] *= 2
+                continue
+            a, b = uv.min(axis=0), uv.max(axis=0)
+            scale = max((b[0] - a[0]) / rw, (b[1] - a[1]) / rh, 1e-3)
+            fwd, up, right = v.axes()
+            ppm = v.px_per_m()
+            du, dv = (a[0] + b[0]) / 2 - (u0 + u1) / 2, (v0 + v1) / 2 - (a[1] + b[1]) / 2
+            fwd_h = fwd[:2] / max(np.linalg.norm(fwd[:2]), 1e-9)
+            if np.linalg.norm(fwd[:2]) < 1e-6:  # straight down: image up is the camera's up
+                fwd_h = up[:2] / np.linalg.norm(up[:2])
+            sin_el = max(math.sin(math.radians(-v.elevation)), 0.2)  # image up, on the ground: fwd_h sin|el|
+            s[:2] += right[:2] * du / ppm + fwd_h * (dv / ppm) / sin_el
+            s[2] = max(s[2] * scale, d_min)
+            if abs(scale - 1) < 0.01 and abs(du) < 1 and abs(dv) < 1:
+                break
+        return s
+
+    def inside(self, s: np.ndarray, pts: np.ndarray) -> bool:
+        uv = self._view(s).project(pts)
+        u0, v0, u1, v1 = self.rect
+        return bool(
+            np.isfinite(uv).all()
+            and (uv[:, 0] >= u0).all()
+            and (uv[:, 0] <= u1).all()
+            and (uv[:, 1] >= v0).all()
+            and (uv[:, 1] <= v1).all()
+        )
+
+    def aim(self, f: FrameState) -> View:
+        """The view for frame ``f`` (advances the smoothing)."""
+        pts = self.points(f)
+        target = self.fit(pts, self._azimuth(f), self.state)
+        if self.state is None:
+            self.state = target
+        else:  # first-order smoothing (about 1 s) so zoom and pan do not jitter
+            k = min(1.0, 1.5 / self.fps)
+            d = target - self.state
+            d[3] = (d[3] + 180.0) % 360.0 - 180.0
+            smooth = self.state + k * d
+            self.state = smooth if self.inside(smooth, pts) else target
+        return self._view(self.state)
+
+
+# -- overlays ------------------------------------------------------------------------
+def _nice(x: float) -> float:
+    """The largest of 1, 2, 5 x 10^k at most x (a scale bar's length)."""
+    if x <= 0 or not math.isfinite(x):
+        return 0.0
+    e = 10 ** math.floor(math.log10(x))
+    return max(m * e for m in (1, 2, 5) if m * e <= x)
+
+
+class Overlays:
+    """The drawing added to a MuJoCo scene each frame (video and live viewer).
+
+    Keeps the trails (:meth:`remember` every frame) and draws, with
+    :meth:`draw`, links, trails, estimates and ellipses, UAV numbers, the
+    target's ring and the scale bar into an ``MjvScene`` whose geoms the
+    renderer (or the viewer) has already filled.
+    """
+
+    def __init__(self, header: RunHeader, trail_s: float = 20.0):
+        self.h, self.trail_s = header, trail_s
+        self.colours = uav_colours(header.n)
         self._trail: list[np.ndarray] = []
         self._trail_t: list[float] = []
         self._path: list[np.ndarray] = []
-        self._font: Any = None
 
-    # -- camera ---------------------------------------------------------------
-    def _aim(self, f: FrameState) -> None:
-        pts = np.vstack([f.q, f.target[None, :2]])
-        mode = self.o.camera
-        if mode == "group":
-            pts = f.q
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre = (lo + hi) / 2
-        half = max(float(np.max(hi - lo)) / 2, 150.0) * 1.35
-        aspect = self.o.width / self.o.height
-        tan = math.tan(math.radians(self.fovy) / 2)
-        dist = half / tan / min(1.0, aspect) + 100.0
-        if mode == "topdown":
-            elev, azim = -89.9, 90.0
-        elif mode == "overview":
-            elev, azim, dist = -55.0, 90.0, dist * 1.05
-        else:
-            v = np.mean(np.column_stack([np.cos(f.heading), np.sin(f.heading)]), axis=0)
-            elev, azim, dist = -30.0, math.degrees(math.atan2(v[1], v[0])), dist * 0.9
-        target = np.array([centre[0], centre[1], dist, azim])
-        if self._cam_state is None:
-            self._cam_state = target
-        else:  # first-order smoothing (about 1 s) so zoom and pan do not jitter
-            k = min(1.0, 1.5 / self.o.fps)
-            d = target - self._cam_state
-            d[3] = (d[3] + 180.0) % 360.0 - 180.0
-            self._cam_state = self._cam_state + k * d
-        cx, cy, dist, azim = self._cam_state
-        self.cam.lookat[:] = [cx, cy, 0.0 if mode != "group" else self.h.altitude_m]
-        self.cam.distance, self.cam.elevation, self.cam.azimuth = dist, elev, azim
+    def reset(self) -> None:
+        self._trail, self._trail_t, self._path = [], [], []
 
-    def px_per_m(self) -> float:
-        return self.o.height / (2 * self.cam.distance * math.tan(math.radians(self.fovy) / 2))
-
-    # -- state -> render data ---------------------------------------------------
-    def _pose(self, f: FrameState) -> None:
-        m, d, ix = self.model, self.data, self.idx
-        d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
-        d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
-        d.qpos[ix.uav_qpos[:, 2]] = f.heading
-        d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
-        d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
-        if f.target[2] or f.target[3]:
-            d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
-        s = max(1.0, _MARKER_PX / (self.px_per_m() * self._marker_len))
-        m.geom_size[self.marker_ids] = self.marker_size0 * s
-        m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
-        self.mj.mj_kinematics(m, d)
-        self._marker_scale = s
-
-    def _remember(self, f: FrameState) -> None:
-        step = self.o.trail_s / _TRAIL_POINTS
+    def remember(self, f: FrameState) -> None:
+        step = self.trail_s / _TRAIL_POINTS
+        if self._trail_t and f.t < self._trail_t[-1] - 1e-9:  # time went back (a replay restarted)
+            self.reset()
         if not self._trail_t or f.t - self._trail_t[-1] >= step - 1e-9:
             self._trail.append(f.q.copy())
             self._trail_t.append(f.t)
@@ -157,22 +322,28 @@ class FrameRenderer:
             if len(self._path) > 2 * _TRAIL_POINTS:  # the target's path: keep every other knot
                 self._path = self._path[::2]
 
-    # -- overlays ----------------------------------------------------------------
-    def _line(self, scn, a, b, rgba, width) -> None:
+    # -- primitives -----------------------------------------------------------
+    @staticmethod
+    def _free(scn: Any) -> Any:
         if scn.ngeom >= scn.maxgeom:
-            return
+            return None
         g = scn.geoms[scn.ngeom]
-        mj = self.mj
-        mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_LINE, _ZERO3, _ZERO3, _EYE9, np.asarray(rgba, np.float32))
-        mj.mjv_connector(g, mj.mjtGeom.mjGEOM_LINE, width, a, b)
-        g.category = mj.mjtCatBit.mjCAT_DECOR
         scn.ngeom += 1
+        return g
 
-    def _geom(self, scn, gtype, size, pos, mat, rgba) -> None:
-        if scn.ngeom >= scn.maxgeom:
+    def _line(self, scn: Any, a: np.ndarray, b: np.ndarray, rgba: Any, width: float) -> None:
+        g = self._free(scn)
+        if g is None:
             return
-        g = scn.geoms[scn.ngeom]
-        self.mj.mjv_initGeom(
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, _ZERO3, _ZERO3, _EYE9, np.asarray(rgba, np.float32))
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, width, np.asarray(a, float), np.asarray(b, float))
+        g.category = mujoco.mjtCatBit.mjCAT_DECOR
+
+    def _geom(self, scn: Any, gtype: Any, size: Any, pos: Any, mat: Any, rgba: Any, label: str = "") -> None:
+        g = self._free(scn)
+        if g is None:
+            return
+        mujoco.mjv_initGeom(
             g,
             gtype,
             np.asarray(size, float),
@@ -180,13 +351,28 @@ class FrameRenderer:
             np.asarray(mat, float).ravel(),
             np.asarray(rgba, np.float32),
         )
-        g.category = self.mj.mjtCatBit.mjCAT_DECOR
-        scn.ngeom += 1
+        g.category = mujoco.mjtCatBit.mjCAT_DECOR
+        if label:
+            g.label = label
 
-    def _overlays(self, f: FrameState) -> None:
-        scn, mj = self.renderer.scene, self.mj
+    def _label(self, scn: Any, pos: np.ndarray, text: str) -> None:
+        self._geom(scn, mujoco.mjtGeom.mjGEOM_LABEL, [1.0, 1.0, 1.0], pos, np.eye(3), (1, 1, 1, 1), text)
+
+    # -- the drawing ---------------------------------------------------------------
+    def draw(
+        self,
+        scn: Any,
+        f: FrameState,
+        view: View,
+        marker_scale: float = 1.0,
+        scale_bar: bool = True,
+        labels: bool = True,
+    ) -> None:
+        """Add the overlays of frame ``f`` seen through ``view`` to ``scn``
+        (``labels``: the UAV numbers and the target's name)."""
         z = self.h.altitude_m
         tk = f.tick
+        ppm = view.px_per_m()
         # Links at UAV altitude.
         for a, b, ini in zip(tk.link_i, tk.link_j, tk.link_initial):
             pa, pb = np.array([*f.q[a], z]), np.array([*f.q[b], z])
@@ -194,7 +380,7 @@ class FrameRenderer:
                 self._line(scn, pa, pb, INITIAL_LINK_RGBA, 3.0)
             else:
                 self._line(scn, pa, pb, OTHER_LINK_RGBA, 1.5)
-        # Trails (plus the segment to the current position).
+        # Trails (plus the segment to the current position) and the target's path.
         if self._trail:
             tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
             for i in range(tr.shape[1]):
@@ -206,49 +392,237 @@ class FrameRenderer:
                 self._line(scn, np.array([*path[k], 0.5]), np.array([*path[k + 1], 0.5]), TARGET_RGBA, 2.0)
         # Estimates and 2-sigma ellipses on the ground.
         ax, ay, ang = cov_ellipses(tk.M[:, :2, :2], 2.0)
-        r_dot = 2.5 * self._marker_scale
+        r_dot = 2.5 * marker_scale
         for i in range(self.h.n):
             x, y = tk.x_hat[i, :2]
             c, s = math.cos(ang[i]), math.sin(ang[i])
             rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+            col = self.colours[i, :3]
             self._geom(
-                scn,
-                mj.mjtGeom.mjGEOM_ELLIPSOID,
-                [max(ax[i], 0.5), max(ay[i], 0.5), 0.2],
-                [x, y, 1.0],
-                rot,
-                (*self.colours[i, :3], ESTIMATE_ALPHA + 0.1),
-            )
-            self._geom(
-                scn,
-                mj.mjtGeom.mjGEOM_SPHERE,
-                [r_dot, r_dot, r_dot],
-                [x, y, 2.0],
-                np.eye(3),
-                (*self.colours[i, :3], 1.0),
-            )
+                scn, mujoco.mjtGeom.mjGEOM_ELLIPSOID, [max(ax[i], 0.5), max(ay[i], 0.5), 0.2], [x, y, 1.0], rot,
+                (*col, ESTIMATE_ALPHA + 0.1),
+            )  # fmt: skip
+            self._geom(scn, mujoco.mjtGeom.mjGEOM_SPHERE, [r_dot] * 3, [x, y, 2.0], np.eye(3), (*col, 1.0))
+        # The target: a ring on the ground, a line up to the team's altitude, its name.
+        tx, ty = f.target[:2]
+        ring_r = max(1.1 * MARKER_PX / ppm, 12.0)
+        phi = np.linspace(0, 2 * np.pi, _RING_SEGMENTS + 1)
+        ring = np.column_stack([tx + ring_r * np.cos(phi), ty + ring_r * np.sin(phi), np.full(phi.size, 1.5)])
+        for k in range(_RING_SEGMENTS):
+            self._line(scn, ring[k], ring[k + 1], TARGET_RGBA, 3.0)
+        self._line(scn, np.array([tx, ty, 0.5]), np.array([tx, ty, z]), TARGET_RGBA, 1.5)
+        _, up, right = view.axes()
+        if labels:
+            off = (right * 1.2 + up * 0.6) * (MARKER_PX / ppm)
+            ground = np.array([tx, ty, 1.5])
+            side = 1.0  # the name on the side of the ring that faces the middle of the image
+            if view.project(ground[None])[0, 0] > 0.6 * view.width:
+                side = -1.0 - _LABEL_CHAR_PX * 6 / (ring_r * ppm)
+            self._label(scn, ground + right * ring_r * 1.1 * side, "target")
+            for i in range(self.h.n):  # UAV numbers beside the airframes
+                self._label(scn, np.array([*f.q[i], z]) + off, str(i))
+        if scale_bar:
+            self._scale_bar(scn, view)
 
-    def _panel(self, lines: list[tuple[str, tuple | None]], width_em: float):
-        """RGBA patch (h, w, 4) with white text on a translucent black box;
-        an entry's colour, if given, draws a legend swatch before its text."""
-        from PIL import Image, ImageDraw, ImageFont
+    def _scale_bar(self, scn: Any, view: View) -> None:
+        """A bar on the ground near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled."""
+        pad = 0.04 * view.width
+        end = view.ground_point(view.width - pad, view.height - 0.06 * view.height)
+        if end is None:
+            return
+        _, _, right = view.axes()
+        rh = np.array([right[0], right[1], 0.0])
+        if np.linalg.norm(rh) < 1e-6:
+            return
+        rh /= np.linalg.norm(rh)
+        uv = view.project(np.vstack([end, end - rh]))
+        ppm = float(np.linalg.norm(uv[0] - uv[1]))
+        if not math.isfinite(ppm) or ppm <= 0:
+            return
+        length = _nice(0.2 * view.width / ppm)
+        if length <= 0:
+            return
+        label = f"{length / 1000:g} km" if length >= 1000 else f"{length:g} m"
+        room = _LABEL_CHAR_PX * len(label) - length * ppm  # the label starts at the bar's left end
+        if room > 0:
+            end = end - rh * room / ppm
+        start = end - rh * length
+        e, s = end + [0, 0, 0.8], start + [0, 0, 0.8]
+        tick = np.array([0.0, 0.0, 0.0])
+        fwd_h = np.array([-rh[1], rh[0], 0.0]) * (6.0 / ppm)  # tick marks: 6 px across the bar
+        self._line(scn, s, e, (0.05, 0.05, 0.05, 1.0), 7.0)
+        self._line(scn, s + [0, 0, 0.2], e + [0, 0, 0.2], (1, 1, 1, 1), 3.0)
+        for p in (s, e):
+            self._line(scn, p - fwd_h + tick, p + fwd_h + tick + [0, 0, 0.2], (1, 1, 1, 1), 3.0)
+        self._label(scn, s + fwd_h * 2.5 + [0, 0, 1.0], label)
 
-        if self._font is None:
-            self._font = ImageFont.load_default(size=max(11, self.o.height // 32))
-        size = self._font.size
-        w, h = int(size * width_em), int(size * 1.25 * len(lines) + size * 0.6)
-        im = Image.new("RGBA", (w, h), (0, 0, 0, 140))
-        dr = ImageDraw.Draw(im)
-        for k, (text, rgba) in enumerate(lines):
-            y = 3 + int(k * size * 1.25)
-            x = 6
-            if rgba is not None:
-                col = tuple(int(255 * c) for c in rgba[:3]) + (255,)
-                dr.line([x, y + size // 2 + 1, x + size, y + size // 2 + 1], fill=col, width=3)
-                x += size + 6
-            dr.text((x, y), text, fill=(255, 255, 255, 255), font=self._font)
-        return np.asarray(im)
 
+# -- text boxes ----------------------------------------------------------------------
+def status_lines(t: float, tk: Tick, n: int) -> list[str]:
+    """The status box: time, mean estimation error, lambda_2 and links."""
+    lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
+    return [
+        f"t = {t:6.1f} s",
+        f"mean error {tk.mean_error:6.2f} m",
+        f"lambda_2 {lam}",
+        f"links {tk.n_links}   UAVs {n}",
+    ]
+
+
+def legend_entries(n: int) -> list[tuple[str, str, Any]]:
+    """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it."""
+    cols = uav_colours(n)[: min(n, 5)]
+    return [
+        ("initial link (G_0)", "line3", [INITIAL_LINK_RGBA]),
+        ("later link", "line1", [OTHER_LINK_RGBA]),
+        ("target: ring, true path", "ring", [TARGET_RGBA]),
+        ("UAV, its number and trail", "dots", list(cols)),
+        ("its estimate, 2-sigma", "ellipses", list(cols)),
+    ]
+
+
+def panel_image(lines: list[tuple[str, str | None, Any]], font: Any) -> np.ndarray:
+    """RGBA patch (h, w, 4): white text on a translucent dark box; an entry
+    with a swatch kind (``line3``, ``line1``, ``ring``, ``dots``, ``ellipses``)
+    draws it in its colours before the text."""
+    from PIL import Image, ImageDraw
+
+    size = font.size
+    sw = int(size * 2.2) if any(k for _, k, _ in lines) else 0
+    width = max(int(font.getlength(text)) for text, _, _ in lines) + sw + 16
+    row = int(size * 1.3)
+    im = Image.new("RGBA", (width, row * len(lines) + 8), tuple(int(255 * c) for c in PANEL_RGBA))
+    dr = ImageDraw.Draw(im)
+
+    def c255(rgba: Any, alpha: float = 1.0) -> tuple[int, int, int, int]:
+        r, g, b = (int(255 * x) for x in rgba[:3])
+        return (r, g, b, int(255 * alpha))
+
+    for k, (text, kind, cols) in enumerate(lines):
+        y = 4 + k * row
+        cy = y + row // 2
+        x0, x1 = 6, 6 + sw - 6
+        if kind == "line3":
+            dr.line([x0, cy, x1, cy], fill=c255(cols[0]), width=4)
+        elif kind == "line1":
+            dr.line([x0, cy, x1, cy], fill=c255(cols[0]), width=2)
+        elif kind == "ring":
+            dr.line([x0, cy + 3, x1 - 8, cy + 3], fill=c255(cols[0]), width=2)
+            dr.ellipse([x1 - 10, cy - 5, x1, cy + 5], outline=c255(cols[0]), width=2)
+        elif kind in ("dots", "ellipses"):
+            step = (x1 - x0) / max(len(cols), 1)
+            for j, c in enumerate(cols):
+                cx = x0 + step * (j + 0.5)
+                r = max(2.0, min(step / 2 - 0.5, size / 4))
+                if kind == "dots":
+                    dr.ellipse([cx - r, cy - r, cx + r, cy + r], fill=c255(c))
+                else:
+                    dr.ellipse([cx - r * 1.3, cy - r, cx + r * 1.3, cy + r], fill=c255(c, 0.45))
+                    dr.ellipse([cx - 1.5, cy - 1.5, cx + 1.5, cy + 1.5], fill=c255(c))
+        dr.text((6 + sw, y + 1), text, fill=(255, 255, 255, 255), font=font)
+    return np.asarray(im)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the text boxes go in a W x H frame and where the scene must stay.
+
+    column: the text boxes' column on the left, px wide (0: one status line
+    on top, for frames under 400 px wide); rect: (u0, v0, u1, v1) the part of
+    the image the team and target are kept in; font: px.
+    """
+
+    width: int
+    height: int
+    font: int
+    column: int
+    rect: tuple[float, float, float, float]
+
+    @classmethod
+    def of(cls, width: int, height: int, column: int | None = None) -> Layout:
+        font = max(11, height // 32)
+        margin = max(MARKER_PX, 0.03 * width)  # a marker and its number stay in
+        right, top = margin + 2 * _LABEL_CHAR_PX, margin + _LABEL_CHAR_PX  # the numbers are up and right
+        bottom = 0.1 * height + margin  # the scale bar's strip
+        if width >= 400:
+            col = column if column is not None else int(font * 12.5)
+            return cls(width, height, font, col, (col + 12 + margin, top, width - right, height - bottom))
+        return cls(width, height, font, 0, (margin, font * 1.6 + margin, width - margin, height - bottom))
+
+
+class FrameRenderer:
+    """Renders frames of a run from :class:`FrameState` s. Not thread-safe."""
+
+    def __init__(self, header: RunHeader, opts: VideoOptions):
+        self.h, self.o = header, opts
+        self.model = m = render_model(header)
+        self.data = mujoco.MjData(m)
+        if m.nkey:
+            mujoco.mj_resetDataKeyframe(m, self.data, 0)
+        self.idx = resolve_index(m, header.n)
+        n = header.n
+        self.colours = uav_colours(n)
+        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
+        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
+        self.marker_size0 = m.geom_size[self.marker_ids].copy()
+        self.target_size0 = m.geom_size[self.target_marker].copy()
+        self._marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
+        max_geom = 2000 + n * (_TRAIL_POINTS + 10) + 4 * n * n
+        self.renderer = mujoco.Renderer(m, opts.height, opts.width, max_geom=min(max_geom, 200_000))
+        self.cam = mujoco.MjvCamera()
+        self.fovy = float(m.vis.global_.fovy)
+        self._font: Any = None
+        self._status_key: tuple | None = None
+        self._status: np.ndarray | None = None
+        self._legend: np.ndarray | None = None
+        self.layout = self._layout()
+        self.rig = CameraRig(
+            opts.camera, opts.fps, self.fovy, opts.width, opts.height, header.altitude_m, self.layout.rect
+        )
+        self.overlays = Overlays(header, opts.trail_s)
+        self.view: View | None = None
+        self._marker_scale = 1.0
+
+    def _layout(self) -> Layout:
+        from PIL import ImageFont
+
+        base = Layout.of(self.o.width, self.o.height)
+        self._font = ImageFont.load_default(size=base.font)
+        if base.column:
+            self._legend = panel_image([(t, k, c) for t, k, c in legend_entries(self.h.n)], self._font)
+            widest = status_lines(1e4, _WIDEST_TICK, self.h.n)
+            status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
+            return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
+        return base
+
+    @property
+    def _trail(self) -> list[np.ndarray]:
+        return self.overlays._trail
+
+    def px_per_m(self) -> float:
+        return self.view.px_per_m() if self.view is not None else 1.0
+
+    # -- state -> render data ---------------------------------------------------
+    def _pose(self, f: FrameState) -> None:
+        m, d, ix = self.model, self.data, self.idx
+        d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
+        d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
+        d.qpos[ix.uav_qpos[:, 2]] = f.heading
+        d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
+        d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
+        if f.target[2] or f.target[3]:
+            d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
+        s = max(1.0, MARKER_PX / (self.px_per_m() * self._marker_len))
+        m.geom_size[self.marker_ids] = self.marker_size0 * s
+        m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+        mujoco.mj_kinematics(m, d)
+        self._marker_scale = s
+
+    def _aim(self, f: FrameState) -> None:
+        self.view = self.rig.aim(f)
+        self.view.apply(self.cam)
+
+    # -- text boxes ---------------------------------------------------------------
     @staticmethod
     def _blend(img: np.ndarray, patch: np.ndarray, x: int, y: int) -> None:
         h, w = patch.shape[:2]
@@ -257,49 +631,40 @@ class FrameRenderer:
         region[...] = (patch[: region.shape[0], : region.shape[1], :3] * a + region * (1 - a)).astype(np.uint8)
 
     def _text(self, img: np.ndarray, f: FrameState) -> np.ndarray:
-        """Status box top left (time, mean error, lambda_2, links) and legend
-        bottom left, drawn on small patches and blended in (the legend once)."""
+        """Status box top left and legend bottom left (a column the camera
+        keeps the team out of); frames under 400 px wide get one status line."""
         tk = f.tick
-        lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
-        lines = (
-            f"t = {f.t:6.1f} s",
-            f"mean error {tk.mean_error:6.2f} m",
-            f"lambda_2 {lam}",
-            f"links {tk.n_links}   UAVs {self.h.n}",
-        )
-        if getattr(self, "_status_key", None) != lines:  # text changes every few frames only
+        if self.layout.column:
+            lines = tuple(status_lines(f.t, tk, self.h.n))
+        else:
+            lines = (f"t = {f.t:5.1f} s  err {tk.mean_error:.1f} m",)
+        if self._status_key != lines:  # text changes every few frames only
             self._status_key = lines
-            self._status = self._panel([(x, None) for x in lines], 11.5)
-        status = self._status
-        if getattr(self, "_legend", None) is None:
-            self._legend = self._panel(
-                [
-                    ("initial link", INITIAL_LINK_RGBA),
-                    ("later link", OTHER_LINK_RGBA),
-                    ("target, true path", TARGET_RGBA),
-                    ("estimate, 2-sigma", (0.85, 0.85, 0.85, 1.0)),
-                ],
-                11.0,
-            )
+            self._status = panel_image([(x, None, None) for x in lines], self._font)
+        assert self._status is not None
         img = np.array(img)  # the renderer reuses its buffer
-        self._blend(img, status, 6, 6)
-        self._blend(img, self._legend, 6, self.o.height - self._legend.shape[0] - 6)
+        self._blend(img, self._status, 6, 6)
+        if self._legend is not None:
+            self._blend(img, self._legend, 6, self.o.height - self._legend.shape[0] - 6)
         return img
 
     # -- public ---------------------------------------------------------------------
     def frame(self, f: FrameState, text: bool = True) -> np.ndarray:
         """(H, W, 3) uint8 image of ``f``."""
-        self._remember(f)
+        self.overlays.remember(f)
         self._aim(f)
         self._pose(f)
         self.renderer.update_scene(self.data, self.cam)
-        self._overlays(f)
+        assert self.view is not None
+        self.overlays.draw(
+            self.renderer.scene, f, self.view, self._marker_scale, labels=self.o.width >= LABELS_MIN_WIDTH
+        )
         img = self.renderer.render()
         return self._text(img, f) if text else img
 
     def advance(self, f: FrameState) -> None:
         """Take in a frame without drawing it (trails and camera move on)."""
-        self._remember(f)
+        self.overlays.remember(f)
         self._aim(f)
 
     def bare_frame(self, f: FrameState) -> np.ndarray:
@@ -310,7 +675,8 @@ class FrameRenderer:
         return self.renderer.render()
 
     def project(self, xyz: np.ndarray) -> np.ndarray:
-        """World points (P, 3) -> pixel (col, row) (P, 2) of the last rendered frame."""
+        """World points (P, 3) -> pixel (col, row) (P, 2) of the last rendered
+        frame, from the camera MuJoCo rendered it with."""
         cam = self.renderer.scene.camera[0]
         pos, fwd, up = np.array(cam.pos), np.array(cam.forward), np.array(cam.up)
         right = np.cross(fwd, up)
@@ -321,6 +687,17 @@ class FrameRenderer:
         u = (xc * near / zc - (cam.frustum_center - half_w)) / (2 * half_w) * self.o.width
         v = (top - yc * near / zc) / (top - bottom) * self.o.height
         return np.stack([u, v], axis=1)
+
+
+class _Widest:
+    """Stand-in tick with the widest values a status box shows (to size the column)."""
+
+    lambda2 = 9999.999
+    mean_error = 9999.99
+    n_links = 99999
+
+
+_WIDEST_TICK: Any = _Widest()
 
 
 def frame_states(ticks, fps: int):
