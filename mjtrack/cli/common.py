@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -20,7 +19,25 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: no "<bool>" type column, no {SCENARIO} braces, no cut lines
 )
+
+
+def _plain_arguments() -> None:
+    """typer 0.29's plain help writes a required argument as ``{NAME}`` in the
+    usage line and its type (``<path>``) after it; every argument here has a
+    metavar that says what it is, so show just that (``NAME``, ``[NAME]``)."""
+    from typer.core import TyperArgument
+
+    def usage(self: Any) -> str:
+        name = self.display_name_raw if self.required else f"[{self.display_name_raw}]"
+        return name + ("..." if self.nargs != 1 else "")
+
+    TyperArgument._usage_display_name = usage  # type: ignore[method-assign]
+    TyperArgument.display_type_rich = lambda self, ctx: None  # type: ignore[method-assign]
+
+
+_plain_arguments()
 
 
 class CliError(Exception):
@@ -37,8 +54,10 @@ def fail(message: str, code: int = 2) -> NoReturn:
 
 
 def warn(message: str) -> None:
-    """One ``warning:`` line on stderr."""
-    typer.echo(f"warning: {message}", err=True)
+    """One ``warning:`` line on stderr (above a progress bar, if one is drawn)."""
+    from ..progress import print_line
+
+    print_line(f"warning: {message}")
 
 
 ScenarioArg = Annotated[
@@ -65,9 +84,9 @@ AllowLargeOpt = Annotated[
         "10 GB, or does not fit the free memory or disk.",
     ),
 ]
-FpsOpt = Annotated[int, typer.Option(help="Video frames per second of simulated time.")]
-ResOpt = Annotated[str, typer.Option(help="Video size WIDTHxHEIGHT (even numbers, at most 1920x1080).")]
-CamOpt = Annotated[str, typer.Option(help="Video camera: overview, group (chase view) or topdown.")]
+FpsOpt = Annotated[int, typer.Option(metavar="N", help="Video frames per second of simulated time.")]
+ResOpt = Annotated[str, typer.Option(metavar="WxH", help="Video size WIDTHxHEIGHT (even numbers, at most 1920x1080).")]
+CamOpt = Annotated[str, typer.Option(metavar="NAME", help="Video camera: overview, group (chase view) or topdown.")]
 
 
 def out_path(value: str) -> Path:
@@ -134,5 +153,19 @@ def video_options(fps: int, resolution: str, camera: str) -> Any:
     return opts
 
 
-def progress_wanted(flag: bool) -> bool:
-    return flag and sys.stderr.isatty()
+def progress_mode(flag: bool) -> str:
+    """How the command shows progress (``--progress/--no-progress``): a bar on a
+    terminal, a line every few seconds elsewhere, or nothing (see :mod:`mjtrack.progress`)."""
+    from ..progress import progress_mode as mode
+
+    return mode(flag)
+
+
+ProgressOpt = Annotated[
+    bool,
+    typer.Option(
+        "--progress/--no-progress",
+        help="Progress on stderr: a bar on a terminal, otherwise a line every 10 s "
+        "(MJTRACK_PROGRESS=bar|lines|off overrides).",
+    ),
+]

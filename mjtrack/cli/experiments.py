@@ -11,6 +11,7 @@ import typer
 from ..files import atomic_write, to_json
 from .common import (
     AllowLargeOpt,
+    ProgressOpt,
     ScenarioArg,
     SetOpt,
     app,
@@ -19,20 +20,24 @@ from .common import (
     load,
     out_path,
     prepare_out,
-    progress_wanted,
+    progress_mode,
 )
+from .progress import command_seconds
 
 __all__ = ["sweep", "fidelity"]
 
 
-@app.command()
+@app.command(short_help="Compare the MuJoCo plant with ideal Eq. (10).")
 def fidelity(
     scenario: ScenarioArg,
     out: Annotated[
-        Path, typer.Option(parser=out_path, help="Output directory for fidelity.json and fidelity.png.")
+        Path, typer.Option(parser=out_path, metavar="DIR", help="Output directory for fidelity.json and fidelity.png.")
     ] = Path("out/fidelity"),
-    seed: Annotated[int | None, typer.Option(help="Random seed (overrides run.seed).", show_default=False)] = None,
+    seed: Annotated[
+        int | None, typer.Option(metavar="N", help="Random seed (overrides run.seed).", show_default=False)
+    ] = None,
     set_: SetOpt = None,
+    progress: ProgressOpt = True,
     allow_large: AllowLargeOpt = False,
 ) -> None:
     """Compare the MuJoCo plant with ideal Eq. (10).
@@ -42,13 +47,27 @@ def fidelity(
     against their limits) and runs the closed loop on both. Writes DIR/fidelity.json
     and DIR/fidelity.png.
     """
-    from ..experiments.fidelity import FIDELITY_GOAL, fidelity_report, plot_fidelity
+    from ..experiments.fidelity import FIDELITY_GOAL, FIDELITY_RUNS, fidelity_report, plot_fidelity
+    from ..progress import Progress
 
     s = load(scenario, set_, None, seed)
-    check_budget(s, "mujoco", False, out, allow_large, runs=4)
+    check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
     prepare_out(out)
-    report, ol = fidelity_report(s)
-    plot_fidelity(ol, out / "fidelity.png")
+    n_runs = len(FIDELITY_RUNS)
+    with Progress(
+        f"fidelity {s.run.name}", n_runs, counts=lambda d, t: f"{d:.0f}/{t:.0f} runs", mode=progress_mode(progress)
+    ) as bar:
+        finished: list[str] = []
+
+        def one_done(name: str) -> None:
+            finished.append(name)
+            nxt = f"now {FIDELITY_RUNS[len(finished)]}" if len(finished) < n_runs else "writing fidelity.png"
+            bar.update(len(finished), note=nxt)
+
+        bar.update(note=f"now {FIDELITY_RUNS[0]}")
+        report, ol = fidelity_report(s, progress=one_done)
+        plot_fidelity(ol, out / "fidelity.png")
+        bar.update(note="done")
     atomic_write(
         out / "fidelity.json",
         to_json({k: v for k, v in report.items() if k != "goal"} | {f"goal_{k}": v for k, v in FIDELITY_GOAL.items()}),
@@ -70,24 +89,28 @@ def fidelity(
                 f"{r['closed_loop_kinematic_mean_error_after_10s_m']:.2f} m, "
                 f"MuJoCo {r['closed_loop_mujoco_mean_error_after_10s_m']:.2f} m",
                 f"  meets goal: {'yes' if r['meets_goal'] else 'NO'}",
+                f"  {n_runs} runs of {r['duration_s']:.0f} s in {command_seconds():.1f} s (whole command)",
                 f"  wrote {out / 'fidelity.json'} and {out / 'fidelity.png'}",
             ]
         )
     )
 
 
-@app.command()
+@app.command(short_help="Many seeds over a grid of values and plants, in parallel.")
 def sweep(
     scenario: ScenarioArg,
     out: Annotated[
         Path,
         typer.Option(
             parser=out_path,
+            metavar="DIR",
             help="Output directory: runs/, results.parquet, results.csv, aggregate.csv, error_bands.png, boxplots.png.",
             show_default=False,
         ),
     ],
-    seeds: Annotated[int, typer.Option(help="Seeds per grid point and plant (seed i from base seed and i).")] = 8,
+    seeds: Annotated[
+        int, typer.Option(metavar="N", help="Seeds per grid point and plant (seed i from base seed and i).")
+    ] = 8,
     grid: Annotated[
         list[str] | None,
         typer.Option(
@@ -97,16 +120,26 @@ def sweep(
             show_default=False,
         ),
     ] = None,
-    plant: Annotated[str, typer.Option(help="Plant(s), comma-separated: mujoco, kinematic.")] = "mujoco",
-    workers: Annotated[int | None, typer.Option(help="Parallel runs (default: all cores).", show_default=False)] = None,
-    engine: Annotated[str, typer.Option(help="local (process pool), ray, or serial.")] = "local",
+    plant: Annotated[
+        str, typer.Option(metavar="P1,P2", help="Plant(s), comma-separated: mujoco, kinematic.")
+    ] = "mujoco",
+    workers: Annotated[
+        int | None, typer.Option(metavar="K", help="Parallel runs (default: all cores).", show_default=False)
+    ] = None,
+    engine: Annotated[str, typer.Option(metavar="NAME", help="local (process pool), ray, or serial.")] = "local",
     address: Annotated[
         str | None,
-        typer.Option(help="Ray cluster address (engine ray); default starts a local cluster.", show_default=False),
+        typer.Option(
+            metavar="HOST:PORT",
+            help="Ray cluster address (engine ray); default starts a local cluster.",
+            show_default=False,
+        ),
     ] = None,
-    duration: Annotated[float | None, typer.Option(help="Simulated time per run, s.", show_default=False)] = None,
+    duration: Annotated[
+        float | None, typer.Option(metavar="SECONDS", help="Simulated time per run, s.", show_default=False)
+    ] = None,
     set_: SetOpt = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    progress: ProgressOpt = True,
     allow_large: AllowLargeOpt = False,
 ) -> None:
     """Run many seeds over a grid of scenario values and plants, in parallel.
@@ -128,12 +161,12 @@ def sweep(
     for ps in sw.point_scenarios[:1]:
         check_budget(ps, sw.plants[0], False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
     prepare_out(out)
-    res = run_sweep(sw, out, engine, workers, address, progress=progress_wanted(progress))
+    res = run_sweep(sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
     lines = [
         f"{s.run.name}: {len(rows)} runs ({res['done']} run now in {res['wall_s']:.1f} s with engine "
-        f"{engine}, {res['skipped']} already done), {len(failed)} failed"
+        f"{engine}, {res['skipped']} already done), {len(failed)} failed; whole command {command_seconds():.1f} s"
     ]
     for _, r in failed.iterrows():
         lines.append(f"  failed {r['run_id']} (seed {r['seed']}): {str(r['error']).splitlines()[0]}")

@@ -10,7 +10,20 @@ from typing import Annotated, Any
 import typer
 
 from ..files import atomic_write, partial_path, to_json
-from .common import CamOpt, FpsOpt, ResOpt, app, fail, out_path, prepare_out, video_options, warn
+from .common import (
+    CamOpt,
+    FpsOpt,
+    ProgressOpt,
+    ResOpt,
+    app,
+    fail,
+    out_path,
+    prepare_out,
+    progress_mode,
+    video_options,
+    warn,
+)
+from .progress import command_seconds, video_frames
 
 __all__ = ["render", "analyze", "export", "recover"]
 
@@ -37,13 +50,14 @@ def _load_logs(logs: list[Path], topics: Any = None) -> list[Any]:
     return runs
 
 
-@app.command()
+@app.command(short_help="Re-render a video from a log (no re-simulation).")
 def render(
     log: LogArg,
     out: Annotated[
         Path | None,
         typer.Option(
             parser=out_path,
+            metavar="FILE.mp4",
             help="Video file (default: next to the log, .mp4; a .png still beside it).",
             show_default=False,
         ),
@@ -51,9 +65,14 @@ def render(
     fps: FpsOpt = 30,
     resolution: ResOpt = "640x480",
     camera: CamOpt = "overview",
+    progress: ProgressOpt = True,
 ) -> None:
-    """Re-render a video from a recorded run, without re-simulating."""
-    from ..analysis.logs import LogError, iter_batches, read_header
+    """Re-render a video from a recorded run, without re-simulating.
+
+    Writes the video (default: RUN.mp4 beside the log) and its last frame as a PNG beside it.
+    """
+    from ..analysis.logs import LogError, iter_batches, read_end, read_header
+    from ..progress import Progress
     from ..record.video import VideoError, render_ticks
 
     opts = video_options(fps, resolution, camera)
@@ -74,25 +93,46 @@ def render(
         fail(f"{log}: no complete tick in the log: nothing to render")
     prepare_out(out.parent, "--out")
     still = out.with_suffix(".png")
-    typer.echo(
-        f"{log}: rendering {opts.width}x{opts.height} at {opts.fps} fps, camera {opts.camera} -> {out}", err=True
+    with warnings.catch_warnings():  # (said above)
+        warnings.simplefilter("ignore")
+        try:
+            end = read_end(log)
+        except LogError:
+            end = None
+    ticks = end.ticks if end is not None and end.ticks else header.n_ticks  # a log cut short: as planned
+    total = video_frames(ticks, header.T, opts.fps)
+    bar = Progress(
+        f"render {log.name} ({opts.width}x{opts.height}, {opts.camera})",
+        total,
+        counts=lambda d, t: f"{d:.0f}/{t:.0f} frames",
+        mode=progress_mode(progress),
     )
+    bar.update(note="starting the render workers")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            n = render_ticks(itertools.chain([first], batches), header, opts, out, still)
+            n = render_ticks(
+                itertools.chain([first], batches), header, opts, out, still, on_frame=lambda f: bar.update(f, note="")
+            )
         for w in caught:
             warn(str(w.message))
     except (LogError, VideoError) as e:
+        bar.close("failed")
         part = partial_path(out)
         fail(f"{out}: {e}" + (f"; incomplete: {part}" if part.exists() else ""))
+    except BaseException:
+        bar.close("stopped")
+        raise
+    bar.close("done")
+    secs = command_seconds()
     typer.echo(
-        f"{log}: {n} frames at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}\n"
+        f"{log}: {n} frames at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}; "
+        f"{n / secs:.1f} frames/s over the whole command ({secs:.1f} s)\n"
         f"  wrote {out} and {still}"
     )
 
 
-@app.command()
+@app.command(short_help="Metrics, the paper's figures and report.html from logs.")
 def analyze(
     logs: Annotated[
         list[Path],
@@ -102,6 +142,7 @@ def analyze(
         Path,
         typer.Option(
             parser=out_path,
+            metavar="DIR",
             help="Output directory: metrics.json, figures (PNG + SVG), report.html.",
             show_default=False,
         ),
@@ -145,14 +186,17 @@ def analyze(
     typer.echo("\n".join(lines))
 
 
-@app.command()
+@app.command(short_help="A log's time series as CSV or Parquet tables.")
 def export(
     log: LogArg,
-    format: Annotated[str, typer.Option("--format", help="csv or parquet.")] = "csv",
+    format: Annotated[str, typer.Option("--format", metavar="FORMAT", help="csv or parquet.")] = "csv",
     out: Annotated[
         Path | None,
         typer.Option(
-            parser=out_path, help="Output directory (default: next to the log, <log name>_tables).", show_default=False
+            parser=out_path,
+            metavar="DIR",
+            help="Output directory (default: next to the log, <log name>_tables).",
+            show_default=False,
         ),
     ] = None,
 ) -> None:
@@ -168,7 +212,7 @@ def export(
     typer.echo(f"{log}: {len(run.t)} ticks, {run.n} UAVs\n  wrote " + ", ".join(str(p) for p in paths))
 
 
-@app.command()
+@app.command(short_help="Rebuild an indexed run.mcap after a hard kill.")
 def recover(
     log: Annotated[
         Path,
@@ -179,7 +223,10 @@ def recover(
     out: Annotated[
         Path | None,
         typer.Option(
-            parser=out_path, help="The rebuilt log (default: the same name without .partial).", show_default=False
+            parser=out_path,
+            metavar="FILE",
+            help="The rebuilt log (default: the same name without .partial).",
+            show_default=False,
         ),
     ] = None,
 ) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -13,6 +14,7 @@ from .common import (
     AllowLargeOpt,
     CamOpt,
     FpsOpt,
+    ProgressOpt,
     ResOpt,
     ScenarioArg,
     SetOpt,
@@ -22,32 +24,39 @@ from .common import (
     load,
     out_path,
     prepare_out,
-    progress_wanted,
+    progress_mode,
     video_options,
     warn,
 )
+from .progress import RunProgress, command_seconds, times_line
 
 __all__ = ["run", "show_scenario"]
 
 
-@app.command()
+@app.command(short_help="Run a scenario's closed loop: summary, logs, video.")
 def run(
     scenario: ScenarioArg,
     out: Annotated[
         Path | None,
         typer.Option(
             parser=out_path,
+            metavar="DIR",
             help="Output directory: summary.json, scenario.toml, model.xml and the recordings.",
             show_default=False,
         ),
     ] = None,
     duration: Annotated[
-        float | None, typer.Option(help="Simulated time in seconds (overrides run.duration_s).", show_default=False)
+        float | None,
+        typer.Option(
+            metavar="SECONDS", help="Simulated time in seconds (overrides run.duration_s).", show_default=False
+        ),
     ] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (overrides run.seed).", show_default=False)] = None,
+    seed: Annotated[
+        int | None, typer.Option(metavar="N", help="Random seed (overrides run.seed).", show_default=False)
+    ] = None,
     set_: SetOpt = None,
     plant: Annotated[
-        str, typer.Option(help="Plant: mujoco (physics) or kinematic (ideal Eq. 10 reference).")
+        str, typer.Option(metavar="NAME", help="Plant: mujoco (physics) or kinematic (ideal Eq. 10 reference).")
     ] = "mujoco",
     mcap: Annotated[bool, typer.Option("--mcap/--no-mcap", help="Write DIR/run.mcap (Foxglove).")] = True,
     rerun: Annotated[bool, typer.Option("--rerun/--no-rerun", help="Write DIR/run.rrd (Rerun).")] = True,
@@ -57,7 +66,7 @@ def run(
     fps: FpsOpt = 30,
     resolution: ResOpt = "640x480",
     camera: CamOpt = "overview",
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    progress: ProgressOpt = True,
     allow_large: AllowLargeOpt = False,
 ) -> None:
     """Run a scenario's closed loop and print a summary.
@@ -67,8 +76,6 @@ def run(
     MJCF, MuJoCo plant), DIR/run.mcap and DIR/run.rrd (unless --no-mcap /
     --no-rerun) and, with --video, DIR/run.mp4 and DIR/run.png.
     """
-    from ..record.workers import RecorderError
-    from ..sim.loop import NonFiniteState, RunInterrupted, Simulation
     from ..sim.plants import PLANTS
 
     if plant not in PLANTS:
@@ -83,9 +90,33 @@ def run(
     s = load(scenario, set_, duration, seed)
     recording = out is not None and (mcap or rerun or video)
     check_budget(s, plant, recording, out, allow_large)
-    consumers: list[Any] = []
     if out is not None:
         prepare_out(out)
+    # The bar shows from here: composing the scene and starting the recorders take a moment.
+    bar = RunProgress(f"{s.run.name} [{plant}]", s.run.duration_s, opts.fps if opts else None, progress_mode(progress))
+    try:
+        summary, sim, files = _run(s, plant, out, mcap, rerun, opts, bar)
+        if out is not None:
+            atomic_write(out / "scenario.toml", s.text)
+            model = sim.plant.description()
+            if model:
+                atomic_write(out / "model.xml", model)
+            atomic_write(out / "summary.json", to_json(summary))
+    except BaseException:
+        bar.close("stopped")
+        raise
+    bar.close()
+    print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out, files, command_seconds())
+
+
+def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: Any, bar: RunProgress) -> Any:
+    """Run ``s`` with the recorders asked for; returns (summary, simulation,
+    files written). Every expected failure is a :class:`CliError`."""
+    from ..record.workers import RecorderError
+    from ..sim.loop import NonFiniteState, RunInterrupted, Simulation
+
+    consumers: list[Any] = [bar]  # first: it hears of the loop's end before the recorders finish
+    if out is not None:
         from ..record.video import VideoRecorder
         from ..record.workers import Recorders
 
@@ -93,51 +124,59 @@ def run(
         if sinks:
             consumers.append(Recorders(out, sinks))
         if opts is not None:
-            consumers.append(VideoRecorder(out / "run.mp4", opts, still=out / "run.png"))
+            consumers.append(VideoRecorder(out / "run.mp4", opts, still=out / "run.png", on_frame=bar.on_frame))
     sim = Simulation(s, plant)
-    files = [f for c in consumers for f in c.files]
+    files = [f for c in consumers[1:] for f in c.files]
 
     def finalised() -> str:
         done = [str(f) for f in files if f.exists()]
         return f"finalised (completed = false): {', '.join(done)}; " if done else ""
 
     try:
-        summary = sim.run(consumers, progress=progress_wanted(progress))
+        summary = sim.run(consumers)
     except RunInterrupted as e:
+        bar.close("stopped")
         fail(
             f"{signal.Signals(e.signum).name}: stopped at t = {sim.ticks_done * sim.T:.1f} s of "
             f"{sim.sim_time_s:.1f} s; {finalised()}summary.json not written",
             128 + e.signum,
         )
     except KeyboardInterrupt:
+        bar.close("stopped")
         fail(
             f"interrupted at t = {sim.ticks_done * sim.T:.1f} s of {sim.sim_time_s:.1f} s; {finalised()}"
             "summary.json not written",
             130,
         )
     except NonFiniteState as e:
+        bar.close("failed")
         fail(f"{s.source}: the run diverged: {e}; {finalised()}summary.json not written")
     except RecorderError as e:
+        bar.close("failed")
         left = ", ".join(str(p) for p in e.incomplete) or "none"
         fail(f"{e}; incomplete files: {left}; summary.json not written")
-    if out is not None:
-        atomic_write(out / "scenario.toml", s.text)
-        model = sim.plant.description()
-        if model:
-            atomic_write(out / "model.xml", model)
-        atomic_write(out / "summary.json", to_json(summary))
-    print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out, files)
+    return summary, sim, files
 
 
 def _yes(b: object) -> str:
     return "yes" if b else "NO"
 
 
-def print_summary(m: dict[str, Any], R: float, r: float, out: Path | None, files: list[Path] = ()) -> None:  # type: ignore[assignment]
+def print_summary(
+    m: dict[str, Any],
+    R: float,
+    r: float,
+    out: Path | None,
+    files: Sequence[Path] = (),
+    command_s: float | None = None,
+) -> None:
+    """The run's summary on stdout: what ran, its times (the loop's and the
+    whole command's, see :func:`~.progress.times_line`), the paper's claims and
+    the files written."""
     e10, final = m["mean_error_after_10s_m"], m["final_mean_error_m"]
     lines = [
-        f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, "
-        f"{m['sim_time_s']:.1f} s simulated in {m['wall_time_s']:.2f} s ({m['real_time_factor']:.0f}x real time)",
+        f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, {m['sim_time_s']:.1f} s simulated",
+        f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
         f"  mean estimation error after 10 s  {e10:8.2f} m   (final {final:.2f} m)",
         f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
         f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})",
@@ -153,7 +192,7 @@ def print_summary(m: dict[str, Any], R: float, r: float, out: Path | None, files
     typer.echo("\n".join(lines))
 
 
-@app.command("scenario")
+@app.command("scenario", short_help="Print a scenario with every default filled in.")
 def show_scenario(scenario: ScenarioArg, set_: SetOpt = None) -> None:
     """Validate a scenario and print it with every default filled in (TOML)."""
     typer.echo(load(scenario, set_).to_toml(), nl=False)

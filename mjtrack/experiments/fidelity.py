@@ -9,6 +9,7 @@ with the same seed and the summaries are compared.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from ..sim.loop import Simulation
 from ..sim.plants import make_plant
 from ..sim.records import RunEnd, RunHeader, StepRecord
 
-__all__ = ["FIDELITY_GOAL", "open_loop", "fidelity_report", "plot_fidelity"]
+__all__ = ["FIDELITY_GOAL", "FIDELITY_RUNS", "open_loop", "fidelity_report", "plot_fidelity"]
 
 #: Goals on paper Example 1 with default parameters (issue #3).
 FIDELITY_GOAL = {"speed_rms_error_mps": 0.5, "heading_rms_error_rad": 0.02, "limit_overshoot": 0.02}
@@ -58,17 +59,37 @@ def _replay(plant, a, w, wt) -> dict[str, np.ndarray]:
     }
 
 
-def open_loop(scenario, seed: int | None = None) -> dict:
+#: The runs of a fidelity study, in order (what ``progress`` is told after each).
+FIDELITY_RUNS = (
+    "closed loop, kinematic (the commands)",
+    "open loop, kinematic",
+    "open loop, mujoco",
+    "closed loop, kinematic",
+    "closed loop, mujoco",
+)
+
+
+def _done(progress: Callable[[str], None] | None, k: int) -> None:
+    if progress is not None:
+        progress(FIDELITY_RUNS[k])
+
+
+def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None] | None = None) -> dict:
     """Drive both plants with one command sequence; returns arrays and metrics.
 
     Arrays (K+1 ticks including t = 0): ``t``, and per plant ``q`` (K+1, N, 2),
-    ``speed``, ``heading`` (K+1, N), ``target`` (K+1, 4).
+    ``speed``, ``heading`` (K+1, N), ``target`` (K+1, 4). ``progress(name)``
+    is called after each of the first three :data:`FIDELITY_RUNS`.
     """
     log = _CommandLog()
     sim = Simulation(scenario, "kinematic", seed=seed)
     sim.run([log])
+    _done(progress, 0)
     T = scenario.timing.sensor_period_s
-    runs = {name: _replay(make_plant(name, scenario), log.a, log.w, log.wt) for name in ("kinematic", "mujoco")}
+    runs = {}
+    for j, name in enumerate(("kinematic", "mujoco")):
+        runs[name] = _replay(make_plant(name, scenario), log.a, log.w, log.wt)
+        _done(progress, 1 + j)
     ref, mj = runs["kinematic"], runs["mujoco"]
     t = np.arange(log.a.shape[0] + 1) * T
     dtheta = np.angle(np.exp(1j * (mj["heading"] - ref["heading"])))
@@ -102,11 +123,17 @@ def open_loop(scenario, seed: int | None = None) -> dict:
     return {"t": t, "runs": runs, "metrics": metrics, "commands": {"a": log.a, "w": log.w}}
 
 
-def fidelity_report(scenario, seed: int | None = None) -> tuple[dict, dict]:
-    """Open- and closed-loop comparison. Returns (fidelity.json dict, open-loop arrays)."""
-    ol = open_loop(scenario, seed)
+def fidelity_report(
+    scenario, seed: int | None = None, progress: Callable[[str], None] | None = None
+) -> tuple[dict, dict]:
+    """Open- and closed-loop comparison. Returns (fidelity.json dict, open-loop
+    arrays); ``progress(name)`` is called after each of the :data:`FIDELITY_RUNS`."""
+    ol = open_loop(scenario, seed, progress)
     m = ol["metrics"]
-    closed = {name: Simulation(scenario, name, seed=seed).run() for name in ("kinematic", "mujoco")}
+    closed = {}
+    for j, name in enumerate(("kinematic", "mujoco")):
+        closed[name] = Simulation(scenario, name, seed=seed).run()
+        _done(progress, 3 + j)
     keys = (
         "mean_error_after_10s_m",
         "min_pair_distance_m",

@@ -265,9 +265,13 @@ def run_sweep(
     engine: str = "local",
     workers: int | None = None,
     address: str | None = None,
-    progress: bool = True,
+    progress: bool | str = True,
 ) -> dict:
     """Run what is not yet done into ``out`` and rebuild the tables and figures.
+
+    ``progress``: False, True (a bar on a terminal, a line every few seconds
+    elsewhere) or a mode of :func:`mjtrack.progress.progress_mode`; it counts
+    the runs finished and failed, then the tables and figures.
 
     Returns {"done": ..., "skipped": ..., "failed": ..., "wall_s": ..., "rows": DataFrame}.
     """
@@ -290,44 +294,70 @@ def run_sweep(
     specs = sweep.specs()
     todo = [s for s in specs if not _finished(runs_dir / f"{s.run_id}.json")]
     workers = workers or os.cpu_count() or 1
-    failed = 0
+    failed = n_done = 0
     t0 = time.perf_counter()
+    from ..progress import Progress, progress_mode
+
+    mode = progress if isinstance(progress, str) else progress_mode(progress)
+    skipped = len(specs) - len(todo)
+    bar = Progress(
+        f"sweep {sweep.scenario.run.name}",
+        max(len(todo), 1),
+        counts=lambda done, total: (
+            f"{done:.0f}/{total:.0f} runs ({done - failed:.0f} ok, {failed} failed"
+            + (f", {skipped} done before" if skipped else "")
+            + ")"
+        ),
+        mode=mode,
+    )
+    bar.update(note=f"starting {engine} engine" if todo else "")
     if todo:
         ex, as_completed = _executor(engine, min(workers, len(todo)), address)
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(todo), unit="run", desc="sweep", delay=0.5)
+        bar.update(note="")
         try:
-            futs = {ex.submit(run_one, s): s for s in todo}
-            for f in as_completed(futs):
-                spec = futs[f]
-                try:
-                    row = f.result()
-                except Exception as e:  # the worker itself died
-                    row = {
-                        "run_id": spec.run_id,
-                        "point": spec.point,
-                        "plant": spec.plant,
-                        "seed_index": spec.seed_index,
-                        "seed": spec.seed,
-                        "status": "failed",
-                        "error": f"worker lost: {type(e).__name__}: {e}",
-                    }
+            for spec, row in _completed(ex, as_completed, todo, serial=engine == "serial"):
                 failed += row["status"] != "ok"
                 atomic_write(runs_dir / f"{spec.run_id}.json", json.dumps(json_safe(row)) + "\n")
-                if bar is not None:
-                    bar.update()
-                    bar.set_postfix(failed=failed)
+                n_done += 1
+                bar.update(n_done)
+        except BaseException:
+            bar.close("stopped")
+            raise
         finally:
-            if bar is not None:
-                bar.close()
             ex.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t0
-    rows = load_rows(runs_dir, [s.run_id for s in specs])
-    write_tables(rows, out, sweep)
+    try:
+        bar.update(note="writing the tables and figures")
+        rows = load_rows(runs_dir, [s.run_id for s in specs])
+        write_tables(rows, out, sweep)
+    finally:
+        bar.close("done")
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
+
+
+def _completed(ex, as_completed, todo: list[RunSpec], serial: bool):
+    """(spec, row) of each run as it finishes; the serial engine runs them one
+    by one here (so progress moves after each), the others as submitted."""
+    if serial:
+        for spec in todo:
+            yield spec, run_one(spec)
+        return
+    futs = {ex.submit(run_one, s): s for s in todo}
+    for f in as_completed(futs):
+        spec = futs[f]
+        try:
+            row = f.result()
+        except Exception as e:  # the worker itself died
+            row = {
+                "run_id": spec.run_id,
+                "point": spec.point,
+                "plant": spec.plant,
+                "seed_index": spec.seed_index,
+                "seed": spec.seed,
+                "status": "failed",
+                "error": f"worker lost: {type(e).__name__}: {e}",
+            }
+        yield spec, row
 
 
 def _finished(path: Path) -> bool:

@@ -18,7 +18,7 @@ import socket
 import subprocess
 import sys
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from multiprocessing.reduction import ForkingPickler
@@ -101,12 +101,21 @@ class VideoPipeline:
     ``feed(ticks)`` any number of times, then ``close()``. The encoder thread
     takes frames in order, round-robin from the workers, and streams them to
     PyAV; ``close`` writes the still image and renames the finished files.
+    ``on_frame(n)``, if given, is called from the encoder thread after each
+    frame with the number of frames encoded so far (progress).
     """
 
     def __init__(
-        self, header: RunHeader, opts: VideoOptions, path: Path, still: Path | None = None, workers: int | None = None
+        self,
+        header: RunHeader,
+        opts: VideoOptions,
+        path: Path,
+        still: Path | None = None,
+        workers: int | None = None,
+        on_frame: Callable[[int], None] | None = None,
     ):
         opts.check()
+        self.on_frame = on_frame
         self.opts, self.path, self.still = opts, Path(path), (Path(still) if still else None)
         self.tmp = partial_path(self.path)
         # One more worker than cores keeps both cores busy while one worker
@@ -174,6 +183,8 @@ class VideoPipeline:
                     c.mux(pkt)
                 self.last = img
                 f += 1
+                if self.on_frame is not None:
+                    self.on_frame(f)
             for pkt in s.encode():
                 c.mux(pkt)
             c.close()
@@ -230,10 +241,12 @@ def render_ticks(
     path: Path,
     still: Path | None = None,
     workers: int | None = None,
+    on_frame: Callable[[int], None] | None = None,
 ) -> int:
     """Render and encode a video from batches of ticks (e.g. read back from a
-    log). Returns the number of frames written."""
-    pipe = VideoPipeline(header, opts, path, still, workers)
+    log). Returns the number of frames written; ``on_frame`` as for
+    :class:`VideoPipeline`."""
+    pipe = VideoPipeline(header, opts, path, still, workers, on_frame)
     for b in batches:
         pipe.feed(b)
     return pipe.close()
@@ -255,6 +268,8 @@ class VideoRecorder(TickConsumer):
     batches of ticks. MuJoCo picks its GL backend at ``import mujoco``;
     ``import mjtrack`` sets ``MUJOCO_GL=egl`` on Linux unless it is already
     set, and the workers get MUJOCO_GL=egl unless it is set otherwise.
+    ``on_frame`` (progress) as for :class:`VideoPipeline`; it may be set
+    until the run starts.
     """
 
     def __init__(
@@ -264,8 +279,10 @@ class VideoRecorder(TickConsumer):
         still: str | Path | None = None,
         batch: int = 10,
         workers: int | None = None,
+        on_frame: Callable[[int], None] | None = None,
     ):
         opts = opts or VideoOptions()
+        self.on_frame = on_frame
         opts.check()
         self.path, self.opts = Path(path), opts
         self.still = Path(still) if still is not None else None
@@ -277,7 +294,7 @@ class VideoRecorder(TickConsumer):
         return [self.path] + ([self.still] if self.still else [])
 
     def open(self, header: RunHeader) -> None:
-        self._pipe = VideoPipeline(header, self.opts, self.path, self.still, self.workers)
+        self._pipe = VideoPipeline(header, self.opts, self.path, self.still, self.workers, self.on_frame)
 
     def ship(self, ticks: TickBatch) -> None:
         self._pipe.feed(ticks)
