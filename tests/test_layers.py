@@ -19,24 +19,26 @@ PKG = Path(__file__).resolve().parent.parent / "mjtrack"
 
 #: Layers, bottom first. A module may import its own layer and those below.
 LAYERS = [
-    ("base", ["mjtrack._lazy", "mjtrack.files", "mjtrack.style", "mjtrack.resources"]),
+    ("base", ["mjtrack._lazy", "mjtrack.files", "mjtrack.style", "mjtrack.resources", "mjtrack.progress"]),
     ("core", ["mjtrack.core"]),
     ("runtime", ["mjtrack.sim"]),
     ("record", ["mjtrack.record"]),
     ("read", ["mjtrack.analysis"]),
-    ("experiments", ["mjtrack.experiments", "mjtrack.bench"]),
+    ("experiments", ["mjtrack.experiments", "mjtrack.bench", "mjtrack.viewer"]),
     ("cli", ["mjtrack.cli", "mjtrack.__main__"]),
 ]
 FACADE = "mjtrack"  # the lazy top-level package: only __version__ is taken from it below
 
 #: What the numerical core may import besides the standard library and itself.
 CORE_EXTERNAL = {"numpy", "scipy"}
-#: The modules that may load MuJoCo when imported (the plant, its scene, video frames, the benchmark).
+#: The modules that may load MuJoCo when imported (the plant, its scene, video frames, the benchmark,
+#: and the live viewer, which opens mujoco.viewer's window and draws with the frames' overlays).
 MUJOCO_MODULES = {
     "mjtrack.sim.plants.mujoco_plant",
     "mjtrack.sim.plants.scene",
     "mjtrack.record.frames",
     "mjtrack.experiments.bench",
+    "mjtrack.viewer",
 }
 
 

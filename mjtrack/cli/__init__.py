@@ -2,6 +2,7 @@
 
     mjtrack run SCENARIO [--out DIR] [--duration S] [--seed N] [--set KEY=VALUE ...] [--plant NAME]
                 [--no-mcap] [--no-rerun] [--video [--fps N] [--resolution WxH] [--camera NAME]]
+    mjtrack view SCENARIO|RUN.mcap [--set KEY=VALUE ...] [--speed X] [--camera NAME] [--pause-at S]
     mjtrack render RUN.mcap [--out FILE.mp4] [--fps N] [--resolution WxH] [--camera NAME]
     mjtrack analyze RUN.mcap [MORE.mcap ...] --out DIR
     mjtrack export RUN.mcap --format csv|parquet [--out DIR]
@@ -33,20 +34,24 @@ import typer
 from typer.exceptions import Abort, Exit, TyperException
 
 from ..sim.scenario import ScenarioError
-
-# The commands register in the order they are listed in --help: run, the logs', the experiments'.
-from . import (
-    experiments,  # noqa: F401
-    logs,  # noqa: F401
-    run,  # noqa: F401
-)
 from .common import CliError, app
+
+# The commands register in the order --help lists them: run and scenario, view, the logs', the experiments'.
+# isort: off
+from . import run  # noqa: F401
+from . import view  # noqa: F401
+from . import logs  # noqa: F401
+from . import experiments  # noqa: F401
+
+# isort: on
 
 __all__ = ["app", "main", "CliError"]
 
 
 def _show_warning(message: Any, category: Any, filename: str, lineno: int, file: Any = None, line: Any = None) -> None:
-    typer.echo(f"warning: {message}", err=True)
+    from ..progress import print_line
+
+    print_line(f"warning: {message}")
 
 
 def _on_sigterm(signum: int, frame: Any) -> None:
@@ -69,7 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # stop like Ctrl-C does: between ticks, files finalised
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        app(args=argv, standalone_mode=False, prog_name="mjtrack")
+        rv = app(args=argv, standalone_mode=False, prog_name="mjtrack")
+        if isinstance(rv, int) and rv:  # typer turns a Ctrl-C that escapes a command into a return of 130
+            if rv == 130:
+                typer.echo("error: interrupted", err=True)
+            return rv
     except CliError as e:
         typer.echo(f"error: {e}", err=True)
         return e.code

@@ -1,0 +1,149 @@
+"""``mjtrack view``: watch a run live in MuJoCo's viewer, or replay a log in it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .common import ProgressOpt, SetOpt, app, fail, load, progress_mode
+
+__all__ = ["view"]
+
+
+@app.command(short_help="Watch a run live in MuJoCo's viewer, or replay a log.")
+def view(
+    source: Annotated[
+        Path,
+        typer.Argument(
+            help="A scenario TOML (run live) or a run.mcap written by mjtrack run (replayed).",
+            show_default=False,
+            metavar="SCENARIO|RUN.mcap",
+        ),
+    ],
+    set_: SetOpt = None,
+    duration: Annotated[
+        float | None,
+        typer.Option(
+            metavar="SECONDS",
+            help="Simulated time in seconds (a scenario; overrides run.duration_s).",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option(metavar="N", help="Random seed (a scenario; overrides run.seed).", show_default=False)
+    ] = None,
+    plant: Annotated[str, typer.Option(metavar="NAME", help="Plant for a scenario: mujoco or kinematic.")] = "mujoco",
+    speed: Annotated[
+        float,
+        typer.Option(
+            metavar="X", help="Simulated seconds per wall-clock second (the keys - and = halve and double it)."
+        ),
+    ] = 1.0,
+    camera: Annotated[
+        str,
+        typer.Option(
+            metavar="NAME", help="Camera to start with: overview, group (chase view) or topdown; it follows the team."
+        ),
+    ] = "overview",
+    pause_at: Annotated[
+        float | None,
+        typer.Option(metavar="SECONDS", help="Pause when the run reaches this time, s.", show_default=False),
+    ] = None,
+    close_at_end: Annotated[
+        bool, typer.Option("--close-at-end", help="Close the window when the run ends (default: keep it open).")
+    ] = False,
+    progress: ProgressOpt = True,
+) -> None:
+    """Watch a run in MuJoCo's interactive viewer: live from a scenario, or replayed from a log.
+
+    Shows what the video shows (links, trails, estimates and their 2-sigma
+    ellipses, UAV numbers, the target, a scale bar, the status and a legend),
+    paced in real time times --speed. Keys: Space pause/resume, Right one tick
+    forward, - and = slower and faster, F follow the team again after moving
+    the camera with the mouse. Needs a display (a desktop, ssh -X, or xvfb-run).
+    """
+    from ..progress import Progress
+    from ..record.video import CAMERAS
+    from ..sim.plants import PLANTS
+    from ..viewer import ViewerError, ViewOptions, check_display, view_ticks
+
+    if camera not in CAMERAS:
+        fail(f"--camera: unknown camera {camera!r}, choose one of: {', '.join(CAMERAS)}")
+    if not 1 / 64 <= speed <= 64:
+        fail(f"--speed: {speed:g} must be within 1/64..64")
+    is_log = source.name.endswith((".mcap", ".mcap.partial"))
+    if is_log and (set_ or duration is not None or seed is not None or plant != "mujoco"):
+        fail("--set, --duration, --seed and --plant: only with a scenario (a log replays what ran)")
+    if plant not in PLANTS:
+        fail(f"--plant: unknown plant {plant!r}, choose one of: {', '.join(PLANTS)}")
+    header, ticks, what = _log(source) if is_log else _live(source, set_, duration, seed, plant)
+    try:
+        check_display()
+    except ViewerError as e:
+        fail(f"view: {e}")
+    last = (header.n_ticks - 1) * header.T  # the last tick's time, s
+    bar = Progress(f"view {what}", last, counts=lambda d, t: f"t = {d:.1f}/{t:.1f} s", mode=progress_mode(progress))
+    opts = ViewOptions(speed=speed, camera=camera, pause_at=pause_at, close_at_end=close_at_end)
+    try:
+        shown = view_ticks(header, ticks, opts, say=bar.write, on_time=lambda t, note: bar.update(t, note))
+    except ViewerError as e:
+        bar.close("failed")
+        fail(f"view: {e}")
+    except BaseException as e:
+        bar.close("stopped")
+        _fail_run(e, source)
+        raise
+    bar.close("done" if shown >= last - 1e-6 and close_at_end else "window closed")
+    typer.echo(f"{what}: shown up to t = {shown:.1f} s of {last:.1f} s")
+
+
+def _live(source: Path, set_: list[str] | None, duration: float | None, seed: int | None, plant: str) -> Any:
+    from ..sim.loop import Simulation
+    from ..viewer import live_ticks
+
+    s = load(source, set_, duration, seed)
+    sim = Simulation(s, plant)
+    parts = sim.build()
+    return parts.header, live_ticks(sim, parts), f"{s.run.name} [{plant}, seed {sim.seed}, live]"
+
+
+def _log(source: Path) -> Any:
+    import warnings
+
+    from ..analysis.logs import LogError, iter_ticks, read_header
+    from .common import warn
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            header = read_header(source)
+        except LogError as e:
+            fail(str(e))
+    for w in caught:
+        warn(str(w.message))
+
+    def ticks() -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # (a log cut short was said above)
+            yield from iter_ticks(source)
+
+    return header, ticks(), f"{header.scenario_name} [{header.plant}, seed {header.seed}, {source.name}]"
+
+
+def _fail_run(e: BaseException, source: Path) -> None:
+    """A view stopped by a signal, a live run that diverged, or a log that is damaged, as one line."""
+    import signal
+
+    from ..analysis.logs import LogError
+    from ..sim.loop import NonFiniteState, RunInterrupted
+
+    if isinstance(e, RunInterrupted):
+        fail(f"{signal.Signals(e.signum).name}: view stopped", 128 + e.signum)
+    if isinstance(e, KeyboardInterrupt):
+        fail("interrupted: view stopped", 130)
+    if isinstance(e, NonFiniteState):
+        fail(f"{source}: the run diverged: {e}")
+    if isinstance(e, LogError):
+        fail(str(e))

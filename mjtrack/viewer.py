@@ -1,0 +1,400 @@
+"""``mjtrack view``: a run live in MuJoCo's interactive viewer, or a log replayed in it.
+
+The closed loop runs in this process, tick by tick, as fast as the display
+needs it; what the window shows is drawn by the same code as the video
+(:mod:`mjtrack.record.frames`): the run's composed model posed from the
+ticks in a render-only ``MjData`` (the simulation's state is never
+touched), links, trails, estimates, 2-sigma ellipses, UAV numbers, the
+target's ring and a scale bar in the viewer's user scene, the status box as
+viewer text and the legend as an image. Positions are interpolated between
+ticks at the display's rate, paced in real time times ``speed``.
+
+Keys (the viewer's own mouse controls move the camera):
+
+    Space   pause / resume          Right   one tick forward (pauses)
+    =  +    twice as fast           -       half as fast
+    F       follow the team again (after the camera was moved)
+
+The camera follows the team as the video's does until it is moved; the
+terminal shows the run's progress and says what each key did. The window's
+view can be logged for tests and scripts: with ``MJTRACK_VIEW_LOG=FILE``,
+every pause, step and the end append one JSON line (time, tick, camera,
+viewport) to FILE.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .record.frames import (
+    MARKER_PX,
+    CameraRig,
+    FrameState,
+    Layout,
+    Overlays,
+    View,
+    legend_entries,
+    panel_image,
+    render_model,
+)
+from .sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, resolve_index
+from .sim.records import RunHeader
+
+__all__ = ["ViewOptions", "ViewerError", "check_display", "view_ticks", "live_ticks", "KEYS"]
+
+#: GLFW key codes the viewer answers to.
+KEYS = {"pause": (32,), "step": (262,), "faster": (61, 334), "slower": (45, 333), "follow": (70,)}
+_FRAME_S = 1 / 60  # display interval, s
+SPEEDS = (1 / 64, 64.0)  # slowest and fastest speed factor
+
+
+class ViewerError(RuntimeError):
+    """The viewer cannot run here (no display, no GLFW); the message says why in one line."""
+
+
+@dataclass(frozen=True)
+class ViewOptions:
+    """speed: simulated seconds per wall second; camera: ``overview``,
+    ``group`` or ``topdown`` (followed until moved by hand); pause_at: pause
+    when the run reaches this time, s (None: never); close_at_end: close the
+    window when the run ends (otherwise it stays until closed)."""
+
+    speed: float = 1.0
+    camera: str = "overview"
+    pause_at: float | None = None
+    close_at_end: bool = False
+
+
+def check_display() -> None:
+    """Raise :class:`ViewerError` unless a window can be opened here."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ViewerError(
+            "no display: DISPLAY is not set; run it on a desktop, over ssh -X, or under xvfb-run "
+            "(mjtrack run --video renders a video without one)"
+        )
+    try:
+        import glfw
+    except ImportError as e:
+        raise ViewerError(f"the viewer needs GLFW ({e}); pip install 'mujoco>=4.0.1,<4.1'") from None
+    old = glfw.ERROR_REPORTING
+    glfw.ERROR_REPORTING = "raise"
+    try:
+        if not glfw.init():
+            raise ViewerError(f"cannot open the display {os.environ.get('DISPLAY', '')!r}")
+    except glfw.GLFWError as e:
+        raise ViewerError(f"cannot open the display {os.environ.get('DISPLAY', '')!r}: {e}") from None
+    finally:
+        glfw.ERROR_REPORTING = old
+
+
+def live_ticks(sim: Any, parts: Any = None) -> Iterator[Any]:
+    """The ticks of a live run of ``sim`` (a :class:`~mjtrack.sim.loop.Simulation`),
+    one :class:`~mjtrack.sim.fields.Tick` per loop step, as a log would hold them."""
+    from .core.network import LinkSet
+    from .sim.fields import TickBatch
+
+    parts = parts or sim.build()
+    h = parts.header
+    initial, prev = LinkSet(h.n, h.initial_i, h.initial_j), None
+    for rec in sim.steps(parts):
+        b = TickBatch.from_records([rec], initial, prev, h.T)
+        prev = (b.speed[-1], b.heading[-1])
+        yield b[0]
+
+
+def _lerp(a: Any, b: Any, t: float) -> FrameState:
+    """The state at time t from tick a towards tick b (None: a itself):
+    positions interpolated, estimates, links and metrics from a."""
+    if b is None or b.t <= a.t:
+        return FrameState(a.t, a.q, a.heading, a.target, a)
+    x = min(max((t - a.t) / (b.t - a.t), 0.0), 1.0)
+    dth = (b.heading - a.heading + np.pi) % (2 * np.pi) - np.pi
+    return FrameState(
+        a.t + x * (b.t - a.t), a.q + x * (b.q - a.q), a.heading + x * dth, a.target + x * (b.target - a.target), a
+    )
+
+
+class _Player:
+    """The run's clock: the display time ``t``, s, between the ticks ``prev``
+    and ``cur`` (None after the last), which are pulled from ``ticks`` (a live
+    run steps its loop here) as the display time passes them."""
+
+    def __init__(self, ticks: Iterator[Any]):
+        self.ticks = ticks
+        first = next(ticks, None)
+        if first is None:
+            raise ViewerError("no tick to show")
+        self.prev: Any = first
+        self.cur: Any = next(ticks, None)
+        self.t = self.prev.t
+
+    @property
+    def ended(self) -> bool:
+        return self.cur is None
+
+    def advance_to(self, t: float) -> None:
+        """Move the display time to t, pulling the ticks it passes (it stops at the last)."""
+        while self.cur is not None and self.cur.t <= t + 1e-9:
+            self.prev, self.cur = self.cur, next(self.ticks, None)
+        self.t = self.prev.t if self.cur is None else max(t, self.prev.t)
+
+    def next_tick_time(self) -> float:
+        """The time of the next tick after the display time (the last tick's, at the end)."""
+        return self.prev.t if self.cur is None else self.cur.t
+
+    def state(self) -> FrameState:
+        return _lerp(self.prev, self.cur, self.t)
+
+
+class _Window:
+    """The passive viewer window and what is drawn into it each frame."""
+
+    def __init__(self, header: RunHeader, opts: ViewOptions, keys: queue.Queue):
+        import mujoco
+        import mujoco.viewer
+
+        self.mj = mujoco
+        self.h, self.o = header, opts
+        self.model = m = render_model(header)
+        self.data = mujoco.MjData(m)
+        if m.nkey:
+            mujoco.mj_resetDataKeyframe(m, self.data, 0)
+        self.idx = resolve_index(m, header.n)
+        n = header.n
+        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
+        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
+        self.marker_size0 = m.geom_size[self.marker_ids].copy()
+        self.target_size0 = m.geom_size[self.target_marker].copy()
+        self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])
+        self.fovy = float(m.vis.global_.fovy)
+        self.overlays = Overlays(header)
+        # The viewer's C++ side installs its own SIGINT and SIGTERM handlers (they close the
+        # window quietly); Python's are put back, so Ctrl-C and SIGTERM stop a view as they
+        # stop a run (one line, exit 130 / 143) and the window is closed on the way out.
+        handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self.handle = mujoco.viewer.launch_passive(
+            m, self.data, key_callback=keys.put, show_left_ui=False, show_right_ui=False
+        )
+        if threading.current_thread() is threading.main_thread():
+            for sig, h in handlers.items():
+                if h is not None:
+                    signal.signal(sig, h)
+        self.rig: CameraRig | None = None
+        self.size = (0, 0)
+        self.follow = True
+        self._set: tuple | None = None  # the camera as last set here (to notice a hand-moved one)
+        self._legend: tuple[Any, np.ndarray] | None = None
+        self.on_free: Callable[[], None] = lambda: None  # the camera was moved by hand
+
+    def running(self) -> bool:
+        return self.handle.is_running()
+
+    def _viewport(self) -> tuple[int, int]:
+        vp = self.handle.viewport
+        return (int(vp.width), int(vp.height)) if vp is not None and vp.width > 0 else (640, 480)
+
+    def view(self) -> View:
+        w, h = self._viewport()
+        return View.of(self.handle.cam, self.fovy, w, h)
+
+    def _camera(self, f: FrameState) -> View:
+        w, h = self._viewport()
+        cam = self.handle.cam
+        if self._set is not None and self.follow:
+            now = (*np.round(cam.lookat, 3), round(cam.distance, 3), round(cam.azimuth, 3), round(cam.elevation, 3))
+            if now != self._set:  # moved by hand: leave it be
+                self.follow = False
+                self.on_free()
+        if self.follow:
+            if self.rig is None or self.size != (w, h):
+                self.size = (w, h)
+                self._legend = None
+                self.rig = CameraRig(self.o.camera, 1 / _FRAME_S, self.fovy, w, h, self.h.altitude_m, self._rect(w, h))
+            v = self.rig.aim(f)
+            v.apply(cam)
+            self._set = (
+                *np.round(cam.lookat, 3), round(cam.distance, 3), round(cam.azimuth, 3), round(cam.elevation, 3),
+            )  # fmt: skip
+            return v
+        self._set = None
+        return View.of(cam, self.fovy, w, h)
+
+    def _rect(self, w: int, h: int) -> tuple[float, float, float, float]:
+        lay = Layout.of(w, h, self._legend_image(w, h).shape[1] if w >= 400 else None)
+        return lay.rect
+
+    def _legend_image(self, w: int, h: int) -> np.ndarray:
+        from PIL import ImageFont
+
+        if self._legend is None or self._legend[0] != (w, h):
+            font = ImageFont.load_default(size=max(12, h // 40))
+            rgba = panel_image([(t, k, c) for t, k, c in legend_entries(self.h.n)], font).astype(np.float32)
+            a = rgba[..., 3:4] / 255.0
+            rgb = (rgba[..., :3] * a + 40 * (1 - a)).astype(np.uint8)  # on the viewer's dark grey
+            self._legend = ((w, h), rgb)
+        return self._legend[1]
+
+    def draw(self, f: FrameState, status: list[tuple[str, str]], keys_help: str) -> None:
+        """Pose the model at ``f``, draw the overlays, the status box ((label,
+        value) rows), the legend and the key help, and hand it to the window."""
+        mj, m, d, ix = self.mj, self.model, self.data, self.idx
+        with self.handle.lock():
+            view = self._camera(f)
+            d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
+            d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
+            d.qpos[ix.uav_qpos[:, 2]] = f.heading
+            d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
+            d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
+            if f.target[2] or f.target[3]:
+                d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
+            s = max(1.0, MARKER_PX / (view.px_per_m() * self.marker_len))
+            m.geom_size[self.marker_ids] = self.marker_size0 * s
+            m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+            mj.mj_kinematics(m, d)
+            scn = self.handle.user_scn
+            scn.ngeom = 0
+            self.overlays.remember(f)
+            self.overlays.draw(scn, f, view, s)
+        label, value = zip(*status)
+        self.handle.set_texts(
+            [
+                (None, mj.mjtGridPos.mjGRID_TOPLEFT, "\n".join(label), "\n".join(value)),
+                (mj.mjtFontScale.mjFONTSCALE_100, mj.mjtGridPos.mjGRID_TOPRIGHT, keys_help, ""),
+            ]
+        )
+        w, h = self._viewport()
+        if w >= 400:
+            img = self._legend_image(w, h)
+            rect = mj.MjrRect(6, 6, img.shape[1], img.shape[0])
+            self.handle.set_images((rect, img))
+        self.handle.sync()
+
+    def close(self) -> None:
+        self.handle.close()
+        for t in threading.enumerate():  # the viewer's thread must be gone before the interpreter is
+            if t is not threading.current_thread() and "_launch_internal" in t.name:
+                t.join(timeout=5)
+
+
+def view_ticks(
+    header: RunHeader,
+    ticks: Iterator[Any],
+    opts: ViewOptions,
+    say: Callable[[str], None] = print,
+    on_time: Callable[[float, str], None] | None = None,
+) -> float:
+    """Show ``ticks`` (a live run or a log) in the viewer until its window is
+    closed (or the run ends, with ``close_at_end``). ``say(line)`` tells what
+    the keys did; ``on_time(t, note)`` gets the display time, s, and a note
+    (paused, speed) at every frame (progress). Returns the last time shown, s."""
+    keys: queue.Queue = queue.Queue()
+    win = _Window(header, opts, keys)
+    win.on_free = lambda: say("camera: moved by hand; F follows the team again")
+    log_path = os.environ.get("MJTRACK_VIEW_LOG")
+    try:
+        player = _Player(ticks)
+        speed, paused, told_end = opts.speed, False, False
+        last = time.perf_counter()
+
+        def log(event: str) -> None:
+            if not log_path:
+                return
+            v = win.view()
+            rec = {
+                "event": event,
+                "t": player.t,
+                "k": int(player.prev.k),
+                "tick_t": player.prev.t,
+                "lookat": list(map(float, v.lookat)),
+                "distance": v.distance,
+                "azimuth": v.azimuth,
+                "elevation": v.elevation,
+                "fovy": v.fovy,
+                "width": v.width,
+                "height": v.height,
+            }
+            with open(log_path, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+
+        def frame(note: str) -> None:
+            f = player.state()
+            tk = f.tick
+            lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
+            state = "paused" if paused else "ended" if player.ended else f"{_speed(speed)} real time"
+            status = [
+                ("t", f"{f.t:.1f} s of {header.n_ticks * header.T:.1f} s"),
+                ("mean error", f"{tk.mean_error:.2f} m"),
+                ("lambda_2", lam),
+                ("links", f"{tk.n_links}, UAVs {header.n}"),
+                ("speed", state),
+            ]
+            win.draw(f, status, "Space pause   Right step   - = speed   F follow")
+            if on_time is not None:
+                on_time(f.t, note)
+
+        frame("")
+        while win.running():
+            t0 = time.perf_counter()
+            while True:
+                try:
+                    key = keys.get_nowait()
+                except queue.Empty:
+                    break
+                if key in KEYS["pause"]:
+                    paused = not paused
+                    say(f"{'paused' if paused else 'resumed'} at t = {player.t:.1f} s")
+                    if paused:
+                        frame("paused")
+                        log("pause")
+                elif key in KEYS["step"]:
+                    paused = True
+                    player.advance_to(player.next_tick_time())
+                    say(f"step to t = {player.t:.1f} s (tick {player.prev.k})")
+                    frame("paused")
+                    log("step")
+                elif key in KEYS["faster"] or key in KEYS["slower"]:
+                    speed = min(max(speed * (2 if key in KEYS["faster"] else 0.5), SPEEDS[0]), SPEEDS[1])
+                    say(f"speed {_speed(speed)} real time")
+                elif key in KEYS["follow"] and not win.follow:
+                    win.follow = True
+                    say("camera: following the team")
+            now = time.perf_counter()
+            if not paused and not player.ended:
+                t_new = player.t + (now - last) * speed
+                if opts.pause_at is not None and player.t < opts.pause_at - 1e-9 <= t_new:
+                    player.advance_to(opts.pause_at)
+                    paused = True
+                    frame("paused")
+                    say(f"paused at t = {player.t:.1f} s (tick {player.prev.k}); Space resumes, Right steps")
+                    log("pause")
+                else:
+                    player.advance_to(t_new)
+            last = now
+            if player.ended and not told_end:
+                told_end = True
+                frame("ended")
+                log("end")
+                if opts.close_at_end:
+                    break
+                say(f"the run ended at t = {player.t:.1f} s; close the window to quit")
+            frame("paused" if paused else "ended" if player.ended else "")
+            time.sleep(max(0.0, _FRAME_S - (time.perf_counter() - t0)))
+        return player.t
+    finally:
+        win.close()
+
+
+def _speed(x: float) -> str:
+    return f"{x:g}x" if x >= 1 else f"1/{1 / x:g}x"
