@@ -19,10 +19,11 @@ from ..files import atomic_output
 from ..sim.results import RunData
 from ..style import uav_colours
 
-__all__ = ["run_figures", "comparison_figures", "FIGURES"]
+__all__ = ["run_figures", "comparison_figures", "coinciding", "FIGURES"]
 
 FIGURES = ("trajectories", "distances", "estimates", "error", "connectivity")
 _MAX_PAIRS = 120  # beyond this many pairs, distances shows initial links' envelope and the closest pair
+_NAMED_PAIRS = 10  # up to this many pairs, each is named in the legend
 
 
 def _plt():
@@ -69,6 +70,8 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     c = q.mean(axis=1)
     ax.plot(c[:, 0], c[:, 1], "k--", lw=1.4, label="group centre")
     ax.plot(*tg[0, :2], "s", color="red", ms=6)
+    if run.n > 12:
+        ax.plot([], [], color="grey", lw=1.0, label="UAVs (colour: UAV)")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Trajectories: {_title(run)}  (markers: t = 0)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
@@ -76,34 +79,41 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     made["trajectories"] = _save(fig, out, "trajectories")[0]
 
     # Fig. 6: inter-UAV distances.
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
     a, b = np.triu_indices(run.n, 1)
     init = set(zip(h.initial_i.tolist(), h.initial_j.tolist()))
     is_init = np.array([(x, y) in init for x, y in zip(a, b)], bool)
     if a.size <= _MAX_PAIRS:
         d = np.linalg.norm(q[:, a] - q[:, b], axis=2)  # (K, P)
+        named = a.size <= _NAMED_PAIRS  # few pairs: each its own colour and legend entry
+        pair_cols = plt.get_cmap("tab10")(np.arange(a.size) % 10) if named else cols[a]
         for p in range(a.size):
             ax.plot(
                 t,
                 d[:, p],
                 ls="--" if is_init[p] else "-",
-                lw=1.0 if is_init[p] else 0.6,
-                alpha=1.0 if is_init[p] else 0.5,
-                color=cols[a[p]],
+                lw=1.1 if is_init[p] else 0.7,
+                alpha=1.0 if is_init[p] else 0.6,
+                color=pair_cols[p],
+                label=f"UAVs {a[p]}-{b[p]}" + (" (G_0)" if is_init[p] else "") if named else None,
             )
-        ax.plot([], [], "k--", lw=1, label="initially linked pairs")
-        ax.plot([], [], "k-", lw=0.6, alpha=0.5, label="other pairs")
+        if not named:  # the line styles, and what the colours mean
+            ax.plot([], [], "k--", lw=1.1, label="initially linked pairs")
+            if not is_init.all():
+                ax.plot([], [], "k-", lw=0.7, alpha=0.6, label="other pairs")
+            ax.plot([], [], " ", label="colour: the pair's lower-numbered UAV")
     else:
         d = np.linalg.norm(q[:, h.initial_i] - q[:, h.initial_j], axis=2)
         ax.fill_between(
             t, d.min(axis=1), d.max(axis=1), color="tab:blue", alpha=0.3, label="initially linked pairs (min-max)"
         )
-    ax.plot(t, run.min_pair_distance, color="k", lw=1.5, label="closest pair")
-    ax.axhline(h.R, color="tab:blue", lw=1.2, label=f"R = {h.R:g} m")
-    ax.axhline(h.r, color="red", lw=1.2, label=f"r = {h.r:g} m")
+    ax.plot(t, run.min_pair_distance, color="k", lw=1.8, label="closest pair")
+    ax.axhline(h.R, color="tab:blue", lw=1.2, ls=":", label=f"R = {h.R:g} m (range)")
+    ax.axhline(h.r, color="red", lw=1.2, ls=":", label=f"r = {h.r:g} m (safety)")
     ax.set(xlabel="time (s)", ylabel="distance (m)", title=f"Inter-UAV distances: {_title(run)}")
+    ax.set_ylim(0, max(float(np.nanmax(d)), h.R) * 1.08)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    _legend_outside(ax)
     made["distances"] = _save(fig, out, "distances")[0]
 
     # Fig. 7: target and estimated trajectories.
@@ -118,6 +128,8 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             label=f"estimate of UAV {i}" if run.n <= 12 else None,
         )
     ax.plot(tg[:, 0], tg[:, 1], color="red", lw=2.0, label="target (true)")
+    if run.n > 12:
+        ax.plot([], [], color="grey", lw=0.8, label="estimates (colour: UAV)")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Target and estimated trajectories: {_title(run)}")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
@@ -125,33 +137,68 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     made["estimates"] = _save(fig, out, "estimates")[0]
 
     # Fig. 8: estimation error.
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
     if "error" in run.fields and run.n <= 64:
         for i in range(run.n):
-            ax.plot(t, run.error[:, i], color=cols[i], lw=0.6, alpha=0.5)
-        ax.plot([], [], color="grey", lw=0.6, label="per UAV")
-    ax.plot(t, run.mean_error, color="k", lw=1.6, label="mean over UAVs")
+            ax.plot(t, run.error[:, i], color=cols[i], lw=0.7, alpha=0.6, label=f"UAV {i}" if run.n <= 12 else None)
+        if run.n > 12:
+            ax.plot([], [], color="grey", lw=0.7, label="per UAV (colour: UAV)")
+    ax.plot(t, run.mean_error, color="k", lw=1.8, label="mean over UAVs")
     ax.set(
-        xlabel="time (s)", ylabel="estimation error ||q_xi - q_hat_i|| (m)", title=f"Estimation error: {_title(run)}"
+        xlabel="time (s)",
+        ylabel=r"estimation error $\|q_\xi - \hat{q}_i\|$ (m)",
+        title=f"Estimation error: {_title(run)}",
     )
+    ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend_outside(ax)
     made["error"] = _save(fig, out, "error")[0]
 
-    # lambda_2 and link count.
-    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    # lambda_2 and link count: two panels, one axis each.
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, constrained_layout=True)
     ok = ~np.isnan(run.lambda2)
-    ax.plot(t[ok], run.lambda2[ok], color="tab:purple", lw=1.4, label="lambda_2")
-    ax.set(xlabel="time (s)", ylabel="algebraic connectivity lambda_2", title=f"Connectivity: {_title(run)}")
+    lam = run.lambda2[ok]
+    ax.step(t[ok], lam, where="post", color="tab:purple", lw=1.6, label=r"$\lambda_2$")
+    ax.axhline(0, color="red", lw=1.0, ls=":", label=r"$\lambda_2 = 0$: the team splits")
+    top = float(lam.max()) if lam.size else 1.0
+    ax.set_ylim(-0.05 * top, top * 1.15 + 1e-9)
+    ax.set(ylabel=r"$\lambda_2$", title=f"Connectivity: {_title(run)}")
     ax.grid(alpha=0.3)
-    ax2 = ax.twinx()
-    ax2.step(t, run.n_links, where="post", color="tab:green", lw=1.2, label="links")
-    ax2.set_ylabel("number of links")
-    lines = ax.get_legend_handles_labels()
-    lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="lower right")
+    ax2.step(t, run.n_links, where="post", color="tab:green", lw=1.4, label="links of G(q)")
+    ax2.axhline(h.initial_i.size, color="k", lw=1.0, ls="--", label=f"initial links (G_0): {h.initial_i.size}")
+    ax2.set_ylim(0, max(int(np.max(run.n_links)), h.initial_i.size) * 1.2 + 1)
+    ax2.set(xlabel="time (s)", ylabel="number of links")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8, loc="lower right")
     made["connectivity"] = _save(fig, out, "connectivity")[0]
     return made
+
+
+def _legend_outside(ax) -> None:
+    """The legend to the right of the axes, where it covers no line."""
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+
+def coinciding(curves: list[np.ndarray], rtol: float = 0.005) -> list[tuple[int, float] | None]:
+    """For each curve, (index of an earlier curve it cannot be told apart from
+    in a figure, their largest difference), else None: same length and
+    everywhere within ``rtol`` of the first curve's scale (0.5 %: two pixels
+    or less on a figure's axis)."""
+    out: list[tuple[int, float] | None] = []
+    for k, c in enumerate(curves):
+        same = None
+        for j in range(k):
+            o = curves[j]
+            if o.shape != c.shape or not o.size:
+                continue
+            scale = max(float(np.nanmax(o) - np.nanmin(o)), float(np.nanmax(np.abs(o))), 1e-12)
+            diff = float(np.nanmax(np.abs(o - c))) if np.isfinite(o - c).any() else 0.0
+            if diff <= rtol * scale:
+                same = (j, diff)
+                break
+        out.append(same)
+    return out
 
 
 def label(run: RunData) -> str:
@@ -165,12 +212,18 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
     plants, a fidelity figure (UAV position divergence between the runs)."""
     plt = _plt()
     made = {}
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-    for r in runs:
-        ax.plot(r.t, r.mean_error, lw=1.3, label=label(r))
+    fig, ax = plt.subplots(figsize=(9, 5), constrained_layout=True)
+    on_top = coinciding([np.asarray(r.mean_error, float) for r in runs])
+    styles = ["-", "--", ":", "-."]
+    for k, (r, c) in enumerate(zip(runs, on_top)):
+        name = label(r)
+        if c is not None:  # drawn dashed over the one it cannot be told from
+            name += f"  (on top of {label(runs[c[0]])}: at most {c[1]:.2g} m apart)"
+        ax.plot(r.t, r.mean_error, lw=2.4 if c is None else 1.3, ls=styles[k % len(styles)], label=name)
     ax.set(xlabel="time (s)", ylabel="mean estimation error (m)", title="Mean estimation error, all runs")
+    ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
     made["comparison_error"] = _save(fig, out, "comparison_error")[0]
     same = [
         r
@@ -188,8 +241,11 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
         ax1.set(ylabel="position divergence (m)", title=f"Fidelity: {a.header.plant} vs {b.header.plant}, same seed")
         ax1.grid(alpha=0.3)
         ax1.legend(fontsize=8)
-        ax2.plot(a.t[:K], a.speed[:K].mean(axis=1), label=a.header.plant)
-        ax2.plot(b.t[:K], b.speed[:K].mean(axis=1), "--", label=b.header.plant)
+        sa, sb = a.speed[:K].mean(axis=1), b.speed[:K].mean(axis=1)
+        ax2.plot(a.t[:K], sa, lw=2.2, label=a.header.plant)
+        over = coinciding([sa, sb])[1]
+        note = f" (on top of {a.header.plant}: max difference {over[1]:.2g} m/s)" if over is not None else ""
+        ax2.plot(b.t[:K], sb, "--", lw=1.4, label=b.header.plant + note)
         ax2.set(xlabel="time (s)", ylabel="mean UAV speed (m/s)")
         ax2.grid(alpha=0.3)
         ax2.legend(fontsize=8)

@@ -32,21 +32,28 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     ok = rows[rows["status"] == "ok"]
     groups = list(ok.groupby(["point", "plant"], sort=True))
     T = sweep.scenario.timing.sensor_period_s
+    from ..analysis.figures import coinciding
+
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    bands = []
     for (_point, plant), g in groups:
         cs = [curves[r] for r in g["run_id"] if r in curves]
         if not cs:
             continue
         n = min(len(c) for c in cs)
         arr = np.stack([c[:n] for c in cs])
-        t = np.arange(n) * T
         lo, med, hi = np.quantile(arr, [0.1, 0.5, 0.9], axis=0)
+        bands.append((f"{_label(g.iloc[0], params)} [{plant}]", len(cs), plant, lo, med, hi))
+    same = coinciding([b[4] for b in bands])
+    for (name, count, plant, lo, med, hi), c in zip(bands, same):
+        t = np.arange(med.size) * T
+        note = f", on top of {bands[c[0]][0]}" if c is not None else ""  # drawn dashed over it
         (line,) = ax.plot(
             t,
             med,
-            lw=1.6,
-            ls="--" if plant == "kinematic" else "-",
-            label=f"{_label(g.iloc[0], params)} [{plant}] (n={len(cs)})",
+            lw=1.6 if c is None else 1.2,
+            ls="--" if plant == "kinematic" or c is not None else "-",
+            label=f"{name} (n={count}{note})",
         )
         ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("time (s)")

@@ -18,8 +18,8 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
 Everything is buffered and sent column-wise (``send_columns``) every
 ``flush_ticks`` ticks and at the end; the geometry (ellipses, link
 segments) is computed per batch of ticks, vectorised over ticks and UAVs.
-The default blueprint opens on the map beside the error, distance and
-lambda_2 plots. Units: m, s.
+The default blueprint opens on the map beside the error, distance,
+lambda_2, link-count and centre-target distance plots. Units: m, s.
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ def _strip_array(rows: list[np.ndarray]):
 
 
 def blueprint():
+    """The default layout: the map beside one time-series view per plot entity (``plots/...``)."""
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="world", name="Map (top-down, m)"),
@@ -87,6 +88,8 @@ def blueprint():
                 rrb.TimeSeriesView(origin="plots/error", name="Estimation error (m)"),
                 rrb.TimeSeriesView(origin="plots/distance", name="Distances (m)"),
                 rrb.TimeSeriesView(origin="plots/lambda2", name="lambda_2"),
+                rrb.TimeSeriesView(origin="plots/n_links", name="Links of G(q)"),
+                rrb.TimeSeriesView(origin="plots/centre_target_distance", name="Centre-target distance (m)"),
             ),
             column_shares=[3, 2],
         ),
