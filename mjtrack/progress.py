@@ -155,8 +155,10 @@ class Progress:
                 if self._first is None and done > self.done:
                     self._first = (time.perf_counter(), self.done)
                 self.done = done
-            if note is not None:
+            if note is not None and note != self.note:
                 self.note = note
+                if self.mode == "bar" and not self._closed.is_set():
+                    self._draw()  # a new step shows at once
 
     def write(self, text: str) -> None:
         """Print a line of text above the bar (or between lines)."""

@@ -147,6 +147,7 @@ def analyze(
             show_default=False,
         ),
     ],
+    progress: ProgressOpt = True,
 ) -> None:
     """Metrics, the paper's figures and a one-page report from logged runs (no re-simulation).
 
@@ -156,20 +157,36 @@ def analyze(
     from ..analysis.figures import comparison_figures, run_figures
     from ..analysis.metrics import run_metrics
     from ..analysis.report import write_report
+    from ..progress import Progress
 
-    runs = _load_logs(logs)
-    prepare_out(out)
-    metrics = [run_metrics(r) | {"log": str(r.path)} for r in runs]
-    if len(runs) == 1:
-        figures = [run_figures(runs[0], out)]
+    n = len(logs)
+    steps = 2 * n + (1 if n > 1 else 0) + 1  # read each log, its figures, the comparison, the report
+    with Progress(
+        f"analyze {n} log{'s' if n > 1 else ''}",
+        steps,
+        counts=lambda d, t: f"step {d:.0f}/{t:.0f}",
+        mode=progress_mode(progress),
+    ) as bar:
+        runs = []
+        for k, p in enumerate(logs):
+            bar.update(k, note=f"reading {p.name}")
+            runs += _load_logs([p])
+        prepare_out(out)
+        metrics = [run_metrics(r) | {"log": str(r.path)} for r in runs]
+        figures = []
+        for k, r in enumerate(runs):
+            bar.update(n + k, note=f"figures of {r.path.name if r.path else 'run'}")
+            figures.append(run_figures(r, out if n == 1 else out / f"run{k}"))
         comparison: dict[str, Path] = {}
         doc: Any = metrics[0]
-    else:
-        figures = [run_figures(r, out / f"run{k}") for k, r in enumerate(runs)]
-        comparison = comparison_figures(runs, out)
-        doc = {"runs": metrics}
-    atomic_write(out / "metrics.json", to_json(doc))
-    report = write_report(runs, metrics, figures, comparison, out)
+        if n > 1:
+            bar.update(2 * n, note="comparison figures")
+            comparison = comparison_figures(runs, out)
+            doc = {"runs": metrics}
+        bar.update(steps - 1, note="report.html")
+        atomic_write(out / "metrics.json", to_json(doc))
+        report = write_report(runs, metrics, figures, comparison, out)
+        bar.update(steps, note="done")
     lines = []
     for m in metrics:
         verdict = ", ".join(f"{k}: {'pass' if c['holds'] else 'FAIL'}" for k, c in m["claims"].items())

@@ -195,4 +195,61 @@ def print_summary(
 @app.command("scenario", short_help="Print a scenario with every default filled in.")
 def show_scenario(scenario: ScenarioArg, set_: SetOpt = None) -> None:
     """Validate a scenario and print it with every default filled in (TOML)."""
-    typer.echo(load(scenario, set_).to_toml(), nl=False)
+    import tomllib
+
+    typer.echo(toml_text(tomllib.loads(load(scenario, set_).to_toml())), nl=False)
+
+
+_LINE = 100  # an array longer than this inline goes one element per line
+
+
+def _toml_value(v: Any) -> str:
+    """One TOML value: scalars, and arrays inline (``[600.0, 600.0]``, ``[[0.0, 0.0], [200.0, 0.0]]``)."""
+    import json
+    import math
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return ("-inf" if v < 0 else "inf") if math.isinf(v) else "nan" if math.isnan(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"not a TOML value: {type(v).__name__}")
+
+
+def _toml_key(k: str) -> str:
+    import json
+    import re
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def toml_text(doc: dict[str, Any]) -> str:
+    """``doc`` as TOML with one ``[table]`` per top-level table and arrays
+    inline (one element per line when the array does not fit on a line);
+    tables below the first level are inline tables."""
+    out: list[str] = []
+    plain = {k: v for k, v in doc.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in doc.items() if isinstance(v, dict)}
+
+    def pairs(d: dict[str, Any]) -> None:
+        for k, v in d.items():
+            text = f"{_toml_key(k)} = {_toml_value(v)}"
+            if isinstance(v, list) and len(text) > _LINE:
+                items = ",\n".join(f"    {_toml_value(x)}" for x in v)
+                text = f"{_toml_key(k)} = [\n{items},\n]"
+            out.append(text)
+
+    pairs(plain)
+    for name, table in tables.items():
+        if out:
+            out.append("")
+        out.append(f"[{_toml_key(name)}]")
+        pairs(table)
+    return "\n".join(out) + "\n"

@@ -22,8 +22,8 @@ them); the camera keeps the team and the target in the rest of the image
 (:class:`CameraRig`), so the boxes never cover them. Markers are scaled with
 the view so a 3 m airframe stays visible on a kilometre-wide scene. Cameras:
 ``overview`` (oblique, fitted to the team and target), ``group`` (chase view
-behind the team's mean heading, fitted to the team) and ``topdown``; all
-follow smoothly.
+behind the team's mean heading) and ``topdown``; all keep every UAV and
+the target in frame and follow smoothly.
 
 The process pipeline that runs this beside the simulation and encodes
 the frames is :mod:`.video`.
@@ -180,8 +180,8 @@ class CameraRig:
 
     Args:
         mode: ``overview`` (oblique from the south, team and target),
-            ``group`` (chase view behind the team's mean heading, the team)
-            or ``topdown`` (north up, team and target).
+            ``group`` (chase view behind the team's mean heading) or
+            ``topdown`` (north up); each keeps the team and the target in view.
         fps: frames per second (the smoothing is about 1 s).
         fovy: vertical field of view, deg; width, height: image size, px.
         altitude: the team's altitude, m.
@@ -202,10 +202,8 @@ class CameraRig:
         self.state: np.ndarray | None = None  # (x, y, distance, azimuth)
 
     def points(self, f: FrameState) -> np.ndarray:
-        """(P, 3) the points to keep in view: UAVs at altitude, the target on the ground (not for ``group``)."""
+        """(P, 3) the points to keep in view: UAVs at altitude, the target on the ground."""
         uavs = np.column_stack([f.q, np.full(len(f.q), self.alt)])
-        if self.mode == "group":
-            return uavs
         return np.vstack([uavs, [[f.target[0], f.target[1], 0.0]]])
 
     def _view(self, s: np.ndarray) -> View:
@@ -582,6 +580,7 @@ class FrameRenderer:
         self.overlays = Overlays(header, opts.trail_s)
         self.view: View | None = None
         self._marker_scale = 1.0
+        self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name
 
     def _layout(self) -> Layout:
         from PIL import ImageFont
@@ -656,9 +655,7 @@ class FrameRenderer:
         self._pose(f)
         self.renderer.update_scene(self.data, self.cam)
         assert self.view is not None
-        self.overlays.draw(
-            self.renderer.scene, f, self.view, self._marker_scale, labels=self.o.width >= LABELS_MIN_WIDTH
-        )
+        self.overlays.draw(self.renderer.scene, f, self.view, self._marker_scale, labels=self.labels)
         img = self.renderer.render()
         return self._text(img, f) if text else img
 

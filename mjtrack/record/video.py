@@ -12,6 +12,7 @@ read back from a log (``mjtrack render``).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import signal
 import socket
@@ -286,6 +287,9 @@ class VideoRecorder(TickConsumer):
         opts.check()
         self.path, self.opts = Path(path), opts
         self.still = Path(still) if still is not None else None
+        for p in [self.path] + ([self.still] if self.still else []):
+            if not p.parent.is_dir():  # say so now, not as a render worker that stopped
+                raise FileNotFoundError(errno.ENOENT, "the video's directory does not exist", str(p.parent))
         self.batch, self.workers = batch, workers
         self.frames = 0
 

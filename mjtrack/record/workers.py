@@ -16,6 +16,7 @@ finalised and say ``completed = false``. If a worker dies or a sink fails,
 from __future__ import annotations
 
 import contextlib
+import errno
 import gc
 import multiprocessing as mp
 import os
@@ -154,6 +155,9 @@ def _serve(conn, paths, header) -> None:
             conn.send(("error", msg))
 
 
+_NO_DIR = "the output directory does not exist (create it first, e.g. Path(out).mkdir(parents=True))"
+
+
 class Recorders(TickConsumer):
     """Simulation consumer writing ``run.mcap`` and/or ``run.rrd`` into ``out_dir``.
 
@@ -167,6 +171,8 @@ class Recorders(TickConsumer):
 
     def __init__(self, out_dir: str | Path, sinks=("mcap", "rerun"), background: bool | None = None, batch: int = 25):
         self.out_dir = Path(out_dir)
+        if not self.out_dir.is_dir():  # say so now, not as a worker that stopped
+            raise FileNotFoundError(errno.ENOENT, _NO_DIR, str(self.out_dir))
         for s in sinks:
             if s not in SINKS:
                 raise ValueError(f"unknown recorder {s!r}; choose from {', '.join(SINKS)}")
