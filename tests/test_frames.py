@@ -1,0 +1,201 @@
+"""Video frames that explain themselves, checked on the pixels: every UAV in frame,
+clear of the text boxes, numbered, on a metric scale; the target visible; the legend
+drawn as the scene is."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES, ROOT
+
+import mjtrack
+from mjtrack.record.frames import MARKER_PX, CameraRig, FrameRenderer, Layout, View, frame_states
+from mjtrack.record.video import VideoOptions
+from mjtrack.style import TARGET_RGBA
+
+pytestmark = pytest.mark.video
+
+
+@pytest.fixture(scope="module")
+def example1():
+    """Paper Example 1, 60 s on the MuJoCo plant: (header, ticks)."""
+    run = mjtrack.run(mjtrack.load_scenario(EXAMPLES[0]), covariances=True)
+    return run.header, list(run.ticks)
+
+
+@pytest.fixture(scope="module")
+def swarm16():
+    """16 UAVs chasing a target that starts outside the team, 40 s (kinematic)."""
+    run = mjtrack.run(ROOT / "scenarios" / "swarm16_manoeuvring.toml", plant="kinematic", duration_s=40.0)
+    return run.header, list(run.ticks)
+
+
+def _boxes(fr: FrameRenderer) -> list[tuple[int, int, int, int]]:
+    """(u0, v0, u1, v1) of the status box and the legend as drawn by ``fr``."""
+    H = fr.o.height
+    out = []
+    if fr._status is not None:
+        h, w = fr._status.shape[:2]
+        out.append((6, 6, 6 + w, 6 + h))
+    if fr._legend is not None:
+        h, w = fr._legend.shape[:2]
+        out.append((6, H - h - 6, 6 + w, H - 6))
+    return out
+
+
+def _in(box, uv, pad=0.0):
+    u0, v0, u1, v1 = box
+    return u0 - pad <= uv[0] <= u1 + pad and v0 - pad <= uv[1] <= v1 + pad
+
+
+CASES = [("topdown", 640, 480), ("overview", 1280, 720), ("overview", 640, 480), ("group", 640, 480)]
+
+
+@pytest.mark.parametrize("camera,width,height", CASES)
+def test_every_uav_and_the_target_stay_in_frame_and_clear_of_the_boxes(example1, camera, width, height):
+    header, ticks = example1
+    fr = FrameRenderer(header, VideoOptions(width=width, height=height, fps=10, camera=camera))
+    fr._text(np.zeros((height, width, 3), np.uint8), next(frame_states(ticks, 10)))  # size the boxes
+    boxes = _boxes(fr)
+    assert len(boxes) == 2
+    worst = math.inf
+    for f in frame_states(ticks, 10):  # 600 frames: the camera of each, without rendering
+        fr.advance(f)
+        pts = fr.rig.points(f)
+        uv = fr.view.project(pts)
+        assert np.isfinite(uv).all()
+        for p in uv:
+            assert 0 <= p[0] <= width and 0 <= p[1] <= height, (f.t, p)
+            for b in boxes:  # a marker is MARKER_PX long: its whole length stays clear
+                assert not _in(b, p, pad=MARKER_PX / 2), (f.t, p, b)
+        worst = min(worst, float(np.min([[p[0] - b[2] for b in boxes] for p in uv])))
+    assert worst > 0
+
+
+def test_the_group_camera_keeps_a_spread_team_in_frame(swarm16):
+    header, ticks = swarm16
+    fr = FrameRenderer(header, VideoOptions(width=640, height=480, fps=5, camera="group"))
+    for f in frame_states(ticks, 5):
+        fr.advance(f)
+        uv = fr.view.project(fr.rig.points(f))
+        u0, v0, u1, v1 = fr.layout.rect
+        assert (uv[:, 0] >= 0).all() and (uv[:, 0] <= 640).all() and (uv[:, 1] >= 0).all() and (uv[:, 1] <= 480).all()
+        assert (uv[:, 0] >= u0 - 1).all() and (uv[:, 1] <= v1 + 1).all(), (f.t, uv)
+
+
+def test_view_projection_is_the_one_mujoco_renders_with(example1):
+    header, ticks = example1
+    fr = FrameRenderer(header, VideoOptions(width=320, height=240, fps=10, camera="overview"))
+    f = list(frame_states(ticks[:40], 10))[-1]
+    fr.frame(f)
+    pts = np.array([[*f.q[0], 100.0], [*f.target[:2], 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(fr.view.project(pts), fr.project(pts), atol=0.05)
+    g = fr.view.ground_point(*fr.view.project(pts[1:2])[0])
+    np.testing.assert_allclose(g, pts[1], atol=1e-6)
+
+
+def _white(img):
+    return img.min(axis=2) > 215
+
+
+def _black(img):
+    return img.max(axis=2) < 45
+
+
+def _label_at(img, u, v):
+    """A MuJoCo label (white text with a black outline) starting near pixel (u, v)."""
+    H, W = img.shape[:2]
+    box = img[max(int(v) - 28, 0) : min(int(v) + 12, H), max(int(u) - 6, 0) : min(int(u) + 40, W)]
+    return _white(box).sum() >= 6 and _black(box).sum() >= 6
+
+
+@pytest.mark.parametrize("camera,width,height", CASES[:2])
+@pytest.mark.parametrize("t", [2.0, 30.0, 59.0])
+def test_frames_show_each_uav_numbered_on_a_metric_scale(example1, camera, width, height, t, tmp_path):
+    header, ticks = example1
+    fr = FrameRenderer(header, VideoOptions(width=width, height=height, fps=10, camera=camera))
+    states = list(frame_states(ticks, 10))
+    for f in states:
+        if abs(f.t - t) < 1e-6:
+            img = fr.frame(f)
+            break
+        fr.advance(f)
+    from PIL import Image
+
+    Image.fromarray(img).save(tmp_path / f"{camera}_{width}x{height}_t{t:g}.png")
+    view: View = fr.view
+    z = header.altitude_m
+    uv = view.project(np.column_stack([f.q, np.full(header.n, z)]))
+    colours = (fr.colours[:, :3] * 255).astype(float)
+    _, up, right = view.axes()
+    ppm = view.px_per_m()
+    for i, ((u, v), c) in enumerate(zip(uv, colours)):
+        # The airframe's marker in the UAV's colour, where the state says (not covered).
+        r = 3
+        patch = img[int(v) - r : int(v) + r + 1, int(u) - r : int(u) + r + 1].reshape(-1, 3).astype(float)
+        cos = patch @ c / (np.linalg.norm(patch, axis=1) * np.linalg.norm(c) + 1e-9)
+        assert cos.max() > 0.99, (i, u, v)
+        # Its number beside it.
+        lu, lv = view.project([np.array([*f.q[i], z]) + (right * 1.2 + up * 0.6) * (MARKER_PX / ppm)])[0]
+        assert _label_at(img, lu, lv), (i, lu, lv)
+    # The target ringed in red.
+    tu, tv = view.project([[*f.target[:2], 1.5]])[0]
+    ring = img[int(tv) - 30 : int(tv) + 31, int(tu) - 30 : int(tu) + 31].reshape(-1, 3).astype(int)
+    red = (ring[:, 0] > 150) & (ring[:, 1] < 90) & (ring[:, 2] < 90)
+    assert red.sum() > 15
+    # A scale bar at the bottom right: a white bar 8-25 % of the width, with its label.
+    strip = img[int(0.8 * height) :, int(0.55 * width) :]
+    runs = [_longest_run(row) for row in _white(strip)]
+    assert 0.08 * width <= max(runs) <= 0.25 * width
+    assert _black(strip).sum() > 50  # the bar's outline and the label's
+    # The text boxes: light text on a dark box.
+    for b in _boxes(fr):
+        box = img[b[1] : b[3], b[0] : b[2]]
+        assert _white(box).sum() > 50 and np.median(box) < 80
+
+
+def _longest_run(row: np.ndarray) -> int:
+    best = cur = 0
+    for x in row:
+        cur = cur + 1 if x else 0
+        best = max(best, cur)
+    return best
+
+
+@pytest.mark.parametrize("camera", ["overview", "group", "topdown"])
+@pytest.mark.parametrize("size", [(160, 120), (320, 240), (640, 480), (1280, 720)])
+def test_the_target_is_visible_at_every_camera_and_size(example1, camera, size):
+    header, ticks = example1
+    w, h = size
+    fr = FrameRenderer(header, VideoOptions(width=w, height=h, fps=5, camera=camera))
+    for f in frame_states(ticks[:201], 5):  # to t = 20 s
+        fr.advance(f)
+    img = fr.frame(f)
+    tu, tv = fr.view.project([[*f.target[:2], 1.5]])[0]
+    assert 0 <= tu < w and 0 <= tv < h
+    r = max(12, int(1.6 * MARKER_PX))
+    ring = img[max(int(tv) - r, 0) : int(tv) + r + 1, max(int(tu) - r, 0) : int(tu) + r + 1].reshape(-1, 3)
+    ring = ring.astype(int)
+    red = (ring[:, 0] > 140) & (ring[:, 1] < 100) & (ring[:, 2] < 100)
+    assert red.sum() >= 8, (camera, size, red.sum())
+    tr = np.array(TARGET_RGBA[:3]) * 255
+    assert np.min(np.abs(ring - tr).max(axis=1)) < 60
+
+
+def test_small_frames_keep_the_team_clear_of_one_status_line():
+    lay = Layout.of(160, 120)
+    assert lay.column == 0 and lay.rect[1] > lay.font  # below the status line
+    big = Layout.of(640, 480, column=200)
+    assert big.rect[0] > 200 and big.rect[2] < 640 and big.rect[3] < 480
+
+
+def test_camera_fit_is_tight_and_centred():
+    rig = CameraRig("topdown", 30, 45.0, 640, 480, 100.0, (200, 20, 620, 400))
+    pts = np.array([[0.0, 0.0, 100.0], [400.0, 0.0, 100.0], [400.0, 300.0, 100.0], [200.0, 150.0, 0.0]])
+    s = rig.fit(pts, 90.0)
+    uv = rig._view(s).project(pts)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    assert 200 - 1 <= lo[0] and hi[0] <= 620 + 1 and 20 - 1 <= lo[1] and hi[1] <= 400 + 1
+    assert max((hi[0] - lo[0]) / 420, (hi[1] - lo[1]) / 380) > 0.97  # fills the rectangle's long side
