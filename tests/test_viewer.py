@@ -181,3 +181,14 @@ def test_a_log_replays_in_the_viewer(display, tmp_path):
     assert "paper_example1 [kinematic, seed 1, run.mcap]: shown up to t = 2.9 s of 2.9 s" in out
     ev = _events(log)
     assert [e["event"] for e in ev] == ["end"] and ev[0]["k"] == 29
+
+
+@pytest.mark.slow
+def test_ctrl_c_closes_the_view_in_one_line(display, tmp_path):
+    p, _, err = _start([EX1, "--speed", "2"], tmp_path, display)
+    time.sleep(4.0)  # the window is up and the run going
+    assert p.poll() is None
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=30)
+    lines = [x for x in err.read_text().splitlines() if not x.startswith("progress: ")]
+    assert p.returncode == 130 and lines == ["error: interrupted: view stopped"] and out == ""
