@@ -11,7 +11,7 @@ import pytest
 from conftest import EXAMPLES, ROOT
 
 import mjtrack
-from mjtrack.record.frames import MARKER_PX, CameraRig, FrameRenderer, Layout, View, frame_states
+from mjtrack.record.frames import MARKER_PX, SCALE_BAR_AT, CameraRig, FrameRenderer, Layout, View, frame_states
 from mjtrack.record.video import VideoOptions
 from mjtrack.style import TARGET_RGBA
 
@@ -70,6 +70,8 @@ def test_every_uav_and_the_target_stay_in_frame_and_clear_of_the_boxes(example1,
             assert 0 <= p[0] <= width and 0 <= p[1] <= height, (f.t, p)
             for b in boxes:  # a marker is MARKER_PX long: its whole length stays clear
                 assert not _in(b, p, pad=MARKER_PX / 2), (f.t, p, b)
+            # and clear of the scale bar and its label (bottom right)
+            assert p[0] < 0.5 * width or p[1] < SCALE_BAR_AT * height - 40 - MARKER_PX / 2, (f.t, p)
         worst = min(worst, float(np.min([[p[0] - b[2] for b in boxes] for p in uv])))
     assert worst > 0
 

@@ -152,11 +152,22 @@ def test_live_view_shows_the_uavs_where_the_state_says_and_answers_its_keys(disp
 
         time.sleep(1.0)  # paused: nothing moves
         assert _events(log)[-1]["k"] == 21
+        # The mouse wheel zooms the viewer's camera: it stops following until F.
+        xdo = need("xdotool")["xdotool"]
+        subprocess.run([xdo, "mousemove", "400", "300"], env=display.env(), check=True)
+        time.sleep(0.2)
+        subprocess.run([xdo, "click", "4"], env=display.env(), check=True)
+        wait_for_line(err, "camera: moved by hand; F follows the team again", 20, p)
+        _key(display, "f")
+        wait_for_line(err, "camera: following the team", 20, p)
         _key(display, "equal")
         wait_for_line(err, "speed 2x real time", 20, p)
         _key(display, "space")
         wait_for_line(err, "resumed at t = 2.1 s", 20, p)
-        wait_for_line(err, "the run ended at t = 3.9 s", 30, p)  # 1.8 s at 2x
+        t_resumed = time.perf_counter()
+        wait_for_line(err, "the run ended at t = 3.9 s", 30, p)
+        paced = time.perf_counter() - t_resumed
+        assert 0.75 < paced < 1.6, paced  # 1.8 s simulated at 2x real time: 0.9 s
         assert _events(log)[-1]["event"] == "end" and _events(log)[-1]["k"] == 39
         assert p.poll() is None  # the window stays until closed
         p.send_signal(signal.SIGTERM)

@@ -63,6 +63,8 @@ MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
 _TRAIL_POINTS = 40  # trail knots kept per UAV (each is one line geom to draw)
 _RING_SEGMENTS = 24  # segments of the target's ring
 _LABEL_CHAR_PX = 12.0  # width of a character of MuJoCo's label font, about, px
+_SCALE_LABEL_PX = 45.0  # the scale bar's label and its offset above the bar, px
+SCALE_BAR_AT = 0.94  # the scale bar's row, as a fraction of the frame's height
 #: The camera frames at least twice this across, m (a chase view comes closer).
 _MIN_HALF_EXTENT_M = {"overview": 150.0, "topdown": 150.0, "group": 80.0}
 LABELS_MIN_WIDTH = 320  # frames narrower than this, px, get no text labels in the scene
@@ -425,7 +427,7 @@ class Overlays:
     def _scale_bar(self, scn: Any, view: View) -> None:
         """A bar on the ground near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled."""
         pad = 0.04 * view.width
-        end = view.ground_point(view.width - pad, view.height - 0.06 * view.height)
+        end = view.ground_point(view.width - pad, SCALE_BAR_AT * view.height)
         if end is None:
             return
         _, _, right = view.axes()
@@ -541,7 +543,8 @@ class Layout:
         font = max(11, height // 32)
         margin = max(MARKER_PX, 0.03 * width)  # a marker and its number stay in
         right, top = margin + 2 * _LABEL_CHAR_PX, margin + _LABEL_CHAR_PX  # the numbers are up and right
-        bottom = 0.1 * height + margin  # the scale bar's strip
+        # The scale bar's strip: the bar at 94 % of the height, its label above it.
+        bottom = (1 - SCALE_BAR_AT) * height + (_SCALE_LABEL_PX if width >= LABELS_MIN_WIDTH else 10) + margin / 2
         if width >= 400:
             col = column if column is not None else int(font * 12.5)
             return cls(width, height, font, col, (col + 12 + margin, top, width - right, height - bottom))
