@@ -15,7 +15,8 @@ frames, runs). How it shows depends on where stderr goes:
 ``MJTRACK_PROGRESS=bar|lines|off`` overrides the choice and
 ``MJTRACK_PROGRESS_EVERY=SECONDS`` the line interval (both used by the
 tests). The work updates the progress from any thread; drawing happens under
-a lock.
+a lock, which a fork waits for (so a forked worker never inherits a stream
+caught mid-write), and a forked child draws nothing.
 """
 
 from __future__ import annotations
@@ -36,6 +37,31 @@ REFRESH_S = 0.2  # bar: redraw interval, s
 LINE_EVERY_S = 10.0  # lines: interval between two lines, s
 
 _active: list[Progress] = []  # open progress displays, most recent last
+
+
+def _before_fork() -> None:
+    # A fork (the recorders' workers, a sweep's pool) must not copy a stream lock held
+    # mid-write by a drawing thread: hold every display's lock across the fork.
+    for p in list(_active):
+        p._lock.acquire()
+
+
+def _after_fork_in_parent() -> None:
+    for p in list(_active):
+        p._lock.release()
+
+
+def _after_fork_in_child() -> None:
+    # The child has no drawing thread; it must not draw either.
+    for p in list(_active):
+        p._lock = threading.RLock()
+        p._closed.set()
+        p.mode = "off"
+    _active.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_before_fork, after_in_parent=_after_fork_in_parent, after_in_child=_after_fork_in_child)
 
 
 def progress_mode(wanted: bool = True, stream: IO[str] | None = None) -> str:

@@ -410,3 +410,21 @@ def test_command_seconds_counts_from_the_process_start():
     inside, since_import = map(float, out)
     assert since_import < inside <= outer + 0.02  # interpreter start-up included
     assert math.isfinite(command_seconds())
+
+
+def test_a_fork_while_a_bar_draws_leaves_the_child_quiet_and_free():
+    out = io.StringIO()
+    bar = Progress("job", 1, mode="bar", stream=out)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: no drawing, and its own (free) lock
+        ok = bar.mode == "off" and bar._lock.acquire(timeout=1)
+        bar.update(1, note="child")
+        os.write(w, b"1" if ok and out.getvalue().count("child") == 0 else b"0")
+        os._exit(0)
+    os.close(w)
+    got = os.read(r, 1)
+    os.waitpid(pid, 0)
+    bar.update(1, note="parent")
+    bar.close()
+    assert got == b"1" and "parent" in out.getvalue() and bar.mode == "bar"
