@@ -82,6 +82,7 @@ def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
             nees=team.nees,
             degree=g.degree,
             saturated=np.zeros(4, bool),
+            safety_active=np.zeros(4, bool),
             target=target,
             target_accel=np.zeros(2),
             mean_error=team.mean_error,
@@ -96,6 +97,7 @@ def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
             n_links=team.n_links,
             centre_target_distance=team.centre_target_distance,
             saturated_count=0,
+            safety_active_count=0,
         )
         cols = {name: np.asarray(v)[None] for name, v in cols.items()}
         cols |= dict(
