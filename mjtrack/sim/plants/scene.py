@@ -1,16 +1,24 @@
 """Composing the MuJoCo scene: arena + N UAVs + target, from a scenario.
 
-One function, :func:`build_scene`, attaches ``models/uav.xml`` N times (name
-prefix ``uav{i}/``) and ``models/target.xml`` once (``target/``) to
-``models/arena.xml`` with :class:`mujoco.MjSpec`, sets the actuator gains and
-ranges from the scenario, adds an ``init`` keyframe with the initial state,
-compiles, and resolves every name the code touches to index arrays once.
+One function, :func:`build_scene`, writes ``models/arena.xml`` with N copies
+of ``models/uav.xml``'s airframe (name prefix ``uav{i}/``) and one of
+``models/target.xml``'s vehicle (``target/``) as one MJCF document
+(:func:`compose_mjcf`), with the actuator gains and ranges set from the
+scenario; parses and compiles it once with an ``init`` keyframe holding the
+initial state; and resolves every name the code touches to index arrays once.
 Every MJCF name used in code is spelt here, once.
+
+Why one document: ``MjSpec.attach`` per UAV costs more the larger the spec
+(0.16 / 0.70 / 3.9 / 35 s at N = 64 / 256 / 512 / 1024), and so does adding
+bodies to one spec directly (MuJoCo 4.0 re-lists and re-hashes the whole tree
+on every element added) and MJCF ``replicate`` (an attach per copy: 2.6 s at
+1024). One generated document, parsed once, took 0.56 s at N = 1024.
 """
 
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import mujoco
@@ -19,7 +27,7 @@ import numpy as np
 from ...resources import models_dir
 from ...style import uav_colours
 
-__all__ = ["build_scene", "resolve_index", "Scene", "SceneIndex", "UAV_PREFIX", "TARGET_PREFIX"]
+__all__ = ["build_scene", "compose_mjcf", "resolve_index", "Scene", "SceneIndex", "UAV_PREFIX", "TARGET_PREFIX"]
 
 # MJCF names (see models/*.xml).
 UAV_PREFIX = "uav{i}/"
@@ -114,7 +122,40 @@ def resolve_index(model: mujoco.MjModel, n: int) -> SceneIndex:
     )
 
 
-def _configure_uav(spec: mujoco.MjSpec, scenario) -> None:
+def _el(root: ET.Element, tag: str, name: str) -> ET.Element:
+    """The ``tag`` element called ``name`` in a model file's tree."""
+    el = root.find(f".//{tag}[@name='{name}']")
+    if el is None:
+        raise ValueError(f"the model has no <{tag} name={name!r}>")
+    return el
+
+
+def _section(root: ET.Element, tag: str) -> ET.Element:
+    """``root``'s child ``tag``, added if the file has none."""
+    el = root.find(tag)
+    return el if el is not None else ET.SubElement(root, tag)
+
+
+def _scale_inertial(body: ET.Element, m: float, reference_kg: float) -> np.ndarray:
+    """Set the body's <inertial> mass to m, its inertia scaled by m / reference_kg
+    (the file's inertia belongs to its reference mass); returns the inertia."""
+    inertial = body.find("inertial")
+    if inertial is None or "diaginertia" not in inertial.attrib:
+        raise ValueError(f"body {body.get('name')!r} needs an <inertial> with a diaginertia")
+    inertia: np.ndarray = np.array(inertial.attrib["diaginertia"].split(), float) * (m / reference_kg)
+    inertial.set("mass", _nums(m))
+    inertial.set("diaginertia", _nums(*inertia))
+    return inertia
+
+
+def _nums(*x: float) -> str:
+    """MJCF numbers at full double precision (the parsed doubles are the ones given)."""
+    return " ".join(repr(float(v)) for v in x)
+
+
+def _configure_uav(root: ET.Element, scenario) -> None:
+    """Set models/uav.xml's mass, inertia, drag, gains and ranges (the tree of
+    the file, in place) from the scenario's [mujoco] and [control] sections."""
     mj, ctl = scenario.mujoco, scenario.control
     m, c = mj.uav_mass_kg, mj.drag_coefficient_nspm
     a_lo, a_hi = ctl.accel_limits_mps2
@@ -122,90 +163,56 @@ def _configure_uav(spec: mujoco.MjSpec, scenario) -> None:
     v_max = ctl.speed_limits_mps[1]
     # Largest planar acceleration Eq. (11) can ask for under the limits.
     u_max = math.hypot(max(abs(a_lo), abs(a_hi)), v_max * max(abs(w_lo), abs(w_hi)))
-    body = spec.body(UAV_BODY)
-    body.pos = [0.0, 0.0, mj.altitude_m]
-    body.mass = m
-    body.inertia = np.asarray(body.inertia) * (m / _UAV_REFERENCE_MASS_KG)
+    body = _el(root, "body", UAV_BODY)
+    body.set("pos", _nums(0.0, 0.0, mj.altitude_m))
+    inertia = _scale_inertial(body, m, _UAV_REFERENCE_MASS_KG)
     for j in (JOINT_X, JOINT_Y):
-        spec.joint(j).damping = [c, 0.0, 0.0]  # linear aerodynamic drag, N s/m
+        _el(root, "joint", j).set("damping", _nums(c))  # linear aerodynamic drag, N s/m
     kv = m / mj.speed_servo_tau_s
+    f_max = mj.thrust_margin * m * u_max + c * v_max
     for name in (UAV_ACT_X, UAV_ACT_Y):
-        a = spec.actuator(name)
-        a.gainprm[0] = kv + c  # feed-forward of drag at the set-point
-        a.biasprm[:3] = [0.0, 0.0, -kv]
-        a.ctrlrange = [-mj.thrust_margin * u_max, mj.thrust_margin * u_max]
-        a.forcerange = [-(mj.thrust_margin * m * u_max + c * v_max), mj.thrust_margin * m * u_max + c * v_max]
-    izz = float(np.asarray(body.inertia)[2])
-    yaw = spec.actuator(UAV_ACT_YAW)
-    kv_yaw = izz / mj.yaw_servo_tau_s
-    yaw.gainprm[0] = kv_yaw
-    yaw.biasprm[:3] = [0.0, 0.0, -kv_yaw]
-    yaw.ctrlrange = [w_lo, w_hi]
+        a = _el(root, "general", name)
+        a.set("gainprm", _nums(kv + c))  # feed-forward of drag at the set-point
+        a.set("biasprm", _nums(0.0, 0.0, -kv))
+        a.set("ctrlrange", _nums(-mj.thrust_margin * u_max, mj.thrust_margin * u_max))
+        a.set("forcerange", _nums(-f_max, f_max))
+    kv_yaw = float(inertia[2]) / mj.yaw_servo_tau_s
+    yaw = _el(root, "velocity", UAV_ACT_YAW)
+    yaw.set("kv", _nums(kv_yaw))
+    yaw.set("ctrlrange", _nums(w_lo, w_hi))
     tq = mj.thrust_margin * kv_yaw * (w_hi - w_lo)
-    yaw.forcelimited = True
-    yaw.forcerange = [-tq, tq]
+    yaw.set("forcelimited", "true")
+    yaw.set("forcerange", _nums(-tq, tq))
 
 
-def _configure_target(spec: mujoco.MjSpec, scenario) -> None:
+def _configure_target(root: ET.Element, scenario) -> None:
+    """Set models/target.xml's mass, inertia and servo gains (in place) from the scenario."""
     mj = scenario.mujoco
-    body = spec.body(TARGET_BODY)
     m = mj.target_mass_kg
-    body.mass = m
-    body.inertia = np.asarray(body.inertia) * (m / _TARGET_REFERENCE_MASS_KG)
+    inertia = _scale_inertial(_el(root, "body", TARGET_BODY), m, _TARGET_REFERENCE_MASS_KG)
     kv = m / mj.target_servo_tau_s
     for name in (TARGET_ACT_X, TARGET_ACT_Y):
-        a = spec.actuator(name)
-        a.gainprm[0] = kv
-        a.biasprm[:3] = [0.0, 0.0, -kv]
-    yaw = spec.actuator(TARGET_ACT_YAW)
-    kv_yaw = float(np.asarray(body.inertia)[2]) / mj.target_servo_tau_s
-    yaw.gainprm[0] = kv_yaw
-    yaw.biasprm[:3] = [0.0, 0.0, -kv_yaw]
+        a = _el(root, "general", name)
+        a.set("gainprm", _nums(kv))
+        a.set("biasprm", _nums(0.0, 0.0, -kv))
+    _el(root, "velocity", TARGET_ACT_YAW).set("kv", _nums(float(inertia[2]) / mj.target_servo_tau_s))
 
 
-_INTEGRATORS = {
-    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-    "euler": mujoco.mjtIntegrator.mjINT_EULER,
-    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
-}
+_INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
 
 
 def build_scene(scenario) -> Scene:
     """Compose, configure and compile the scene for ``scenario``.
 
-    The ``init`` keyframe holds the initial state: UAVs at their positions,
-    headings and speed (velocity set-points equal to the velocity), the
-    target at its initial position and velocity.
+    The whole team is written as one MJCF document (:func:`compose_mjcf`)
+    and parsed and compiled once (one ``MjSpec.attach`` per UAV cost more the
+    larger the spec: 35 s at N = 1024). The ``init`` keyframe holds the
+    initial state: UAVs at their positions, headings and speed (velocity
+    set-points equal to the velocity), the target at its initial position
+    and velocity.
     """
-    d = models_dir()
-    arena = mujoco.MjSpec.from_file(str(d / "arena.xml"))
-    arena.option.timestep = scenario.timing.physics_timestep_s
-    arena.option.integrator = _INTEGRATORS[scenario.mujoco.integrator]
-    arena.copy_during_attach = True  # attach the same child spec N times
-
-    q0 = scenario.uav_positions()
-    n = q0.shape[0]
-    centre = np.vstack([q0, [scenario.target.initial_position_m]]).mean(axis=0)
-    span = float(np.ptp(np.vstack([q0, [scenario.target.initial_position_m]]), axis=0).max()) + 500.0
-    arena.stat.center = [centre[0], centre[1], 0.0]
-    arena.stat.extent = span
-
-    uav = mujoco.MjSpec.from_file(str(d / "uav.xml"))
-    _configure_uav(uav, scenario)
-    colours = uav_colours(n)
-    for i in range(n):
-        frame = arena.worldbody.add_frame(pos=[q0[i, 0], q0[i, 1], 0.0])
-        prefix = UAV_PREFIX.format(i=i)
-        arena.attach(uav, frame=frame, prefix=prefix)
-        for g in UAV_MARKERS:
-            arena.geom(prefix + g).rgba = colours[i]
-
-    target = mujoco.MjSpec.from_file(str(d / "target.xml"))
-    _configure_target(target, scenario)
-    tx, ty = scenario.target.initial_position_m
-    arena.attach(target, frame=arena.worldbody.add_frame(pos=[tx, ty, 0.0]), prefix=TARGET_PREFIX)
-
+    n = scenario.uav_positions().shape[0]
+    spec = mujoco.MjSpec.from_string(compose_mjcf(scenario))
     # Initial state as a keyframe, so a saved model reproduces the run's start.
     # Its vectors are laid out for the composed tree (each vehicle's x, y, yaw
     # joints and its two velocity-servo activations, UAVs first, then the
@@ -213,14 +220,127 @@ def build_scene(scenario) -> Scene:
     # compiled model's own addresses, and composed again the slow way if the
     # models ever change shape.
     layout = _predicted_index(n)
-    arena.add_key(name=KEYFRAME, **_initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1)))
-    model = arena.compile()
+    spec.add_key(name=KEYFRAME, **_initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1)))
+    model = spec.compile()
     idx = resolve_index(model, n)
     if not _same_layout(idx, layout) or model.nq != 3 * (n + 1) or model.na != 2 * (n + 1):
-        arena.delete(arena.key(KEYFRAME))
-        arena.add_key(name=KEYFRAME, **_initial_state(scenario, idx, model.nq, model.na, model.qpos0))
-        model = arena.compile()
-    return Scene(arena, model, idx)
+        spec.delete(spec.key(KEYFRAME))
+        spec.add_key(name=KEYFRAME, **_initial_state(scenario, idx, model.nq, model.na, model.qpos0))
+        model = spec.compile()
+    return Scene(spec, model, idx)
+
+
+#: Attributes of models/uav.xml and models/target.xml elements that hold an
+#: element's name or refer to one by name (prefixed with the vehicle's prefix).
+_NAME_ATTRS = ("name", "joint", "site", "body", "tendon", "target", "objname")
+#: The sections a vehicle's MJCF file may have (others would need merging rules).
+_VEHICLE_SECTIONS = {"compiler", "default", "worldbody", "actuator"}
+
+
+def _vehicle_parts(
+    root: ET.Element, what: str, compiler: dict
+) -> tuple[list[ET.Element], ET.Element, list[ET.Element]]:
+    """A vehicle file's default classes, its one body and its actuators."""
+    extra = {el.tag for el in root} - _VEHICLE_SECTIONS
+    if extra:
+        raise ValueError(f"{what}: sections {sorted(extra)} are not supported by the scene composer")
+    comp = root.find("compiler")
+    if (comp.attrib if comp is not None else {}) != compiler:
+        raise ValueError(f"{what}: its <compiler> settings must equal the arena's ({compiler})")
+    dflt = root.find("default")
+    classes = list(dflt) if dflt is not None else []
+    if any(c.tag != "default" for c in classes) or (dflt is not None and dflt.attrib):
+        raise ValueError(f"{what}: top-level defaults outside a named class are not supported by the scene composer")
+    bodies = root.findall("worldbody/*")
+    if len(bodies) != 1 or bodies[0].tag != "body":
+        raise ValueError(f"{what}: the worldbody must hold exactly one body")
+    act = root.find("actuator")
+    return classes, bodies[0], list(act) if act is not None else []
+
+
+def _prefixed(el: ET.Element, prefix: str, classes: bool) -> ET.Element:
+    """``el`` (modified in place) with its names and name references
+    prefixed, and its class references too if ``classes``."""
+    for e in el.iter():
+        for a in _NAME_ATTRS:
+            v = e.get(a)
+            if v is not None:
+                e.set(a, prefix + v)
+        if classes:
+            for a in ("class", "childclass"):
+                v = e.get(a)
+                if v is not None:
+                    e.set(a, prefix + v)
+    return el
+
+
+def compose_mjcf(scenario) -> str:
+    """The scene of ``scenario`` as one MJCF document (no keyframe).
+
+    ``models/arena.xml`` with N copies of ``models/uav.xml``'s body and
+    actuators (names prefixed ``uav{i}/``, each body in a frame at its initial
+    position, its marker geoms in its colour), then ``models/target.xml``'s
+    (prefixed ``target/``, its default classes too), configured from the
+    scenario. The files' own text is kept and the scenario's numbers are
+    written at full precision, so the model is the one the files and the
+    scenario describe, to the last bit. The UAVs share one set of default
+    classes (uav.xml's, under their own names).
+    """
+    d = models_dir()
+    root = ET.parse(d / "arena.xml").getroot()
+    uav = ET.parse(d / "uav.xml").getroot()
+    target = ET.parse(d / "target.xml").getroot()
+    _configure_uav(uav, scenario)
+    _configure_target(target, scenario)
+    comp = root.find("compiler")
+    compiler = dict(comp.attrib) if comp is not None else {}
+    u_classes, u_body, u_acts = _vehicle_parts(uav, "models/uav.xml", compiler)
+    t_classes, t_body, t_acts = _vehicle_parts(target, "models/target.xml", compiler)
+
+    if scenario.mujoco.integrator not in _INTEGRATORS:
+        raise ValueError(f"unknown integrator {scenario.mujoco.integrator!r}; choose one of {', '.join(_INTEGRATORS)}")
+    option = _section(root, "option")
+    option.set("timestep", _nums(scenario.timing.physics_timestep_s))
+    option.set("integrator", scenario.mujoco.integrator)
+    q0 = scenario.uav_positions()
+    n = q0.shape[0]
+    t0 = np.asarray(scenario.target.initial_position_m, float)
+    everyone = np.vstack([q0, t0[None]])
+    centre = everyone.mean(axis=0)
+    stat = _section(root, "statistic")
+    stat.set("center", _nums(centre[0], centre[1], 0.0))
+    stat.set("extent", _nums(float(np.ptp(everyone, axis=0).max()) + 500.0))
+
+    world = _section(root, "worldbody")
+    dflt = root.find("default")
+    if dflt is None:
+        dflt = ET.Element("default")
+        root.insert(list(root).index(world), dflt)
+    dflt.extend(u_classes)
+    dflt.extend(_prefixed(c, TARGET_PREFIX, classes=True) for c in t_classes)
+    world.append(ET.Element("TEAM_BODIES"))  # placeholders, filled in as text below
+    target_frame = ET.SubElement(world, "frame", pos=_nums(t0[0], t0[1], 0.0))
+    target_frame.append(_prefixed(t_body, TARGET_PREFIX, classes=True))
+    act = _section(root, "actuator")
+    act.append(ET.Element("TEAM_ACTUATORS"))
+    act.extend(_prefixed(a, TARGET_PREFIX, classes=True) for a in t_acts)
+
+    # One UAV's body and actuators as text with placeholders for its prefix and
+    # colour; each UAV is that text filled in (no element tree per UAV).
+    _prefixed(u_body, "@PREFIX@", classes=False)
+    for g in u_body.iter("geom"):
+        if g.get("name") in {"@PREFIX@" + m for m in UAV_MARKERS}:
+            g.set("rgba", "@RGBA@")
+    body_xml = ET.tostring(u_body, encoding="unicode")
+    acts_xml = "".join(ET.tostring(_prefixed(a, "@PREFIX@", classes=False), encoding="unicode") for a in u_acts)
+    bodies, actuators = [], []
+    for i, rgba in enumerate(uav_colours(n)):
+        prefix = UAV_PREFIX.format(i=i)
+        body = body_xml.replace("@PREFIX@", prefix).replace("@RGBA@", _nums(*rgba))
+        bodies.append(f'<frame pos="{_nums(q0[i, 0], q0[i, 1], 0.0)}">{body}</frame>')
+        actuators.append(acts_xml.replace("@PREFIX@", prefix))
+    xml = ET.tostring(root, encoding="unicode")
+    return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
 
 
 def _predicted_index(n: int) -> SceneIndex:
