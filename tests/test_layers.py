@@ -30,7 +30,7 @@ LAYERS = [
 FACADE = "mjtrack"  # the lazy top-level package: only __version__ is taken from it below
 
 #: What the numerical core may import besides the standard library and itself.
-CORE_EXTERNAL = {"numpy", "scipy"}
+CORE_EXTERNAL = {"numpy", "scipy", "numba"}
 #: The modules that may load MuJoCo when imported (the plant, its scene, video frames, the benchmark).
 MUJOCO_MODULES = {
     "mjtrack.sim.plants.mujoco_plant",
@@ -170,7 +170,7 @@ def test_mujoco_is_imported_only_by_the_plant_the_scene_the_frames_and_the_bench
         assert "mujoco" not in _closure(m), m
 
 
-HEAVY = ("mujoco", "mcap", "rerun", "pydantic", "matplotlib", "pandas", "typer", "av", "google.protobuf")
+HEAVY = ("mujoco", "mcap", "rerun", "pydantic", "matplotlib", "pandas", "typer", "av", "google.protobuf", "numba")
 
 
 def _loaded_after(code: str) -> set[str]:
@@ -180,7 +180,8 @@ def _loaded_after(code: str) -> set[str]:
 
 
 def test_importing_the_core_loads_nothing_heavy():
-    core = [m for m in MODULES if m != FACADE and layer_of(m) == 1]
+    # (mjtrack.core.kernels is the one core module that loads numba: its callers import it lazily, for large teams)
+    core = [m for m in MODULES if m != FACADE and layer_of(m) == 1 and m != "mjtrack.core.kernels"]
     loaded = _loaded_after("\n".join(f"import {m}" for m in core))
     assert not {h for h in HEAVY if h in loaded}
 

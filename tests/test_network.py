@@ -100,3 +100,57 @@ def test_complete_graph_arrays_are_shared_read_only():
     assert g1.a is g2.a and g1.degree is g2.degree
     with pytest.raises(ValueError):
         g1.degree[0] = 7
+
+
+def _dense_lambda2(g):
+    L = np.zeros((g.n, g.n))
+    L[g.i, g.j] = -1.0
+    L[np.arange(g.n), np.arange(g.n)] = g.degree
+    return max(float(np.linalg.eigvalsh(L)[1]), 0.0)
+
+
+def test_warm_started_lambda2_equals_dense_solves_over_a_moving_team(rng):
+    """Connectivity's LOBPCG path (N > DENSE_LAMBDA2_MAX_N), tick after tick of
+    a drifting team that splits in two and joins again, against a dense
+    eigen-solve of every graph."""
+    from mjtrack.core.network import DENSE_LAMBDA2_MAX_N, Connectivity
+
+    n = 150
+    assert n > DENSE_LAMBDA2_MAX_N
+    q = rng.uniform(0, 1600, (n, 2))
+    v = rng.normal(0, 6, (n, 2))
+    conn = Connectivity()
+    seen_zero = seen_positive = 0
+    for k in range(60):
+        q = q + v
+        if 20 <= k < 30:  # pull the two halves apart: disconnected for a while
+            q[: n // 2, 0] -= 60.0
+        if 30 <= k < 40:
+            q[: n // 2, 0] += 60.0
+        g = proximity_graph(q, 350.0)
+        lam, ref = conn(g), _dense_lambda2(g)
+        assert lam == pytest.approx(ref, rel=1e-9, abs=1e-9), k
+        seen_zero += ref < 1e-9
+        seen_positive += ref > 1e-3
+    assert seen_zero and seen_positive  # both cases were met
+    assert conn.cold_starts <= 3  # the warm start did the work
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_lambda2_of_random_graphs_equals_dense_solve(seed):
+    """Random graphs (G(n, p), including disconnected ones and a complete
+    one) through Connectivity, cold and warm, and algebraic_connectivity."""
+    from mjtrack.core.network import Connectivity, Graph
+
+    r = np.random.default_rng(seed)
+    conn = Connectivity()
+    for n, p in ((300, 0.02), (300, 0.004), (300, 0.05), (80, 1.0), (300, 0.021)):
+        a, b = np.triu_indices(n, 1)
+        keep = r.uniform(size=a.size) < p
+        a, b = a[keep], b[keep]
+        g = Graph(
+            n, a, b, np.zeros((a.size, 2)), np.ones(a.size), np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+        )
+        ref = _dense_lambda2(g)
+        assert conn(g) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+        assert algebraic_connectivity(g) == pytest.approx(ref, rel=1e-9, abs=1e-9)

@@ -186,6 +186,23 @@ class PotentialController:
         # phi(||q_ab||_s) sigma_eps(q_ab): the force on a; sigma_eps(z) = z / root
         return link_sum(graph, (coef / root)[:, None] * graph.dq)
 
+    def _pair_terms(self, graph: Graph, p: np.ndarray) -> np.ndarray:
+        """The potential force and the sgn velocity term of Eq. (15), (N, 2),
+        from :func:`.kernels.potential_pass` (what :meth:`potential_force` and
+        the ``link_sum`` of the velocities give, in one pass)."""
+        from . import kernels  # (numba: loaded by large teams only)
+
+        paper = self.method == "paper"
+        force, vel, _mask = kernels.potential_pass(
+            graph.a, graph.b, graph.dq, graph.dist, p, self.initial_links.table, self.n,
+            eps=self.eps, bands=(self.r, self.r_a, self.r_c, self.R),
+            sigma_bands=(self._sr, self._sra, self._src, self._sR),
+            alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
+        )  # fmt: skip
+        if self.b:
+            force += self.b * np.sign(vel)
+        return force
+
     def __call__(
         self, q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, x_hat: np.ndarray, graph: Graph
     ) -> ControlCommand:
@@ -195,7 +212,9 @@ class PotentialController:
         p_v (m/s) and heading (rad); x_hat: (N, 4) each UAV's own target
         estimate; graph: the current proximity graph G(q).
         """
-        if self.method == "flocking":  # Olfati-Saber's flocking: no link kept, alignment with all current neighbours
+        if graph.scatter is None:  # a large team: every pair term in one compiled pass over the links
+            u = self._pair_terms(graph, p)
+        elif self.method == "flocking":  # Olfati-Saber's flocking: no link kept, alignment with all current neighbours
             u = self.potential_force(graph, np.zeros(graph.a.size, bool))
             if self.b:
                 u += self.b * np.sign(link_sum(graph, link_diff(graph, p)))

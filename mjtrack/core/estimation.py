@@ -38,7 +38,7 @@ each UAV runs a textbook Kalman filter on its own measurements.
 
 The measurement update uses the covariance form (a 2 x 2 inverse, no
 inversion of P); it equals the information form above exactly in exact
-arithmetic. Neighbour sums are over the graph's links (``network.link_sum``),
+arithmetic. Neighbour sums are over the graph's links (``network.disagreement``),
 so UAV i reads only x_bar_j of its current neighbours j: locality is a
 property of the data flow, and a test checks it.
 """
@@ -50,7 +50,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .network import Graph, link_diff, link_sum
+from .network import Graph, disagreement
 
 __all__ = [
     "kcf_update",
@@ -104,12 +104,12 @@ def kcf_update(
     innovation = (z - x_bar[:, :2])[:, None, :]  # z_i - H x_bar_i as a row, (N, 1, 2)
     x_hat = x_bar + (innovation @ Kt)[:, 0]  # x_bar + K (z - H x_bar)
     if eps > 0.0 and graph.a.size:
-        disagreement = link_sum(graph, link_diff(graph, x_bar))  # sum_{j in N_i} (x_bar_j - x_bar_i)
+        dis = disagreement(graph, x_bar)  # sum_{j in N_i} (x_bar_j - x_bar_i)
         gamma = eps / (1.0 + np.sqrt(np.add.reduce(M * M, axis=(1, 2))))  # eps / (1 + ||M_i||_F)
         if degree_normalised:
             gamma /= np.maximum(graph.degree, 1)
         # gamma_i M_i sum(...), as a row times M_i (M_i is symmetric)            Eq. (3)
-        x_hat += ((gamma[:, None] * disagreement)[:, None, :] @ M)[:, 0]
+        x_hat += ((gamma[:, None] * dis)[:, None, :] @ M)[:, 0]
     return x_hat, M
 
 
@@ -310,7 +310,7 @@ class InformationConsensusFilter:
             w = 1.0 / (1.0 + np.maximum(deg[graph.a], deg[graph.b]))  # Metropolis-Hastings, (L,)
             state = np.concatenate([v, V.reshape(n, 16)], axis=1)  # (N, 20): one exchange a round
             for _ in range(self.iterations):
-                state = state + link_sum(graph, w[:, None] * link_diff(graph, state))
+                state = state + disagreement(graph, state, w)
             v, V = state[:, :4], state[:, 4:].reshape(n, 4, 4)
         V = 0.5 * (V + V.transpose(0, 2, 1))
         Vinv = np.linalg.inv(V)

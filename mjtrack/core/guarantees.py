@@ -66,6 +66,14 @@ def _potential(graph: Graph, initial: LinkSet, p: PotentialParams) -> float:
     """V(x, x_0): each link of G(q) once, repulsion on all, attraction on the initial ones."""
     if not graph.a.size:
         return 0.0
+    if graph.scatter is None:  # a large team: one compiled pass
+        from . import kernels
+
+        sr, sra, src, sR = (float(sigma_of_distance(d, p.eps)) for d in (p.r, p.r_a, p.r_c, p.R))
+        return kernels.potential_energy(
+            graph.a, graph.b, graph.dist, initial.table, initial.n,
+            eps=p.eps, bands=(p.r, p.r_a, p.r_c, p.R), sigma_bands=(sr, sra, src, sR), alpha1=p.alpha1, alpha2=p.alpha2,
+        )  # fmt: skip
     s = sigma_of_distance(graph.dist, p.eps)
     va = varphi_a(s, p.r, p.r_a, p.alpha1, p.eps)
     vc = varphi_c(s, p.r_c, p.R, p.alpha2, p.eps) * initial.contains(graph.a, graph.b)

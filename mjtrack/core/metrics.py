@@ -222,7 +222,11 @@ def team_series(
             dmin[k], pair[k] = dist[i, 1], (i, idx[i, 1])
         else:
             dmin[k] = np.inf
-    if initial.a.size:
+    if initial.a.size and initial.scatter is None:  # a large team: one compiled pass
+        from .kernels import max_link_distance
+
+        max_link = max_link_distance(q, initial.a, initial.b)
+    elif initial.a.size:
         d0 = q[:, initial.b] - q[:, initial.a]  # q_b - q_a over the links of G_0, kept or not
         max_link = np.hypot(d0[..., 0], d0[..., 1]).max(axis=1)
     else:

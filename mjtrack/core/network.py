@@ -7,8 +7,11 @@ derived on demand. An agent's neighbourhood sums go over the links
 (:func:`link_sum`), never a dense N x N pass.
 
 Neighbour search: all pairs for small teams (N <= DENSE_MAX_N, where one
-vectorised pass beats building a tree), a k-d tree (``scipy.spatial.cKDTree``,
-O(N log N)) beyond.
+vectorised pass beats any set-up), a cell list beyond (compiled,
+:mod:`.kernels`: O(N + L), links emitted in the same lexicographic order as
+the all-pairs path). Neighbourhood sums of differences (:func:`disagreement`)
+are one product with the incidence matrix for small teams and one compiled
+pass over the links beyond.
 """
 
 from __future__ import annotations
@@ -17,7 +20,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from scipy import sparse
-from scipy.spatial import cKDTree
 
 __all__ = [
     "Graph",
@@ -27,15 +29,17 @@ __all__ = [
     "algebraic_connectivity",
     "Connectivity",
     "link_diff",
+    "disagreement",
     "pair_keys",
     "LinkSet",
     "DENSE_MAX_N",
+    "DENSE_LAMBDA2_MAX_N",
 ]
 
 #: Up to this many agents, neighbour search and neighbourhood sums use dense
 #: all-pairs / incidence arrays (a handful of numpy calls, no per-call set-up);
-#: beyond it, the k-d tree and per-column ``bincount`` scale better.
-#: Measured at N = 4: all-pairs 5.5 us vs tree 10.8 us; the tree wins from N ~ 48.
+#: beyond it, the compiled kernels of :mod:`.kernels` (cell list, one pass per
+#: sum) scale better. Measured at N = 4: all-pairs 5.5 us vs a k-d tree 10.8 us.
 DENSE_MAX_N = 32
 
 _PAIRS: dict[int, tuple[np.ndarray, ...]] = {}
@@ -116,23 +120,24 @@ class LinkSet:
 
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray):
         self.n = n
-        self._table = np.zeros(n * n, dtype=bool)
-        self._table[pair_keys(i, j, n)] = True
-        self._table[pair_keys(j, i, n)] = True
+        #: (N * N,) bool: True at i * N + j for the links (both orders)
+        self.table = np.zeros(n * n, dtype=bool)
+        self.table[pair_keys(i, j, n)] = True
+        self.table[pair_keys(j, i, n)] = True
         self.i, self.j = np.asarray(i).copy(), np.asarray(j).copy()
         self.size = int(self.i.size)
 
     def contains(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """(E,) bool: (i[e], j[e]) is one of the links."""
-        found: np.ndarray = self._table[np.asarray(i) * self.n + np.asarray(j)]
+        found: np.ndarray = self.table[np.asarray(i) * self.n + np.asarray(j)]
         return found
 
 
 def proximity_graph(q: np.ndarray, R: float) -> Graph:
     """G(q): links between agents at most R (m) apart. q: (N, 2), m.
 
-    The link order is deterministic for the same q (lexicographic for small
-    teams, the tree's order beyond), so runs repeat exactly.
+    The links are in lexicographic (a, b) order for every team size, so runs
+    repeat exactly.
     """
     n = q.shape[0]
     if n <= DENSE_MAX_N:
@@ -145,10 +150,9 @@ def proximity_graph(q: np.ndarray, R: float) -> Graph:
             scatter, diff = scatter.take(keep, axis=1), diff.take(keep, axis=0)
             degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
         return Graph(n, a, b, dq, d, degree, scatter, diff)
-    pairs = cKDTree(q).query_pairs(R, output_type="ndarray")
-    a, b = pairs[:, 0], pairs[:, 1]
-    dq = q.take(b, axis=0) - q.take(a, axis=0)
-    d = np.hypot(dq[:, 0], dq[:, 1])
+    from . import kernels  # (numba: loaded by large teams only)
+
+    a, b, dq, d = kernels.pairs_within(q, R)
     degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
     return Graph(n, a, b, dq, d, degree)
 
@@ -188,6 +192,23 @@ def link_diff(graph: Graph, x: np.ndarray) -> np.ndarray:
     return out
 
 
+def disagreement(graph: Graph, x: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """sum_{j in N_i} w_ij (x_j - x_i) for every agent i (minus the weighted
+    Laplacian times x): the consensus sums of the filters and the velocity sum
+    of the controller's sgn term. x: (N, d); w: (L,) per-link weights (w_ab =
+    w_ba), None for 1. Returns (N, d). Equals ``link_sum(graph, w[:, None] *
+    link_diff(graph, x))``: for small teams it is that product, beyond it one
+    compiled pass over the links."""
+    out: np.ndarray
+    if graph.scatter is not None:
+        f = link_diff(graph, x)
+        out = graph.scatter @ (f if w is None else w[:, None] * f)
+        return out
+    from . import kernels
+
+    return kernels.weighted_disagreement(graph.a, graph.b, x, w, graph.n)
+
+
 def laplacian(graph: Graph) -> sparse.csr_matrix:
     """L = Delta - A (Section 2), sparse (N, N)."""
     A = sparse.csr_matrix((np.ones(graph.i.size), (graph.i, graph.j)), shape=(graph.n, graph.n))
@@ -221,19 +242,67 @@ def algebraic_connectivity(graph: Graph) -> float:
     return float(max(np.sort(vals)[1], 0.0))
 
 
-class Connectivity:
-    """lambda_2 of a run's successive graphs, re-solved only when the link set changes.
+#: Up to this many agents :class:`Connectivity` solves lambda_2 densely every
+#: time (a 64 x 64 ``eigvalsh`` is 0.1 ms); beyond, it warm-starts LOBPCG.
+DENSE_LAMBDA2_MAX_N = 64
 
-    The Laplacian depends on the links alone, and a team that keeps its
-    formation keeps them for long stretches; the cached value is exact.
+
+class Connectivity:
+    """lambda_2 of a run's successive graphs, exact where sampled, cheap tick to tick.
+
+    Re-solved only when the link set changes (the Laplacian depends on the
+    links alone). For teams beyond :data:`DENSE_LAMBDA2_MAX_N`, a graph that
+    is not connected has lambda_2 = 0 (one connected-components pass); for a
+    connected one, LOBPCG (``scipy.sparse.linalg.lobpcg``) runs on the sparse
+    Laplacian in the complement of the constant vector, started from the
+    last solve's ``block`` lowest eigenvectors: a team moves little in a tick,
+    so those are nearly this tick's and it converges in a few iterations
+    (measured at N = 1024: 2 iterations, 0.6-0.7 ms on a sparse grid, against
+    12-25 ms for shift-invert Lanczos; 7-18 iterations on a dense, contracting
+    team). It stops at a residual ||L x - lambda x|| <= ``tol`` (the
+    eigenvalue's error is of the order of the residual squared over the gap:
+    ~1e-13 relative, as tested against dense solves); a solve that does not
+    get there, and the first one, start cold from shift-invert Lanczos
+    (:func:`algebraic_connectivity`'s method), which also supplies the vectors.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, block: int = 3, tol: float = 1e-5) -> None:
         self._key: tuple[Any, ...] | None = None
         self._value = float("nan")
+        self.block, self.tol = block, tol
+        self._X: np.ndarray | None = None  # (N, block) the last solve's eigenvectors
+        self.cold_starts = 0
 
     def __call__(self, graph: Graph) -> float:
         key = (graph.n, graph.a.tobytes(), graph.b.tobytes())
         if key != self._key:
-            self._key, self._value = key, algebraic_connectivity(graph)
+            dense = graph.n <= max(DENSE_LAMBDA2_MAX_N, self.block + 2)
+            value = algebraic_connectivity(graph) if dense else self._warm(graph)
+            self._key, self._value = key, value
         return self._value
+
+    def _warm(self, graph: Graph) -> float:
+        import warnings
+
+        from scipy.sparse import csgraph
+        from scipy.sparse.linalg import eigsh, lobpcg
+
+        n = graph.n
+        L = laplacian(graph).tocsr()
+        ncomp, _ = csgraph.connected_components(L, directed=False)
+        if ncomp > 1:
+            return 0.0
+        if self._X is not None and self._X.shape[0] == n:
+            with warnings.catch_warnings():  # (it warns when it stops at maxiter: checked below)
+                warnings.simplefilter("ignore")
+                ones = np.full((n, 1), 1.0 / np.sqrt(n))
+                vals, X = lobpcg(L, self._X, Y=ones, tol=self.tol, maxiter=60, largest=False)
+            res = float(np.linalg.norm(L @ X - X * vals, axis=0).max())
+            if res <= 10.0 * self.tol:
+                self._X = X
+                return float(max(vals.min(), 0.0))
+        self.cold_starts += 1
+        vals, vecs = eigsh(L.tocsc(), k=self.block + 1, sigma=-1e-3, which="LM")
+        order = np.argsort(vals)
+        self._X = np.ascontiguousarray(vecs[:, order[1:]])  # (the lowest is the constant vector, lambda_1 = 0)
+        return float(max(vals[order[1]], 0.0))

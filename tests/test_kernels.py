@@ -1,0 +1,155 @@
+"""The compiled per-link kernels (mjtrack.core.kernels) against the plain numpy
+code of the small-team path, on random graphs on both sides of DENSE_MAX_N,
+with no links at all and with every pair linked."""
+
+import numpy as np
+import pytest
+
+from mjtrack.core import kernels
+from mjtrack.core.control import PotentialController, sigma_of_distance
+from mjtrack.core.guarantees import PotentialParams, _potential
+from mjtrack.core.network import (
+    DENSE_MAX_N,
+    Graph,
+    LinkSet,
+    disagreement,
+    link_diff,
+    link_sum,
+    proximity_graph,
+)
+
+R = 350.0
+N_SIZES = [2, DENSE_MAX_N, DENSE_MAX_N + 1, 150]
+
+
+def _layouts(rng, n):
+    """(name, q): a random team, one with no links (spread 1 km apart), one
+    with every pair linked (inside a 100 m disc), one on exact boundaries."""
+    side = np.ceil(np.sqrt(n))
+    grid = np.stack([np.arange(n) % side, np.arange(n) // side], axis=1)
+    ang = rng.uniform(0, 2 * np.pi, n)
+    return [
+        ("random", rng.uniform(-800, 1500, (n, 2))),
+        ("degree 0", grid * 1000.0 + rng.uniform(-10, 10, (n, 2))),
+        ("complete", 100.0 * np.sqrt(rng.uniform(0, 1, n))[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)),
+        ("boundaries", grid * R),  # neighbours exactly R apart (and diagonals beyond)
+    ]
+
+
+def _all_pairs(q):
+    """The dense reference: every pair a < b within R, lexicographic."""
+    a, b = np.triu_indices(len(q), 1)
+    dq = q[b] - q[a]
+    d = np.hypot(dq[:, 0], dq[:, 1])
+    keep = d <= R
+    return a[keep], b[keep], dq[keep], d[keep]
+
+
+def _sparse_graph(q):
+    """The same graph without the dense operators (the large-team form), for any N."""
+    a, b, dq, d = _all_pairs(q)
+    n = len(q)
+    return Graph(n, a, b, dq, d, np.bincount(a, minlength=n) + np.bincount(b, minlength=n))
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+def test_cell_list_equals_all_pairs_in_order(rng, n):
+    for name, q in _layouts(rng, n):
+        a, b, dq, d = kernels.pairs_within(q, R)
+        ra, rb, rdq, rd = _all_pairs(q)
+        np.testing.assert_array_equal(a, ra, err_msg=name)
+        np.testing.assert_array_equal(b, rb, err_msg=name)
+        np.testing.assert_array_equal(dq, rdq, err_msg=name)
+        np.testing.assert_allclose(d, rd, rtol=4e-16, atol=0, err_msg=name)  # sqrt(x^2 + y^2) vs hypot
+        if name == "degree 0":
+            assert a.size == 0
+        if name == "complete":
+            assert a.size == n * (n - 1) // 2
+        g = proximity_graph(q, R)  # either path: the same links in the same order
+        np.testing.assert_array_equal(g.a, ra)
+        np.testing.assert_array_equal(g.b, rb)
+
+
+def test_cell_list_on_a_huge_spread_and_coincident_points(rng):
+    q = np.vstack([rng.uniform(0, 500, (60, 2)), [[1e7, -1e7], [1e7, -1e7], [-3e6, 0.0]]])
+    a, b, _, d = kernels.pairs_within(q, R)
+    ra, rb, _, rd = _all_pairs(q)
+    np.testing.assert_array_equal(a, ra)
+    np.testing.assert_array_equal(b, rb)
+    assert (60, 61) in set(zip(a.tolist(), b.tolist()))  # the coincident pair, 0 m apart
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+@pytest.mark.parametrize("weighted", [False, True])
+def test_disagreement_equals_link_sum_of_differences(rng, n, weighted):
+    for name, q in _layouts(rng, n):
+        g = proximity_graph(q, R)
+        x = rng.normal(size=(n, 4))
+        w = rng.uniform(0.1, 1.0, g.n_links) if weighted else None
+        ref = np.zeros((n, 4))  # by hand: sum over neighbours j of w_ij (x_j - x_i)
+        for e, (i, j) in enumerate(zip(g.a, g.b)):
+            we = 1.0 if w is None else w[e]
+            ref[i] += we * (x[j] - x[i])
+            ref[j] += we * (x[i] - x[j])
+        np.testing.assert_allclose(disagreement(g, x, w), ref, rtol=1e-12, atol=1e-12, err_msg=name)
+        sg = _sparse_graph(q)  # the compiled pass, whatever N
+        f = link_diff(sg, x) if w is None else w[:, None] * link_diff(sg, x)
+        np.testing.assert_allclose(disagreement(sg, x, w), link_sum(sg, f), rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def _controller(q0, method):
+    return PotentialController(
+        proximity_graph(q0, R), r=50.0, r_a=120.0, r_c=250.0, R=R, eps=0.1, alpha1=20.0, alpha2=20.0,
+        c1=0.04, c2=0.4, b=0.5, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), method=method,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+@pytest.mark.parametrize("method", ["paper", "flocking"])
+def test_fused_pair_terms_equal_the_numpy_path(rng, n, method):
+    for name, q in _layouts(rng, n):
+        q0 = q + rng.normal(0, 40, q.shape)  # G_0 differs from G(q)
+        ctl = _controller(q0, method)
+        sg = _sparse_graph(q)
+        p = rng.normal(0, 20, (n, 2))
+        mask = ctl.initial_link_mask(sg) if method == "paper" else np.zeros(sg.n_links, bool)
+        ref = ctl.potential_force(sg, mask)  # numpy: bands, masks, link_sum
+        align = mask if method == "paper" else np.ones(sg.n_links, bool)
+        ref = ref + ctl.b * np.sign(link_sum(sg, align[:, None] * link_diff(sg, p)))
+        np.testing.assert_allclose(ctl._pair_terms(sg, p), ref, rtol=1e-12, atol=1e-11, err_msg=name)
+        force, vel, kmask = kernels.potential_pass(
+            sg.a, sg.b, sg.dq, sg.dist, p, ctl.initial_links.table, n, eps=0.1, bands=(50.0, 120.0, 250.0, R),
+            sigma_bands=(ctl._sr, ctl._sra, ctl._src, ctl._sR), alpha1=20.0, alpha2=20.0,
+            attract=method == "paper", align_all=method != "paper",
+        )  # fmt: skip
+        np.testing.assert_array_equal(kmask, ctl.initial_link_mask(sg))
+        # the whole command from either graph form (dense operators or not) agrees
+        g = proximity_graph(q, R)
+        args = (q, p, np.hypot(p[:, 0], p[:, 1]) + 20.0, rng.uniform(-3, 3, n), np.zeros((n, 4)))
+        a1, a2 = ctl(*args, g), ctl(*args, sg)
+        np.testing.assert_allclose(a1.u, a2.u, rtol=1e-12, atol=1e-11, err_msg=name)
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+def test_energy_kernel_equals_numpy(rng, n):
+    prm = PotentialParams(50.0, 120.0, 250.0, R, 0.1, 20.0, 20.0, 0.04, 0.4)
+    for name, q in _layouts(rng, n):
+        q0 = q + rng.normal(0, 40, q.shape)
+        g0 = proximity_graph(q0, R)
+        init = LinkSet(n, g0.a, g0.b)
+        sg = _sparse_graph(q)
+        s = sigma_of_distance(sg.dist, 0.1)
+        from mjtrack.core.control import varphi_a, varphi_c
+
+        ref = float(
+            (varphi_a(s, 50.0, 120.0, 20.0, 0.1) + varphi_c(s, 250.0, R, 20.0, 0.1) * init.contains(sg.a, sg.b)).sum()
+        )
+        assert _potential(sg, init, prm) == pytest.approx(ref, rel=1e-12, abs=1e-9), name
+
+
+def test_max_link_distance_equals_numpy(rng):
+    q = rng.uniform(0, 2000, (5, 80, 2))
+    g = _sparse_graph(q[0])
+    d0 = q[:, g.b] - q[:, g.a]
+    np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b), np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
+    np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0]), np.zeros(5))
