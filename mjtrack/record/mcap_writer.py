@@ -28,11 +28,18 @@ rebuilds an indexed ``run.mcap`` from it (stock readers need that; mjtrack's own
 reader also reads the partial file record by record). A chunk a batch (not
 many small ones) keeps the writer's index, held until the file is closed,
 small: about 1 kB a chunk.
+
+The numeric topics and /tf are encoded from the batch's arrays straight to
+protobuf's wire format (:mod:`.wire`: no message object, no Python number
+per value; at N = 1024 the worker went from 22 to 6 ms a tick); the scene
+and the events, written less often, are filled in as protobuf objects. The
+writer is ``mcap``'s; foxglove-sdk's Rust writer was measured against it
+(``python -m mjtrack.bench --only 12``) and the per-message cost was never
+the bottleneck: building the messages was.
 """
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +47,6 @@ import numpy as np
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -52,7 +58,8 @@ from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.duration_pb2 import Duration
 from mcap.writer import CompressionType
-from mcap_protobuf.writer import Writer
+from mcap.writer import Writer as McapWriter
+from mcap_protobuf.schema import register_schema
 
 from ..sim.fields import ESTIMATOR_FIELDS, ESTIMATOR_TOPIC, GROUPS, Tick, TickBatch
 from ..sim.fields import TOPICS as FIELD_TOPICS
@@ -61,6 +68,7 @@ from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_R
 from .ellipse import cov_ellipses
 from .events import EventDetector
 from .schemas import SCHEMAS
+from .wire import FrameTransformsEncoder, MessageEncoder
 
 __all__ = ["McapSink", "TOPICS"]
 
@@ -96,12 +104,16 @@ class McapSink:
         self.n = n = header.n
         self.z_uav = header.altitude_m
         self._f = open(self.path, "wb")  # noqa: SIM115  (closed in close())
-        self.w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w = McapWriter(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w.start(profile="", library="mjtrack (mcap, protobuf)")
+        self._channels: dict[str, int] = {}  # topic -> channel id
         self.w.add_metadata("mjtrack", header.metadata())
         self.w.add_attachment(0, 0, "scenario.toml", "application/toml", header.scenario_toml.encode())
         if header.model_xml:
             self.w.add_attachment(0, 0, "model.xml", "application/xml", header.model_xml.encode())
         self.events = EventDetector(n, header.r_a, header.r, header.initial_i, header.initial_j)
+        self._encoders: dict[Any, MessageEncoder] = {}  # message class -> its wire encoder
+        self._tf_encoder = FrameTransformsEncoder([f"uav{k}" for k in range(n)] + ["target"])
         self.colours = [_colour(c) for c in uav_colours(n)]
         self._templates()
         # The 3D scene is the bulk of a log (links grow as N^2 in dense teams);
@@ -116,14 +128,26 @@ class McapSink:
         computed for the whole batch at once and turned into Python lists, so
         per tick only the protobuf messages are filled in."""
         if len(ticks):
-            pre = _Prepared(ticks)
+            pre = _Prepared(ticks, self._encoder, self.scene_every, self.z_uav)
             for k, tick in enumerate(ticks):
                 self._write_tick(tick, pre, k)
             # Close the chunk and hand it to the OS with every batch, so a hard
             # kill of the run loses only what had not reached this worker.
-            flush = getattr(self.w, "_writer", None)
-            if flush is not None:
-                flush.flush()
+            self.w.flush()
+
+    def _encoder(self, cls: Any) -> MessageEncoder:
+        if cls not in self._encoders:
+            self._encoders[cls] = MessageEncoder(cls.DESCRIPTOR)
+        return self._encoders[cls]
+
+    def _write(self, topic: str, cls: Any, data: bytes, t_ns: int) -> None:
+        """One message of type ``cls`` (its serialised bytes) on ``topic``;
+        the topic's channel and protobuf schema are registered on first use."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self.w.register_channel(topic, "protobuf", register_schema(self.w, cls))
+            self._channels[topic] = ch
+        self.w.add_message(ch, log_time=t_ns, data=data, publish_time=t_ns)
 
     def _write_tick(self, tick: Tick, pre: _Prepared, k: int) -> None:
         t_ns = round(tick.t * 1e9)
@@ -143,7 +167,7 @@ class McapSink:
                 text = es[0].message if len(es) == 1 else f"{len(es)} x {kind}: " + "; ".join(e.message for e in es)
                 msg = Log(level=max(e.level for e in es), message=text, name=kind)
                 msg.timestamp.seconds, msg.timestamp.nanos = sec, ns
-                self.w.write_message("/events", msg, log_time=t_ns, publish_time=t_ns)
+                self._write("/events", Log, msg.SerializeToString(), t_ns)
         self.ticks += 1
 
     def close(self, end: RunEnd) -> None:
@@ -154,44 +178,17 @@ class McapSink:
 
     # -- topics ---------------------------------------------------------------
     def _write_numeric(self, pre: _Prepared, k: int, t_ns: int) -> None:
-        t = pre.t[k]
-        for topic, cls, cols in pre.numeric:
-            self.w.write_message(
-                topic, cls(t=t, **{name: rows[k] for name, rows in cols.items()}), log_time=t_ns, publish_time=t_ns
-            )
+        for topic, cls, messages in pre.numeric:
+            self._write(topic, cls, messages[k], t_ns)
 
     def _write_tf(self, pre: _Prepared, k: int, t_ns: int) -> None:
-        msg = self._tf
-        sec, ns = divmod(t_ns, 1_000_000_000)
-        for tf, (x, y, z, w) in zip(msg.transforms, pre.poses[k]):
-            tf.timestamp.seconds, tf.timestamp.nanos = sec, ns
-            tf.translation.x, tf.translation.y = x, y
-            tf.rotation.z, tf.rotation.w = z, w
-        self.w.write_message("/tf", msg, log_time=t_ns, publish_time=t_ns)
+        xyz, quat = pre.frames(k)
+        self._write("/tf", FrameTransforms, self._tf_encoder.encode(t_ns, xyz, quat), t_ns)
 
     def _templates(self) -> None:
         """Messages reused every tick: only their numbers change (building
         protobuf objects is most of an MCAP writer's cost)."""
         n, z = self.n, self.z_uav
-        self._tf = FrameTransforms(
-            transforms=[
-                FrameTransform(
-                    parent_frame_id="world",
-                    child_frame_id=f"uav{k}",
-                    translation=Vector3(z=z),
-                    rotation=Quaternion(w=1.0),
-                )
-                for k in range(n)
-            ]
-            + [
-                FrameTransform(
-                    parent_frame_id="world",
-                    child_frame_id="target",
-                    translation=Vector3(z=0.0),
-                    rotation=Quaternion(w=1.0),
-                )
-            ]
-        )
         g = _GLYPH_M
         self._uavs = SceneEntity(
             frame_id="world",
@@ -290,28 +287,28 @@ class McapSink:
         del upd.entities[4:]  # the last update's trail segment
         for e in upd.entities:
             e.timestamp.seconds, e.timestamp.nanos = sec, ns
-        poses = pre.poses[k]  # N UAV rows, then the target's: x, y, qz, qw
+        poses = pre.scene_poses(k)  # N UAV rows, then the target's: x, y, qz, qw
         for arrow, (x, y, qz, qw) in zip(self._uavs.arrows, poses):
             p, o = arrow.pose.position, arrow.pose.orientation
             p.x, p.y, o.z, o.w = x, y, qz, qw
         cube = self._target.cubes[0].pose
         cube.position.x, cube.position.y, cube.orientation.z, cube.orientation.w = poses[-1]
-        for line, segs in zip(self._links.lines, (pre.initial_segs[k], pre.other_segs[k])):
+        for line, segs in zip(self._links.lines, pre.segments(k)):
             del line.points[:]
             add = line.points.add
             for x0, y0, x1, y1 in segs:
                 add(x=x0, y=y0, z=z)
                 add(x=x1, y=y1, z=z)
         sp = self._est.spheres
-        for i, (x, y, sx, sy, oz, ow) in enumerate(pre.estimates[k]):
+        for i, (x, y, sx, sy, oz, ow) in enumerate(pre.estimates[k].tolist()):
             dot, ell = sp[2 * i], sp[2 * i + 1]
             dot.pose.position.x, dot.pose.position.y = x, y
             ell.pose.position.x, ell.pose.position.y = x, y
             ell.pose.orientation.z, ell.pose.orientation.w = oz, ow
             ell.size.x, ell.size.y = sx, sy
-        cur = (poses, pre.target[k])
+        cur = (poses, pre.target[k].tolist())
         if self._prev is not None:  # one trail segment per scene update, expiring after TRAIL_S
-            (p0, tg0), tg = self._prev, pre.target[k]
+            (p0, tg0), tg = self._prev, cur[1]
             trail = upd.entities.add()
             trail.CopyFrom(self._trail)
             trail.id = f"trail/{self.ticks}"
@@ -324,69 +321,91 @@ class McapSink:
             lt.add(x=tg0[0], y=tg0[1], z=0.5)
             lt.add(x=tg[0], y=tg[1], z=0.5)
         self._prev = cur
-        self.w.write_message("/scene", upd, log_time=t_ns, publish_time=t_ns)
+        self._write("/scene", SceneUpdate, upd.SerializeToString(), t_ns)
 
 
-def _columns(
-    fields: Any, get: Any, group: str, K: int, n: int, off: np.ndarray, present: Any = None
-) -> dict[str, list]:
-    """The protobuf columns of ``fields`` for K ticks as Python lists, one
-    entry per tick (``get(name)`` gives a field's batch array)."""
-    cols: dict[str, list] = {}
+def _columns(fields: Any, get: Any, group: str, K: int, n: int, present: Any = None) -> dict[str, np.ndarray]:
+    """The protobuf columns of ``fields`` for K ticks, as arrays: (K, ...) per
+    tick, or for links the concatenated links of all ticks (``get(name)``
+    gives a field's batch array)."""
+    cols: dict[str, np.ndarray] = {}
     for f in fields:
         if present is not None and not present(f.name):
             continue
         a = get(f.name)
         if group == "link":
-            cols[f.cols[0]] = [a[lo:hi].tolist() for lo, hi in itertools.pairwise(off)]
+            cols[f.cols[0]] = a
             continue
         flat = a.reshape(K, n, f.size) if group == "uav" else a.reshape(K, f.size)
         if f.flattened:
-            cols[f.cols[0]] = flat.reshape(K, -1).tolist()
+            cols[f.cols[0]] = flat.reshape(K, -1)
         else:
             for c, name in enumerate(f.cols):
-                cols[name] = flat[..., c].tolist()
+                cols[name] = flat[..., c]
     return cols
 
 
 class _Prepared:
-    """One batch's numbers as Python lists, indexed by the tick within the batch."""
+    """One batch's messages and numbers, indexed by the tick within the batch:
+    the numeric topics' messages already encoded (every tick), the frames
+    for /tf, and the scene's numbers as Python lists for the ticks that
+    write /scene (every ``scene_every``-th)."""
 
-    def __init__(self, b: TickBatch):
+    def __init__(self, b: TickBatch, encoder: Any, scene_every: int, z_uav: float):
         K, n = b.q.shape[:2]
         x, M = b.x_hat, b.M
-        self.t = b.t.tolist()
-        # The numeric topics: (topic, message class, {column: per-tick values}),
-        # one per group of FIELDS, then one per shadow estimator.
+        self.z_uav = z_uav
+        # The numeric topics: (topic, message class, [bytes per tick]), one per
+        # group of FIELDS, then one per shadow estimator.
         off = b.link_offsets
-        self.numeric: list[tuple[str, Any, dict[str, list]]] = []
+        self.numeric: list[tuple[str, Any, list[bytes]]] = []
         for (topic, cls), group in zip(_NUMERIC, FIELD_TOPICS):
-            self.numeric.append((topic, cls, _columns(GROUPS[group], b.column, group, K, n, off)))
+            cols = _columns(GROUPS[group], b.column, group, K, n)
+            self.numeric.append((topic, cls, encoder(cls).encode_ticks(b.t, cols, off if group == "link" else None)))
         for m in b.methods:
+            cls = SCHEMAS["estimator"]
             cols = _columns(
                 ESTIMATOR_FIELDS,
                 lambda name, m=m: b.column(f"{m}/{name}"),
                 "uav",
                 K,
                 n,
-                off,
                 present=lambda name, m=m: f"{m}/{name}" in b.__dict__,
             )
-            self.numeric.append((ESTIMATOR_TOPIC.format(method=m), SCHEMAS["estimator"], cols))
+            self.numeric.append((ESTIMATOR_TOPIC.format(method=m), cls, encoder(cls).encode_ticks(b.t, cols, None)))
         # Poses for /tf and the glyphs: (K, N + 1, 4) x, y, qz, qw; the target faces its velocity.
         th = np.arctan2(b.target[:, 3], b.target[:, 2])
         uav = np.concatenate([b.q, np.sin(b.heading / 2)[..., None], np.cos(b.heading / 2)[..., None]], axis=2)
         tgt = np.stack([b.target[:, 0], b.target[:, 1], np.sin(th / 2), np.cos(th / 2)], axis=1)[:, None]
-        self.poses = np.concatenate([uav, tgt], axis=1).tolist()
-        self.target = b.target.tolist()
-        # Estimates with their 2-sigma ellipses: x, y, diameters, orientation (qz, qw).
-        ax, ay, ang = cov_ellipses(M[:, :, :2, :2].reshape(-1, 2, 2), 2.0)
-        est = np.stack([x[..., 0].ravel(), x[..., 1].ravel(), 2 * ax, 2 * ay, np.sin(ang / 2), np.cos(ang / 2)], axis=1)
-        self.estimates = est.reshape(K, n, 6).tolist()
-        # Link segments x0, y0, x1, y1, per tick, split initial / later.
-        kk = np.repeat(np.arange(K), np.diff(off))
-        segs = np.concatenate([b.q[kk, b.link_i], b.q[kk, b.link_j]], axis=1)  # (L, 4)
-        self.initial_segs, self.other_segs = (
-            [s.tolist() for s in np.split(segs[sel], np.cumsum(np.bincount(kk[sel], minlength=K))[:-1])]
-            for sel in (b.link_initial, ~b.link_initial)
+        self.poses = np.concatenate([uav, tgt], axis=1)
+        self.target = b.target
+        scene = np.flatnonzero(b.k % scene_every == 0)
+        self._scene_row = {int(k): r for r, k in enumerate(scene)}
+        # Estimates with their 2-sigma ellipses (scene ticks): x, y, diameters, orientation (qz, qw).
+        ax, ay, ang = cov_ellipses(M[scene, :, :2, :2].reshape(-1, 2, 2), 2.0)
+        xs = x[scene]
+        est = np.stack(
+            [xs[..., 0].ravel(), xs[..., 1].ravel(), 2 * ax, 2 * ay, np.sin(ang / 2), np.cos(ang / 2)], axis=1
         )
+        est = est.reshape(scene.size, n, 6)
+        self.estimates = {int(k): est[r] for k, r in self._scene_row.items()}
+        self._b = b
+
+    def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Translations (N + 1, 3) and rotations (N + 1, 4) x, y, z, w of tick k's /tf."""
+        p = self.poses[k]
+        z = np.full(p.shape[0], self.z_uav)
+        z[-1] = 0.0  # (the target is on the ground)
+        zero = np.zeros(p.shape[0])
+        return np.stack([p[:, 0], p[:, 1], z], axis=1), np.stack([zero, zero, p[:, 2], p[:, 3]], axis=1)
+
+    def scene_poses(self, k: int) -> list:
+        return self.poses[k].tolist()
+
+    def segments(self, k: int) -> tuple[list, list]:
+        """Tick k's link segments x0, y0, x1, y1: the initial links', the others'."""
+        b = self._b
+        lo, hi = int(b.link_offsets[k]), int(b.link_offsets[k + 1])
+        i, j, init = b.link_i[lo:hi], b.link_j[lo:hi], b.link_initial[lo:hi]
+        segs = np.concatenate([b.q[k, i], b.q[k, j]], axis=1)  # (L, 4)
+        return segs[init].tolist(), segs[~init].tolist()

@@ -1,0 +1,195 @@
+"""Protobuf wire encoding straight from numpy arrays, for the per-tick MCAP messages.
+
+Filling protobuf objects costs a Python call per number (``tolist`` and a
+repeated field's ``extend``, or an attribute per transform): at N = 1024
+that was 22 ms a tick, twice the simulation's own tick. The numbers of a
+tick already sit in numpy arrays, and protobuf's wire format for them is
+simple, so these encoders write the bytes directly (Google's protobuf
+encoding guide, "Packed Repeated Fields"):
+
+* a message is a sequence of (key, value) records, key = field number << 3 |
+  wire type; doubles are wire type 1 (8 bytes, little-endian), varints wire
+  type 0, and length-delimited values (packed repeated scalars, strings,
+  sub-messages) wire type 2 with a varint length first;
+* proto3 omits fields at their default (0), but a parser accepts them
+  written out, and fields in any order: every field is always written, the
+  fixed parts of a sub-message first.
+
+What comes out parses (with the schemas the log embeds) to the same
+messages as filling the protobuf classes would give; the tests check it
+against those classes, field by field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["varint", "varints", "MessageEncoder", "FrameTransformsEncoder"]
+
+_DOUBLE, _VARINT, _LEN = 1, 0, 2
+_F8 = np.dtype("<f8")
+
+
+def varints(v: np.ndarray) -> bytes:
+    """Concatenated base-128 varints of non-negative integers v (any shape):
+    each value's 7-bit groups, low first, all but its last with the high bit
+    set; as a (values, groups) byte matrix masked to each value's length."""
+    v = np.asarray(v).astype(np.uint64, copy=False).ravel()
+    if not v.size:
+        return b""
+    top = int(v.max())
+    m = max(1, (top.bit_length() + 6) // 7)  # groups of the largest value
+    shifts = np.arange(m, dtype=np.uint64) * np.uint64(7)
+    groups = (v[:, None] >> shifts) & np.uint64(0x7F)  # (L, m)
+    size = np.ones(v.size, np.int64)
+    for k in range(1, m):
+        size += v >= np.uint64(1) << np.uint64(7 * k)
+    col = np.arange(m)
+    more = col[None, :] < (size[:, None] - 1)
+    out = (groups | (more.astype(np.uint64) << np.uint64(7))).astype(np.uint8)
+    return out[col[None, :] < size[:, None]].tobytes()
+
+
+def varint(v: int) -> bytes:
+    """The base-128 varint of one non-negative integer."""
+    out = bytearray()
+    while v > 0x7F:
+        out.append(v & 0x7F | 0x80)
+        v >>= 7
+    out.append(v)
+    return bytes(out)
+
+
+def _key(number: int, wire: int) -> bytes:
+    return varint(number << 3 | wire)
+
+
+_len = varint
+
+
+class MessageEncoder:
+    """Encodes one flat message type (scalars and repeated scalars only, the
+    ``mjtrack.*`` schemas of :mod:`.schemas`) from numpy columns.
+
+    descriptor: the message's protobuf descriptor (its fields' numbers,
+    types and labels are read from it).
+    """
+
+    def __init__(self, descriptor):
+        from google.protobuf.descriptor import FieldDescriptor as FD
+
+        self.fields = []  # (name, key, kind, repeated)
+        for f in descriptor.fields:
+            if f.type == FD.TYPE_DOUBLE:
+                kind = "f8"
+            elif f.type in (FD.TYPE_UINT32, FD.TYPE_UINT64, FD.TYPE_BOOL):
+                kind = "varint"
+            else:
+                raise TypeError(f"{descriptor.full_name}.{f.name}: type {f.type} is not a flat scalar")
+            repeated = bool(f.is_repeated)
+            wire = _LEN if repeated else (_DOUBLE if kind == "f8" else _VARINT)
+            self.fields.append((f.name, _key(f.number, wire), kind, repeated))
+
+    def encode(self, values: Mapping[str, np.ndarray | float | int]) -> bytes:
+        """One message: ``values`` maps field names to a scalar or a 1-D array
+        (repeated fields); a field that is absent is left out (its default)."""
+        parts: list[bytes] = []
+        for name, key, kind, repeated in self.fields:
+            if name not in values:
+                continue
+            v = values[name]
+            if repeated:  # (packed: proto3's default, and what the schemas declare)
+                a = np.asarray(v)
+                if not a.size:
+                    continue
+                data = a.astype(_F8, copy=False).tobytes() if kind == "f8" else varints(a)
+                parts += (key, _len(len(data)), data)
+            elif kind == "f8":
+                parts += (key, np.asarray(v, _F8).tobytes())
+            else:
+                parts += (key, varint(int(v)))
+        return b"".join(parts)
+
+    def encode_ticks(self, t: np.ndarray, columns: Mapping[str, np.ndarray], offsets: np.ndarray | None) -> list[bytes]:
+        """K messages, one per tick: field ``t`` from t (K,), every other from
+        ``columns``: (K, ...) arrays taken row by row, or, with ``offsets``
+        (K + 1,), concatenated per-tick runs (tick k's in [offsets[k],
+        offsets[k + 1]))."""
+        out = []
+        for k in range(t.size):
+            if offsets is None:
+                vals = {name: col[k].ravel() if col.ndim > 1 else col[k] for name, col in columns.items()}
+            else:
+                lo, hi = int(offsets[k]), int(offsets[k + 1])
+                vals = {name: col[lo:hi] for name, col in columns.items()}
+            vals["t"] = t[k]
+            out.append(self.encode(vals))
+        return out
+
+
+class FrameTransformsEncoder:
+    """``foxglove.FrameTransforms`` with one transform per frame, built from
+    arrays: each transform is its fixed bytes (parent and child frame ids),
+    then the tick's timestamp, translation and rotation, written into one
+    buffer with numpy.
+
+    children: the child frame ids; parent: the parent frame's.
+    """
+
+    # FrameTransform: timestamp 1, parent_frame_id 2, child_frame_id 3, translation 4 (Vector3 x, y, z: 1-3),
+    # rotation 5 (Quaternion x, y, z, w: 1-4); Timestamp: seconds 1, nanos 2; FrameTransforms: transforms 1.
+    _VEC = 3 * 9  # three (key, double)
+    _QUAT = 4 * 9
+
+    def __init__(self, children: Sequence[str], parent: str = "world"):
+        p = parent.encode()
+        self._static = [b"\x12" + _len(len(p)) + p + b"\x1a" + _len(len(c.encode())) + c.encode() for c in children]
+        self.n = len(children)
+        geo = np.zeros((self.n, 2 + self._VEC + 2 + self._QUAT), np.uint8)  # translation then rotation, with keys
+        geo[:, 0], geo[:, 1] = 0x22, self._VEC
+        geo[:, 2 + self._VEC], geo[:, 3 + self._VEC] = 0x2A, self._QUAT
+        for c, key in enumerate((0x09, 0x11, 0x19)):
+            geo[:, 2 + 9 * c] = key
+        for c, key in enumerate((0x09, 0x11, 0x19, 0x21)):
+            geo[:, 4 + self._VEC + 9 * c] = key
+        self._geo = geo
+        self._layouts: dict[int, tuple[bytes, np.ndarray, np.ndarray]] = {}  # by the timestamp's length
+
+    def _prepare(self, ts_len: int) -> tuple[bytes, np.ndarray, np.ndarray]:
+        """The message with zeros where the numbers go, and where they go."""
+        dyn = 2 + ts_len + self._geo.shape[1]  # (timestamp key and length, its bytes, the geometry)
+        chunks: list[bytes] = []
+        where: list[int] = []
+        pos = 0
+        for s in self._static:
+            inner = len(s) + dyn
+            head = b"\x0a" + _len(inner)
+            chunks += (head, s, bytes(dyn))
+            pos += len(head) + len(s)
+            where.append(pos)
+            pos += dyn
+        template = b"".join(chunks)
+        start = np.array(where, np.int64)
+        ts_at = start[:, None] + np.arange(2 + ts_len)
+        geo_at = start[:, None] + 2 + ts_len + np.arange(self._geo.shape[1])
+        return template, ts_at, geo_at
+
+    def encode(self, t_ns: int, xyz: np.ndarray, quat: np.ndarray) -> bytes:
+        """One message at time t_ns (ns) for the frames' translations xyz
+        (n, 3) m and rotations quat (n, 4) as x, y, z, w."""
+        sec, nanos = divmod(int(t_ns), 1_000_000_000)
+        ts = b"\x08" + varint(sec) + b"\x10" + varint(nanos)
+        if len(ts) not in self._layouts:
+            self._layouts[len(ts)] = self._prepare(len(ts))
+        template, ts_at, geo_at = self._layouts[len(ts)]
+        buf = np.frombuffer(template, np.uint8).copy()
+        buf[ts_at] = np.frombuffer(b"\x0a" + _len(len(ts)) + ts, np.uint8)
+        geo = self._geo.copy()
+        nums = np.ascontiguousarray(np.concatenate([xyz, quat], axis=1), _F8)  # (n, 7)
+        cols = [3 + 9 * c for c in range(3)] + [5 + self._VEC + 9 * c for c in range(4)]
+        for c, at in enumerate(cols):
+            geo[:, at : at + 8] = nums[:, c : c + 1].view(np.uint8)
+        buf[geo_at] = geo
+        return buf.tobytes()

@@ -1,0 +1,78 @@
+"""The numpy protobuf encoders of the MCAP writer against protobuf's own classes."""
+
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+from mjtrack.record.schemas import SCHEMAS
+from mjtrack.record.wire import FrameTransformsEncoder, MessageEncoder, varints
+
+
+def _varint_ref(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, v = v & 0x7F, v >> 7
+        out.append(b | (0x80 if v else 0))
+        if not v:
+            return bytes(out)
+
+
+def test_varints_equal_the_textbook_encoding(rng):
+    v = np.concatenate([[0, 1, 127, 128, 16383, 16384, 2**32 - 1, 2**63], rng.integers(0, 2**40, 200)]).astype(
+        np.uint64
+    )
+    assert varints(v) == b"".join(_varint_ref(int(x)) for x in v)
+    assert varints(np.array([], np.uint64)) == b""
+
+
+@pytest.mark.parametrize("group", sorted(SCHEMAS))
+@pytest.mark.parametrize("n", [0, 1, 5, 300])
+def test_message_encoder_equals_protobuf(rng, group, n):
+    cls = SCHEMAS[group]
+    values, kwargs = {}, {}
+    for f in cls.DESCRIPTOR.fields:
+        size = n * (16 if f.name == "cov" else 1)
+        if f.type == f.TYPE_DOUBLE:
+            v = rng.normal(0, 1e3, size) if f.is_repeated else rng.normal()
+            if f.is_repeated and size:
+                v[0] = 0.0  # zeros (which proto3 leaves out of singular fields) and extremes
+                v[-1] = -1e300
+        elif f.type == f.TYPE_BOOL:
+            v = rng.uniform(size=size) < 0.5 if f.is_repeated else bool(rng.uniform() < 0.5)
+        else:
+            v = rng.integers(0, 5000, size) if f.is_repeated else int(rng.integers(0, 5000))
+        values[f.name] = v
+        kwargs[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+    data = MessageEncoder(cls.DESCRIPTOR).encode(values)
+    assert cls.FromString(data) == cls(**kwargs)
+
+
+def test_message_encoder_singular_zero_and_nan_round_trip():
+    cls = SCHEMAS["team"]
+    msg = cls.FromString(MessageEncoder(cls.DESCRIPTOR).encode({"t": 0.0, "mean_error": float("nan"), "n_links": 0}))
+    assert msg.t == 0.0 and np.isnan(msg.mean_error) and msg.n_links == 0
+
+
+@pytest.mark.parametrize("n", [1, 4, 130])
+def test_frame_transforms_encoder_equals_protobuf(rng, n):
+    names = [f"uav{k}" for k in range(n)] + ["target"]
+    enc = FrameTransformsEncoder(names)
+    for t_ns in (0, 123_456_789, 5 * 10**9 + 7, 3600 * 10**9):  # the timestamp's varints change length
+        xyz = rng.normal(0, 1e3, (n + 1, 3))
+        xyz[0] = 0.0
+        quat = np.zeros((n + 1, 4))
+        quat[:, 2], quat[:, 3] = np.sin(0.3 * np.arange(n + 1)), np.cos(0.3 * np.arange(n + 1))
+        ref = FrameTransforms()
+        for k, name in enumerate(names):
+            tf = FrameTransform(
+                parent_frame_id="world",
+                child_frame_id=name,
+                translation=Vector3(x=xyz[k, 0], y=xyz[k, 1], z=xyz[k, 2]),
+                rotation=Quaternion(x=quat[k, 0], y=quat[k, 1], z=quat[k, 2], w=quat[k, 3]),
+            )
+            tf.timestamp.seconds, tf.timestamp.nanos = divmod(t_ns, 1_000_000_000)
+            ref.transforms.append(tf)
+        assert FrameTransforms.FromString(enc.encode(t_ns, xyz, quat)) == ref
