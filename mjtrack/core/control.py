@@ -212,6 +212,23 @@ class PotentialController:
             u += self.b * np.sign(inbox.sum(dp))
         return u
 
+    def _pair_terms(self, graph: Graph, p: np.ndarray) -> np.ndarray:
+        """The potential force and the sgn velocity term of Eq. (15), (N, 2),
+        from :func:`.kernels.potential_pass` (what :meth:`potential_force` and
+        the ``link_sum`` of the velocities give, in one pass)."""
+        from . import kernels  # (numba: loaded by large teams only)
+
+        paper = self.method == "paper"
+        force, vel, _mask = kernels.potential_pass(
+            graph.a, graph.b, graph.dq, graph.dist, p, self.initial_links.table, self.n,
+            eps=self.eps, bands=(self.r, self.r_a, self.r_c, self.R),
+            sigma_bands=(self._sr, self._sra, self._src, self._sR),
+            alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
+        )  # fmt: skip
+        if self.b:
+            force += self.b * np.sign(vel)
+        return force
+
     def __call__(
         self,
         q: np.ndarray,
@@ -232,6 +249,8 @@ class PotentialController:
         """
         if inbox is not None:
             u = self._neighbour_terms(q, p, inbox)
+        elif graph.scatter is None:  # a large team: every pair term in one compiled pass over the links
+            u = self._pair_terms(graph, p)
         elif self.method == "flocking":  # Olfati-Saber's flocking: no link kept, alignment with all current neighbours
             u = self.potential_force(graph, np.zeros(graph.a.size, bool))
             if self.b:

@@ -42,7 +42,7 @@ each UAV runs a textbook Kalman filter on its own measurements.
 
 The measurement update uses the covariance form (a 2 x 2 inverse, no
 inversion of P); it equals the information form above exactly in exact
-arithmetic. Neighbour sums are over the graph's links (``network.link_sum``),
+arithmetic. Neighbour sums are over the graph's links (``network.disagreement``),
 so UAV i reads only x_bar_j of its current neighbours j: locality is a
 property of the data flow, and a test checks it.
 """
@@ -55,7 +55,7 @@ from typing import Protocol
 import numpy as np
 
 from .comms import Inbox
-from .network import Graph, link_diff, link_sum
+from .network import Graph, disagreement
 
 __all__ = [
     "kcf_update",
@@ -121,16 +121,16 @@ def kcf_update(
     x_hat = x_bar + (innovation[:, None, :] @ Kt)[:, 0]  # x_bar + K (z - H x_bar)
     if eps > 0.0 and (graph.a.size if inbox is None else inbox.i.size):
         if inbox is None:
-            disagreement = link_sum(graph, link_diff(graph, x_bar))  # sum_{j in N_i} (x_bar_j - x_bar_i)
+            dis = disagreement(graph, x_bar)  # sum_{j in N_i} (x_bar_j - x_bar_i)
             degree = graph.degree
         else:  # the priors received: sum over the messages of (x_bar_j - x_bar_i)
-            disagreement = inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0))
+            dis = inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0))
             degree = inbox.degree
         gamma = eps / (1.0 + np.sqrt(np.add.reduce(M * M, axis=(1, 2))))  # eps / (1 + ||M_i||_F)
         if degree_normalised:
             gamma /= np.maximum(degree, 1)
         # gamma_i M_i sum(...), as a row times M_i (M_i is symmetric)            Eq. (3)
-        x_hat += ((gamma[:, None] * disagreement)[:, None, :] @ M)[:, 0]
+        x_hat += ((gamma[:, None] * dis)[:, None, :] @ M)[:, 0]
     return x_hat, M
 
 
@@ -378,7 +378,7 @@ class InformationConsensusFilter:
             w = 1.0 / (1.0 + np.maximum(deg[graph.a], deg[graph.b]))  # Metropolis-Hastings, (L,)
             state = np.concatenate([v, V.reshape(n, 16)], axis=1)  # (N, 20): one exchange a round
             for _ in range(self.iterations):
-                state = state + link_sum(graph, w[:, None] * link_diff(graph, state))
+                state = state + disagreement(graph, state, w)
             v, V = state[:, :4], state[:, 4:].reshape(n, 4, 4)
         elif self.iterations and inbox is not None and inbox.i.size:
             fresh = inbox.age == 0
