@@ -76,8 +76,7 @@ def render(
     from ..record.video import VideoError, render_ticks
 
     opts = video_options(fps, resolution, camera)
-    out = out or log.with_suffix(".mp4")
-    if out.suffix.lower() != ".mp4":
+    if out is not None and out.suffix.lower() != ".mp4":
         fail(f"--out: {out}: must end in .mp4")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -91,6 +90,7 @@ def render(
         warn(str(w.message))
     if first is None:
         fail(f"{log}: no complete tick in the log: nothing to render")
+    out = out or log.with_suffix(".mp4")  # (a readable log has a file name)
     prepare_out(out.parent, "--out")
     still = out.with_suffix(".png")
     with warnings.catch_warnings():  # (said above)

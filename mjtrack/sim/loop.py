@@ -54,7 +54,7 @@ from .summary import SummaryMetrics
 __all__ = ["Simulation", "RunParts", "RNG_STREAMS", "RunInterrupted", "NonFiniteState", "STOP_SIGNALS"]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
-RNG_STREAMS = ("target", "sensing", "initial_estimate", "comms", "detection")
+RNG_STREAMS = ("target", "sensing", "initial_estimate", "comms", "detection", "wind", "airframe")
 
 
 @dataclass

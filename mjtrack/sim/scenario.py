@@ -392,6 +392,44 @@ class MujocoSection(_Section):
     thrust_margin: PositiveFloat = 1.5
     target_mass_kg: PositiveFloat = 1500.0
     target_servo_tau_s: PositiveFloat = 0.02
+    #: "servo": the turn rate is servoed directly (the fidelity reference, close to
+    #: Eq. (10)); "bank_to_turn": a coordinated turn, w = g tan(phi) / V_air, from a
+    #: bank angle phi with first-order roll dynamics and bank and roll-rate limits.
+    airframe: Literal["servo", "bank_to_turn"] = "servo"
+    bank_limit_rad: Annotated[float, Field(strict=True, gt=0, lt=1.4, allow_inf_nan=False)] = 0.785  # 45 deg
+    roll_rate_limit_rps: PositiveFloat = 1.047  # 60 deg/s
+    roll_tau_s: PositiveFloat = 0.3  # first-order roll response, bank command -> bank angle
+    #: per-UAV spread of mass and drag: each UAV's m and c are scaled by 1 + U(-s, s),
+    #: drawn from the run's ``airframe`` stream; the autopilot stays tuned for the nominal values.
+    mass_spread: Annotated[float, Field(strict=True, ge=0, lt=1, allow_inf_nan=False)] = 0.0
+
+
+class WindSection(_Section):
+    """[wind]: the air the UAVs fly through (see :mod:`mjtrack.core.wind`).
+
+    * ``speed_mps``, ``direction_rad``: the steady wind; the direction is where
+      it blows *towards*, counter-clockwise from the world x axis (add pi for
+      the meteorological "from" direction).
+    * ``turbulence``: "none" or "dryden" (a frozen Dryden field, MIL-F-8785C,
+      each UAV seeing it at its own position, from the run's ``wind`` stream).
+    * ``turbulence_intensity_mps``, ``scale_length_m``: sigma_u and L_u; the
+      defaults are MIL-F-8785C's low-altitude values at 100 m for moderate
+      turbulence (W20 = 15.4 m/s): 2.1 m/s and 262 m.
+
+    The target is a ground vehicle and feels no wind; the kinematic plant is
+    the ideal Eq. (10) and ignores it.
+    """
+
+    speed_mps: Annotated[float, Field(strict=True, ge=0, le=100, allow_inf_nan=False)] = 0.0
+    direction_rad: FiniteFloat = 0.0
+    turbulence: Literal["none", "dryden"] = "none"
+    turbulence_intensity_mps: Annotated[float, Field(strict=True, ge=0, le=50, allow_inf_nan=False)] = 2.1
+    scale_length_m: PositiveFloat = 262.0
+
+    @property
+    def active(self) -> bool:
+        """Whether there is any air motion at all."""
+        return self.speed_mps > 0 or (self.turbulence == "dryden" and self.turbulence_intensity_mps > 0)
 
 
 class Scenario(_Section):
@@ -410,6 +448,7 @@ class Scenario(_Section):
     control: ControlSection = ControlSection()
     uavs: UavsSection  # required: there is no default team
     mujoco: MujocoSection = MujocoSection()
+    wind: WindSection = WindSection()
     comms: CommsSection = CommsSection()
     faults: FaultsSection = FaultsSection()
     sweep: SweepSection | None = None  # a recipe for ``mjtrack sweep``; not part of a run
