@@ -220,8 +220,9 @@ def test_analyze_two_plants_side_by_side(real, tmp_path):
     assert [r["plant"] for r in doc["runs"]] == ["mujoco", "kinematic"]
     for f in ("comparison_error.png", "fidelity.png", "run0/error.png", "run1/error.png"):
         assert (out / f).stat().st_size > 1000, f
-    # claims (claim, a column per run) and metrics (metric, a column per run, how to read it)
-    assert (out / "report.html").read_text().count("<th>") == (1 + 2) + (1 + 2 + 1)
+    # claims (claim, a column per run), metrics (metric, a column per run, how to read it) and
+    # Proposition 3's conditions (condition, a column per run)
+    assert (out / "report.html").read_text().count("<th>") == (1 + 2) + (1 + 2 + 1) + (1 + 2)
 
 
 def test_export_tables(real, tmp_path):

@@ -201,3 +201,42 @@ def test_camera_fit_is_tight_and_centred():
     lo, hi = uv.min(axis=0), uv.max(axis=0)
     assert 200 - 1 <= lo[0] and hi[0] <= 620 + 1 and 20 - 1 <= lo[1] and hi[1] <= 400 + 1
     assert max((hi[0] - lo[0]) / 420, (hi[1] - lo[1]) / 380) > 0.97  # fills the rectangle's long side
+
+
+def _decor_colours(fr: FrameRenderer, f) -> list[tuple[float, ...]]:
+    """The colours of the overlay geoms the renderer's scene holds for frame ``f``."""
+    import mujoco
+
+    fr.frame(f, text=False)
+    scn = fr.renderer.scene
+    return [
+        tuple(np.round(scn.geoms[k].rgba, 3))
+        for k in range(scn.ngeom)
+        if scn.geoms[k].category == mujoco.mjtCatBit.mjCAT_DECOR
+    ]
+
+
+def test_lost_links_are_dashed_and_failed_uavs_crossed_out():
+    """A lossy run's frames: every link that lost a packet this tick drawn as
+    orange dashes (at least two), a failed UAV as a grey cross; the legend says so.
+    A perfect network draws neither."""
+    from mjtrack.style import FAILED_UAV_RGBA, LOST_LINK_RGBA
+
+    lossy = ROOT / "scenarios" / "lossy_swarm16.toml"  # UAV 9 fails at 30 s
+    run = mjtrack.run(lossy, plant="kinematic", duration_s=31.0, covariances=True)
+    ticks = list(run.ticks)
+    fr = FrameRenderer(run.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+    last = list(frame_states(ticks, 10))[-1]
+    colours = _decor_colours(fr, last)
+    lost = int((last.tick.link_delivered < 2).sum())
+    assert lost > 0 and not last.tick.alive[9] and last.tick.alive.sum() == 15
+    orange = tuple(np.round(np.float32(LOST_LINK_RGBA), 3))
+    grey = tuple(np.round(np.float32(FAILED_UAV_RGBA), 3))
+    assert colours.count(orange) >= 2 * lost
+    assert colours.count(grey) == 2  # one cross: two strokes
+    legend_rows = fr._legend.shape[0]  # (the legend has two more rows: lost link, failed UAV)
+    perfect = mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=2.0, covariances=True)
+    fr = FrameRenderer(perfect.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+    colours = _decor_colours(fr, list(frame_states(list(perfect.ticks), 10))[-1])
+    assert orange not in colours and grey not in colours
+    assert legend_rows > fr._legend.shape[0]

@@ -75,7 +75,7 @@ def _analyze(logs, out, capsys):
 def test_report_rows_links_and_sentences(recorded, tmp_path, capsys):
     k, _ = recorded
     page = _analyze([k / "run.mcap"], tmp_path, capsys)
-    claims, metrics = page.tables
+    claims, metrics, conditions = page.tables  # (no shadow estimators: no estimator table)
     assert all(len(r) == len(claims[0]) == 2 for r in claims)  # no ragged rows
     assert all(len(r) == len(metrics[0]) == 3 for r in metrics)
     rows = {r[0]: r for r in metrics}
@@ -126,12 +126,14 @@ def test_report_in_headless_chromium(recorded, tmp_path, capsys):
     one = tmp_path / "one"
     page = _analyze([k / "run.mcap"], one, capsys)
     found, console = _chromium(one / "report.html", tmp_path)
-    assert found == {"n": len(page.imgs), "bad": [], "title": "mjtrack report"} and found["n"] == 6
+    assert (
+        found == {"n": len(page.imgs), "bad": [], "title": "mjtrack report"} and found["n"] == 8
+    )  # 7 figures and the still
     assert console == []
     two = tmp_path / "two"
     page = _analyze([m / "run.mcap", k / "run.mcap"], two, capsys)
     found, console = _chromium(two / "report.html", tmp_path)
-    assert found["bad"] == [] and found["n"] == len(page.imgs) == 13 and console == []
+    assert found["bad"] == [] and found["n"] == len(page.imgs) == 17 and console == []
 
 
 @pytest.mark.slow
@@ -188,7 +190,48 @@ def test_figures_say_what_they_show(recorded, captured, tmp_path):
     # error: mathtext label, one legend entry per UAV
     ax = captured["error"].axes[0]
     assert ax.get_ylabel() == r"estimation error $\|q_\xi - \hat{q}_i\|$ (m)"
-    assert _legend(ax) == ["UAV 0", "UAV 1", "UAV 2", "UAV 3", "mean over UAVs"]
+    assert _legend(ax) == ["UAV 0", "UAV 1", "UAV 2", "UAV 3", "mean over UAVs (kcf)"]
+    # the paper's metric: the full-state error, with its own label
+    ax = captured["state_error"].axes[0]
+    assert "Figs. 4, 8" in ax.get_title() and r"\eta_i" in ax.get_ylabel()
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), run.mean_state_error)
+    # NEES against the chi-square band of a consistent filter for 4 UAVs: chi2(16) / 4
+    ax = captured["nees"].axes[0]
+    band = ax.patches[0]  # (axhspan: a rectangle in data units along y)
+    lo, hi = band.get_y(), band.get_y() + band.get_height()
+    assert lo == pytest.approx(6.908 / 4, rel=1e-3) and hi == pytest.approx(28.845 / 4, rel=1e-3)
+
+
+def test_shadow_estimators_and_the_guarantee_in_report_figures_and_cli(tmp_path, captured, capsys):
+    """Shadows are drawn beside the primary estimator, tabled with their ratio to
+    the centralized filter, and the CLI prints them and Proposition 3's verdict."""
+    out = tmp_path / "run"
+    args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "15", "--no-rerun", "--no-progress"]
+    assert main([*args, "--set", 'estimation.shadow=["centralized","local"]', "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    for method in ("centralized", "local"):
+        e = summary[f"shadow_{method}_mean_error_after_10s_m"]
+        assert f"shadow {method:<12} mean error {e:6.2f} m" in said
+    assert "estimator kcf, controller paper, safety none" in said
+    assert "Proposition 3 does not apply: H(x0, v0) = 3560 >= c* = 2816" in said  # Example 1 (README: guarantees)
+    assert all(len(line) <= 100 for line in said.splitlines())
+    page = _analyze([out / "run.mcap"], tmp_path / "an", capsys)
+    conditions, estimators = page.tables[2], page.tables[3]
+    assert conditions[1][0].startswith("initial energy") and conditions[1][1].startswith("FAILS 3560 vs 2816")
+    rows = {r[0]: r for r in estimators[1:]}
+    assert set(rows) == {"kcf (flew the team)", "centralized (shadow)", "local (shadow)"}
+    assert float(rows["centralized (shadow)"][2]) == 1.0
+    ratio = summary["mean_error_after_10s_m"] / summary["shadow_centralized_mean_error_after_10s_m"]
+    assert float(rows["kcf (flew the team)"][2]) == pytest.approx(ratio, rel=1e-3)
+    assert rows["local (shadow)"][5] == summary["shadow_local_nees_verdict"]
+    run = mjtrack.load_run(out / "run.mcap")
+    for name in ("error", "state_error", "nees"):
+        ax = captured[name].axes[0]
+        assert {"centralized (shadow)", "local (shadow)"} <= set(_legend(ax)), name
+    cen = run.ticks.estimator("centralized")
+    shadow_line = next(ln for ln in captured["error"].axes[0].lines if ln.get_label() == "centralized (shadow)")
+    np.testing.assert_allclose(shadow_line.get_ydata(), cen.mean_error)
 
 
 def test_distances_of_a_big_team_say_what_colour_means(captured, tmp_path):

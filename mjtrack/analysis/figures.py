@@ -4,7 +4,9 @@ The paper's four figures for any run (Zhou et al. 2020, Figs. 5-8 for
 Example 2): trajectories of the target, the UAVs and the group centre;
 inter-UAV distances over time with the initially linked pairs dashed and
 R and r marked; the target's true and estimated trajectories; the mean
-estimation error. Plus lambda_2 and the link count over time, and, for
+estimation error, with any shadow estimators beside it. Plus the paper's
+own metric (Figs. 4 and 8: the mean norm of the full-state error eta_i),
+the team's NEES against a consistent filter's chi-square band, lambda_2 and the link count over time, and, for
 several runs, overlaid error curves and (same scenario, two plants) a
 fidelity figure. Every figure is written as PNG and SVG.
 """
@@ -15,13 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.metrics import STATE_DIM, nees_band
 from ..files import atomic_output
 from ..sim.results import RunData
 from ..style import uav_colours
 
 __all__ = ["run_figures", "comparison_figures", "coinciding", "FIGURES"]
 
-FIGURES = ("trajectories", "distances", "estimates", "error", "connectivity")
+#: The per-run figures; state_error and nees need the full-state fields (every log since mjtrack 0.2).
+FIGURES = ("trajectories", "distances", "estimates", "error", "state_error", "nees", "connectivity")
+#: Line colours of the estimators drawn beside the one that flew the team (shadows).
+_METHOD_COLOURS = {"kcf": "tab:blue", "centralized": "tab:green", "local": "tab:orange", "icf": "tab:purple"}
 _MAX_PAIRS = 120  # beyond this many pairs, distances shows initial links' envelope and the closest pair
 _NAMED_PAIRS = 10  # up to this many pairs, each is named in the legend
 
@@ -53,7 +59,7 @@ def _title(run: RunData) -> str:
 
 
 def run_figures(run: RunData, out: Path) -> dict[str, Path]:
-    """The five per-run figures into ``out``; returns name -> PNG path."""
+    """The per-run figures (:data:`FIGURES`) into ``out``; returns name -> PNG path."""
     plt = _plt()
     out.mkdir(parents=True, exist_ok=True)
     cols = uav_colours(run.n)
@@ -143,7 +149,10 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             ax.plot(t, run.error[:, i], color=cols[i], lw=0.7, alpha=0.6, label=f"UAV {i}" if run.n <= 12 else None)
         if run.n > 12:
             ax.plot([], [], color="grey", lw=0.7, label="per UAV (colour: UAV)")
-    ax.plot(t, run.mean_error, color="k", lw=1.8, label="mean over UAVs")
+    ax.plot(t, run.mean_error, color="k", lw=1.8, label=f"mean over UAVs ({h.estimator})")
+    shadows = {m: run.ticks.estimator(m) for m in run.ticks.methods}
+    for m, view in shadows.items():
+        ax.plot(t, view.mean_error, color=_METHOD_COLOURS.get(m, "tab:grey"), lw=1.4, ls="--", label=f"{m} (shadow)")
     ax.set(
         xlabel="time (s)",
         ylabel=r"estimation error $\|q_\xi - \hat{q}_i\|$ (m)",
@@ -153,6 +162,55 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.grid(alpha=0.3)
     _legend_outside(ax)
     made["error"] = _save(fig, out, "error")[0]
+
+    # Figs. 4 and 8 of the paper: the mean norm of the whole state error eta_i (position and velocity).
+    if "mean_state_error" in run.fields:
+        fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
+        ax.plot(t, run.mean_state_error, color="k", lw=1.8, label=f"{h.estimator}")
+        for m, view in shadows.items():
+            ax.plot(
+                t,
+                view.mean_state_error,
+                color=_METHOD_COLOURS.get(m, "tab:grey"),
+                lw=1.4,
+                ls="--",
+                label=f"{m} (shadow)",
+            )
+        ax.set(
+            xlabel="time (s)",
+            ylabel=r"$\frac{1}{N}\sum_i \|\eta_i\|$ (m, m/s)",
+            title=f"Full-state error, the paper's metric (Figs. 4, 8): {_title(run)}",
+        )
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+        made["state_error"] = _save(fig, out, "state_error")[0]
+
+    # Consistency: the team-average NEES against the chi-square band of a consistent filter.
+    if "mean_nees" in run.fields and np.isfinite(run.mean_nees).any():
+        lo, hi = nees_band(run.n)
+        fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
+        ax.axhspan(
+            lo,
+            hi,
+            color="tab:green",
+            alpha=0.15,
+            label=f"95 % band of a consistent filter ({lo:.2g}-{hi:.2g});\nbelow: pessimistic, above: optimistic",
+        )
+        ax.axhline(STATE_DIM, color="tab:green", lw=1.0, ls=":", label=f"{STATE_DIM}: consistent on average")
+        ax.plot(t, run.mean_nees, color="k", lw=1.2, label=f"{h.estimator}")
+        for m, view in shadows.items():
+            ax.plot(t, view.mean_nees, color=_METHOD_COLOURS.get(m, "tab:grey"), lw=1.0, ls="--", label=f"{m} (shadow)")
+        top = max(float(np.nanpercentile(c, 99)) for c in [run.mean_nees, *(v.mean_nees for v in shadows.values())])
+        ax.set_ylim(0, max(hi, top) * 1.3)
+        ax.set(
+            xlabel="time (s)",
+            ylabel="mean NEES over UAVs",
+            title=f"Consistency, NEES: {_title(run)}",
+        )
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+        made["nees"] = _save(fig, out, "nees")[0]
 
     # lambda_2 and link count: two panels, one axis each.
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, constrained_layout=True)

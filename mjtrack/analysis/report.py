@@ -35,7 +35,9 @@ _SHOWN = [
     ("final_mean_error_m", "final mean error (m)"),
     ("convergence_time_s", "convergence time (s)"),
     ("rms_mean_error_after_convergence_m", "RMS mean error after convergence (m)"),
+    ("mean_state_error_after_10s_m", "mean full-state error after 10 s (m, m/s)"),
     ("nees_mean", "mean NEES (4 if consistent)"),
+    ("nees_verdict", "covariance verdict"),
     ("min_pair_distance_m", "min pair distance (m)"),
     ("min_pair_distance_time_s", "... at time (s)"),
     ("min_pair", "... pair"),
@@ -44,6 +46,11 @@ _SHOWN = [
     ("min_links", "min links"),
     ("mean_centre_target_distance_m", "mean centre-target distance (m)"),
     ("saturated_fraction", "saturated input fraction"),
+    ("safety_active_fraction", "safety filter active fraction"),
+    ("message_delivery_ratio", "messages delivered"),
+    ("mean_message_age_ticks", "mean message age (ticks)"),
+    ("uavs_failed", "UAVs failed"),
+    ("detection_ratio", "target detections"),
     ("sim_time_s", "simulated (s)"),
     ("wall_time_s", "wall time of the loop (s)"),
     ("completed", "log complete"),
@@ -62,17 +69,21 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def _nees_verdict(v: float | None) -> str:
-    if v is None or not math.isfinite(v):
+def _nees_verdict(m: dict) -> str:
+    """The run's NEES and its verdict (from the summary's nees_* keys) as a sentence."""
+    v, se, band, verdict = (m.get(k) for k in ("nees_mean", "nees_stderr", "nees_band", "nees_verdict"))
+    if not isinstance(v, float) or not math.isfinite(v):
         return "n/a"
-    if v < 3.5:
-        return (
-            f"{v:.2g}, below 4: pessimistic (the covariance overstates the error; each UAV's M is its "
-            "local posterior, which the consensus step does not shrink although it makes the estimate better)"
-        )
-    if v > 4.5:
-        return f"{v:.2g}, above 4: overconfident (the errors are larger than the covariance says)"
-    return f"{v:.2g}, close to 4: consistent"
+    why = {
+        "pessimistic": "the covariance overstates the error, and its 2-sigma ellipses are wider than the errors "
+        "(the KCF's M_i is each UAV's local posterior, which the consensus step does not shrink although it makes "
+        "the estimate better)",
+        "optimistic": "the errors are larger than the covariance says, and its 2-sigma ellipses too narrow",
+        "consistent": "the covariance matches the errors",
+    }.get(str(verdict), "")
+    band_s = f"; a consistent filter's team average lies in {band[0]:.2g}-{band[1]:.2g} at 95 %" if band else ""
+    se_s = f" +- {se:.2g}" if isinstance(se, float) and math.isfinite(se) else ""
+    return f"{v:.2g}{se_s}: {verdict} ({why}){band_s}"
 
 
 def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
@@ -81,7 +92,7 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
     sigma0 = m.get("convergence_threshold_m")
     s0 = f"{sigma0:g} m" if isinstance(sigma0, (int, float)) else "sigma_0"
     three = f"{3 * sigma0:g} m" if isinstance(sigma0, (int, float)) else "3 sigma_0"
-    nees = "; ".join(_nees_verdict(x.get("nees_mean")) for x in metrics)
+    nees = "; ".join(_nees_verdict(x) for x in metrics)
     return {
         "mean_error_after_10s_m": "Distance between each UAV's estimate and the true target, averaged over UAVs and "
         f"over t >= 10 s; the bounded-error claim asks for less than 3 sigma_0 = {three}.",
@@ -90,6 +101,14 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "rms_mean_error_after_convergence_m": "Root mean square of the mean error from the convergence time on.",
         "nees_mean": "Normalised estimation error squared of the 4-state estimate, (x - x_hat)' M^-1 (x - x_hat), "
         f"averaged over UAVs and ticks: 4 for a filter whose covariance matches its errors. Here {nees}.",
+        "mean_state_error_after_10s_m": "The paper's own metric (Figs. 4 and 8): the norm of the whole state error "
+        "eta_i = x_hat_i - x (position and velocity, in m and m/s together), averaged over UAVs and t >= 10 s.",
+        "nees_verdict": "consistent if the mean NEES is within 1.96 standard errors of 4 (the standard error from "
+        "the series' autocorrelation time); pessimistic below, optimistic above.",
+        "safety_active_fraction": "Fraction of UAV-ticks at which the safety filter changed the controller's command.",
+        "message_delivery_ratio": "Fraction of the messages sent over links that arrived (1 on a perfect network).",
+        "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh).",
+        "detection_ratio": "Fraction of UAV-ticks at which the UAV measured the target (1: every UAV, every tick).",
         "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {h.r:g} m.",
         "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {h.R:g} m "
         "every initial link is kept.",
@@ -101,6 +120,101 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "saturated_fraction": "Fraction of UAV-ticks at which an acceleration or turn-rate limit clipped the command.",
         "wall_time_s": "Wall-clock time of the loop that wrote the log (its recorders included).",
     }
+
+
+#: Proposition 3's conditions as the summary states them: (label, ok key, value shown).
+_CONDITIONS: list[tuple[str, str, Any]] = [
+    (
+        "initial energy below the bound, H(x0, v0) < c*",
+        "guarantee_energy_ok",
+        lambda m: f"{m['guarantee_energy_initial']:.4g} vs {m['guarantee_energy_bound']:.4g}",
+    ),
+    ("complete initial graph G_0", "guarantee_initial_graph_complete", lambda m: ""),
+    ("bounded noise (Assumption 1)", "guarantee_bounded_noise", lambda m: ""),
+    (
+        "feedback gain b > 2 b' (b' the largest ||C eta_i||)",
+        "guarantee_b_ok",
+        lambda m: f"b = {m['guarantee_b']:.3g}, b' = {m.get('guarantee_b_prime', float('nan')):.3g}",
+    ),
+    ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{100 * m['saturated_fraction']:.0f} %"),
+    (
+        "target within the UAVs' speed range",
+        "guarantee_target_slower_fraction",
+        lambda m: (
+            f"slower {100 * m['guarantee_target_slower_fraction']:.0f} %, "
+            f"faster {100 * m['guarantee_target_faster_fraction']:.0f} % of the run"
+        ),
+    ),
+]
+
+
+def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
+    """Proposition 3's conditions per run (HTML), with each run's verdict below."""
+    if not all("guarantee_verdict" in m for m in metrics):
+        return ""
+    head = "<tr><th>condition</th>" + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs) + "</tr>"
+    rows = []
+    for name, key, shown in _CONDITIONS:
+        cells = []
+        for m in metrics:
+            ok = m.get(key)
+            if key == "guarantee_target_slower_fraction":
+                ok = ok == 0 and m.get("guarantee_target_faster_fraction") == 0
+            try:
+                value = shown(m)
+            except (KeyError, TypeError, ValueError):
+                value = ""
+            cells.append(f"<td class={'pass' if ok else 'fail'}>{'holds' if ok else 'FAILS'} {html.escape(value)}</td>")
+        rows.append(f"<tr><td>{html.escape(name)}</td>{''.join(cells)}</tr>")
+    verdicts = "".join(
+        f"<li><b>{html.escape(label(r))}</b>: {html.escape(str(m['guarantee_verdict']))}</li>"
+        for r, m in zip(runs, metrics)
+    )
+    return (
+        "<h2>Where the paper's guarantee holds (Proposition 3)</h2>"
+        "<p>The conditions under which the paper proves that the initial links are kept and no two UAVs come "
+        "closer than r, checked on this run. The claims above can hold without them; without them nothing "
+        "guarantees they will.</p>"
+        f"<table>{head}{''.join(rows)}</table><ul>{verdicts}</ul>"
+    )
+
+
+def _estimator_table(runs: list[RunData], metrics: list[dict]) -> str:
+    """Each run's estimator and its shadows on the same measurements (HTML)."""
+    parts = []
+    for r, m in zip(runs, metrics):
+        methods = [("", r.header.estimator + " (flew the team)")] + [
+            (f"shadow_{x}_", f"{x} (shadow)") for x in r.header.shadows
+        ]
+        if len(methods) == 1:
+            continue
+        ref = m.get("shadow_centralized_mean_error_after_10s_m") if "centralized" in r.header.shadows else None
+        if r.header.estimator == "centralized":
+            ref = m.get("mean_error_after_10s_m")
+        rows = []
+        for prefix, name in methods:
+            err = m.get(f"{prefix}mean_error_after_10s_m")
+            ratio = err / ref if isinstance(err, float) and isinstance(ref, float) and ref > 0 else None
+            rows.append(
+                f"<tr><td>{html.escape(name)}</td><td class=num>{_fmt(err)}</td>"
+                f"<td class=num>{_fmt(ratio)}</td>"
+                f"<td class=num>{_fmt(m.get(f'{prefix}mean_state_error_after_10s_m'))}</td>"
+                f"<td class=num>{_fmt(m.get(f'{prefix}nees_mean'))}</td>"
+                f"<td>{_fmt(m.get(f'{prefix}nees_verdict'))}</td></tr>"
+            )
+        parts.append(
+            f"<h3>{html.escape(label(r))}</h3><table><tr><th>estimator</th><th>mean error after 10 s (m)</th>"
+            "<th>ratio to centralized</th><th>full-state error (m, m/s)</th><th>mean NEES</th><th>covariance</th></tr>"
+            + "".join(rows)
+            + "</table>"
+        )
+    if not parts:
+        return ""
+    return (
+        "<h2>Estimators on the same measurements</h2><p>Shadow estimators (<code>estimation.shadow</code>) run on "
+        "the measurements of the run without feeding the controller. The centralized filter fuses every UAV's "
+        "measurement: the optimal reference, not a distributed method.</p>" + "".join(parts)
+    )
 
 
 def _recordings(run: RunData, rel) -> tuple[str, Path | None]:
@@ -151,6 +265,8 @@ def write_report(
         prov.append(
             f"<li><b>{html.escape(label(r))}</b>: log <code>{html.escape(str(r.path))}</code>, scenario file "
             f"<code>{html.escape(h.scenario_file)}</code>, {r.n} UAVs, T = {h.T:g} s, "
+            f"estimator {html.escape(h.estimator)}, controller {html.escape(h.controller)}, "
+            f"safety {html.escape(h.safety)}, "
             f"versions: {html.escape(', '.join(f'{k} {v}' for k, v in h.versions.items()))}"
             + (f"<br>recordings: {links}" if links else "")
             + "</li>"
@@ -191,6 +307,8 @@ figcaption{{font-size:13px;text-align:center;padding:2px}}pre{{background:#f4f4f
 <h2>The paper's claims</h2><table>{claims_head}{"".join(claim_rows)}</table>
 <h2>Metrics</h2><table>{head}{"".join(rows)}</table>
 <p>All metrics: <a href="metrics.json">metrics.json</a>.</p>
+{_guarantee_table(runs, metrics)}
+{_estimator_table(runs, metrics)}
 {"".join(fig_html)}
 <h2>Scenario ({html.escape(label(runs[0]))})</h2><pre>{scen}</pre></body></html>"""
     return atomic_write(out / "report.html", page)

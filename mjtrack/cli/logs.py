@@ -187,6 +187,8 @@ def analyze(
         atomic_write(out / "metrics.json", to_json(doc))
         report = write_report(runs, metrics, figures, comparison, out)
         bar.update(steps, note="done")
+    from .run import detail_lines
+
     lines = []
     for m in metrics:
         verdict = ", ".join(f"{k}: {'pass' if c['holds'] else 'FAIL'}" for k, c in m["claims"].items())
@@ -196,6 +198,7 @@ def analyze(
             f"{m['log']}: {m['scenario']} / {m['plant']} / seed {m['seed']}, {m['n_ticks']} ticks"
             f"{'' if m['completed'] else ' (log incomplete)'}; mean error after 10 s {e10}; {verdict}"
         )
+        lines += detail_lines(m)
     lines.append(
         f"  wrote {out / 'metrics.json'}, {report.name} and {sum(len(f) for f in figures) + len(comparison)}"
         " figures (PNG + SVG)"

@@ -184,12 +184,91 @@ def print_summary(
         f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])})",
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",
         f"  mean centre-target distance       {m['mean_centre_target_distance_m']:8.1f} m",
+        *detail_lines(m),
     ]
     if m.get("mujoco_warnings"):
         lines.append(f"  MuJoCo warnings: {m['mujoco_warnings']}")
     if out is not None:
         lines.append(f"  wrote {out / 'summary.json'}" + "".join(f", {f.name}" for f in files if f.exists()))
     typer.echo("\n".join(lines))
+
+
+def _guarantee_short(m: dict[str, Any]) -> str:
+    """Proposition 3 in one line: whether it applies, and the conditions that fail."""
+    if m.get("guarantee_applies"):
+        return "applies (the links and r are guaranteed)"
+    failing = []
+    if m.get("guarantee_energy_ok") is False:
+        failing.append(f"H(x0, v0) = {m['guarantee_energy_initial']:.4g} >= c* = {m['guarantee_energy_bound']:.4g}")
+    if m.get("guarantee_initial_graph_complete") is False:
+        failing.append("G_0 not complete")
+    if m.get("guarantee_bounded_noise") is False:
+        failing.append("noise not bounded")
+    if m.get("guarantee_b_ok") is False:
+        failing.append(f"b = {m['guarantee_b']:.3g} <= 2 b' = {2 * m['guarantee_b_prime']:.3g}")
+    if m.get("guarantee_unsaturated") is False:
+        failing.append(f"inputs saturated {100 * m['saturated_fraction']:.0f} %")
+    if m.get("guarantee_target_slower_fraction") or m.get("guarantee_target_faster_fraction"):
+        failing.append("target outside the UAVs' speed range")
+    # (the conditions, and why each matters: summary.json's guarantee_verdict and the report)
+    return "does not apply: " + "; ".join(failing) if failing else "does not apply"
+
+
+def _num(v: object) -> bool:
+    """Whether a summary value is a number to print (not None, not NaN)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v
+
+
+def detail_lines(m: dict[str, Any]) -> list[str]:
+    """The summary lines beyond the paper's claims: the methods that flew the
+    team, the full-state error, the covariance verdict, shadow estimators, the
+    safety filter, the network and sensors when imperfect, and Proposition 3."""
+    lines = [f"  estimator {m.get('estimator', 'kcf')}, controller {m.get('controller', 'paper')}, "
+             f"safety {m.get('safety', 'none')}"]  # fmt: skip
+    if _num(m.get("mean_state_error_after_10s_m")):  # (None for a run shorter than 10 s)
+        lines.append(
+            f"  mean full-state error after 10 s  {m['mean_state_error_after_10s_m']:8.2f} m, m/s (paper's metric)"
+        )
+    if _num(m.get("nees_mean")):
+        lo, hi = m.get("nees_band", (float("nan"), float("nan")))
+        lines.append(
+            f"  mean NEES                         {m['nees_mean']:8.2f}     {m.get('nees_verdict')} "
+            f"(4 if consistent, 95 % band {lo:.2g}-{hi:.2g})"
+        )
+    tail = "_nees_verdict"  # (one key per shadow method: shadow_<method>_nees_verdict)
+    for method in [k[len("shadow_") : -len(tail)] for k in m if k.startswith("shadow_") and k.endswith(tail)]:
+        pre = f"shadow_{method}_"
+        if _num(m.get(f"{pre}mean_error_after_10s_m")) and _num(m.get(f"{pre}nees_mean")):
+            lines.append(
+                f"  shadow {method:<12} mean error {m[pre + 'mean_error_after_10s_m']:6.2f} m, "
+                f"NEES {m[pre + 'nees_mean']:.2f} ({m[pre + 'nees_verdict']})"
+            )
+    if m.get("safety", "none") != "none":
+        lines.append(
+            f"  safety filter active              {100 * m.get('safety_active_fraction', 0.0):8.1f} % of UAV-ticks"
+        )
+    faulty = (
+        m.get("message_delivery_ratio", 1.0) < 1.0
+        or m.get("mean_message_age_ticks", 0.0) > 0
+        or m.get("uavs_failed", 0)
+        or m.get("detection_ratio", 1.0) < 1.0
+    )
+    if faulty:
+        lines.append(
+            f"  network: {100 * m['message_delivery_ratio']:.1f} % of messages delivered, mean age "
+            f"{m['mean_message_age_ticks']:.2f} ticks, {m['uavs_failed']} UAVs failed, "
+            f"{100 * m['detection_ratio']:.1f} % detections"
+        )
+    if "guarantee_applies" in m:  # (wrapped between conditions, never inside one)
+        line = "  Proposition 3 "
+        for i, part in enumerate(_guarantee_short(m).split("; ")):
+            if i and len(line) + len(part) > 96:
+                lines.append(line + ";")
+                line = "    " + part
+            else:
+                line += ("; " if i else "") + part
+        lines.append(line)
+    return lines
 
 
 @app.command("scenario", short_help="Print a scenario with every default filled in.")

@@ -8,7 +8,8 @@ state is never touched. :class:`Overlays` adds to the scene each frame (the
 same drawing goes into the live viewer's scene, :mod:`mjtrack.viewer`):
 
 * communication links: initial links (G_0) thick white, later ones thin grey
-  (achromatic, so never a UAV's colour);
+  (achromatic, so never a UAV's colour); with network faults, a link that lost
+  a packet this tick dashed orange, and a failed UAV crossed out in grey;
 * trails of every UAV (its colour) and the target's true path (red);
 * each UAV's estimate of the target (a small sphere in its colour) and its
   2-sigma ellipse (a flat translucent disc in its colour);
@@ -41,7 +42,16 @@ import numpy as np
 from ..sim.fields import Tick
 from ..sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, build_scene, resolve_index
 from ..sim.records import RunHeader
-from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, PANEL_RGBA, TARGET_RGBA, uav_colours
+from ..style import (
+    ESTIMATE_ALPHA,
+    FAILED_UAV_RGBA,
+    INITIAL_LINK_RGBA,
+    LOST_LINK_RGBA,
+    OTHER_LINK_RGBA,
+    PANEL_RGBA,
+    TARGET_RGBA,
+    uav_colours,
+)
 from .ellipse import cov_ellipses
 from .video import VideoOptions
 
@@ -62,6 +72,7 @@ __all__ = [
 MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
 _TRAIL_POINTS = 40  # trail knots kept per UAV (each is one line geom to draw)
 _RING_SEGMENTS = 24  # segments of the target's ring
+_DASH_PX = 7.0  # on-screen length of a dash of a lost link, pixels
 _LABEL_CHAR_PX = 12.0  # width of a character of MuJoCo's label font, about, px
 _SCALE_LABEL_PX = 45.0  # the scale bar's label and its offset above the bar, px
 SCALE_BAR_AT = 0.94  # the scale bar's row, as a fraction of the frame's height
@@ -339,6 +350,13 @@ class Overlays:
         mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, width, np.asarray(a, float), np.asarray(b, float))
         g.category = mujoco.mjtCatBit.mjCAT_DECOR
 
+    def _dashed(self, scn: Any, a: np.ndarray, b: np.ndarray, rgba: Any, width: float, ppm: float) -> None:
+        """A dashed line from a to b: dashes of about _DASH_PX on screen, 2 to 24 of them."""
+        n = int(min(max(float(np.linalg.norm(b - a)) * ppm / (2 * _DASH_PX), 2.0), 24.0))
+        knots = a + np.linspace(0.0, 1.0, 2 * n)[:, None] * (b - a)
+        for k in range(0, 2 * n, 2):
+            self._line(scn, knots[k], knots[k + 1], rgba, width)
+
     def _geom(self, scn: Any, gtype: Any, size: Any, pos: Any, mat: Any, rgba: Any, label: str = "") -> None:
         g = self._free(scn)
         if g is None:
@@ -373,13 +391,25 @@ class Overlays:
         z = self.h.altitude_m
         tk = f.tick
         ppm = view.px_per_m()
-        # Links at UAV altitude.
-        for a, b, ini in zip(tk.link_i, tk.link_j, tk.link_initial):
+        # Links at UAV altitude; with faults, a link that lost a packet this tick (either way) is
+        # dashed orange, and a failed UAV gets a grey cross over its airframe.
+        delivered = getattr(tk, "link_delivered", None)  # (L,) directions delivered, 0-2 (runs with faults)
+        lost = delivered < 2 if delivered is not None else np.zeros(tk.link_i.size, bool)
+        for a, b, ini, gone in zip(tk.link_i, tk.link_j, tk.link_initial, lost):
             pa, pb = np.array([*f.q[a], z]), np.array([*f.q[b], z])
-            if ini:
+            if gone:
+                self._dashed(scn, pa, pb, LOST_LINK_RGBA, 3.0 if ini else 2.0, ppm)
+            elif ini:
                 self._line(scn, pa, pb, INITIAL_LINK_RGBA, 3.0)
             else:
                 self._line(scn, pa, pb, OTHER_LINK_RGBA, 1.5)
+        alive = getattr(tk, "alive", None)
+        if alive is not None and not alive.all():
+            arm = 1.2 * MARKER_PX / ppm
+            for i in (~alive).nonzero()[0]:
+                centre = np.array([*f.q[i], z + 1.0])
+                for d in (np.array([arm, arm, 0.0]), np.array([arm, -arm, 0.0])):
+                    self._line(scn, centre - d, centre + d, FAILED_UAV_RGBA, 4.0)
         # Trails (plus the segment to the current position) and the target's path.
         if self._trail:
             tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
@@ -469,21 +499,25 @@ def status_lines(t: float, tk: Tick, n: int) -> list[str]:
     ]
 
 
-def legend_entries(n: int) -> list[tuple[str, str, Any]]:
-    """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it."""
+def legend_entries(n: int, faults: bool = False) -> list[tuple[str, str, Any]]:
+    """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it;
+    ``faults``: a run with network or UAV faults (lost links, failed UAVs)."""
     cols = uav_colours(n)[: min(n, 5)]
-    return [
+    out = [
         ("initial link (G_0)", "line3", [INITIAL_LINK_RGBA]),
         ("later link", "line1", [OTHER_LINK_RGBA]),
         ("target: ring, true path", "ring", [TARGET_RGBA]),
         ("UAV, its number and trail", "dots", list(cols)),
         ("its estimate, 2-sigma", "ellipses", list(cols)),
     ]
+    if faults:
+        out += [("link lost this tick", "dashed", [LOST_LINK_RGBA]), ("failed UAV", "cross", [FAILED_UAV_RGBA])]
+    return out
 
 
 def panel_image(lines: list[tuple[str, str | None, Any]], font: Any) -> np.ndarray:
     """RGBA patch (h, w, 4): white text on a translucent dark box; an entry
-    with a swatch kind (``line3``, ``line1``, ``ring``, ``dots``, ``ellipses``)
+    with a swatch kind (``line3``, ``line1``, ``dashed``, ``cross``, ``ring``, ``dots``, ``ellipses``)
     draws it in its colours before the text."""
     from PIL import Image, ImageDraw
 
@@ -506,6 +540,13 @@ def panel_image(lines: list[tuple[str, str | None, Any]], font: Any) -> np.ndarr
             dr.line([x0, cy, x1, cy], fill=c255(cols[0]), width=4)
         elif kind == "line1":
             dr.line([x0, cy, x1, cy], fill=c255(cols[0]), width=2)
+        elif kind == "dashed":
+            for xa in range(x0, x1, 8):
+                dr.line([xa, cy, min(xa + 4, x1), cy], fill=c255(cols[0]), width=3)
+        elif kind == "cross":
+            arm, mid = size // 3, (x0 + x1) // 2
+            dr.line([mid - arm, cy - arm, mid + arm, cy + arm], fill=c255(cols[0]), width=3)
+            dr.line([mid - arm, cy + arm, mid + arm, cy - arm], fill=c255(cols[0]), width=3)
         elif kind == "ring":
             dr.line([x0, cy + 3, x1 - 8, cy + 3], fill=c255(cols[0]), width=2)
             dr.ellipse([x1 - 10, cy - 5, x1, cy + 5], outline=c255(cols[0]), width=2)
@@ -591,7 +632,8 @@ class FrameRenderer:
         base = Layout.of(self.o.width, self.o.height)
         self._font = ImageFont.load_default(size=base.font)
         if base.column:
-            self._legend = panel_image([(t, k, c) for t, k, c in legend_entries(self.h.n)], self._font)
+            entries = legend_entries(self.h.n, self.h.scenario().imperfect)
+            self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
             widest = status_lines(1e4, _WIDEST_TICK, self.h.n)
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
