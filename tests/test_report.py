@@ -161,7 +161,11 @@ def captured(monkeypatch):
         return [Path(out) / f"{name}.png"]
 
     monkeypatch.setattr(figmod, "_save", keep)
-    return made
+    yield made
+    import matplotlib.pyplot as plt
+
+    for fig in made.values():
+        plt.close(fig)
 
 
 def _legend(ax):
