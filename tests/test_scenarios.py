@@ -5,7 +5,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES, SCENARIOS
+from conftest import EXAMPLES, ROOT, SCENARIOS
 
 import mjtrack
 from mjtrack.cli import main
@@ -232,3 +232,23 @@ def test_grid_centre_keeps_the_team_around_one_point(example1):
     raw["uavs"]["grid"]["origin_m"] = [0.0, 0.0]
     with pytest.raises(ScenarioError, match="uavs.grid: give origin_m or centre_m, not both"):
         mjtrack.parse_scenario(raw)
+
+
+def test_scenario_text_round_trips_every_value():
+    """The scenario formatter's text reads back (tomllib) as the values it was given:
+    every shipped scenario, and strings, floats and nesting a TOML writer gets wrong."""
+    import tomllib
+
+    from mjtrack.sim.tomltext import toml_text
+
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        s = mjtrack.load_scenario(path)
+        assert tomllib.loads(s.to_toml()) == s.model_dump(mode="json", exclude_none=True), path.name
+    odd = {
+        "a": 'quote " back\\slash \x7f del \t tab é ünï \u2028',
+        "f": [1e-300, -0.0, 1.5e300, float("inf"), -float("inf"), 0.1],
+        "t": {"key with space": [[1, 2], [3]], "n": {"deep": [{"x": 1.0}]}, "long": list(range(60))},
+    }
+    back = tomllib.loads(toml_text(odd))
+    assert back["a"] == odd["a"] and back["t"] == odd["t"]
+    assert back["f"] == odd["f"] and str(back["f"][1]) == "-0.0"

@@ -38,11 +38,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomli_w
 
 from ..core.metrics import CLAIMS, claims
 from ..files import atomic_output, atomic_write, json_safe
 from ..sim.scenario import Scenario, ScenarioError, parse_scenario
+from ..sim.tomltext import toml_value
 
 __all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES"]
 
@@ -147,7 +147,7 @@ def _toml_value(v: Any) -> str:
         and v not in ("true", "false", "inf", "nan")
     ):
         return v  # a bare word reads back as the string it is
-    return shlex.quote(tomli_w.dumps({"v": v}).partition("=")[2].strip())
+    return shlex.quote(toml_value(v))
 
 
 class Sweep:

@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, ValidationInfo, model_validator
+
+from .tomltext import toml_text
 
 if TYPE_CHECKING:
     from ..core.guarantees import PotentialParams
@@ -564,7 +565,7 @@ class Scenario(_Section):
 
     def to_toml(self) -> str:
         """The scenario as TOML text, every default made explicit."""
-        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+        return toml_text(self.model_dump(mode="json", exclude_none=True))
 
 
 # ---------------------------------------------------------------------- checks
