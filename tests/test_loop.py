@@ -222,3 +222,17 @@ def test_team_series_equals_per_tick_reference(rng):
         one = team_tick(q[k], target[k], x_hat[k], M[k], graphs[k], g0, lam[k])
         assert all(np.array_equal(a, b) for a, b in zip(one, s.at(k)))
     assert graphs[3].n_links == 0  # the tree found the closest pair
+
+
+def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch, capsys):
+    """``Simulation.run(progress=True)`` draws the command line's display (plain
+    lines off a terminal) in simulated seconds, and the run's numbers are the same."""
+    monkeypatch.setenv("MJTRACK_PROGRESS", "lines")
+    monkeypatch.setenv("MJTRACK_PROGRESS_EVERY", "0")
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    quiet = mjtrack.Simulation(s, "kinematic", duration_s=3.0).run()
+    capsys.readouterr()
+    shown = mjtrack.Simulation(s, "kinematic", duration_s=3.0).run(progress=True)
+    err = capsys.readouterr().err.splitlines()
+    assert err and err[-1].startswith("progress: paper_example1 [kinematic]  100%  3.0/3.0 s simulated")
+    assert shown == {**quiet, "wall_time_s": shown["wall_time_s"], "real_time_factor": shown["real_time_factor"]}

@@ -325,7 +325,8 @@ class Simulation:
         stops the run between ticks, so every consumer has seen exactly
         ``end.ticks`` records; a second Ctrl-C interrupts at once. The summary
         (a :class:`~mjtrack.sim.summary.SummaryMetrics` the loop always runs
-        first) is the dict written as ``summary.json``.
+        first) is the dict written as ``summary.json``. ``progress``: show the
+        simulated time on stderr (:class:`mjtrack.progress.Progress`).
         """
         summary = SummaryMetrics()
         consumers = [summary, *consumers]
@@ -338,15 +339,14 @@ class Simulation:
             for c in consumers:
                 c.start(parts.header)
                 started.append(c)
-            if progress:
-                from tqdm import tqdm
+            if progress:  # (the command line's display: a bar on a terminal, plain lines elsewhere)
+                from ..progress import Progress, sig
 
-                bar = tqdm(
-                    total=self.n_ticks,
-                    unit="tick",
-                    delay=0.5,
-                    leave=False,
-                    desc=f"{self.scenario.run.name} [{self.plant.name}]",
+                T, total_s = self.T, self.n_ticks * self.T
+                bar = Progress(
+                    f"{self.scenario.run.name} [{self.plant.name}]",
+                    total_s,
+                    counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
                 )
             t0 = time.perf_counter()
             with _stop_between_ticks() as stop:
@@ -355,7 +355,7 @@ class Simulation:
                         c(rec)
                     self.ticks_done += 1
                     if bar is not None:
-                        bar.update()
+                        bar.update(self.ticks_done * T)
                     if stop:
                         raise RunInterrupted(stop[0])
             completed = True
