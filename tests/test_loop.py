@@ -235,4 +235,5 @@ def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch,
     shown = mjtrack.Simulation(s, "kinematic", duration_s=3.0).run(progress=True)
     err = capsys.readouterr().err.splitlines()
     assert err and err[-1].startswith("progress: paper_example1 [kinematic]  100%  3.0/3.0 s simulated")
-    assert shown == {**quiet, "wall_time_s": shown["wall_time_s"], "real_time_factor": shown["real_time_factor"]}
+    same = {**quiet, "wall_time_s": shown["wall_time_s"], "real_time_factor": shown["real_time_factor"]}
+    assert json.dumps(shown, sort_keys=True) == json.dumps(same, sort_keys=True)  # (NaN for "after 10 s" keys)
