@@ -255,3 +255,24 @@ def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
     other.write_text("hello")
     assert main(["analyze", str(other), "--out", str(tmp_path / "c")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ["comms.packet_loss=1.0"],  # every message lost: mean message age has nothing to average (NaN)
+        ["uavs.positions_m=[[200.0, 200.0]]"],  # one UAV: no pairs, no links
+    ],
+)
+def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys):
+    """A metric with nothing to average is NaN in the summary and None once read
+    back: analyze prints n/a for it, draws every figure and exits 0."""
+    out = tmp_path / "run"
+    args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "12", "--no-rerun", "--no-progress"]
+    assert main([*args, *(x for s in sets for x in ("--set", s)), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["analyze", str(out / "run.mcap"), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    said = capsys.readouterr().out
+    if "packet_loss" in sets[0]:
+        assert "network: 0.0% of messages delivered, mean age n/a ticks" in said
+    assert (tmp_path / "a" / "distances.png").stat().st_size > 1000 and (tmp_path / "a" / "report.html").is_file()

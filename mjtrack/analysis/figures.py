@@ -117,7 +117,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.axhline(h.R, color="tab:blue", lw=1.2, ls=":", label=f"R = {h.R:g} m (range)")
     ax.axhline(h.r, color="red", lw=1.2, ls=":", label=f"r = {h.r:g} m (safety)")
     ax.set(xlabel="time (s)", ylabel="distance (m)", title=f"Inter-UAV distances: {_title(run)}")
-    ax.set_ylim(0, max(float(np.nanmax(d)), h.R) * 1.08)
+    ax.set_ylim(0, max(float(np.nanmax(d)) if d.size else 0.0, h.R) * 1.08)  # (one UAV: no pairs)
     ax.grid(alpha=0.3)
     _legend_outside(ax)
     made["distances"] = _save(fig, out, "distances")[0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import signal
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeGuard
 
 import typer
 
@@ -199,22 +199,29 @@ def _guarantee_short(m: dict[str, Any]) -> str:
         return "applies (the links and r are guaranteed)"
     failing = []
     if m.get("guarantee_energy_ok") is False:
-        failing.append(f"H(x0, v0) = {m['guarantee_energy_initial']:.4g} >= c* = {m['guarantee_energy_bound']:.4g}")
+        e0, c_star = m.get("guarantee_energy_initial"), m.get("guarantee_energy_bound")
+        failing.append(f"H(x0, v0) = {_fmt(e0, '.4g')} >= c* = {_fmt(c_star, '.4g')}")
     if m.get("guarantee_initial_graph_complete") is False:
         failing.append("G_0 not complete")
     if m.get("guarantee_bounded_noise") is False:
         failing.append("noise not bounded")
     if m.get("guarantee_b_ok") is False:
-        failing.append(f"b = {m['guarantee_b']:.3g} <= 2 b' = {2 * m['guarantee_b_prime']:.3g}")
+        bp = m.get("guarantee_b_prime")
+        failing.append(f"b = {_fmt(m.get('guarantee_b'), '.3g')} <= 2 b' = {_fmt(2 * bp if _num(bp) else None, '.3g')}")
     if m.get("guarantee_unsaturated") is False:
-        failing.append(f"inputs saturated {100 * m['saturated_fraction']:.0f} %")
+        failing.append(f"inputs saturated {_fmt(m.get('saturated_fraction'), '.0%')}")
     if m.get("guarantee_target_slower_fraction") or m.get("guarantee_target_faster_fraction"):
         failing.append("target outside the UAVs' speed range")
     # (the conditions, and why each matters: summary.json's guarantee_verdict and the report)
     return "does not apply: " + "; ".join(failing) if failing else "does not apply"
 
 
-def _num(v: object) -> bool:
+def _fmt(v: object, spec: str) -> str:
+    """A summary value formatted, or ``n/a`` when it is not a number."""
+    return format(v, spec) if _num(v) else "n/a"
+
+
+def _num(v: object) -> TypeGuard[float]:
     """Whether a summary value is a number to print (not None, not NaN)."""
     return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v
 
@@ -245,19 +252,22 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
             )
     if m.get("safety", "none") != "none":
         lines.append(
-            f"  safety filter active              {100 * m.get('safety_active_fraction', 0.0):8.1f} % of UAV-ticks"
+            f"  safety filter active              {_fmt(m.get('safety_active_fraction'), '8.1%')} of UAV-ticks"
         )
+    # (a metric with nothing to average is NaN in summary.json and None once read back: "n/a")
+    delivery, age, failed, det = (m.get(k) for k in ("message_delivery_ratio", "mean_message_age_ticks",
+                                                       "uavs_failed", "detection_ratio"))  # fmt: skip
     faulty = (
-        m.get("message_delivery_ratio", 1.0) < 1.0
-        or m.get("mean_message_age_ticks", 0.0) > 0
-        or m.get("uavs_failed", 0)
-        or m.get("detection_ratio", 1.0) < 1.0
+        (_num(delivery) and delivery < 1.0)
+        or (_num(age) and age > 0)
+        or bool(failed)
+        or (_num(det) and det < 1.0)
+        or (delivery is None or age is None)  # (every message lost, or no links at all)
     )
-    if faulty:
+    if faulty and "message_delivery_ratio" in m:
         lines.append(
-            f"  network: {100 * m['message_delivery_ratio']:.1f} % of messages delivered, mean age "
-            f"{m['mean_message_age_ticks']:.2f} ticks, {m['uavs_failed']} UAVs failed, "
-            f"{100 * m['detection_ratio']:.1f} % detections"
+            f"  network: {_fmt(delivery, '.1%')} of messages delivered, mean age {_fmt(age, '.2f')} ticks, "
+            f"{failed} UAVs failed, {_fmt(det, '.1%')} detections"
         )
     if "guarantee_applies" in m:  # (wrapped between conditions, never inside one)
         line = "  Proposition 3 "
