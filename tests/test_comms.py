@@ -328,6 +328,7 @@ def test_bad_comms_and_faults_are_one_line(tmp_path):
         ({"faults.link_failures": [{"a": 1, "b": 1, "t_s": 1.0, "duration_s": 2.0}]}, "faults.link_failures.0", "two"),
         ({"comms.latency_ticks": 2, "estimation.method": "icf"}, "comms.latency_ticks", "ICF"),
         ({"sensing.detection_probability": -0.1}, "sensing.detection_probability", "greater"),
+        ({"comms.latency_ticks": 12}, "comms.max_age_ticks", "at least comms.latency_ticks = 12"),  # (held states)
     ]:  # fmt: skip
         with pytest.raises(ScenarioError) as e:
             s.with_overrides(over)
@@ -359,3 +360,20 @@ def test_rerun_shows_the_lost_links_and_the_failed_uav(tmp_path):
         want = mem.q[k][~mem.alive[k]]
         np.testing.assert_allclose(np.array(failed.get(int(t_ns[k]), [])).reshape(-1, 2), want, rtol=1e-6)
     assert (~mem.alive[320]).sum() == 1  # UAV 9, from 30 s
+
+
+def test_held_messages_survive_any_allowed_latency():
+    """With latency d and max_age_ticks = d (the least allowed), held states are
+    still used: every neighbour's state reaches the controller, d ticks old."""
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"comms.latency_ticks": 12, "comms.max_age_ticks": 12, "comms.channels": ["state"]}
+    )
+    sim = mjtrack.Simulation(s, "kinematic", duration_s=3.0)
+    p = sim.build()
+    for k, rec in enumerate(sim.steps(p)):
+        if k == 25:
+            break
+    assert rec.faults is not None and rec.faults.exchange is not None
+    box = rec.faults.exchange.inboxes["state"]
+    assert box is not None and box.i.size == rec.graph.i.size  # every directed link's state is used
+    assert np.all(box.age == 12)

@@ -701,6 +701,14 @@ def _check(s: Scenario) -> None:
                 f"with gilbert_elliott bursts of {cm.mean_burst_ticks:g} ticks the loss rate can be at most "
                 f"L / (1 + L) = {top:.3g} (or exactly 1), got {cm.packet_loss}",
             )
+    holds = [c for c in cm.channels if getattr(cm, f"stale_{c}") == "hold"]
+    if holds and cm.max_age_ticks < cm.latency_ticks:  # (every message is latency_ticks old when it arrives)
+        fail(
+            "comms.max_age_ticks",
+            f"must be at least comms.latency_ticks = {cm.latency_ticks} where stale messages are held "
+            f"({', '.join(f'stale_{c}' for c in holds)} = hold): every message arrives that old, "
+            f"got {cm.max_age_ticks}",
+        )
     if cm.latency_ticks and "estimate" in cm.channels and "icf" in (est.method, *est.shadow):
         fail("comms.latency_ticks", "the ICF's consensus rounds happen within a tick: it cannot run with latency")
     for k, lf in enumerate(fl.link_failures):
