@@ -377,3 +377,43 @@ def test_held_messages_survive_any_allowed_latency():
     box = rec.faults.exchange.inboxes["state"]
     assert box is not None and box.i.size == rec.graph.i.size  # every directed link's state is used
     assert np.all(box.age == 12)
+
+
+@pytest.mark.parametrize("n", [4, 36])  # both sides of DENSE_MAX_N = 32 (the compiled per-link passes beyond)
+def test_every_team_metric_is_over_the_live_uavs(n, tmp_path):
+    """After a UAV fails, the summary's metrics leave it out, computed directly
+    from the records here: initial links, shadow estimators, the guarantee's b'
+    and energy terms, the saturation fraction; analyze recomputes the same."""
+    from mjtrack.core.guarantees import feedback_error
+
+    over = {
+        "faults.uav_failures": [{"uav": 2, "t_s": 3.0}],
+        "estimation.shadow": ["local"],
+    }
+    if n > 4:
+        over |= {"uavs.positions_m": None, "uavs.grid": {"count": n, "spacing_m": 150.0, "centre_m": [300.0, 300.0]}}
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 15.0, **over})
+    out = tmp_path
+    sim = mjtrack.Simulation(s, "kinematic")
+    from mjtrack.record import Recorders
+
+    summary = sim.run([Recorders(out, ("mcap",))])
+    run = mjtrack.load_run(out / "run.mcap")
+    live, h = run.alive, run.header
+    k0 = 30
+    assert not live[k0:, 2].any() and live[:k0].all()
+    d = np.linalg.norm(run.q[:, h.initial_j] - run.q[:, h.initial_i], axis=2)
+    both = live[:, h.initial_i] & live[:, h.initial_j]
+    assert summary["max_initial_link_distance_m"] == pytest.approx(np.where(both, d, 0).max())
+    late = run.t >= 10.0
+    err = run.ticks.estimator("local").error  # (K, N)
+    want = (np.where(live, err, 0).sum(1) / live.sum(1))[late].mean()
+    assert summary["shadow_local_mean_error_after_10s_m"] == pytest.approx(want)
+    fe = feedback_error(run.x_hat, run.target, s.control.c1, s.control.c2)
+    assert summary["guarantee_b_prime_after_10s"] == pytest.approx(np.where(live, fe, 0).max(1)[late].max())
+    assert not run.saturated[~live].any()  # a failed UAV has no command to clip
+    assert summary["saturated_fraction"] == pytest.approx(run.saturated[live].mean())
+    m = mjtrack.run_metrics(run)
+    for key in ("max_initial_link_distance_m", "shadow_local_mean_error_after_10s_m", "guarantee_b_prime_after_10s",
+                "guarantee_energy_max", "saturated_fraction"):  # fmt: skip
+        assert m[key] == pytest.approx(summary[key], rel=1e-9), key

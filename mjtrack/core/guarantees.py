@@ -96,12 +96,22 @@ def energy(
 
 
 def energy_series(
-    q: np.ndarray, vel: np.ndarray, graphs: Sequence[Graph], initial: LinkSet, p: PotentialParams
+    q: np.ndarray,
+    vel: np.ndarray,
+    graphs: Sequence[Graph],
+    initial: LinkSet,
+    p: PotentialParams,
+    alive: np.ndarray | None = None,
 ) -> np.ndarray:
-    """H of K ticks: q, vel (K, N, 2); graphs: the K graphs. Returns (K,)."""
-    x = q - q.mean(axis=1, keepdims=True)
-    v = vel - vel.mean(axis=1, keepdims=True)
-    kinetic = 0.5 * p.c1 * np.einsum("kni,kni->k", x, x) + 0.5 * np.einsum("kni,kni->k", v, v)
+    """H of K ticks: q, vel (K, N, 2); graphs: the K graphs; alive: (K, N) the
+    UAVs not failed (None: all), the team whose energy it is (a failed UAV's
+    links are already gone from its graph). Returns (K,)."""
+    from .metrics import live_mean
+
+    w = np.ones(q.shape[:2]) if alive is None else alive.astype(float)
+    x = q - np.stack([live_mean(q[..., c], alive) for c in (0, 1)], axis=1)[:, None, :]
+    v = vel - np.stack([live_mean(vel[..., c], alive) for c in (0, 1)], axis=1)[:, None, :]
+    kinetic = 0.5 * p.c1 * np.einsum("kn,kni,kni->k", w, x, x) + 0.5 * np.einsum("kn,kni,kni->k", w, v, v)
     V = np.array([_potential(g, initial, p) for g in graphs])
     out: np.ndarray = V + kinetic
     return out

@@ -28,6 +28,7 @@ __all__ = [
     "estimate_series",
     "nees_band",
     "nees_verdict",
+    "live_mean",
     "mean_and_stderr",
     "claims",
     "CLAIMS",
@@ -192,6 +193,18 @@ class TeamSeries(NamedTuple):
         return cls(*(np.concatenate([p[f] for p in parts]) for f in range(len(cls._fields))))
 
 
+def live_mean(x: FloatArray, alive: np.ndarray | None) -> FloatArray:
+    """The mean over the live UAVs of a per-UAV quantity: x (K, N), alive (K, N)
+    or None (every UAV) -> (K,); NaN at a tick with no UAV alive. The one
+    definition of "the team's mean" (the claims are about the live UAVs)."""
+    if alive is None:
+        plain: FloatArray = np.asarray(x).mean(axis=1)
+        return plain
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out: FloatArray = np.where(alive, x, 0.0).sum(axis=1) / alive.sum(axis=1)
+    return out
+
+
 def team_series(
     q: FloatArray,
     target: FloatArray,
@@ -219,13 +232,11 @@ def team_series(
     if alive is not None and alive.all():
         alive = None
     if alive is not None:
-        live = alive.sum(axis=1)
-        with np.errstate(invalid="ignore"):
-            est = est._replace(
-                mean_error=np.where(alive, est.error, 0.0).sum(axis=1) / live,
-                mean_state_error=np.where(alive, est.state_error, 0.0).sum(axis=1) / live,
-                mean_nees=np.where(alive, est.nees, 0.0).sum(axis=1) / live,
-            )
+        est = est._replace(
+            mean_error=live_mean(est.error, alive),
+            mean_state_error=live_mean(est.state_error, alive),
+            mean_nees=live_mean(est.nees, alive),
+        )
     dmin, pair = np.empty(K), np.zeros((K, 2), np.intp)
     for k, g in enumerate(graphs):  # over ticks: each graph has its own links
         if g.dist.size:
@@ -238,7 +249,7 @@ def team_series(
             dmin[k], pair[k] = dist[i, 1], (ids[i], ids[idx[i, 1]])
         else:
             dmin[k] = np.inf
-    if initial.a.size and initial.scatter is None:  # a large team: one compiled pass
+    if initial.a.size and initial.scatter is None and alive is None:  # a large team: one compiled pass
         from .kernels import max_link_distance
 
         max_link = max_link_distance(q, initial.a, initial.b)
@@ -250,11 +261,7 @@ def team_series(
         max_link = lengths.max(axis=1)
     else:
         max_link = np.zeros(K)
-    if alive is None:
-        cx, cy = q[..., 0].mean(axis=1), q[..., 1].mean(axis=1)
-    else:
-        with np.errstate(invalid="ignore"):
-            cx, cy = ((np.where(alive, q[..., c], 0.0).sum(axis=1) / alive.sum(axis=1)) for c in (0, 1))
+    cx, cy = live_mean(q[..., 0], alive), live_mean(q[..., 1], alive)
     centre = np.hypot(cx - target[:, 0], cy - target[:, 1])
     n_links = np.array([g.n_links for g in graphs], dtype=np.intp)
     return TeamSeries(

@@ -450,10 +450,12 @@ class TickBatch:
         }
         if covariances:
             cols["M"] = M
-        if params is not None:
+        if params is not None:  # (over the live UAVs, as the summary: see team_series)
             vel = np.stack([s.p for s in st])
-            cols["energy"] = energy_series(q, vel, g, initial, params)
-            cols["feedback_error_max"] = feedback_error(x_hat, target, params.c1, params.c2).max(axis=1)
+            alive = np.stack([r.faults.alive for r in recs if r.faults is not None]) if recs[0].faults else None
+            cols["energy"] = energy_series(q, vel, g, initial, params, alive)
+            fe = feedback_error(x_hat, target, params.c1, params.c2)
+            cols["feedback_error_max"] = (fe if alive is None else np.where(alive, fe, 0.0)).max(axis=1)
         for method in recs[0].shadows or {}:  # the shadow estimators, on the same measurements
             xs = np.stack([r.shadows[method][0] for r in recs if r.shadows])
             Ms = np.stack([r.shadows[method][1] for r in recs if r.shadows])
@@ -556,17 +558,24 @@ class EstimatorView:
             raise AttributeError(f"shadow estimator {self.method!r} has no {name!r}")
         return cols[key]
 
+    def _live_mean(self, x: np.ndarray) -> np.ndarray:
+        """(K,) the mean over the live UAVs (the batch's ``alive`` where the run had faults)."""
+        from ..core.metrics import live_mean
+
+        cols = self.__dict__["_batch"].__dict__
+        return live_mean(np.asarray(x), cols.get("alive"))
+
     @property
     def mean_error(self) -> np.ndarray:
-        return np.asarray(self.error).mean(axis=1)
+        return self._live_mean(self.error)
 
     @property
     def mean_state_error(self) -> np.ndarray:
-        return np.asarray(self.state_error).mean(axis=1)
+        return self._live_mean(self.state_error)
 
     @property
     def mean_nees(self) -> np.ndarray:
-        return np.asarray(self.nees).mean(axis=1)
+        return self._live_mean(self.nees)
 
 
 class Tick:

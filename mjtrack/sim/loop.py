@@ -297,10 +297,17 @@ class Simulation:
                 cmd, _ = safety(
                     truth.q, truth.p, truth.speed, truth.heading, cmd, graph, controller.initial_link_mask(graph)
                 )
-            if alive is not None and not alive.all():  # a failed UAV holds its speed and heading
-                cmd = cmd._replace(a=np.where(alive, cmd.a, 0.0), w=np.where(alive, cmd.w, 0.0))
+            live = None if alive is None or alive.all() else alive  # (None: every UAV alive)
+            if live is not None:  # a failed UAV holds its speed and heading: no command, nothing clipped
+                cmd = cmd._replace(
+                    a=np.where(live, cmd.a, 0.0),
+                    w=np.where(live, cmd.w, 0.0),
+                    saturated=cmd.saturated & live,
+                    filtered=None if cmd.filtered is None else cmd.filtered & live,
+                )
             w_target = sampler()
-            lam2 = connectivity(graph, alive) if k % self.lambda2_every == 0 else nan
+            # (over the live UAVs only when some have failed: otherwise the warm-started solve)
+            lam2 = connectivity(graph, live) if k % self.lambda2_every == 0 else nan
             out = (
                 {m: sh.update(z, rho, graph, boxes.get(m), detected) for m, sh in shadows.items()} if shadows else None
             )

@@ -17,6 +17,7 @@ from ..core.metrics import (
     ERROR_SETTLE_TIME_S,
     TeamSeries,
     estimate_series,
+    live_mean,
     mean_and_stderr,
     nees_band,
     nees_verdict,
@@ -220,6 +221,8 @@ def summarize(
     k_min = int(np.argmin(min_d))
     max_link = float(np.max(team.max_initial_link_distance))
     K, T, wall = t.size, header.T, end.wall_time_s
+    alive = getattr(team, "uavs_alive", None)  # (K,) UAVs alive per tick (absent: a log without faults)
+    live_ticks = max(float(np.sum(alive)) if alive is not None else float(header.n * K), 1.0)
     out: dict[str, Any] = {
         "scenario": header.scenario_name,
         "scenario_file": header.scenario_file,
@@ -250,8 +253,8 @@ def summarize(
         "mean_centre_target_distance_m": float(np.mean(centre)),
         "mean_centre_target_distance_after_10s_m": float(np.mean(centre[late])) if late.any() else float("nan"),
         "max_centre_target_distance_m": float(np.max(centre)),
-        "saturated_fraction": saturated_count / (header.n * K),
-        "safety_active_fraction": safety_active_count / (header.n * K),  # UAV-ticks the safety layer changed
+        "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
+        "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
         **summarize_faults(header.n, team),
     }
     for method, s in (shadows or {}).items():
@@ -310,6 +313,7 @@ class SummaryMetrics:
         b, self._buf = self._buf, []
         if b:
             self._t.append(np.array([r.t for r in b]))
+            alive = np.stack([r.faults.alive for r in b if r.faults is not None]) if b[0].faults else None
             ts = team_series(
                 np.stack([r.truth.q for r in b]),
                 np.stack([r.truth.target for r in b]),
@@ -318,7 +322,7 @@ class SummaryMetrics:
                 [r.graph for r in b],
                 b[0].initial,
                 [r.lambda2 for r in b],
-                np.stack([r.faults.alive for r in b if r.faults is not None]) if b[0].faults else None,
+                alive,
             )
             f = fault_columns(b, self.header.n)
             self._faults.append(np.stack([f[k] for k in FAULT_TEAM], axis=1))
@@ -327,11 +331,12 @@ class SummaryMetrics:
             target = np.stack([r.truth.target for r in b])
             q, vel = np.stack([r.truth.q for r in b]), np.stack([r.truth.p for r in b])
             prm = self._params
+            fe = feedback_error(np.stack([r.x_hat for r in b]), target, prm.c1, prm.c2)  # (K, N)
             self._guard.append(
                 np.stack(
                     [
-                        energy_series(q, vel, [r.graph for r in b], self._initial, prm),
-                        feedback_error(np.stack([r.x_hat for r in b]), target, prm.c1, prm.c2).max(axis=1),
+                        energy_series(q, vel, [r.graph for r in b], self._initial, prm, alive),
+                        (fe if alive is None else np.where(alive, fe, 0.0)).max(axis=1),  # b' over the live UAVs
                         np.hypot(target[:, 2], target[:, 3]),
                     ],
                     axis=1,
@@ -343,7 +348,8 @@ class SummaryMetrics:
                     np.stack([r.shadows[m][1] for r in b if r.shadows]),
                     target,
                 )
-                parts.append(np.stack([e.mean_error, e.mean_state_error, e.mean_nees], axis=1))
+                means = [live_mean(x, alive) for x in (e.error, e.state_error, e.nees)]  # (over the live UAVs)
+                parts.append(np.stack(means, axis=1))
 
     def finish(self, end: RunEnd) -> None:
         self._flush()
