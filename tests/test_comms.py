@@ -417,3 +417,13 @@ def test_every_team_metric_is_over_the_live_uavs(n, tmp_path):
     for key in ("max_initial_link_distance_m", "shadow_local_mean_error_after_10s_m", "guarantee_b_prime_after_10s",
                 "guarantee_energy_max", "saturated_fraction"):  # fmt: skip
         assert m[key] == pytest.approx(summary[key], rel=1e-9), key
+
+
+def test_the_order_of_the_channels_changes_nothing():
+    """``comms.channels`` is a set: the same run, the same records and summary, in either order."""
+    over = {"comms.packet_loss": 0.5, "comms.stale_estimate": "drop", "comms.stale_state": "hold"}
+    a = _runs({**over, "comms.channels": ["estimate", "state"]})
+    b = _runs({**over, "comms.channels": ["state", "estimate"]})
+    for name in ("q", "x_hat", "link_age", "message_age"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.summary["mean_message_age_ticks"] == b.summary["mean_message_age_ticks"]

@@ -117,7 +117,8 @@ class Exchange(NamedTuple):
     senders ``graph.j``), whether this tick's packet gets through (it
     arrives ``latency`` ticks later); edge_age: (2L,) the age, in ticks, of
     the message each receiver uses from each neighbour on the first faulted
-    channel (NaN: none); inboxes: the :class:`Inbox` of each payload block
+    channel in the order of :data:`CHANNELS` (the estimate channel if it is
+    faulted, else the state channel) (NaN: none); inboxes: the :class:`Inbox` of each payload block
     (the state message, each estimator's estimate message), None for a block
     whose channel is perfect (use G(q)).
     """
@@ -177,7 +178,7 @@ class Network:
         self.loss, self.loss_model = float(packet_loss), loss_model
         self.fade_start = fade_start_m
         self.latency, self.stale, self.max_age = int(latency_ticks), stale, int(max_age_ticks)
-        self.channels = tuple(channels)
+        self.channels = tuple(c for c in CHANNELS if c in channels)  # (fixed order: the records' age is the first's)
         self.blocks = [(name, ch, slice(4 * b, 4 * b + 4)) for b, (name, ch) in enumerate(blocks)]
         self.failures = list(link_failures)
         self.hold = any(stale[c] == "hold" for c in self.channels)
