@@ -70,6 +70,26 @@ def test_guarantee_verdicts_on_the_paper_examples(path):
         assert not m["guarantee_initial_graph_complete"] and "not complete (3 of 6 links)" in m["guarantee_verdict"]
 
 
+@pytest.mark.parametrize(
+    "over, key, words",
+    [
+        ({}, None, None),
+        ({"control.method": "flocking"}, "guarantee_paper_controller", "the flocking controller"),
+        ({"control.command_delay_ticks": 2}, "guarantee_paper_controller", "2 ticks late"),
+        ({"comms.packet_loss": 0.2}, "guarantee_perfect_network", "imperfect"),
+        ({"sensing.detection_probability": 0.9}, "guarantee_perfect_network", "imperfect"),
+    ],
+)
+def test_the_verdict_names_what_the_analysis_does_not_model(over, key, words):
+    """Proposition 3 is about the paper's controller on Eq. (10) with every message:
+    another controller, late commands or a lossy network each rule it out, by name."""
+    m = mjtrack.run(mjtrack.load_scenario(EXAMPLES[0]).with_overrides(over), plant="kinematic", duration_s=3.0).summary
+    flags = ("guarantee_paper_controller", "guarantee_perfect_network", "guarantee_ideal_airframe")
+    assert all(m[f] is (f != key) for f in flags), {f: m[f] for f in flags}
+    if words:
+        assert words in m["guarantee_verdict"]
+
+
 # -- the flocking baseline -------------------------------------------------------------------------------
 def _controller(q0, method="paper", **kw):
     prm = dict(

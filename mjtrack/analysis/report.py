@@ -74,10 +74,15 @@ def _nees_verdict(m: dict) -> str:
     v, se, band, verdict = (m.get(k) for k in ("nees_mean", "nees_stderr", "nees_band", "nees_verdict"))
     if not isinstance(v, float) or not math.isfinite(v):
         return "n/a"
+    kcf = m.get("estimator", "kcf") == "kcf"
     why = {
-        "pessimistic": "the covariance overstates the error, and its 2-sigma ellipses are wider than the errors "
-        "(the KCF's M_i is each UAV's local posterior, which the consensus step does not shrink although it makes "
-        "the estimate better)",
+        "pessimistic": "the covariance overstates the error, and its 2-sigma ellipses are wider than the errors"
+        + (
+            " (the KCF's M_i is each UAV's local posterior, which the consensus step does not shrink although it "
+            "makes the estimate better)"
+            if kcf
+            else " (with process noise Q above the target's true acceleration noise every filter is)"
+        ),
         "optimistic": "the errors are larger than the covariance says, and its 2-sigma ellipses too narrow",
         "consistent": "the covariance matches the errors",
     }.get(str(verdict), "")
@@ -138,6 +143,13 @@ _CONDITIONS: list[tuple[str, str, Any]] = [
     ),
     ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{100 * m['saturated_fraction']:.0f} %"),
     (
+        "the paper's controller, unfiltered, on time",
+        "guarantee_paper_controller",
+        lambda m: f"{m['controller']}, safety {m['safety']}",
+    ),
+    ("a perfect network and sensors", "guarantee_perfect_network", lambda m: ""),
+    ("the ideal airframe of Eq. (10), no wind", "guarantee_ideal_airframe", lambda m: ""),
+    (
         "target within the UAVs' speed range",
         "guarantee_target_slower_fraction",
         lambda m: (
@@ -155,6 +167,8 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
     head = "<tr><th>condition</th>" + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs) + "</tr>"
     rows = []
     for name, key, shown in _CONDITIONS:
+        if not any(key in m for m in metrics):  # (a log older than the condition)
+            continue
         cells = []
         for m in metrics:
             ok = m.get(key)

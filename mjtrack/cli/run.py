@@ -212,6 +212,12 @@ def _guarantee_short(m: dict[str, Any]) -> str:
         failing.append(f"inputs saturated {_fmt(m.get('saturated_fraction'), '.0%')}")
     if m.get("guarantee_target_slower_fraction") or m.get("guarantee_target_faster_fraction"):
         failing.append("target outside the UAVs' speed range")
+    if m.get("guarantee_paper_controller") is False:
+        failing.append(f"controller {m.get('controller')}, safety {m.get('safety')}, or late commands")
+    if m.get("guarantee_perfect_network") is False:
+        failing.append("imperfect network or sensors")
+    if m.get("guarantee_ideal_airframe") is False:
+        failing.append("wind or bank-to-turn airframe")
     # (the conditions, and why each matters: summary.json's guarantee_verdict and the report)
     return "does not apply: " + "; ".join(failing) if failing else "does not apply"
 

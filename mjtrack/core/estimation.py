@@ -15,7 +15,9 @@ a measurement this tick (None: all), the others update by prediction alone:
   UAV uses its estimate;
 * ``icf``: the information-weighted consensus filter of Kamal, Farrell and
   Roy-Chowdhury (IEEE TAC 2013), which averages information over
-  ``iterations`` consensus rounds and keeps a consistent covariance.
+  ``iterations`` consensus rounds and keeps a consistent covariance on a
+  connected team of all N UAVs (it divides the averaged information by N:
+  with failed UAVs or a split graph fewer take part, and it is optimistic).
 
 The Kalman consensus filter (KCF) of Eqs. (3)-(5), discretised.
 

@@ -104,6 +104,7 @@ def summarize_guarantees(
     feedback_error_max: np.ndarray | None,
     saturated_fraction: float,
     target_speed: np.ndarray | None,
+    safety_active_fraction: float = 0.0,
 ) -> dict[str, Any]:
     """The ``guarantee_*`` keys: each condition of Proposition 3 with its
     numbers (see :mod:`mjtrack.core.guarantees`), whether the proposition
@@ -171,6 +172,23 @@ def summarize_guarantees(
                 f"the target is slower than the UAVs' minimum {v_lo:g} m/s in {100 * slow:.0f} % of the "
                 "run (a fixed-wing UAV cannot match it)"
             )
+    # What the analysis does not model at all: another controller, rewritten or late commands, a lossy
+    # network or failing UAVs, and an airframe or air the Eq. (10) plant does not have.
+    method_ok = header.controller == "paper" and safety_active_fraction == 0 and not c.command_delay_ticks
+    out["guarantee_paper_controller"] = bool(method_ok)
+    if header.controller != "paper":
+        reasons.append(f"the team flies the {header.controller} controller, not the paper's Eq. (15)")
+    if safety_active_fraction:
+        reasons.append(f"the safety layer changed {100 * safety_active_fraction:.1f} % of the commands")
+    if c.command_delay_ticks:
+        reasons.append(f"commands are applied {c.command_delay_ticks} ticks late")
+    out["guarantee_perfect_network"] = not scenario.imperfect
+    if scenario.imperfect:
+        reasons.append("the network or the sensors are imperfect (the analysis has every message and measurement)")
+    physical = header.plant == "mujoco" and (scenario.wind.active or scenario.mujoco.airframe != "servo")
+    out["guarantee_ideal_airframe"] = not physical
+    if physical:
+        reasons.append("wind or the bank-to-turn airframe move the UAVs off the kinematics of Eq. (10)")
     out["guarantee_applies"] = not reasons
     out["guarantee_verdict"] = (
         "the paper's Proposition 3 applies to this run"
@@ -267,6 +285,7 @@ def summarize(
         getattr(team, "feedback_error_max", None),
         out["saturated_fraction"],
         target_speed,
+        out["safety_active_fraction"],
     )
     if end.plant_warnings is not None:
         out["mujoco_warnings"] = end.warning_count
