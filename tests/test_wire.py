@@ -26,6 +26,9 @@ def test_varints_equal_the_textbook_encoding(rng):
     )
     assert varints(v) == b"".join(_varint_ref(int(x)) for x in v)
     assert varints(np.array([], np.uint64)) == b""
+    # the short paths: all below 128 (one byte each), and few values (one at a time)
+    for w in (v[:1], v[:3], v[:8], v[:24], v[:25], np.array([0, 1, 127]), np.ones(300, bool), rng.integers(0, 128, 50)):
+        assert varints(w) == b"".join(_varint_ref(int(x)) for x in np.asarray(w).astype(np.uint64))
 
 
 @pytest.mark.parametrize("group", sorted(SCHEMAS))
@@ -48,6 +51,34 @@ def test_message_encoder_equals_protobuf(rng, group, n):
         kwargs[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
     data = MessageEncoder(cls.DESCRIPTOR).encode(values)
     assert cls.FromString(data) == cls(**kwargs)
+
+
+@pytest.mark.parametrize("group", sorted(SCHEMAS))
+@pytest.mark.parametrize("n", [0, 1, 4, 300])
+def test_encode_ticks_by_rows_equals_one_message_at_a_time(rng, group, n):
+    """The per-field pass over K ticks (no offsets) gives each tick the bytes of encode()."""
+    cls = SCHEMAS[group]
+    enc = MessageEncoder(cls.DESCRIPTOR)
+    K = 7
+    t = np.arange(K) * 0.1
+    cols = {}
+    for f in cls.DESCRIPTOR.fields:
+        if f.name == "t":
+            continue
+        shape = (K, n, 16) if f.name == "cov" else (K, n) if f.is_repeated else (K,)
+        if f.type == f.TYPE_DOUBLE:
+            cols[f.name] = rng.normal(0, 1e3, shape)
+        elif f.type == f.TYPE_BOOL:
+            cols[f.name] = rng.uniform(size=shape) < 0.5
+        else:
+            cols[f.name] = rng.integers(0, 5000, shape)
+    got = enc.encode_ticks(t, cols, None)
+    want = [
+        enc.encode({**{k: (c[i].ravel() if c.ndim > 1 else c[i]) for k, c in cols.items()}, "t": t[i]})
+        for i in range(K)
+    ]
+    assert got == want
+    assert enc.encode_ticks(t[:0], {k: c[:0] for k, c in cols.items()}, None) == []
 
 
 def test_message_encoder_singular_zero_and_nan_round_trip():

@@ -22,6 +22,7 @@ against those classes, field by field.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -30,6 +31,9 @@ __all__ = ["varint", "varints", "MessageEncoder", "FrameTransformsEncoder"]
 
 _DOUBLE, _VARINT, _LEN = 1, 0, 2
 _F8 = np.dtype("<f8")
+_SMALL = 24  # up to this many values, plain Python beats numpy's per-call overhead (measured: N = 4)
+_pack_double = struct.Struct("<d").pack
+_ONE_BYTE = [bytes((i,)) for i in range(0x80)]
 
 
 def varints(v: np.ndarray) -> bytes:
@@ -40,6 +44,10 @@ def varints(v: np.ndarray) -> bytes:
     if not v.size:
         return b""
     top = int(v.max())
+    if top < 0x80:  # one byte each (flags, small counts)
+        return v.astype(np.uint8).tobytes()
+    if v.size <= _SMALL:  # (numpy's per-call overhead dominates: one varint at a time)
+        return b"".join([varint(x) for x in v.tolist()])
     m = max(1, (top.bit_length() + 6) // 7)  # groups of the largest value
     shifts = np.arange(m, dtype=np.uint64) * np.uint64(7)
     groups = (v[:, None] >> shifts) & np.uint64(0x7F)  # (L, m)
@@ -54,6 +62,8 @@ def varints(v: np.ndarray) -> bytes:
 
 def varint(v: int) -> bytes:
     """The base-128 varint of one non-negative integer."""
+    if v < 0x80:
+        return _ONE_BYTE[v]
     out = bytearray()
     while v > 0x7F:
         out.append(v & 0x7F | 0x80)
@@ -107,7 +117,7 @@ class MessageEncoder:
                 data = a.astype(_F8, copy=False).tobytes() if kind == "f8" else varints(a)
                 parts += (key, _len(len(data)), data)
             elif kind == "f8":
-                parts += (key, np.asarray(v, _F8).tobytes())
+                parts += (key, _pack_double(float(v)))
             else:
                 parts += (key, varint(int(v)))
         return b"".join(parts)
@@ -117,16 +127,49 @@ class MessageEncoder:
         ``columns``: (K, ...) arrays taken row by row, or, with ``offsets``
         (K + 1,), concatenated per-tick runs (tick k's in [offsets[k],
         offsets[k + 1]))."""
+        if offsets is None:
+            return self._encode_rows(t, columns)
         out = []
         for k in range(t.size):
-            if offsets is None:
-                vals = {name: col[k].ravel() if col.ndim > 1 else col[k] for name, col in columns.items()}
-            else:
-                lo, hi = int(offsets[k]), int(offsets[k + 1])
-                vals = {name: col[lo:hi] for name, col in columns.items()}
+            lo, hi = int(offsets[k]), int(offsets[k + 1])
+            vals = {name: col[lo:hi] for name, col in columns.items()}
             vals["t"] = t[k]
             out.append(self.encode(vals))
         return out
+
+    def _encode_rows(self, t: np.ndarray, columns: Mapping[str, np.ndarray]) -> list[bytes]:
+        """:meth:`encode_ticks` without offsets, a field at a time over all K
+        ticks (the same bytes as :meth:`encode` of each row): doubles and
+        packed doubles have a fixed width, so a field's K records are one
+        byte matrix; varints go one by one."""
+        K = t.size
+        if not K:
+            return []
+        cols = {**columns, "t": t}
+        per_field: list[list[bytes]] = []
+        for name, key, kind, repeated in self.fields:
+            if name not in cols:
+                continue
+            col = np.asarray(cols[name])
+            if repeated:
+                rows = col.reshape(K, -1)
+                if not rows.shape[1]:
+                    continue
+                if kind == "f8":
+                    head = np.frombuffer(key + _len(8 * rows.shape[1]), np.uint8)
+                    mat = np.hstack([np.broadcast_to(head, (K, head.size)), rows.astype(_F8).view(np.uint8)])
+                    w = mat.shape[1]
+                    buf = mat.tobytes()
+                    per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
+                else:
+                    data = [varints(r) for r in rows]
+                    per_field.append([key + _len(len(d)) + d for d in data])
+            elif kind == "f8":
+                buf = col.astype(_F8).tobytes()
+                per_field.append([key + buf[8 * k : 8 * k + 8] for k in range(K)])
+            else:
+                per_field.append([key + varint(int(x)) for x in col.ravel().tolist()])
+        return [b"".join(p) for p in zip(*per_field)] if per_field else [b""] * K
 
 
 class FrameTransformsEncoder:
