@@ -276,15 +276,16 @@ class Connectivity:
     is not connected has lambda_2 = 0 (one connected-components pass); for a
     connected one, LOBPCG (``scipy.sparse.linalg.lobpcg``) runs on the sparse
     Laplacian in the complement of the constant vector, started from the
-    last solve's ``block`` lowest eigenvectors: a team moves little in a tick,
-    so those are nearly this tick's and it converges in a few iterations
-    (measured at N = 1024: 2 iterations, 0.6-0.7 ms on a sparse grid, against
-    12-25 ms for shift-invert Lanczos; 7-18 iterations on a dense, contracting
-    team). It stops at a residual ||L x - lambda x|| <= ``tol`` (the
-    eigenvalue's error is of the order of the residual squared over the gap:
-    ~1e-13 relative, as tested against dense solves); a solve that does not
-    get there, and the first one, start cold from shift-invert Lanczos
-    (:func:`algebraic_connectivity`'s method), which also supplies the vectors.
+    last solve's ``block`` lowest eigenvectors. While the links barely change
+    it converges in 2 iterations (0.6-0.7 ms at N = 1024); as a team moves
+    and its graph changes, 10-20 iterations (measured at N = 1024: 13 ms a
+    sample on a 150 m grid, 17-20 ms on a dense 60 m one, against 14 and
+    60 ms for shift-invert Lanczos). It stops at a residual ||L x - lambda
+    x|| <= ``tol``: the eigenvalue's error is of the order of the residual
+    squared over the gap, 1e-13 to 1e-11 relative as measured against
+    dense and shift-invert solves. A solve that does not get there, and the
+    first one, start cold from shift-invert Lanczos (the method of
+    :func:`algebraic_connectivity`), which also supplies the vectors.
     """
 
     def __init__(self, block: int = 3, tol: float = 1e-5) -> None:

@@ -32,6 +32,13 @@ Prints, measured in one run on this machine:
    controller it filters, per tick at N = 1024: on a loose 250 m grid where
    no barrier is at risk (the filter only screens), and on the 150 m grid
    after 6 s, where about half the team is being filtered;
+12. scale: composing the MuJoCo scene for N = 64 ... 4096 (each in a fresh
+   process, with its peak memory); the loop at N = 1024 sparse (150 m grid)
+   and dense (60 m grid, R = 350 and 700 m) on both plants and at N = 4096,
+   against bare physics; the per-link cost of each stage; lambda_2 per
+   sample, warm-started against a cold solve; MCAP + Rerun at N = 1024 and
+   on Example 1; ``scenarios/swarm1024.toml``; and the N = 4 loop against
+   bare physics. Every goal of the issue is printed with its number, met or not.
 13. imperfect networks and sensors: the loop per tick (kinematic plant) with
    every fault on (30 % bursty packet loss, 2 ticks of latency, range
    fading, missed detections, a UAV failure) against the same run without
@@ -540,6 +547,380 @@ def bench_safety(n: int = 1024, reps: int = 20) -> list[dict]:
     ]
 
 
+def _scene_build_in_child(n: int) -> dict:
+    """Compose the scene of an n-UAV grid in a fresh process: its build time
+    and the process's peak RSS (the import floor included)."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, resource, time\n"
+        "from mjtrack.experiments.bench import team_scenario\n"
+        "from mjtrack.sim.plants.scene import build_scene\n"
+        f"s = team_scenario({n})\n"
+        "t0 = time.perf_counter(); build_scene(s); t = time.perf_counter() - t0\n"
+        "print(json.dumps({'s': t, 'rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    return {"n": n, **json.loads(out.strip().splitlines()[-1])}
+
+
+def _bare_tick(sim: Simulation, rounds: int = 3) -> float:
+    """Best time of one sensor tick of bare ``mj_step`` (no controller) on the run's own model, s."""
+    plant: Any = sim.plant
+    m, d, nsub = plant.model, plant.data, sim.scenario.substeps
+    plant.reset()
+
+    def bare():
+        for _ in range(10):
+            mujoco.mj_step(m, d, nstep=nsub)
+
+    return _best(bare, rounds) / 10
+
+
+def _loop_case(name: str, s, plant: str, reps: int = 2) -> dict:
+    """The closed loop of scenario s (no recorders) per tick, best of ``reps``
+    runs, and on the MuJoCo plant the bare physics of the same model,
+    alternating; mean degree at the start and the end."""
+    walls, bares = [], []
+    sim = None
+    for _ in range(reps):
+        sim = Simulation(s, plant)
+        walls.append(sim.run()["wall_time_s"] / sim.n_ticks)
+        if plant == "mujoco":
+            bares.append(_bare_tick(Simulation(s, plant)))
+    assert sim is not None
+    series = sim.team_series
+    full = min(walls)
+    out = {
+        "case": name,
+        "plant": plant,
+        "n": s.n_uav,
+        "tick_ms": full * 1e3,
+        "x_real_time": s.timing.sensor_period_s / full,
+    }
+    out["degree"] = (2 * series.n_links[0] / s.n_uav, 2 * series.n_links[-1] / s.n_uav)
+    if bares:
+        out["bare_ms"] = min(bares) * 1e3
+        out["full_over_bare"] = full / min(bares)
+    return out
+
+
+def _stage_costs(s) -> dict:
+    """Per-link cost of each per-link stage on a mid-run state of scenario s
+    (kinematic plant, 3 s in): neighbour search, filter update, controller,
+    energy; ns a link, best of 20."""
+    from ..core.guarantees import _potential
+    from ..core.network import LinkSet
+
+    sim = Simulation(s, "kinematic", duration_s=3.0)
+    parts = sim.build()
+    *_, rec = sim.steps(parts)  # the last tick's state
+    st, R = rec.truth, s.network.comm_range_m
+    g = proximity_graph(st.q, R)
+    z, rho = parts.sensor.measure(st.q, st.target)
+    kcf, ctl = parts.estimator, parts.controller
+    x_hat, _ = kcf.update(z, rho, g)
+    init, prm = LinkSet(s.n_uav, parts.initial.a, parts.initial.b), s.potential_params()
+    L = g.n_links
+    t = {
+        "neighbour search": _best(lambda: proximity_graph(st.q, R), 20),
+        "filter update (KCF)": _best(lambda: kcf.update(z, rho, g), 20),
+        "controller": _best(lambda: ctl(st.q, st.p, st.speed, st.heading, x_hat, g), 20),
+        "energy (summary)": _best(lambda: _potential(g, init, prm), 20),
+    }
+    return {"links": L, "degree": 2 * L / s.n_uav, **{k: v / L * 1e9 for k, v in t.items()}}
+
+
+def _lambda2_costs(s, ticks: int = 30) -> dict:
+    """lambda_2 of every graph of ``ticks`` ticks of scenario s (kinematic):
+    warm-started (Connectivity) against a cold shift-invert solve
+    (algebraic_connectivity), their largest relative difference."""
+    from ..core.network import Connectivity, algebraic_connectivity
+
+    graphs = [r.graph for r in Simulation(s, "kinematic", duration_s=ticks * s.timing.sensor_period_s).steps()]
+    conn = Connectivity()
+    conn(graphs[0])  # the first sample starts cold
+    warm, cold, diff = [], [], 0.0
+    for g in graphs[1:]:
+        t0 = time.perf_counter()
+        a = conn(g)
+        warm.append(time.perf_counter() - t0)
+    for g in graphs[1::6]:
+        t0 = time.perf_counter()
+        b = algebraic_connectivity(g)
+        cold.append(time.perf_counter() - t0)
+    conn2 = Connectivity()
+    conn2(graphs[0])
+    for k, g in enumerate(graphs[1:], 1):
+        a = conn2(g)
+        if k % 6 == 1:
+            b = algebraic_connectivity(g)
+            diff = max(diff, abs(a - b) / max(abs(b), 1e-12))
+    return {
+        "warm_ms": float(np.median(warm)) * 1e3,
+        "warm_mean_ms": float(np.mean(warm)) * 1e3,
+        "cold_ms": float(np.median(cold)) * 1e3,
+        "max_rel_diff": diff,
+        "cold_starts": conn.cold_starts - 1,
+    }
+
+
+def _recorder_ratio(s, plant: str, reps: int) -> dict:
+    """Whole runs of s with and without MCAP + Rerun, alternating in one
+    process, medians: how fast the recorded run is against the bare one."""
+    import statistics
+    import tempfile
+
+    from ..record.workers import Recorders
+
+    with tempfile.TemporaryDirectory() as tmp:
+        Simulation(s, plant, duration_s=min(2.0, s.run.duration_s)).run([Recorders(tmp)])  # warm imports, kernels
+        bare, rec = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            Simulation(s, plant).run()
+            bare.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            Simulation(s, plant).run([Recorders(tmp)])
+            rec.append(time.perf_counter() - t0)
+    b, r = statistics.median(bare), statistics.median(rec)
+    return {"bare_s": b, "recorded_s": r, "speed": b / r, "added": (r - b) / b}
+
+
+def _swarm(duration_s: float, plant: str) -> dict:
+    """scenarios/swarm1024.toml on one plant: scene build (MuJoCo), loop,
+    bare physics (MuJoCo), and how the team closed in."""
+    s = load_scenario(scenario_path("swarm1024")).with_overrides({"run.duration_s": duration_s})
+    t0 = time.perf_counter()
+    sim = Simulation(s, plant)
+    build = time.perf_counter() - t0
+    res = sim.run()
+    ts = sim.team_series
+    tick = res["wall_time_s"] / sim.n_ticks
+    out = {
+        "plant": plant,
+        "build_s": build,
+        "tick_ms": tick * 1e3,
+        "x_real_time": s.timing.sensor_period_s / tick,
+        "centre": (float(ts.centre_target_distance[0]), float(ts.centre_target_distance[-1])),
+        "degree": (2 * ts.n_links[0] / s.n_uav, 2 * ts.n_links[-1] / s.n_uav),
+    }
+    if plant == "mujoco":
+        bare = _bare_tick(Simulation(s, "mujoco"))
+        out |= {"bare_ms": bare * 1e3, "full_over_bare": tick / bare}
+    return out
+
+
+def _mcap_writers(n: int = 1024, duration_s: float = 3.0, reps: int = 3) -> dict:
+    """The MCAP writer alone: the messages an n-UAV run logs (captured from the
+    recorder, its own encoders) written again by the ``mcap`` Python writer
+    (what ``run.mcap`` uses) and, if it is installed, by foxglove-sdk's
+    Rust-backed writer (``foxglove.open_mcap``, a channel a topic, the same
+    protobuf schemas, zstd, 4 MiB chunks); best of ``reps``, wall and CPU time
+    (the Rust writer may compress on other threads) a message."""
+    import tempfile
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+    from mcap_protobuf.schema import build_file_descriptor_set, register_schema
+
+    from ..record.mcap_writer import McapSink
+    from ..sim.fields import TickBatch
+
+    msgs: list[tuple[str, Any, bytes, int]] = []
+
+    class _Capture(McapSink):
+        def _write(self, topic: str, cls: Any, data: bytes, t_ns: int) -> None:
+            msgs.append((topic, cls, data, t_ns))
+
+    s = load_scenario(EXAMPLE1) if n == 4 else team_scenario(n)
+    sim = Simulation(s, "kinematic", duration_s=duration_s)
+    parts = sim.build()
+    header = parts.header
+    records = list(sim.steps(parts))
+    from ..core.network import LinkSet
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cap = _Capture(Path(tmp) / "c.mcap", header)
+        init = LinkSet(header.n, header.initial_i, header.initial_j)
+        for k in range(0, len(records), 25):
+            cap.write(TickBatch.from_records(records[k : k + 25], init, None, sim.T))
+        topics = {t: c for t, c, _, _ in msgs}
+
+        def py(path: Path) -> None:
+            with open(path, "wb") as f:
+                w = McapWriter(f, chunk_size=1 << 22, compression=CompressionType.ZSTD)
+                w.start(profile="", library="bench")
+                ch = {t: w.register_channel(t, "protobuf", register_schema(w, c)) for t, c in topics.items()}
+                for t, _, data, t_ns in msgs:
+                    w.add_message(ch[t], log_time=t_ns, data=data, publish_time=t_ns)
+                w.finish()
+
+        writers: dict[str, Callable[[Path], None]] = {"mcap (Python)": py}
+        try:
+            import foxglove
+            from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+            def rust(path: Path) -> None:
+                ctx = foxglove.Context()
+                opts = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=1 << 22)
+                w = foxglove.open_mcap(path, allow_overwrite=True, context=ctx, writer_options=opts)
+                ch = {
+                    t: foxglove.Channel(
+                        t,
+                        message_encoding="protobuf",
+                        schema=foxglove.Schema(
+                            name=c.DESCRIPTOR.full_name,
+                            encoding="protobuf",
+                            data=build_file_descriptor_set(c).SerializeToString(),
+                        ),
+                        context=ctx,
+                    )
+                    for t, c in topics.items()
+                }
+                for t, _, data, t_ns in msgs:
+                    ch[t].log(data, log_time=t_ns)
+                w.close()
+
+            from importlib.metadata import version
+
+            writers[f"foxglove-sdk {version('foxglove-sdk')} (Rust)"] = rust
+        except ImportError:
+            pass
+        out: dict[str, Any] = {"n": n, "messages": len(msgs), "mb": sum(len(m[2]) for m in msgs) / 1e6}
+        for name, fn in writers.items():
+            path = Path(tmp) / "w.mcap"
+            wall = cpu = math.inf
+            for _ in range(reps):
+                if path.exists():
+                    path.unlink()
+                t0, c0 = time.perf_counter(), time.process_time()
+                fn(path)
+                wall = min(wall, time.perf_counter() - t0)
+                cpu = min(cpu, time.process_time() - c0)
+            with open(path, "rb") as f:
+                read = sum(1 for _ in make_reader(f).iter_messages())
+            out[name] = {
+                "us_wall": wall / len(msgs) * 1e6,
+                "us_cpu": cpu / len(msgs) * 1e6,
+                "read_back": read,
+                "file_mb": path.stat().st_size / 1e6,
+            }
+    return out
+
+
+def _goal(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def bench_scale(quick: bool = False) -> None:
+    """Section 12 (see the module doc); prints as it goes."""
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"12. Scale: thousands of UAVs (load average {load:.1f} on {os.cpu_count()} cores at the start: "
+        "other work on the machine slows every number below)"
+    )
+    r4 = bench_mujoco([4])[0]  # first, in a fresh process (as section 2 measures it)
+    n4 = (
+        f"   N = 4 loop: {r4['full_tick_ms']:.3f} ms a tick, bare {r4['bare_tick_ms']:.3f} ms = {r4['ratio']:.2f}x "
+        f"bare physics (section 2's measure); goal: not slower than the issue's 2.8-2.9x "
+        f"({_goal(r4['ratio'] <= 2.9)})"
+    )
+    sizes = [64, 256, 1024] if quick else [64, 256, 512, 1024, 4096]
+    rows = [_scene_build_in_child(n) for n in sizes]
+    print("   MuJoCo scene build (one MJCF document, parsed and compiled once; a fresh process each):")
+    for r in rows:
+        per_uav = r["s"] / r["n"] * 1e3
+        print(f"     N = {r['n']:>5}: {r['s']:7.3f} s, {per_uav:6.3f} ms a UAV, peak RSS {r['rss_mb']:6.0f} MB")
+    by = {r["n"]: r for r in rows}
+    r1 = by[1024]
+    print(
+        f"     goal N = 1024 <= 1 s and <= 300 MB: {r1['s']:.2f} s, {r1['rss_mb']:.0f} MB "
+        f"({_goal(r1['s'] <= 1.0 and r1['rss_mb'] <= 300)})"
+    )
+    if 4096 in by:
+        r16 = by[4096]
+        lin = (r16["s"] / 4096) / (by[1024]["s"] / 1024)
+        print(
+            f"     goal N = 4096 <= 10 s: {r16['s']:.1f} s ({_goal(r16['s'] <= 10.0)}); linear: the cost a UAV "
+            f"grows {lin:.1f}x from 1024 to 4096 ({_goal(lin <= 1.5)}; MuJoCo 4.0 re-hashes the whole spec "
+            "for every element its parser adds)"
+        )
+
+    # Warm the compiled kernels (their first call in a process loads them from the cache).
+    Simulation(team_scenario(64, 0.5), "kinematic").run()
+    dur = 3.0 if quick else 10.0
+    sparse = team_scenario(1024, dur)
+    dense = sparse.with_overrides({"uavs.grid.spacing_m": 60.0})
+    wide = dense.with_overrides({"network.comm_range_m": 700.0})
+    cases = [
+        ("N = 1024, 150 m grid", sparse, "mujoco", lambda r: r["x_real_time"] >= 10 and r["full_over_bare"] <= 1.25,
+         ">= 10x real time, <= 1.25x bare"),
+        ("N = 1024, 60 m grid", dense, "kinematic", lambda r: r["x_real_time"] >= 12, ">= 12x real time"),
+        ("N = 1024, 60 m grid", dense, "mujoco", lambda r: r["x_real_time"] >= 6, ">= 6x real time"),
+        ("N = 1024, 60 m grid, R = 700 m", wide, "kinematic", lambda r: r["x_real_time"] >= 4, ">= 4x real time"),
+    ]  # fmt: skip
+    if not quick:
+        cases.append(
+            ("N = 4096, 150 m grid", team_scenario(4096, 5.0), "mujoco", lambda r: r["x_real_time"] >= 2,
+             ">= 2x real time")
+        )  # fmt: skip
+    print(f"   The loop, {dur:g} s runs (no recorders, lambda_2 at its default sampling), best of 2:")
+    for name, s, plant, ok, goal in cases:
+        r = _loop_case(name, s, plant, reps=1 if s.n_uav > 1024 else 2)
+        extra = f", bare physics {r['bare_ms']:.2f} ms = {r['full_over_bare']:.2f}x bare" if "bare_ms" in r else ""
+        print(
+            f"     {name:<31} {plant:<9} degree {r['degree'][0]:5.1f} -> {r['degree'][1]:5.1f}: "
+            f"{r['tick_ms']:6.2f} ms a tick = {r['x_real_time']:5.1f}x real time{extra}; goal {goal} ({_goal(ok(r))})"
+        )
+    for name, s in (("150 m grid", sparse), ("60 m grid", dense), ("60 m grid, R = 700 m", wide)):
+        c = _stage_costs(s)
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in c.items() if k not in ("links", "degree"))
+        print(f"   per-link cost, N = 1024, {name} ({c['links']} links, degree {c['degree']:.0f}), ns a link: {stages}")
+    for name, s in (("150 m grid", sparse), ("60 m grid", dense)):
+        lam = _lambda2_costs(s, 30 if quick else 100)
+        print(
+            f"   lambda_2 at N = 1024, {name}, every tick: warm-started {lam['warm_ms']:.2f} ms (median; mean "
+            f"{lam['warm_mean_ms']:.2f}), cold shift-invert {lam['cold_ms']:.1f} ms, largest relative difference "
+            f"{lam['max_rel_diff']:.1e}, {lam['cold_starts']} cold restarts"
+        )
+    rec = _recorder_ratio(team_scenario(1024, 5.0 if quick else 20.0), "mujoco", 1 if quick else 2)
+    print(
+        f"   MCAP + Rerun, N = 1024, 150 m grid, MuJoCo: {rec['bare_s']:.2f} s without, {rec['recorded_s']:.2f} s "
+        f"with = {rec['speed']:.2f}x as fast; goal >= 0.7x ({_goal(rec['speed'] >= 0.7)})"
+    )
+    ex1 = _recorder_ratio(load_scenario(EXAMPLE1), "mujoco", 3 if quick else 7)
+    print(
+        f"   MCAP + Rerun, Example 1 (60 s, MuJoCo): {ex1['bare_s']:.3f} s without, {ex1['recorded_s']:.3f} s with: "
+        f"they add {ex1['added']:.2f}x; goal <= 0.4x ({_goal(ex1['added'] <= 0.4)})"
+    )
+    for n, d in ((4, 60.0), (1024, 3.0)):
+        w = _mcap_writers(n, d, 3)
+        names = [k for k in w if isinstance(w[k], dict)]
+        line = "; ".join(
+            f"{k} {w[k]['us_wall']:.1f} us a message (CPU {w[k]['us_cpu']:.1f}), {w[k]['read_back']} read back"
+            for k in names
+        )
+        if len(names) == 1:
+            line += "; foxglove-sdk not installed (pip install foxglove-sdk to compare its Rust writer)"
+        label = "Example 1, 60 s" if n == 4 else f"N = {n}, 150 m grid, {d:g} s"
+        print(f"   MCAP writer alone, the messages of {label} ({w['messages']} messages, {w['mb']:.1f} MB): {line}")
+    dur = 10.0 if quick else 30.0
+    for plant in ("kinematic", "mujoco"):
+        sw = _swarm(dur, plant)
+        phys = f"scene + plant {sw['build_s']:.2f} s, " if plant == "mujoco" else ""
+        bare = f", {sw['full_over_bare']:.2f}x bare physics ({sw['bare_ms']:.2f} ms)" if "bare_ms" in sw else ""
+        print(
+            f"   scenarios/swarm1024.toml, {plant}, {dur:g} s: {phys}{sw['tick_ms']:.2f} ms a tick = "
+            f"{sw['x_real_time']:.1f}x real time{bare}; centre-target {sw['centre'][0]:.0f} -> "
+            f"{sw['centre'][1]:.0f} m, degree {sw['degree'][0]:.1f} -> {sw['degree'][1]:.1f}"
+        )
+    print(n4)
+
+
 #: The faults of bench section 13 (every kind at once).
 FAULTS = {
     "comms.packet_loss": 0.3,
@@ -641,7 +1022,7 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--only",
         type=lambda v: {int(x) for x in v.split(",")},
-        default={*range(1, 12), 13},
+        default=set(range(1, 14)),
         metavar="1,2,...",
         help="run only these sections (numbers as printed)",
     )
@@ -784,6 +1165,10 @@ def main(argv=None) -> None:
                 f"   {r['case']:<27} {r['links']:>6} links, {r['active']:>4} UAVs filtered: controller "
                 f"{r['ctl_ms']:.3f} ms, filter {r['filter_ms']:.3f} ms = {r['ratio']:.2f}x (goal <= 1.3x)"
             )
+
+    if want(12):
+        print()
+        bench_scale(args.quick)
 
 
 if __name__ == "__main__":

@@ -93,12 +93,12 @@ class Simulation:
         seed: overrides ``scenario.run.seed``.
         duration_s: overrides ``scenario.run.duration_s``.
         lambda2_every: compute lambda_2 every this many ticks; default every
-            tick up to 256 UAVs, every 10 ticks up to 1024 and every 50 beyond
+            tick up to 64 UAVs, every 20 ticks up to 256 and every 50 beyond
             (5 s at T = 0.1 s): it is a monitor, not an input of the loop.
             Each sample is exact (:class:`~mjtrack.core.network.Connectivity`,
-            warm-started from the last sample): at N = 1024 on a sparse grid
-            it costs about 0.7 ms, little enough for every tick; on a dense,
-            contracting team 10-20 ms, which would dominate the tick.
+            warm-started from the last sample), and at N = 1024 still costs
+            as much as a tick of physics (6-20 ms: ``python -m mjtrack.bench
+            --only 12``), too much for every tick.
 
     After :meth:`run`: ``end`` (:class:`RunEnd`), ``team_series`` (the per-tick
     :class:`~mjtrack.core.metrics.TeamSeries`) and ``ticks_done``.
@@ -124,7 +124,7 @@ class Simulation:
         self.T = T
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         n = scenario.n_uav
-        self.lambda2_every = int(lambda2_every or (1 if n <= 256 else 10 if n <= 1024 else 50))
+        self.lambda2_every = int(lambda2_every or (1 if n <= 64 else 20 if n <= 256 else 50))
         self.ticks_done = 0
         self.end: RunEnd | None = None
 
