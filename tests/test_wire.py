@@ -107,3 +107,27 @@ def test_frame_transforms_encoder_equals_protobuf(rng, n):
             tf.timestamp.seconds, tf.timestamp.nanos = divmod(t_ns, 1_000_000_000)
             ref.transforms.append(tf)
         assert FrameTransforms.FromString(enc.encode(t_ns, xyz, quat)) == ref
+
+
+@pytest.mark.parametrize("p", [0, 1, 2, 301])
+def test_point3s_equal_protobuf_line_points(rng, p):
+    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+
+    from mjtrack.record.wire import length_delimited, point3s
+
+    xyz = rng.normal(0, 1e3, (p, 3))
+    if p:
+        xyz[0] = 0.0  # zeros, which protobuf leaves out
+    fixed = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True)
+    got = LinePrimitive.FromString(fixed.SerializeToString() + point3s(5, xyz))
+    want = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True)
+    for x, y, z in xyz.tolist():
+        want.points.add(x=x, y=y, z=z)
+    assert got == want
+    # as a sub-message: field 11 of a SceneEntity
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+
+    ent = SceneEntity.FromString(
+        SceneEntity(id="links").SerializeToString() + length_delimited(11, got.SerializeToString())
+    )
+    assert ent.id == "links" and ent.lines[0] == want

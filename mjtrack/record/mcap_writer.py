@@ -68,7 +68,7 @@ from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_R
 from .ellipse import cov_ellipses
 from .events import EventDetector
 from .schemas import SCHEMAS
-from .wire import FrameTransformsEncoder, MessageEncoder
+from .wire import FrameTransformsEncoder, MessageEncoder, length_delimited, point3s
 
 __all__ = ["McapSink", "TOPICS"]
 
@@ -83,6 +83,11 @@ TOPICS = {
 }
 
 TRAIL_S = 30.0  # seconds of trail kept in the 3D view
+#: Field numbers of the links entity written as bytes: SceneUpdate.entities,
+#: SceneEntity.lines, LinePrimitive.points.
+_ENTITIES = SceneUpdate.DESCRIPTOR.fields_by_name["entities"].number
+_LINES = SceneEntity.DESCRIPTOR.fields_by_name["lines"].number
+_POINTS = LinePrimitive.DESCRIPTOR.fields_by_name["points"].number
 SCENE_REUSE = 200  # scene updates written with one SceneUpdate message before it is rebuilt (see _new_scene_update)
 _GLYPH_M = 25.0  # airframe glyph length in the 3D view (the real airframe is 1.6 m)
 
@@ -221,18 +226,18 @@ class McapSink:
                 )
             ],
         )
-        self._links = SceneEntity(
-            frame_id="world",
-            id="links",
-            lines=[
-                LinePrimitive(
-                    type=LinePrimitive.LINE_LIST, thickness=3.0, scale_invariant=True, color=_colour(INITIAL_LINK_RGBA)
-                ),
-                LinePrimitive(
-                    type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True, color=_colour(OTHER_LINK_RGBA)
-                ),
-            ],
-        )
+        # The links (the bulk of a large team's scene: 2 points a link) are written
+        # as bytes: the entity's head (timestamp, frame, id) from protobuf, each
+        # line's fixed fields once, its points from the segment arrays (wire.point3s).
+        self._links_head = SceneEntity(frame_id="world", id="links")
+        self._link_lines = [
+            LinePrimitive(
+                type=LinePrimitive.LINE_LIST, thickness=3.0, scale_invariant=True, color=_colour(INITIAL_LINK_RGBA)
+            ).SerializeToString(),
+            LinePrimitive(
+                type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True, color=_colour(OTHER_LINK_RGBA)
+            ).SerializeToString(),
+        ]
         self._est = SceneEntity(
             frame_id="world",
             id="estimates",
@@ -268,7 +273,7 @@ class McapSink:
                 ),
             ],
         )
-        self._templates_scene = (self._uavs, self._target, self._links, self._est)
+        self._templates_scene = (self._uavs, self._target, self._est)
         self._new_scene_update()
 
     def _new_scene_update(self) -> None:
@@ -279,7 +284,7 @@ class McapSink:
         update, so a message kept for a whole run grew by ~1 GB an hour at 64
         UAVs. A fresh message frees the old arena."""
         self._upd = SceneUpdate(entities=list(self._templates_scene))
-        self._uavs, self._target, self._links, self._est = self._upd.entities
+        self._uavs, self._target, self._est = self._upd.entities
         self._upd_uses = 0
 
     def _write_scene(self, pre: _Prepared, k: int, t_ns: int) -> None:
@@ -289,7 +294,7 @@ class McapSink:
             self._new_scene_update()
         self._upd_uses += 1
         upd = self._upd
-        del upd.entities[4:]  # the last update's trail segment
+        del upd.entities[3:]  # the last update's trail segment
         for e in upd.entities:
             e.timestamp.seconds, e.timestamp.nanos = sec, ns
         poses = pre.scene_poses(k)  # N UAV rows, then the target's: x, y, qz, qw
@@ -298,12 +303,12 @@ class McapSink:
             p.x, p.y, o.z, o.w = x, y, qz, qw
         cube = self._target.cubes[0].pose
         cube.position.x, cube.position.y, cube.orientation.z, cube.orientation.w = poses[-1]
-        for line, segs in zip(self._links.lines, pre.segments(k)):
-            del line.points[:]
-            add = line.points.add
-            for x0, y0, x1, y1 in segs:
-                add(x=x0, y=y0, z=z)
-                add(x=x1, y=y1, z=z)
+        head = self._links_head
+        head.timestamp.seconds, head.timestamp.nanos = sec, ns
+        links = head.SerializeToString() + b"".join(
+            length_delimited(_LINES, fixed + point3s(_POINTS, pts))
+            for fixed, pts in zip(self._link_lines, pre.segments(k))
+        )
         sp = self._est.spheres
         for i, (x, y, sx, sy, oz, ow) in enumerate(pre.estimates[k].tolist()):
             dot, ell = sp[2 * i], sp[2 * i + 1]
@@ -326,7 +331,7 @@ class McapSink:
             lt.add(x=tg0[0], y=tg0[1], z=0.5)
             lt.add(x=tg[0], y=tg[1], z=0.5)
         self._prev = cur
-        self._write("/scene", SceneUpdate, upd.SerializeToString(), t_ns)
+        self._write("/scene", SceneUpdate, upd.SerializeToString() + length_delimited(_ENTITIES, links), t_ns)
 
 
 def _columns(fields: Any, get: Any, group: str, K: int, n: int, present: Any = None) -> dict[str, np.ndarray]:
@@ -408,10 +413,12 @@ class _Prepared:
     def scene_poses(self, k: int) -> list:
         return self.poses[k].tolist()
 
-    def segments(self, k: int) -> tuple[list, list]:
-        """Tick k's link segments x0, y0, x1, y1: the initial links', the others'."""
+    def segments(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tick k's link end points (2 L, 3) x, y, z, each link's two in turn:
+        the initial links', the others'."""
         b = self._b
         lo, hi = int(b.link_offsets[k]), int(b.link_offsets[k + 1])
         i, j, init = b.link_i[lo:hi], b.link_j[lo:hi], b.link_initial[lo:hi]
-        segs = np.concatenate([b.q[k, i], b.q[k, j]], axis=1)  # (L, 4)
-        return segs[init].tolist(), segs[~init].tolist()
+        pts = np.empty((hi - lo, 2, 3))
+        pts[:, 0, :2], pts[:, 1, :2], pts[..., 2] = b.q[k, i], b.q[k, j], self.z_uav
+        return pts[init].reshape(-1, 3), pts[~init].reshape(-1, 3)

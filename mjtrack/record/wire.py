@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["varint", "varints", "MessageEncoder", "FrameTransformsEncoder"]
+__all__ = ["varint", "varints", "length_delimited", "point3s", "MessageEncoder", "FrameTransformsEncoder"]
 
 _DOUBLE, _VARINT, _LEN = 1, 0, 2
 _F8 = np.dtype("<f8")
@@ -77,6 +77,27 @@ def _key(number: int, wire: int) -> bytes:
 
 
 _len = varint
+
+
+def length_delimited(number: int, data: bytes) -> bytes:
+    """Field ``number`` holding ``data`` (a sub-message's bytes, or a packed run)."""
+    return _key(number, _LEN) + _len(len(data)) + data
+
+
+def point3s(number: int, xyz: np.ndarray) -> bytes:
+    """Repeated ``foxglove.Point3`` field ``number`` (a sub-message a point: x
+    1, y 2, z 3, doubles) for the points xyz (P, 3), as one byte matrix of
+    fixed-width records."""
+    xyz = np.ascontiguousarray(xyz, _F8).reshape(-1, 3)
+    head = np.frombuffer(_key(number, _LEN) + _len(27), np.uint8)
+    rec = np.empty((xyz.shape[0], head.size + 27), np.uint8)
+    rec[:, : head.size] = head
+    nums = xyz.view(np.uint8).reshape(-1, 3, 8)
+    for c, key in enumerate((0x09, 0x11, 0x19)):
+        at = head.size + 9 * c
+        rec[:, at] = key
+        rec[:, at + 1 : at + 9] = nums[:, c]
+    return rec.tobytes()
 
 
 class MessageEncoder:
