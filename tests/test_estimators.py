@@ -230,3 +230,15 @@ def test_mean_and_stderr_of_a_correlated_series():
     assert se == pytest.approx(np.sqrt(var * (1 + a) / (1 - a) / K), rel=0.1)
     white = rng.standard_normal(K)
     assert mean_and_stderr(white)[1] == pytest.approx(1 / np.sqrt(K), rel=0.1)
+
+
+def test_the_nees_band_is_the_chi_square_quantiles():
+    """nees_band (computed without scipy.stats) against scipy.stats.chi2 and a table value."""
+    from scipy.stats import chi2
+
+    from mjtrack.core.metrics import nees_band
+
+    for n in (1, 4, 16, 1024):
+        want = chi2.ppf([0.025, 0.975], 4 * n) / n
+        np.testing.assert_allclose(nees_band(n), want, rtol=1e-12)
+    assert nees_band(1) == pytest.approx((0.4844, 11.1433), abs=1e-4)  # chi^2(4) table

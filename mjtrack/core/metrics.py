@@ -81,9 +81,12 @@ def nees_band(n_uav: int, level: float = 0.95, dim: int = STATE_DIM) -> tuple[fl
     filter at one tick: (1/N) chi^2(dim N), treating the N UAVs' errors as
     independent (they are not quite: they estimate one target, and consensus
     correlates them, so the band is a guide, not a test)."""
-    from scipy.stats import chi2
+    # chi^2(k) quantiles as 2 P^-1(k/2, p), the inverse regularised lower incomplete gamma function:
+    # scipy.stats.chi2.ppf's numbers, without importing scipy.stats (0.4 s, every run's summary)
+    from scipy.special import gammaincinv
 
-    lo, hi = chi2.ppf([(1 - level) / 2, (1 + level) / 2], dim * n_uav) / n_uav
+    k = dim * n_uav
+    lo, hi = 2.0 * gammaincinv(0.5 * k, np.array([(1 - level) / 2, (1 + level) / 2])) / n_uav
     return float(lo), float(hi)
 
 
