@@ -51,10 +51,16 @@ from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
 from .scenario import Scenario
 from .summary import SummaryMetrics
 
-__all__ = ["Simulation", "RunParts", "RNG_STREAMS", "RunInterrupted", "NonFiniteState", "STOP_SIGNALS"]
+__all__ = ["Simulation", "RunParts", "RNG_STREAMS", "spawn_streams", "RunInterrupted", "NonFiniteState", "STOP_SIGNALS"]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
 RNG_STREAMS = ("target", "sensing", "initial_estimate", "comms", "detection", "wind", "airframe")
+
+
+def spawn_streams(seed: int) -> dict[str, np.random.Generator]:
+    """The run's named random streams (:data:`RNG_STREAMS`), spawned from ``seed``."""
+    children = np.random.SeedSequence(seed).spawn(len(RNG_STREAMS))
+    return dict(zip(RNG_STREAMS, (np.random.default_rng(c) for c in children)))
 
 
 @dataclass
@@ -135,13 +141,8 @@ class Simulation:
     def build(self) -> RunParts:
         """Fresh random streams, sensors, filters, controller and plant state for one run."""
         s = self.scenario
-        streams = dict(
-            zip(
-                RNG_STREAMS,
-                (np.random.default_rng(c) for c in np.random.SeedSequence(self.seed).spawn(len(RNG_STREAMS))),
-            )
-        )
-        truth = self.plant.reset()
+        streams = spawn_streams(self.seed)
+        truth = self.plant.reset(streams)  # (it draws the "wind" field and the "airframe" spread)
         n = truth.q.shape[0]
         A, B = cv_matrices(self.T)
         tgt, sen, est, net, ctl = s.target, s.sensing, s.estimation, s.network, s.control

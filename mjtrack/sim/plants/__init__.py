@@ -11,6 +11,7 @@ actuator forces (its scene is composed in :mod:`.scene`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -24,9 +25,12 @@ class PlantState(NamedTuple):
     """True state of UAVs and target at one instant.
 
     q: (N, 2) UAV positions, m (world x, y).
-    p: (N, 2) UAV velocities, m/s.
-    speed: (N,) p_v, m/s.
-    heading: (N,) theta, rad (unwrapped).
+    p: (N, 2) UAV velocities over the ground, m/s.
+    speed: (N,) p_v, m/s: the airspeed |p - W| in a wind W (the speed the
+        limits and the autopilot act on), |p| in still air.
+    heading: (N,) theta, rad (unwrapped): where the airframe points, which is
+        the direction of its air-relative velocity (in a wind the ground track
+        differs by the drift angle).
     target: (4,) [q_xi, p_xi], m and m/s.
     """
 
@@ -43,8 +47,14 @@ class Plant(Protocol):
     #: short name, as in ``--plant`` and the logs.
     name: str
 
-    def reset(self) -> PlantState:
-        """Put the plant in the scenario's initial state and return it."""
+    def reset(self, rng: Mapping[str, np.random.Generator] | None = None) -> PlantState:
+        """Put the plant in the scenario's initial state and return it.
+
+        rng: the run's named streams (:func:`mjtrack.sim.loop.spawn_streams`);
+        a plant draws what it needs from its own ones (the MuJoCo plant: the
+        ``wind`` field and the ``airframe`` spread), the same draws for the
+        same streams. None: those of the scenario's ``run.seed``.
+        """
         ...
 
     def step(self, a: np.ndarray, w: np.ndarray, target_accel: np.ndarray) -> PlantState:

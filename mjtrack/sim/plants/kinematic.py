@@ -6,10 +6,14 @@ the integral of v(t) [cos theta(t), sin theta(t)]. The speed limit splits
 the period in two exact segments: accelerate until p_v reaches its bound,
 then hold it. No time stepping, so no discretisation error. The target follows the
 discrete constant-velocity model exactly. This is the reference the MuJoCo
-plant is measured against.
+plant is measured against; it has no air and no airframe, so it ignores the
+``[wind]`` section, ``mujoco.airframe`` and ``mujoco.mass_spread`` (and warns once
+that it does).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
@@ -49,8 +53,23 @@ class KinematicPlant:
         self.T = scenario.timing.sensor_period_s
         self.v_min, self.v_max = scenario.control.speed_limits_mps
         self.A, self.B = cv_matrices(self.T)
+        ignored = [
+            what
+            for what, on in (
+                ("wind", scenario.wind.active),
+                ("the bank-to-turn airframe", scenario.mujoco.airframe == "bank_to_turn"),
+                ("the mass spread", scenario.mujoco.mass_spread > 0),
+            )
+            if on
+        ]
+        if ignored:  # (a warning is shown once per message: once in a sweep of many runs)
+            warnings.warn(
+                f"{scenario.source}: the kinematic plant is the ideal Eq. (10) and ignores "
+                f"{' and '.join(ignored)} (use the mujoco plant)",
+                stacklevel=2,
+            )
 
-    def reset(self) -> PlantState:
+    def reset(self, rng=None) -> PlantState:
         s = self.scenario
         self.q = s.uav_positions().copy()
         self.theta = s.uav_headings().copy()

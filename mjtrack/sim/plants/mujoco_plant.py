@@ -13,6 +13,43 @@ Per sensor tick (zero-order hold over T = n_sub physics steps):
   servos, so its velocity ramps by T w(k) as the discrete CV model says; a
   yaw servo turns the body to face its velocity.
 
+Air (``[wind]``, :class:`~mjtrack.core.wind.WindField`). A fixed-wing
+aircraft flies relative to the air: its speed limits, its autopilot's
+feedback and its drag all act on the air-relative velocity p - W. The slide
+servo's force (kv + c) s - kv p and the drag -c p are linear, so the same
+forces on the air-relative velocity, (kv + c) s - kv (p - W) - c (p - W), are
+the servo's own with its set-point shifted by the wind: s -> s + W. So ``act``
+holds the *ground* velocity set-point, air set-point plus W, and the air moves
+the airframe through MuJoCo's dynamics (nothing edits qpos or qvel): a UAV
+holding its heading drifts with the wind, its ground speed leaves
+[p_v,min, p_v,max] while its airspeed does not. W is the field at where each
+UAV will be at the end of the tick (q + p T, t + T), evaluated once a tick and
+ramped linearly over it with the set-point. The target is a ground vehicle:
+no wind. The state's ``speed`` is then the airspeed |p - W| and ``heading``
+the airframe's yaw, i.e. the direction of its air velocity (p is over the
+ground), so the controller commands airspeed and air heading.
+
+Bank-to-turn airframe (``mujoco.airframe = "bank_to_turn"``). The controller's
+w_i becomes a bank command phi_cmd = atan(w_i V / g), clipped to the bank
+limit; a first-order filter with time constant roll_tau_s (the ``bank``
+actuator's ``filterexact`` state) makes it the bank angle phi, the rate
+limit bounding the filter's input to phi +- tau p_max (its rate
+(phi_cmd - phi) / tau is largest at the start of a tick and decays); the
+roll hinge follows phi, so the airframe visibly banks; and the yaw servo
+gets the coordinated turn's rate w = g tan(phi) / V_air, averaged over the
+tick along phi's known exponential (3-point Gauss-Legendre). The paper's
+|w| <= w_max stays the controller's limit.
+
+Mass spread (``mujoco.mass_spread`` s). Each UAV's mass (and inertia) and
+drag are scaled by 1 + U(-s, s), drawn at :meth:`reset` from the run's
+``airframe`` stream; the autopilot stays tuned for the nominal values (its
+gains and drag feed-forward are the nominal airframe's), and the drag it
+does not feed forward, (c_i - c) W in a wind, is applied through
+``qfrc_applied``. (The MJCF of :meth:`description` holds the nominal values.)
+
+With no wind, the servo airframe and no spread the plant is exactly the
+earlier one: the same model, the same arithmetic, bit for bit.
+
 State is read back from MuJoCo's own arrays: position is the body's origin
 plus its slide qpos, velocity its slide qvel, heading its yaw qpos. The
 scene lays every UAV's joints, actuators and activations out as one block
@@ -25,14 +62,20 @@ reset.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import mujoco
 import numpy as np
 
+from ...core.wind import WindField
 from . import PlantState
-from .scene import KEYFRAME, build_scene
+from .scene import KEYFRAME, G, build_scene
 
 __all__ = ["MujocoPlant"]
+
+# 3-point Gauss-Legendre nodes and weights on [0, 1]: the tick's mean turn rate.
+_GL_X = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
 
 
 class MujocoPlant:
@@ -49,43 +92,106 @@ class MujocoPlant:
         self.T = scenario.timing.sensor_period_s
         self.n_sub = scenario.substeps
         self.v_min, self.v_max = scenario.control.speed_limits_mps
+        mj = scenario.mujoco
+        self.bank_to_turn = mj.airframe == "bank_to_turn"
         ix, d = self.scene.index, self.data
         # views of MjData's arrays, taken once (each attribute access builds a new wrapper)
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
-        qpos = _block_view(d.qpos, ix.uav_qpos, "qpos")  # (N, 3) x, y, yaw
+        qpos = _block_view(d.qpos, ix.uav_qpos, "qpos")  # (N, J) x, y, yaw (, roll)
         self._q_xy, self._q_yaw = qpos[:, :2], qpos[:, 2]
         self._v_xy = _block_view(d.qvel, ix.uav_dof, "qvel")[:, :2]
         ctrl = _block_view(d.ctrl, ix.uav_ctrl, "ctrl")
         self._c_xy, self._c_yaw = ctrl[:, :2], ctrl[:, 2]
-        self._act_xy = _block_view(d.act, ix.uav_act, "act")  # velocity set-points, (N, 2)
+        act = _block_view(d.act, ix.uav_act, "act")
+        self._act_xy = act[:, :2]  # velocity set-points over the ground, (N, 2)
         # the same planar vectors as complex numbers x + i y, (N,) views
         self._act_z = self._act_xy.view(np.complex128)[:, 0]
         self._c_z = self._c_xy.view(np.complex128)[:, 0]
         self._origin = ix.uav_origin
+        if self.bank_to_turn:
+            self._phi, self._c_bank = act[:, 2], ctrl[:, 3]  # bank angle phi (filter state) and its command
+            self._bank_limit, self._roll_tau = mj.bank_limit_rad, mj.roll_tau_s
+            self._roll_step = mj.roll_tau_s * mj.roll_rate_limit_rps  # |phi_cmd - phi| <= tau p_max
+            self._decay = np.exp(-_GL_X * self.T / mj.roll_tau_s)  # (3,) at the quadrature nodes
         self._t_q = [int(k) for k in ix.target_qpos]  # x, y, yaw (scalars: the target is one body)
         self._t_v = [int(k) for k in ix.target_dof[:2]]
         self._t_c = [int(k) for k in ix.target_ctrl]
         self._t_origin = [float(v) for v in ix.target_origin]
+        # nominal airframe parameters (mass spread scales copies of these at each reset)
+        self._body, self._dof_xy = ix.uav_body, ix.uav_dof[:, :2]
+        self._mass0 = self.model.body_mass[ix.uav_body].copy()
+        self._inertia0 = self.model.body_inertia[ix.uav_body].copy()
+        self._drag0 = self.model.dof_damping[self._dof_xy].copy()
+        self.air: WindField | None = None
+        self._w: np.ndarray | None = None  # (N, 2) the wind in the set-points now, m/s (None: still air)
+        self._dc: np.ndarray | None = None  # (N, 1) drag the autopilot does not feed forward, N s/m
+        self._t = 0.0
 
-    def reset(self) -> PlantState:
+    def reset(self, rng: Mapping[str, np.random.Generator] | None = None) -> PlantState:
+        """The initial state; draws the wind field and the mass spread from
+        ``rng``'s ``wind`` and ``airframe`` streams (None: the scenario seed's)."""
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key(KEYFRAME).id)
+        s = self.scenario
+        wind, spread = s.wind, s.mujoco.mass_spread
+        if rng is None and (wind.active or spread > 0):
+            from ..loop import spawn_streams
+
+            rng = spawn_streams(s.run.seed)
+        self._t, self.air, self._w, self._dc = 0.0, None, None, None
+        if spread > 0:
+            assert rng is not None
+            u = rng["airframe"].uniform(-spread, spread, (self._mass0.shape[0], 2))  # (N, [mass, drag])
+            m = self.model
+            m.body_mass[self._body] = self._mass0 * (1.0 + u[:, 0])
+            m.body_inertia[self._body] = self._inertia0 * (1.0 + u[:, :1])
+            m.dof_damping[self._dof_xy] = self._drag0 * (1.0 + u[:, 1:])
+            self._dc = self._drag0[:, :1] * u[:, 1:]
+        if wind.active:
+            assert rng is not None
+            self.air = WindField(
+                wind.speed_mps,
+                wind.direction_rad,
+                wind.turbulence,
+                wind.turbulence_intensity_mps,
+                wind.scale_length_m,
+                rng["wind"],
+            )
+            # Start in trim: flying at the initial airspeed along the heading, carried by the air.
+            self._w = self.air(self._origin + self._q_xy, 0.0)
+            self._v_xy += self._w
+            self._act_xy += self._w
         mujoco.mj_forward(self.model, self.data)
         return self.state()
 
     def state(self) -> PlantState:
         q = self._origin + self._q_xy
         p = self._v_xy.copy()
-        speed = np.hypot(p[:, 0], p[:, 1])
+        if self._w is None:
+            speed = np.hypot(p[:, 0], p[:, 1])
+        else:  # airspeed
+            speed = np.hypot(p[:, 0] - self._w[:, 0], p[:, 1] - self._w[:, 1])
         qpos, qvel, (ix, iy, _), (vx, vy) = self._qpos, self._qvel, self._t_q, self._t_v
         x = np.array([self._t_origin[0] + qpos[ix], self._t_origin[1] + qpos[iy], qvel[vx], qvel[vy]])
         return PlantState(q, p, speed, self._q_yaw.copy(), x)
 
     def step(self, a, w, target_accel) -> PlantState:
         T = self.T
-        sp = self._act_z  # velocity set-points, x + i y
-        s_des = np.minimum(np.maximum(np.abs(sp) + a * T, self.v_min), self.v_max)
+        sp = self._act_z  # velocity set-points over the ground, x + i y
+        w_now = None if self._w is None else self._w.view(np.complex128)[:, 0]
+        sp_air = sp if w_now is None else sp - w_now
+        s_air = np.abs(sp_air)
+        s_des = np.minimum(np.maximum(s_air + a * T, self.v_min), self.v_max)
+        if self.bank_to_turn:
+            w = self._bank_to_turn(w, 0.5 * (s_air + s_des))
         # planar acceleration taking the set-point to s_des e^{i psi} over T, psi = theta + w T
-        self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) - sp) / T
+        if self.air is None:
+            self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) - sp) / T
+        else:  # ... plus the air the UAV will be in at the end of the tick
+            w_next = self.air(self._origin + self._q_xy + self._v_xy * T, self._t + T)
+            self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) + w_next.view(np.complex128)[:, 0] - sp) / T
+            if self._dc is not None:  # the drag the autopilot does not feed forward acts on the air too
+                self.data.qfrc_applied[self._dof_xy] = self._dc * (0.5 * (self._w + w_next))
+            self._w = w_next
         self._c_yaw[:] = w
 
         ctrl, qpos, qvel = self._ctrl, self._qpos, self._qvel
@@ -96,7 +202,25 @@ class MujocoPlant:
             err = math.atan2(vy, vx) - float(qpos[self._t_q[2]])
             ctrl[cyaw] = math.atan2(math.sin(err), math.cos(err)) / T
         mujoco.mj_step(self.model, self.data, nstep=self.n_sub)
+        self._t += T
         return self.state()
+
+    def _bank_to_turn(self, w: np.ndarray, v_air: np.ndarray) -> np.ndarray:
+        """Set the bank servo's command from the turn rate w (N,) rad/s at
+        airspeed v_air (N,) m/s; return the coordinated turn's mean rate over
+        the tick, (N,) rad/s (see the module doc)."""
+        phi0 = self._phi.copy()
+        cmd = np.clip(np.arctan(w * v_air / G), -self._bank_limit, self._bank_limit)
+        cmd = np.clip(cmd, phi0 - self._roll_step, phi0 + self._roll_step)  # roll-rate limit
+        self._c_bank[:] = cmd
+        # phi(t) = cmd + (phi0 - cmd) e^{-t / tau}, exactly what filterexact integrates
+        phi = cmd[:, None] + (phi0 - cmd)[:, None] * self._decay
+        turn: np.ndarray = G / v_air * (np.tan(phi) @ _GL_W)
+        return turn
+
+    def bank(self) -> np.ndarray | None:
+        """(N,) the bank angles phi, rad (None: the servo airframe does not bank)."""
+        return self._phi.copy() if self.bank_to_turn else None
 
     def diagnostics(self) -> dict[str, int]:
         """MuJoCo warnings raised so far, by name (empty when there were none)."""

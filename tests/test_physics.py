@@ -1,0 +1,280 @@
+"""Imperfect physics on the MuJoCo plant: wind, the bank-to-turn airframe, mass spread."""
+
+import mujoco
+import numpy as np
+import pytest
+from conftest import EXAMPLES, ROOT
+
+import mjtrack
+from mjtrack.cli import main
+from mjtrack.core.wind import WindField
+from mjtrack.sim.loop import Simulation, spawn_streams
+from mjtrack.sim.plants.mujoco_plant import MujocoPlant
+from mjtrack.sim.plants.scene import G, compose_mjcf
+
+WINDY = ROOT / "scenarios" / "windy_example1.toml"
+
+
+def _pair(example1, **over):
+    """Two UAVs 2 km apart, heading +x and -x at 21 m/s (limits [20, 30] m/s)."""
+    return example1.with_overrides(
+        {"uavs.positions_m": [[0.0, 0.0], [0.0, 2000.0]], "uavs.initial_heading_rad": [0.0, np.pi], **over}
+    )
+
+
+def _fly(plant, ticks, a, w, every_tick=None):
+    st = plant.reset()
+    for _ in range(ticks):
+        st = plant.step(a, w, np.zeros(2))
+        if every_tick is not None:
+            every_tick(st)
+    return st
+
+
+def _records(s, plant="mujoco", seed=None):
+    sim = Simulation(s, plant, seed=seed)
+    return [
+        np.concatenate([*(np.ravel(x) for x in r.truth), r.x_hat.ravel(), r.command.a, r.command.w, r.target_accel])
+        for r in sim.steps()
+    ]
+
+
+def test_still_air_and_the_servo_airframe_are_todays_plant_bit_for_bit(example1):
+    """Wind 0, turbulence none, servo airframe, no delay, no spread, written out:
+    the same model text and the same records, to the last bit, as the defaults."""
+    s = example1.with_overrides({"run.duration_s": 10.0})
+    explicit = s.with_overrides(
+        {
+            "wind.speed_mps": 0.0,
+            "wind.direction_rad": 1.0,
+            "wind.turbulence": "none",
+            "mujoco.airframe": "servo",
+            "mujoco.mass_spread": 0.0,
+            "control.command_delay_ticks": 0,
+        }
+    )
+    assert compose_mjcf(explicit) == compose_mjcf(s)
+    assert "roll" not in compose_mjcf(s) and "bank" not in compose_mjcf(s)
+    for a, b in zip(_records(s), _records(explicit), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # and the plant is told nothing new: no wind, no roll
+    plant = MujocoPlant(s)
+    plant.reset()
+    assert plant.air is None and plant.bank() is None and plant.model.nq == 3 * (s.n_uav + 1)
+
+
+def test_steady_wind_drifts_a_uav_holding_its_heading_by_the_wind_vector(example1):
+    """Constant heading for 60 s in an 8 m/s wind: the ground track is the still-air
+    one moved by W t (to 1 %); the airspeed stays in [20, 30] m/s while the ground
+    speed leaves it (38 m/s downwind at full airspeed, 13 m/s upwind)."""
+    W, t_end = 8.0 * np.array([np.cos(0.3), np.sin(0.3)]), 60.0
+    a, w = np.array([5.0, 0.0]), np.zeros(2)  # UAV 0 speeds up to v_max, UAV 1 holds 21 m/s
+    still = _fly(MujocoPlant(_pair(example1)), 600, a, w)
+    seen = []
+    windy = _fly(
+        MujocoPlant(_pair(example1, **{"wind.speed_mps": 8.0, "wind.direction_rad": 0.3})),
+        600,
+        a,
+        w,
+        lambda st: seen.append((st.speed.copy(), np.hypot(*st.p.T))),
+    )
+    drift = windy.q - still.q
+    assert np.abs(drift - W * t_end).max() < 0.01 * 8.0 * t_end, drift
+    np.testing.assert_allclose(windy.heading, still.heading, atol=1e-9)  # the airframe points where it did
+    air, ground = np.array([s for s, _ in seen]), np.array([g for _, g in seen])
+    assert air.min() >= 20.0 - 1e-6 and air.max() <= 30.0 + 1e-6
+    np.testing.assert_allclose(air[-1], [30.0, 21.0], atol=1e-3)
+    assert ground[-1, 0] > 30.0 + 7.0 and ground[-1, 1] < 20.0 - 6.0
+    np.testing.assert_allclose(windy.p - W, still.p, atol=1e-6)  # ground velocity = air velocity + wind
+
+
+def test_the_plant_flies_through_the_dryden_field_at_each_uavs_position(example1):
+    """In turbulence the ground velocity minus the air velocity is the field at the
+    UAV (to 3 % of sigma, RMS: the tick's linear ramp); over a long flight of UAVs far apart its
+    variance is sigma^2 (to 20 %: one field) and the gusts of different UAVs differ."""
+    n, sigma = 8, 2.1
+    s = example1.with_overrides(
+        {
+            "uavs.positions_m": [[0.0, 5000.0 * i] for i in range(n)],
+            "uavs.initial_heading_rad": 0.0,
+            "wind.turbulence": "dryden",
+            "wind.turbulence_intensity_mps": sigma,
+        }
+    )
+    plant = MujocoPlant(s)
+    st = plant.reset(spawn_streams(7))
+    field = WindField(0.0, 0.0, "dryden", sigma, 262.0, spawn_streams(7)["wind"])
+    gusts, errs = [], []
+    zero = np.zeros(n)
+    for k in range(3000):
+        st = plant.step(zero, zero, np.zeros(2))
+        if k > 10:
+            gust = st.p - st.speed[:, None] * np.stack([np.cos(st.heading), np.sin(st.heading)], 1)
+            gusts.append(gust)
+            errs.append(gust - field(st.q, (k + 1) * s.timing.sensor_period_s))
+    g = np.array(gusts)  # (ticks, N, 2)
+    # the field at the UAV, up to the tick's ramp (the Dryden spectrum's short wavelengths)
+    assert np.sqrt(np.mean(np.square(errs))) < 0.03 * sigma
+    assert g.var(axis=0).mean() == pytest.approx(sigma**2, rel=0.2)
+    assert np.corrcoef(g[:, 0, 0], g[:, 1, 0])[0, 1] < 0.3  # 5 km = 19 L apart: independent gusts
+
+
+def test_a_steady_bank_to_turn_turn_is_coordinated(example1):
+    """Holding w: the airframe settles at bank phi = atan(w V / g) and turns at
+    g tan(phi) / V_air (to 1 %), in still air and in a wind."""
+    for wind in (0.0, 8.0):
+        s = _pair(example1, **{"mujoco.airframe": "bank_to_turn", "wind.speed_mps": wind})
+        plant = MujocoPlant(s)
+        w = np.array([0.2, -0.12])
+        st = _fly(plant, 100, np.zeros(2), w)
+        phi = plant.bank()
+        yaw_rate = plant.data.qvel[plant.scene.index.uav_dof[:, 2]]
+        np.testing.assert_allclose(yaw_rate, G * np.tan(phi) / st.speed, rtol=0.01)
+        np.testing.assert_allclose(yaw_rate, w, rtol=0.01)
+        np.testing.assert_allclose(phi, np.arctan(w * st.speed / G), rtol=0.01)
+        roll = plant.data.qpos[plant.scene.index.uav_qpos[:, 3]]
+        np.testing.assert_allclose(roll, phi, rtol=0.01)  # the airframe itself is banked
+
+
+def test_the_roll_response_has_its_time_constant_and_keeps_its_limits(example1):
+    """A small bank step follows 1 - e^{-t / tau} (the filter exactly, the hinge to its
+    13 ms lag); full reversals never exceed the bank limit or the roll-rate limit,
+    checked at every physics step."""
+    tau, phi_max, p_max = 0.4, 0.6, 0.8
+    s = _pair(
+        example1,
+        **{
+            "mujoco.airframe": "bank_to_turn",
+            "mujoco.roll_tau_s": tau,
+            "mujoco.bank_limit_rad": phi_max,
+            "mujoco.roll_rate_limit_rps": p_max,
+        },
+    )
+    plant = MujocoPlant(s)
+    st = plant.reset()
+    V = st.speed
+    step = 0.25  # below tau p_max = 0.32: no rate limit
+    w = G * np.tan(step) / V
+    T = s.timing.sensor_period_s
+    ix = plant.scene.index
+    for k in range(1, 31):
+        st = plant.step(np.zeros(2), w, np.zeros(2))
+        want = step * (1.0 - np.exp(-k * T / tau))
+        np.testing.assert_allclose(plant.bank(), want, rtol=0.01, atol=1e-3)
+        np.testing.assert_allclose(plant.data.qpos[ix.uav_qpos[:, 3]], want, atol=0.02 * step + 0.013 * step / tau)
+
+    # reversals at full command: step one physics step at a time, as plant.step does
+    m, d = plant.model, plant.data
+    phis, rolls, rates = [], [], []
+    for k in range(100):
+        w_cmd = np.full(2, 0.5 if (k // 25) % 2 == 0 else -0.5)  # atan(w V / g) > phi_max
+        wt = plant._bank_to_turn(w_cmd, V)
+        plant._c_yaw[:] = wt
+        for _ in range(s.substeps):
+            mujoco.mj_step(m, d)
+            phis.append(plant.bank())
+            rolls.append(d.qpos[ix.uav_qpos[:, 3]].copy())
+            rates.append(d.qvel[ix.uav_dof[:, 3]].copy())
+    phis, rolls, rates = np.array(phis), np.array(rolls), np.array(rates)
+    dt = s.timing.physics_timestep_s
+    top, top_rate = float(np.abs(phis).max()), float(np.abs(np.diff(phis, axis=0)).max() / dt)
+    assert 0.99 * phi_max < top <= phi_max + 1e-12
+    assert 0.7 * p_max < top_rate <= p_max * (1 + 1e-9)
+    hinge, hinge_rate = float(np.abs(rolls).max()), float(np.abs(rates).max())
+    assert hinge <= phi_max * 1.001
+    assert 0.7 * p_max < hinge_rate <= p_max * 1.01
+
+
+def test_the_bank_to_turn_airframe_turns_later_than_the_servo(example1):
+    """A turn command: the servo airframe turns at once, the banking one after its roll lag."""
+    heading = {}
+    for airframe in ("servo", "bank_to_turn"):
+        plant = MujocoPlant(_pair(example1, **{"mujoco.airframe": airframe}))
+        heading[airframe] = _fly(plant, 5, np.zeros(2), np.full(2, 0.3)).heading
+    turned = heading["servo"] - _pair(example1).uav_headings()
+    assert (heading["bank_to_turn"] - _pair(example1).uav_headings() < 0.7 * turned).all()
+
+
+def test_mass_spread_is_seeded_per_uav_and_the_autopilot_stays_nominal(example1):
+    s = example1.with_overrides({"mujoco.mass_spread": 0.2})
+    plant = MujocoPlant(s)
+    ix = plant.scene.index
+    plant.reset(spawn_streams(3))
+    m1, c1 = plant.model.body_mass[ix.uav_body].copy(), plant.model.dof_damping[ix.uav_dof[:, 0]].copy()
+    u = spawn_streams(3)["airframe"].uniform(-0.2, 0.2, (4, 2))
+    np.testing.assert_allclose(m1, 18.0 * (1 + u[:, 0]))
+    np.testing.assert_allclose(c1, 0.9 * (1 + u[:, 1]))
+    gain = plant.model.actuator_gainprm[ix.uav_ctrl[:, 0], 0]
+    np.testing.assert_array_equal(gain, gain[0])  # the same nominal autopilot for all
+    plant.reset(spawn_streams(4))  # a new run draws afresh, from the nominal values
+    assert not np.allclose(plant.model.body_mass[ix.uav_body], m1)
+    assert np.all(np.abs(plant.model.body_mass[ix.uav_body] / 18.0 - 1) <= 0.2)
+
+
+def test_windy_runs_are_deterministic_and_the_wind_stream_is_its_own():
+    s = mjtrack.load_scenario(WINDY).with_overrides({"run.duration_s": 10.0, "mujoco.mass_spread": 0.1})
+    a, b = _records(s), _records(s)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    other = _records(s, seed=2)
+    assert not np.array_equal(a[-1], other[-1])
+    # the target's draws do not depend on the air or the airframe: same w(k) in still air
+    calm = _records(s.with_overrides({"wind.turbulence": "none", "wind.speed_mps": 0.0, "mujoco.mass_spread": 0.0}))
+    np.testing.assert_array_equal(np.array(a)[:, -2:], np.array(calm)[:, -2:])
+    # and the plant's field is the one the run's "wind" stream draws
+    plant = MujocoPlant(s)
+    plant.reset(spawn_streams(s.run.seed))
+    w = s.wind
+    field = WindField(
+        w.speed_mps,
+        w.direction_rad,
+        w.turbulence,
+        w.turbulence_intensity_mps,
+        w.scale_length_m,
+        spawn_streams(s.run.seed)["wind"],
+    )
+    q = np.random.default_rng(0).uniform(0, 1000, (5, 2))
+    assert plant.air is not None
+    np.testing.assert_array_equal(plant.air(q, 3.0), field(q, 3.0))
+
+
+def test_windy_example1_runs_and_the_kinematic_plant_says_it_ignores_the_air(capsys):
+    s = mjtrack.load_scenario(WINDY)
+    assert s.wind.active and s.mujoco.airframe == "bank_to_turn"
+    with pytest.warns(UserWarning, match="ignores wind and the bank-to-turn airframe"):
+        mjtrack.run(s.with_overrides({"run.duration_s": 2.0}), plant="kinematic")
+
+
+BAD = [
+    ("wind.speed_mps", "-1.0", "greater than or equal"),
+    ("wind.speed_mps", '"fast"', ""),
+    ("wind.direction_rad", "nan", ""),
+    ("wind.turbulence", '"gusty"', "none"),
+    ("wind.turbulence_intensity_mps", "-0.5", "greater than or equal"),
+    ("wind.scale_length_m", "0.0", "greater than"),
+    ("mujoco.airframe", '"quadrotor"', "servo"),
+    ("mujoco.bank_limit_rad", "1.5", "less than"),
+    ("mujoco.bank_limit_rad", "0.0", "greater than"),
+    ("mujoco.roll_rate_limit_rps", "0.0", "greater than"),
+    ("mujoco.roll_tau_s", "-0.3", "greater than"),
+    ("mujoco.mass_spread", "1.0", "less than"),
+    ("mujoco.mass_spread", "-0.1", "greater than or equal"),
+    ("control.command_delay_ticks", "-1", "greater than or equal"),
+]
+
+
+@pytest.mark.parametrize("key,value,reason", BAD, ids=[f"{k}={v}" for k, v, _ in BAD])
+def test_bad_physics_keys_are_refused_with_one_line(tmp_path, capsys, key, value, reason):
+    section, name = key.split(".")
+    text = EXAMPLES[0].read_text()
+    if f"[{section}]" in text:
+        text = text.replace(f"[{section}]", f"[{section}]\n{name} = {value}", 1)
+    else:
+        text += f"\n[{section}]\n{name} = {value}\n"
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    rc = main(["run", str(path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert err.count("\n") == 0 and err.startswith("error: ") and "Traceback" not in err
+    assert str(path) in err and key in err and reason in err, err
