@@ -17,12 +17,6 @@
                   The lateral part of this servo is what suppresses side-slip.
     yaw_rate      turn-rate servo on the yaw hinge: torque kv_yaw (w - yawdot),
                   control range [-w_max, w_max].
-    bank          (airframe = "bank_to_turn" only; mjtrack.scene removes it and
-                  the `roll` hinge otherwise) bank-angle servo on the roll hinge
-                  about the body's x axis: a first-order filter with time
-                  constant roll_tau_s turns the bank command into the bank angle
-                  phi (its `act`), which a stiff, critically damped PD makes the
-                  hinge follow, so the airframe visibly banks.
   Gains, mass, drag and ranges here are placeholders; mjtrack.scene sets them
   from the scenario's [mujoco] and [control] sections.
 -->
@@ -58,7 +52,6 @@
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
       <joint name="yaw" type="hinge" axis="0 0 1"/>
-      <joint name="roll" type="hinge" axis="1 0 0"/>
       <inertial pos="0 0 0" mass="18" diaginertia="3.2 1.4 4.4"/>
       <geom name="fuselage" class="airframe" type="capsule" fromto="-0.75 0 0 0.8 0 0" size="0.1"/>
       <geom name="wing" class="airframe" type="box" pos="0.1 0 0.05" size="0.18 1.55 0.015"/>
@@ -74,6 +67,5 @@
     <general name="vel_x" class="slide_servo" joint="x"/>
     <general name="vel_y" class="slide_servo" joint="y"/>
     <velocity name="yaw_rate" class="yaw_servo" joint="yaw"/>
-    <position name="bank" joint="roll" kp="3200" kv="160" timeconst="0.3" ctrlrange="-0.785 0.785"/>
   </actuator>
 </mujoco>

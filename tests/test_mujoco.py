@@ -197,7 +197,7 @@ def test_keyframe_layout_is_checked_against_the_compiled_model(example1, monkeyp
     good = build_scene(example1).model
     predicted = scene._predicted_index
     monkeypatch.setattr(
-        scene, "_predicted_index", lambda n, bank=False: replace(predicted(n), uav_qpos=predicted(n).uav_qpos[::-1])
+        scene, "_predicted_index", lambda n: replace(predicted(n), uav_qpos=predicted(n).uav_qpos[::-1])
     )
     again = build_scene(example1).model
     for f in ("key_qpos", "key_qvel", "key_act"):

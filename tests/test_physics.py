@@ -1,6 +1,5 @@
 """Imperfect physics on the MuJoCo plant: wind, the bank-to-turn airframe, mass spread."""
 
-import mujoco
 import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT
@@ -54,13 +53,12 @@ def test_still_air_and_the_servo_airframe_are_todays_plant_bit_for_bit(example1)
         }
     )
     assert compose_mjcf(explicit) == compose_mjcf(s)
-    assert "roll" not in compose_mjcf(s) and "bank" not in compose_mjcf(s)
     for a, b in zip(_records(s), _records(explicit), strict=True):
         np.testing.assert_array_equal(a, b)
     # and the plant is told nothing new: no wind, no roll
     plant = MujocoPlant(s)
     plant.reset()
-    assert plant.air is None and plant.bank() is None and plant.model.nq == 3 * (s.n_uav + 1)
+    assert plant.air is None and plant.bank() is None
 
 
 def test_steady_wind_drifts_a_uav_holding_its_heading_by_the_wind_vector(example1):
@@ -132,14 +130,12 @@ def test_a_steady_bank_to_turn_turn_is_coordinated(example1):
         np.testing.assert_allclose(yaw_rate, G * np.tan(phi) / st.speed, rtol=0.01)
         np.testing.assert_allclose(yaw_rate, w, rtol=0.01)
         np.testing.assert_allclose(phi, np.arctan(w * st.speed / G), rtol=0.01)
-        roll = plant.data.qpos[plant.scene.index.uav_qpos[:, 3]]
-        np.testing.assert_allclose(roll, phi, rtol=0.01)  # the airframe itself is banked
 
 
 def test_the_roll_response_has_its_time_constant_and_keeps_its_limits(example1):
-    """A small bank step follows 1 - e^{-t / tau} (the filter exactly, the hinge to its
-    13 ms lag); full reversals never exceed the bank limit or the roll-rate limit,
-    checked at every physics step."""
+    """A small bank step follows phi_c (1 - e^{-t / tau}) exactly; full reversals
+    never exceed the bank limit or the roll-rate limit (the rate (c - phi) / tau
+    is largest at a tick's start: checked there), and reach both."""
     tau, phi_max, p_max = 0.4, 0.6, 0.8
     s = _pair(
         example1,
@@ -150,39 +146,32 @@ def test_the_roll_response_has_its_time_constant_and_keeps_its_limits(example1):
             "mujoco.roll_rate_limit_rps": p_max,
         },
     )
+    T = s.timing.sensor_period_s
     plant = MujocoPlant(s)
     st = plant.reset()
-    V = st.speed
     step = 0.25  # below tau p_max = 0.32: no rate limit
-    w = G * np.tan(step) / V
-    T = s.timing.sensor_period_s
-    ix = plant.scene.index
     for k in range(1, 31):
+        # the command that asks for bank `step` at the tick's mid airspeed (a = 0: the set-point's)
+        v_air = np.abs(plant._act_z)
+        w = G * np.tan(step) / v_air
         st = plant.step(np.zeros(2), w, np.zeros(2))
-        want = step * (1.0 - np.exp(-k * T / tau))
-        np.testing.assert_allclose(plant.bank(), want, rtol=0.01, atol=1e-3)
-        np.testing.assert_allclose(plant.data.qpos[ix.uav_qpos[:, 3]], want, atol=0.02 * step + 0.013 * step / tau)
+        np.testing.assert_allclose(plant.bank(), step * (1.0 - np.exp(-k * T / tau)), rtol=1e-9)
+    assert st.heading[0] > s.uav_headings()[0]  # the turn followed the bank
 
-    # reversals at full command: step one physics step at a time, as plant.step does
-    m, d = plant.model, plant.data
-    phis, rolls, rates = [], [], []
+    phis, start_rates = [plant.bank()], []
     for k in range(100):
         w_cmd = np.full(2, 0.5 if (k // 25) % 2 == 0 else -0.5)  # atan(w V / g) > phi_max
-        wt = plant._bank_to_turn(w_cmd, V)
-        plant._c_yaw[:] = wt
-        for _ in range(s.substeps):
-            mujoco.mj_step(m, d)
-            phis.append(plant.bank())
-            rolls.append(d.qpos[ix.uav_qpos[:, 3]].copy())
-            rates.append(d.qvel[ix.uav_dof[:, 3]].copy())
-    phis, rolls, rates = np.array(phis), np.array(rolls), np.array(rates)
-    dt = s.timing.physics_timestep_s
-    top, top_rate = float(np.abs(phis).max()), float(np.abs(np.diff(phis, axis=0)).max() / dt)
-    assert 0.99 * phi_max < top <= phi_max + 1e-12
-    assert 0.7 * p_max < top_rate <= p_max * (1 + 1e-9)
-    hinge, hinge_rate = float(np.abs(rolls).max()), float(np.abs(rates).max())
-    assert hinge <= phi_max * 1.001
-    assert 0.7 * p_max < hinge_rate <= p_max * 1.01
+        before = plant.bank()
+        plant.step(np.zeros(2), w_cmd, np.zeros(2))
+        after = plant.bank()
+        # the held command c from phi's exact solution, and the rate at the tick's start
+        c = (after - before * np.exp(-T / tau)) / (1.0 - np.exp(-T / tau))
+        start_rates.append((c - before) / tau)
+        phis.append(after)
+    phis, start_rates = np.array(phis), np.array(start_rates)
+    assert 0.99 * phi_max < np.abs(phis).max() <= phi_max + 1e-12
+    assert 0.99 * p_max < np.abs(start_rates).max() <= p_max * (1 + 1e-9)
+    assert np.abs(np.diff(phis, axis=0)).max() <= p_max * T
 
 
 def test_the_bank_to_turn_airframe_turns_later_than_the_servo(example1):
@@ -278,3 +267,31 @@ def test_bad_physics_keys_are_refused_with_one_line(tmp_path, capsys, key, value
     assert rc == 2, err
     assert err.count("\n") == 0 and err.startswith("error: ") and "Traceback" not in err
     assert str(path) in err and key in err and reason in err, err
+
+
+def test_videos_bank_the_airframes_of_a_bank_to_turn_run():
+    """The drawing model turns each UAV's geoms about its body x axis by the
+    coordinated turn's bank, atan(w V / g), from the tick's turn rate and airspeed:
+    inner wing down. A servo-airframe run is drawn wings level."""
+    from types import SimpleNamespace
+
+    import mujoco
+
+    from mjtrack.record.frames import _Banking, render_model
+    from mjtrack.sim.plants.scene import resolve_index
+
+    s = mjtrack.load_scenario(WINDY)
+    for airframe, banks in (("bank_to_turn", True), ("servo", False)):
+        header = Simulation(s.with_overrides({"mujoco.airframe": airframe}), "mujoco").build().header
+        m = render_model(header)
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        idx = resolve_index(m, header.n)
+        w, v = np.array([0.3, -0.2, 0.0, 0.1]), np.full(4, 25.0)
+        _Banking(m, idx, header)(m, SimpleNamespace(w_real=w, speed=v))
+        mujoco.mj_kinematics(m, d)
+        phi = np.arctan(w * v / G) if banks else np.zeros(4)
+        for i in range(4):
+            for geom in ("wing", "marker_wing"):
+                left_wing = d.geom_xmat[m.geom(f"uav{i}/{geom}").id].reshape(3, 3)[:, 1]
+                assert left_wing[2] == pytest.approx(-np.sin(phi[i]), abs=1e-9)  # a left turn dips the left wing

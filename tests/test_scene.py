@@ -49,9 +49,6 @@ def _configure_uav(spec, scenario):
     tq = mj.thrust_margin * kv_yaw * (w_hi - w_lo)
     yaw.forcelimited = True
     yaw.forcerange = [-tq, tq]
-    # the servo airframe has no roll hinge (uav.xml's roll and bank are for bank_to_turn)
-    spec.delete(spec.actuator("bank"))
-    spec.delete(spec.joint("roll"))
 
 
 def _configure_target(spec, scenario):

@@ -26,7 +26,10 @@ with random phases phi_m, directions uniform, and magnitudes from the 2-D
 spectrum of exp(-r / L), p(k) proportional to k / (1 + (k L)^2)^(3/2), drawn by
 inverting its CDF 1 - 1 / sqrt(1 + (k L)^2) at stratified quantiles (one per
 1/M of probability), which keeps a single field's correlation close to the
-ensemble's. Everything is vectorised over UAVs: one (N, M) cosine a component.
+ensemble's. Everything is vectorised over UAVs: one (N, 2M) phase matrix
+q K + phi (a matrix product), reduced to [-pi, pi] in double precision and
+its cosine taken and the modes summed in single precision (SIMD: about 30x
+faster than the double cosine; the gust is exact to about 1e-6 sigma).
 
 Defaults (``mjtrack.sim.scenario``): MIL-F-8785C / MIL-HDBK-1797 low-altitude
 values at the default 100 m (328 ft) for moderate turbulence (W20 = 30 kt,
@@ -42,6 +45,7 @@ import numpy as np
 __all__ = ["WindField", "dryden_low_altitude", "KNOT", "FOOT"]
 
 KNOT = 0.514444  # m/s
+_TWO_PI = 2.0 * np.pi
 FOOT = 0.3048  # m
 
 
@@ -90,6 +94,12 @@ class WindField:
             self._kx, self._ky = k * np.cos(angle), k * np.sin(angle)
             self._phase = rng.uniform(0.0, 2.0 * np.pi, (2, modes))
             self._amp = self.sigma * np.sqrt(2.0 / modes)
+            # both components' modes side by side: wavevectors (2, 2M) and phases (2M,)
+            self._K = np.stack([self._kx.ravel(), self._ky.ravel()])
+            self._phi = self._phase.ravel()
+            self._bufs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+            self._sum = np.zeros((2 * modes, 2), np.float32)  # sums a component's M modes
+            self._sum[:modes, 0] = self._sum[modes:, 1] = 1.0
 
     @property
     def calm(self) -> bool:
@@ -100,12 +110,22 @@ class WindField:
         """The turbulence alone at positions q (N, 2) m and time t s: (N, 2) m/s."""
         if not self.turbulent:
             return np.zeros_like(q, dtype=float)
-        x = q[:, 0] - self.steady[0] * t  # the frozen field is carried by the steady wind
-        y = q[:, 1] - self.steady[1] * t
-        out = np.empty((q.shape[0], 2))
-        for c in range(2):  # (N, M) phases, one cosine each, summed over the modes
-            arg = np.multiply.outer(x, self._kx[c]) + np.multiply.outer(y, self._ky[c]) + self._phase[c]
-            out[:, c] = self._amp * np.cos(arg).sum(axis=1)
+        x = q - self.steady * t  # the frozen field is carried by the steady wind
+        n = q.shape[0]
+        if self._bufs is None or self._bufs[0].shape[0] != n:  # (fresh 1 MB arrays a call cost page faults)
+            m2 = self._K.shape[1]
+            self._bufs = (np.empty((n, m2)), np.empty((n, m2)), np.empty((n, m2), np.float32))
+        arg, turns, c = self._bufs
+        np.matmul(x, self._K, out=arg)  # (N, 2M) phases
+        arg += self._phi
+        np.multiply(arg, 1.0 / _TWO_PI, out=turns)  # reduced to [-pi, pi] in double
+        np.rint(turns, out=turns)
+        turns *= _TWO_PI
+        arg -= turns
+        np.copyto(c, arg, casting="same_kind")
+        np.cos(c, out=c)
+        out: np.ndarray = (c @ self._sum).astype(np.float64)  # (N, 2): each component's modes summed
+        out *= self._amp
         return out
 
     def __call__(self, q: np.ndarray, t: float) -> np.ndarray:

@@ -35,7 +35,12 @@ Prints, measured in one run on this machine:
 13. imperfect networks and sensors: the loop per tick (kinematic plant) with
    every fault on (30 % bursty packet loss, 2 ticks of latency, range
    fading, missed detections, a UAV failure) against the same run without
-   faults, at N = 4 and 1024, alternating, best of each.
+   faults, at N = 4 and 1024, alternating, best of each;
+14. imperfect physics: the full loop per tick on the MuJoCo plant with an
+   8 m/s wind, Dryden turbulence and the bank-to-turn airframe against
+   still air and the servo airframe, at N = 4 and 1024 (whole runs,
+   alternating, best of each), and the plant's step alone on the same
+   state and commands.
 
 Each section runs in a fresh process (sections that fork workers would
 otherwise pay for the heap an earlier section left behind); the ratios of a
@@ -631,6 +636,55 @@ def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
     return rows
 
 
+#: The physics of bench section 14 (what scenarios/windy_example1.toml adds to Example 1).
+PHYSICS = {
+    "wind.speed_mps": 8.0,
+    "wind.turbulence": "dryden",
+    "mujoco.airframe": "bank_to_turn",
+}
+
+
+def bench_physics(sizes=(4, 1024), reps: int = 5) -> list[dict]:
+    """Full loop per tick (MuJoCo plant) with and without :data:`PHYSICS`, whole
+    runs alternating, best of ``reps``; and the plant's step alone, from the
+    same initial state with the same commands (the teams fly differently in
+    the closed loop, so the loop's other work differs a little too)."""
+    from ..sim.plants.mujoco_plant import MujocoPlant
+
+    rows = []
+    for n in sizes:
+        base = load_scenario(EXAMPLE1).with_overrides({"run.duration_s": 20.0}) if n <= 4 else team_scenario(n, 5.0)
+        runs = {"today": base, "physics": base.with_overrides(PHYSICS)}
+        whole = dict.fromkeys(runs, math.inf)
+        for _ in range(3 * reps if n <= 64 else max(2, reps // 2)):  # (short runs: more of them)
+            for name, sc in runs.items():
+                whole[name] = min(whole[name], Simulation(sc, "mujoco").run()["wall_time_s"] / sc.n_ticks)
+        plants = {name: MujocoPlant(sc) for name, sc in runs.items()}
+        rng = np.random.default_rng(0)
+        a, w = rng.uniform(-2.0, 2.0, n), rng.uniform(-0.2, 0.2, n)
+        zero, ticks = np.zeros(2), 20 if n > 64 else 200
+        step = dict.fromkeys(runs, math.inf)
+        for _ in range(reps):
+            for name, plant in plants.items():
+                plant.reset()
+                t0 = time.perf_counter()
+                for _ in range(ticks):
+                    plant.step(a, w, zero)
+                step[name] = min(step[name], (time.perf_counter() - t0) / ticks)
+        rows.append(
+            {
+                "n": n,
+                "today_ms": whole["today"] * 1e3,
+                "physics_ms": whole["physics"] * 1e3,
+                "ratio": whole["physics"] / whole["today"],
+                "step_today_ms": step["today"] * 1e3,
+                "step_physics_ms": step["physics"] * 1e3,
+                "step_ratio": step["physics"] / step["today"],
+            }
+        )
+    return rows
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(
         prog="python -m mjtrack.bench",
@@ -641,7 +695,7 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--only",
         type=lambda v: {int(x) for x in v.split(",")},
-        default={*range(1, 12), 13},
+        default={*range(1, 12), 13, 14},
         metavar="1,2,...",
         help="run only these sections (numbers as printed)",
     )
@@ -774,6 +828,18 @@ def main(argv=None) -> None:
                 f"   N = {r['n']:>5}: no faults {r['off_ms']:.3f} ms, faults {r['on_ms']:.3f} ms = {r['ratio']:.2f}x "
                 f"(goal <= {goal}x); whole runs (kinematic, teams flying differently): "
                 f"{r['run_off_ms']:.3f} vs {r['run_on_ms']:.3f} ms a tick"
+            )
+
+    if want(14):
+        rows = bench_physics((4, 256) if args.quick else (4, 1024), reps=3 if args.quick else 5)
+        print("\n14. Physics (8 m/s wind, Dryden turbulence, bank-to-turn) against still air and the servo airframe")
+        for r in rows:
+            goal = 1.2 if r["n"] <= 4 else 1.1
+            met = "met" if r["ratio"] <= goal else "NOT met"
+            print(
+                f"   N = {r['n']:>5}: full loop {r['today_ms']:.3f} -> {r['physics_ms']:.3f} ms a tick = "
+                f"{r['ratio']:.2f}x (goal <= {goal}x: {met}); plant step alone {r['step_today_ms']:.3f} -> "
+                f"{r['step_physics_ms']:.3f} ms = {r['step_ratio']:.2f}x"
             )
 
     if want(11):

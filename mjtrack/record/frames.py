@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from ..sim.fields import Tick
-from ..sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, build_scene, resolve_index
+from ..sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, G, build_scene, resolve_index
 from ..sim.records import RunHeader
 from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, PANEL_RGBA, TARGET_RGBA, uav_colours
 from .ellipse import cov_ellipses
@@ -551,6 +551,50 @@ class Layout:
         return cls(width, height, font, 0, (margin, font * 1.6 + margin, width - margin, height - bottom))
 
 
+class _Banking:
+    """Banks the airframes of a bank-to-turn run (MuJoCo plant) in the drawing.
+
+    The roll is not a joint of the simulated model (see
+    :mod:`mjtrack.sim.plants.mujoco_plant`), so each UAV's geoms are turned
+    about its body x axis here, in the drawing model: by the bank angle of
+    the coordinated turn, phi = atan(w V / g), from the tick's realised turn
+    rate w and airspeed V (the mean bank over the tick). The inner wing goes
+    down: a left (counter-clockwise, w > 0) turn rolls the body by -phi about x.
+    """
+
+    def __init__(self, m: mujoco.MjModel, idx, header: RunHeader):
+        mj = header.scenario().mujoco
+        self.on = header.plant == "mujoco" and mj.airframe == "bank_to_turn"
+        if not self.on:
+            return
+        self.limit = mj.bank_limit_rad
+        body = np.asarray(idx.uav_body)
+        per = [np.flatnonzero(m.geom_bodyid == b) for b in body]  # every UAV has the same geoms
+        self.ids = np.array(per)  # (N, G)
+        self.pos0, self.quat0 = m.geom_pos[self.ids].copy(), m.geom_quat[self.ids].copy()  # (N, G, 3), (N, G, 4)
+        m.geom_sameframe[self.ids] = 0  # (else MuJoCo copies the body's frame and ignores geom_quat)
+
+    def __call__(self, m: mujoco.MjModel, tick: Tick) -> None:
+        if not self.on:
+            return
+        phi = np.clip(np.arctan(np.asarray(tick.w_real) * np.asarray(tick.speed) / G), -self.limit, self.limit)
+        c, s = np.cos(-0.5 * phi)[:, None], np.sin(-0.5 * phi)[:, None]  # the roll quaternion (c, s, 0, 0)
+        q = self.quat0
+        m.geom_quat[self.ids] = np.stack(  # (c, s, 0, 0) * q
+            [
+                c * q[..., 0] - s * q[..., 1],
+                c * q[..., 1] + s * q[..., 0],
+                c * q[..., 2] - s * q[..., 3],
+                c * q[..., 3] + s * q[..., 2],
+            ],
+            axis=-1,
+        )
+        p, cr, sr = self.pos0, np.cos(-phi)[:, None], np.sin(-phi)[:, None]
+        m.geom_pos[self.ids] = np.stack(
+            [p[..., 0], cr * p[..., 1] - sr * p[..., 2], sr * p[..., 1] + cr * p[..., 2]], axis=-1
+        )
+
+
 class FrameRenderer:
     """Renders frames of a run from :class:`FrameState` s. Not thread-safe."""
 
@@ -584,6 +628,7 @@ class FrameRenderer:
         self.view: View | None = None
         self._marker_scale = 1.0
         self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name
+        self._bank = _Banking(m, self.idx, header)
 
     def _layout(self) -> Layout:
         from PIL import ImageFont
@@ -617,6 +662,7 @@ class FrameRenderer:
         s = max(1.0, MARKER_PX / (self.px_per_m() * self._marker_len))
         m.geom_size[self.marker_ids] = self.marker_size0 * s
         m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+        self._bank(m, f.tick)
         mujoco.mj_kinematics(m, d)
         self._marker_scale = s
 

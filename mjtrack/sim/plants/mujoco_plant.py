@@ -31,14 +31,18 @@ ground), so the controller commands airspeed and air heading.
 
 Bank-to-turn airframe (``mujoco.airframe = "bank_to_turn"``). The controller's
 w_i becomes a bank command phi_cmd = atan(w_i V / g), clipped to the bank
-limit; a first-order filter with time constant roll_tau_s (the ``bank``
-actuator's ``filterexact`` state) makes it the bank angle phi, the rate
-limit bounding the filter's input to phi +- tau p_max (its rate
-(phi_cmd - phi) / tau is largest at the start of a tick and decays); the
-roll hinge follows phi, so the airframe visibly banks; and the yaw servo
-gets the coordinated turn's rate w = g tan(phi) / V_air, averaged over the
-tick along phi's known exponential (3-point Gauss-Legendre). The paper's
-|w| <= w_max stays the controller's limit.
+limit; first-order roll dynamics with time constant roll_tau_s make it the
+bank angle phi, solved exactly over the tick (the command is held:
+phi(t) = c + (phi_0 - c) e^{-t / tau}), with the roll-rate limit bounding the
+held command to phi_0 +- tau p_max (the rate (c - phi) / tau is largest at
+the start of the tick and decays); and the yaw servo gets the coordinated
+turn's rate w = g tan(phi) / V_air, averaged over the tick along that
+exponential (midpoint rule). The paper's |w| <= w_max stays the
+controller's limit. The roll is not a MuJoCo joint: a roll hinge, which
+would only follow phi, made every ``mj_step`` 1.4x dearer (N = 512,
+measured), so videos bank the airframe by turning its geoms instead, with phi
+recovered from the logged turn rate and airspeed (phi = atan(w V / g),
+:mod:`mjtrack.record.frames`).
 
 Mass spread (``mujoco.mass_spread`` s). Each UAV's mass (and inertia) and
 drag are scaled by 1 + U(-s, s), drawn at :meth:`reset` from the run's
@@ -73,10 +77,6 @@ from .scene import KEYFRAME, G, build_scene
 
 __all__ = ["MujocoPlant"]
 
-# 3-point Gauss-Legendre nodes and weights on [0, 1]: the tick's mean turn rate.
-_GL_X = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
-_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
-
 
 class MujocoPlant:
     """MuJoCo plant for a scenario (see module docstring)."""
@@ -102,17 +102,17 @@ class MujocoPlant:
         self._v_xy = _block_view(d.qvel, ix.uav_dof, "qvel")[:, :2]
         ctrl = _block_view(d.ctrl, ix.uav_ctrl, "ctrl")
         self._c_xy, self._c_yaw = ctrl[:, :2], ctrl[:, 2]
-        act = _block_view(d.act, ix.uav_act, "act")
-        self._act_xy = act[:, :2]  # velocity set-points over the ground, (N, 2)
+        self._act_xy = _block_view(d.act, ix.uav_act, "act")  # velocity set-points over the ground, (N, 2)
         # the same planar vectors as complex numbers x + i y, (N,) views
         self._act_z = self._act_xy.view(np.complex128)[:, 0]
         self._c_z = self._c_xy.view(np.complex128)[:, 0]
         self._origin = ix.uav_origin
         if self.bank_to_turn:
-            self._phi, self._c_bank = act[:, 2], ctrl[:, 3]  # bank angle phi (filter state) and its command
-            self._bank_limit, self._roll_tau = mj.bank_limit_rad, mj.roll_tau_s
-            self._roll_step = mj.roll_tau_s * mj.roll_rate_limit_rps  # |phi_cmd - phi| <= tau p_max
-            self._decay = np.exp(-_GL_X * self.T / mj.roll_tau_s)  # (3,) at the quadrature nodes
+            self._phi = np.zeros(ix.uav_body.shape[0])  # bank angles phi, rad (wings level at the start)
+            self._bank_limit = mj.bank_limit_rad
+            self._roll_step = mj.roll_tau_s * mj.roll_rate_limit_rps  # |c - phi| <= tau p_max
+            self._decay_mid = math.exp(-0.5 * self.T / mj.roll_tau_s)
+            self._decay_T = math.exp(-self.T / mj.roll_tau_s)
         self._t_q = [int(k) for k in ix.target_qpos]  # x, y, yaw (scalars: the target is one body)
         self._t_v = [int(k) for k in ix.target_dof[:2]]
         self._t_c = [int(k) for k in ix.target_ctrl]
@@ -123,7 +123,8 @@ class MujocoPlant:
         self._inertia0 = self.model.body_inertia[ix.uav_body].copy()
         self._drag0 = self.model.dof_damping[self._dof_xy].copy()
         self.air: WindField | None = None
-        self._w: np.ndarray | None = None  # (N, 2) the wind in the set-points now, m/s (None: still air)
+        self._w: np.ndarray | None = None  # (N,) the wind in the set-points now, x + i y m/s (None: still air)
+        self._v_z = self._v_xy.view(np.complex128)[:, 0]  # ground velocities, x + i y
         self._dc: np.ndarray | None = None  # (N, 1) drag the autopilot does not feed forward, N s/m
         self._t = 0.0
 
@@ -138,6 +139,8 @@ class MujocoPlant:
 
             rng = spawn_streams(s.run.seed)
         self._t, self.air, self._w, self._dc = 0.0, None, None, None
+        if self.bank_to_turn:
+            self._phi[:] = 0.0
         if spread > 0:
             assert rng is not None
             u = rng["airframe"].uniform(-spread, spread, (self._mass0.shape[0], 2))  # (N, [mass, drag])
@@ -157,19 +160,16 @@ class MujocoPlant:
                 rng["wind"],
             )
             # Start in trim: flying at the initial airspeed along the heading, carried by the air.
-            self._w = self.air(self._origin + self._q_xy, 0.0)
-            self._v_xy += self._w
-            self._act_xy += self._w
+            self._w = self.air(self._origin + self._q_xy, 0.0).view(np.complex128)[:, 0]
+            self._v_z += self._w
+            self._act_z += self._w
         mujoco.mj_forward(self.model, self.data)
         return self.state()
 
     def state(self) -> PlantState:
         q = self._origin + self._q_xy
         p = self._v_xy.copy()
-        if self._w is None:
-            speed = np.hypot(p[:, 0], p[:, 1])
-        else:  # airspeed
-            speed = np.hypot(p[:, 0] - self._w[:, 0], p[:, 1] - self._w[:, 1])
+        speed = np.hypot(p[:, 0], p[:, 1]) if self._w is None else np.abs(self._v_z - self._w)  # airspeed
         qpos, qvel, (ix, iy, _), (vx, vy) = self._qpos, self._qvel, self._t_q, self._t_v
         x = np.array([self._t_origin[0] + qpos[ix], self._t_origin[1] + qpos[iy], qvel[vx], qvel[vy]])
         return PlantState(q, p, speed, self._q_yaw.copy(), x)
@@ -177,7 +177,7 @@ class MujocoPlant:
     def step(self, a, w, target_accel) -> PlantState:
         T = self.T
         sp = self._act_z  # velocity set-points over the ground, x + i y
-        w_now = None if self._w is None else self._w.view(np.complex128)[:, 0]
+        w_now = self._w
         sp_air = sp if w_now is None else sp - w_now
         s_air = np.abs(sp_air)
         s_des = np.minimum(np.maximum(s_air + a * T, self.v_min), self.v_max)
@@ -187,10 +187,15 @@ class MujocoPlant:
         if self.air is None:
             self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) - sp) / T
         else:  # ... plus the air the UAV will be in at the end of the tick
-            w_next = self.air(self._origin + self._q_xy + self._v_xy * T, self._t + T)
-            self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) + w_next.view(np.complex128)[:, 0] - sp) / T
+            assert w_now is not None
+            w_next = w_now
+            if self.air.turbulent:  # (a steady wind is the same everywhere)
+                at = self._origin + self._q_xy + self._v_xy * T
+                w_next = self.air(at, self._t + T).view(np.complex128)[:, 0]
+            self._c_z[:] = (s_des * np.exp(1j * (self._q_yaw + w * T)) + w_next - sp) / T
             if self._dc is not None:  # the drag the autopilot does not feed forward acts on the air too
-                self.data.qfrc_applied[self._dof_xy] = self._dc * (0.5 * (self._w + w_next))
+                mean = 0.5 * (w_now + w_next)
+                self.data.qfrc_applied[self._dof_xy] = self._dc * np.stack([mean.real, mean.imag], axis=1)
             self._w = w_next
         self._c_yaw[:] = w
 
@@ -206,16 +211,18 @@ class MujocoPlant:
         return self.state()
 
     def _bank_to_turn(self, w: np.ndarray, v_air: np.ndarray) -> np.ndarray:
-        """Set the bank servo's command from the turn rate w (N,) rad/s at
-        airspeed v_air (N,) m/s; return the coordinated turn's mean rate over
-        the tick, (N,) rad/s (see the module doc)."""
-        phi0 = self._phi.copy()
-        cmd = np.clip(np.arctan(w * v_air / G), -self._bank_limit, self._bank_limit)
-        cmd = np.clip(cmd, phi0 - self._roll_step, phi0 + self._roll_step)  # roll-rate limit
-        self._c_bank[:] = cmd
-        # phi(t) = cmd + (phi0 - cmd) e^{-t / tau}, exactly what filterexact integrates
-        phi = cmd[:, None] + (phi0 - cmd)[:, None] * self._decay
-        turn: np.ndarray = G / v_air * (np.tan(phi) @ _GL_W)
+        """Roll over one tick for the turn-rate command w (N,) rad/s at airspeed
+        v_air (N,) m/s: advances phi to the tick's end and returns the
+        coordinated turn's mean rate over the tick, (N,) rad/s (see the module doc)."""
+        phi0, lim, step = self._phi, self._bank_limit, self._roll_step
+        # the bank limit, and the roll-rate limit |c - phi0| <= tau p_max (phi0 is within the bank limit)
+        lo, hi = np.maximum(phi0 - step, -lim), np.minimum(phi0 + step, lim)
+        c = np.minimum(np.maximum(np.arctan(w * v_air / G), lo), hi)
+        d = phi0 - c
+        # phi(t) = c + (phi0 - c) e^{-t / tau}: the mean turn rate over the tick by the
+        # midpoint rule (second order: 3e-3 rad/s at worst, in a full-rate roll at tau = 0.3 s)
+        turn: np.ndarray = G / v_air * np.tan(c + d * self._decay_mid)
+        self._phi = c + d * self._decay_T
         return turn
 
     def bank(self) -> np.ndarray | None:

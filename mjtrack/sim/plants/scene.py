@@ -33,8 +33,8 @@ __all__ = ["build_scene", "compose_mjcf", "resolve_index", "Scene", "SceneIndex"
 UAV_PREFIX = "uav{i}/"
 TARGET_PREFIX = "target/"
 UAV_BODY, TARGET_BODY = "airframe", "chassis"
-JOINT_X, JOINT_Y, JOINT_YAW, JOINT_ROLL = "x", "y", "yaw", "roll"
-UAV_ACT_X, UAV_ACT_Y, UAV_ACT_YAW, UAV_ACT_BANK = "vel_x", "vel_y", "yaw_rate", "bank"
+JOINT_X, JOINT_Y, JOINT_YAW = "x", "y", "yaw"
+UAV_ACT_X, UAV_ACT_Y, UAV_ACT_YAW = "vel_x", "vel_y", "yaw_rate"
 TARGET_ACT_X, TARGET_ACT_Y, TARGET_ACT_YAW = "acc_x", "acc_y", "yaw_rate"
 UAV_MARKERS = ("marker_body", "marker_wing")
 KEYFRAME = "init"
@@ -43,25 +43,18 @@ CAMERAS = ("overview", "topdown", "target/follow")
 # The airframe's inertia in uav.xml belongs to this mass; it scales with it.
 _UAV_REFERENCE_MASS_KG = 18.0
 _TARGET_REFERENCE_MASS_KG = 1500.0
-#: Standard gravity, m/s^2 (the coordinated turn w = g tan(phi) / V).
+#: Standard gravity, m/s^2 (the bank-to-turn airframe's coordinated turn w = g tan(phi) / V).
 G = 9.80665
-#: Natural frequency of the roll hinge's PD that makes the airframe follow the
-#: bank angle phi, rad/s: critically damped, so the hinge never overshoots phi
-#: or its rate (its impulse response is positive), and lags it by 2 / omega =
-#: 0.013 s; omega dt = 0.75 at dt = 5 ms keeps the explicit stiffness stable.
-_ROLL_OMEGA = 150.0
 
 
 @dataclass(frozen=True)
 class SceneIndex:
     """Index arrays into MjModel/MjData, resolved once from names.
 
-    uav_qpos: (N, J) qpos addresses of slide x, slide y, hinge yaw (and
-        hinge roll: J = 4 with the bank-to-turn airframe, else 3).
-    uav_dof: (N, J) dof (qvel) addresses of the same joints.
-    uav_ctrl: (N, J) actuator ids of vel_x, vel_y, yaw_rate (and bank).
-    uav_act: (N, J - 1) act addresses of vel_x, vel_y (their velocity
-        set-points) and bank (its filtered bank angle phi).
+    uav_qpos: (N, 3) qpos addresses of slide x, slide y, hinge yaw.
+    uav_dof: (N, 3) dof (qvel) addresses of the same joints.
+    uav_ctrl: (N, 3) actuator ids of vel_x, vel_y, yaw_rate.
+    uav_act: (N, 2) act addresses of vel_x, vel_y (their velocity set-points).
     uav_body: (N,) body ids; uav_origin: (N, 2) the bodies' world x, y at qpos = 0.
     target_*: the same for the target (shapes (3,), (2,), () and (2,)).
     """
@@ -105,14 +98,12 @@ def resolve_index(model: mujoco.MjModel, n: int) -> SceneIndex:
 
     pre = [UAV_PREFIX.format(i=i) for i in range(n)]
     joints = (JOINT_X, JOINT_Y, JOINT_YAW)
-    acts = (UAV_ACT_X, UAV_ACT_Y, UAV_ACT_YAW)
-    bank = n > 0 and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, pre[0] + JOINT_ROLL) >= 0
-    uav_joints, uav_acts = (joints + (JOINT_ROLL,), acts + (UAV_ACT_BANK,)) if bank else (joints, acts)
-    J = len(uav_joints)
-    uav_qpos = np.array([[jq(p + j) for j in uav_joints] for p in pre], dtype=np.intp).reshape(n, J)
-    uav_dof = np.array([[jd(p + j) for j in uav_joints] for p in pre], dtype=np.intp).reshape(n, J)
-    uav_ctrl = np.array([[act(p + a) for a in uav_acts] for p in pre], dtype=np.intp).reshape(n, J)
-    uav_act = model.actuator_actadr[uav_ctrl[:, [0, 1, 3] if bank else [0, 1]]]
+    uav_qpos = np.array([[jq(p + j) for j in joints] for p in pre], dtype=np.intp).reshape(n, 3)
+    uav_dof = np.array([[jd(p + j) for j in joints] for p in pre], dtype=np.intp).reshape(n, 3)
+    uav_ctrl = np.array(
+        [[act(p + a) for a in (UAV_ACT_X, UAV_ACT_Y, UAV_ACT_YAW)] for p in pre], dtype=np.intp
+    ).reshape(n, 3)
+    uav_act = model.actuator_actadr[uav_ctrl[:, :2]]
     uav_body = np.array([model.body(p + UAV_BODY).id for p in pre], dtype=np.intp)
     t = TARGET_PREFIX
     target_ctrl = np.array([act(t + a) for a in (TARGET_ACT_X, TARGET_ACT_Y, TARGET_ACT_YAW)], dtype=np.intp)
@@ -190,41 +181,16 @@ def _configure_uav(root: ET.Element, scenario) -> None:
     kv_yaw = float(inertia[2]) / mj.yaw_servo_tau_s
     yaw = _el(root, "velocity", UAV_ACT_YAW)
     yaw.set("kv", _nums(kv_yaw))
-    roll, bank = _el(root, "joint", JOINT_ROLL), _el(root, "position", UAV_ACT_BANK)
     if mj.airframe == "bank_to_turn":
-        # The yaw servo now follows the coordinated turn's rate g tan(phi) / V,
-        # which the bank limit bounds by g tan(phi_max) / v_min (the controller
-        # keeps |w| <= w_max; this range only has to let the airframe through).
+        # The yaw servo follows the coordinated turn's rate g tan(phi) / V, which the
+        # bank limit bounds by g tan(phi_max) / v_min (the controller keeps |w| <= w_max;
+        # the servo's range only has to let the airframe's turn through).
         w_ct = G * math.tan(mj.bank_limit_rad) / ctl.speed_limits_mps[0]
         w_lo, w_hi = min(w_lo, -w_ct), max(w_hi, w_ct)
-        kp = float(inertia[0]) * _ROLL_OMEGA**2
-        bank.set("kp", _nums(kp))
-        bank.set("kv", _nums(2.0 * float(inertia[0]) * _ROLL_OMEGA))  # critically damped
-        bank.set("timeconst", _nums(mj.roll_tau_s))
-        bank.set("ctrlrange", _nums(-mj.bank_limit_rad, mj.bank_limit_rad))
-    else:  # the servo airframe has no roll: the model is exactly today's
-        _remove(root, roll)
-        _remove(root, bank)
     yaw.set("ctrlrange", _nums(w_lo, w_hi))
     tq = mj.thrust_margin * kv_yaw * (w_hi - w_lo)
     yaw.set("forcelimited", "true")
     yaw.set("forcerange", _nums(-tq, tq))
-
-
-def _remove(root: ET.Element, el: ET.Element) -> None:
-    """Remove ``el`` from the tree (its parent found from ``root``), keeping the
-    text around it as if it had never been in the file."""
-    for parent in root.iter():
-        kids = list(parent)
-        if el in kids:
-            i = kids.index(el)
-            if i > 0:  # the indentation before el is its predecessor's tail
-                kids[i - 1].tail = el.tail if i == len(kids) - 1 else kids[i - 1].tail
-            else:
-                parent.text = el.tail if len(kids) == 1 else parent.text
-            parent.remove(el)
-            return
-    raise ValueError(f"<{el.tag} name={el.get('name')!r}> is not in the model")
 
 
 def _configure_target(root: ET.Element, scenario) -> None:
@@ -254,7 +220,6 @@ def build_scene(scenario) -> Scene:
     and velocity.
     """
     n = scenario.uav_positions().shape[0]
-    bank = scenario.mujoco.airframe == "bank_to_turn"
     spec = mujoco.MjSpec.from_string(compose_mjcf(scenario))
     # Initial state as a keyframe, so a saved model reproduces the run's start.
     # Its vectors are laid out for the composed tree (each vehicle's x, y, yaw
@@ -262,12 +227,11 @@ def build_scene(scenario) -> Scene:
     # target), so the scene compiles once; the layout is checked against the
     # compiled model's own addresses, and composed again the slow way if the
     # models ever change shape.
-    layout = _predicted_index(n, bank)
-    nq, na = (3 + bank) * n + 3, (2 + bank) * n + 2
-    spec.add_key(name=KEYFRAME, **_initial_state(scenario, layout, nq, na))
+    layout = _predicted_index(n)
+    spec.add_key(name=KEYFRAME, **_initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1)))
     model = spec.compile()
     idx = resolve_index(model, n)
-    if not _same_layout(idx, layout) or model.nq != nq or model.na != na:
+    if not _same_layout(idx, layout) or model.nq != 3 * (n + 1) or model.na != 2 * (n + 1):
         spec.delete(spec.key(KEYFRAME))
         spec.add_key(name=KEYFRAME, **_initial_state(scenario, idx, model.nq, model.na, model.qpos0))
         model = spec.compile()
@@ -387,20 +351,18 @@ def compose_mjcf(scenario) -> str:
     return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
 
 
-def _predicted_index(n: int, bank: bool = False) -> SceneIndex:
+def _predicted_index(n: int) -> SceneIndex:
     """The addresses a scene of n UAVs composed by :func:`build_scene` has:
-    one x, y, yaw (, roll with ``bank``) block (qpos, dof) and one pair (or,
-    with the bank servo, triple) of activations per vehicle."""
+    one x, y, yaw block (qpos, dof) and one pair of activations per vehicle."""
     k = np.arange(n)[:, None]
-    J = 3 + bank
-    joints, acts = J * k + np.arange(J), (J - 1) * k + np.arange(J - 1)
-    t3, t2 = J * n + np.arange(3), (J - 1) * n + np.arange(2)
+    three, two = 3 * k + np.arange(3), 2 * k + np.arange(2)
+    t3, t2 = 3 * n + np.arange(3), 2 * n + np.arange(2)
     z = np.zeros((n, 2))
     return SceneIndex(
-        uav_qpos=joints,
-        uav_dof=joints,
-        uav_ctrl=joints,
-        uav_act=acts,
+        uav_qpos=three,
+        uav_dof=three,
+        uav_ctrl=three,
+        uav_act=two,
         uav_body=k[:, 0],
         uav_origin=z,
         target_qpos=t3,
@@ -426,9 +388,9 @@ def _initial_state(scenario, idx: SceneIndex, nq: int, na: int, qpos0: np.ndarra
     qvel, act = np.zeros(nq), np.zeros(na)  # (slide and hinge joints: nv = nq)
     th0 = scenario.uav_headings()
     v0 = scenario.uavs.initial_speed_mps * np.stack([np.cos(th0), np.sin(th0)], axis=1)
-    qpos[idx.uav_qpos[:, 2]] = th0  # (wings level: roll qpos and the bank filter at 0)
+    qpos[idx.uav_qpos[:, 2]] = th0
     qvel[idx.uav_dof[:, :2]] = v0
-    act[idx.uav_act[:, :2]] = v0
+    act[idx.uav_act] = v0
     pt = np.asarray(scenario.target.initial_velocity_mps, float)
     qpos[idx.target_qpos[2]] = math.atan2(pt[1], pt[0]) if np.any(pt) else 0.0
     qvel[idx.target_dof[:2]] = pt
