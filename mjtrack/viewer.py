@@ -40,6 +40,7 @@ import numpy as np
 
 from .record.frames import (
     MARKER_PX,
+    Banking,
     CameraRig,
     FrameState,
     Layout,
@@ -178,6 +179,7 @@ class _Window:
         self.marker_size0 = m.geom_size[self.marker_ids].copy()
         self.target_size0 = m.geom_size[self.target_marker].copy()
         self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])
+        self.bank = Banking(m, self.idx, header)  # (bank-to-turn runs: the airframes bank)
         self.fovy = float(m.vis.global_.fovy)
         self.overlays = Overlays(header)
         # The viewer's C++ side installs its own SIGINT and SIGTERM handlers (they close the
@@ -262,6 +264,7 @@ class _Window:
             s = max(1.0, MARKER_PX / (view.px_per_m() * self.marker_len))
             m.geom_size[self.marker_ids] = self.marker_size0 * s
             m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+            self.bank(m, f.tick)
             mj.mj_kinematics(m, d)
             scn = self.handle.user_scn
             scn.ngeom = 0

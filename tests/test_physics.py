@@ -277,7 +277,7 @@ def test_videos_bank_the_airframes_of_a_bank_to_turn_run():
 
     import mujoco
 
-    from mjtrack.record.frames import _Banking, render_model
+    from mjtrack.record.frames import Banking, render_model
     from mjtrack.sim.plants.scene import resolve_index
 
     s = mjtrack.load_scenario(WINDY)
@@ -288,7 +288,7 @@ def test_videos_bank_the_airframes_of_a_bank_to_turn_run():
         mujoco.mj_resetDataKeyframe(m, d, 0)
         idx = resolve_index(m, header.n)
         w, v = np.array([0.3, -0.2, 0.0, 0.1]), np.full(4, 25.0)
-        _Banking(m, idx, header)(m, SimpleNamespace(w_real=w, speed=v))
+        Banking(m, idx, header)(m, SimpleNamespace(w_real=w, speed=v))
         mujoco.mj_kinematics(m, d)
         phi = np.arctan(w * v / G) if banks else np.zeros(4)
         for i in range(4):

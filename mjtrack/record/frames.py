@@ -551,7 +551,7 @@ class Layout:
         return cls(width, height, font, 0, (margin, font * 1.6 + margin, width - margin, height - bottom))
 
 
-class _Banking:
+class Banking:
     """Banks the airframes of a bank-to-turn run (MuJoCo plant) in the drawing.
 
     The roll is not a joint of the simulated model (see
@@ -628,7 +628,7 @@ class FrameRenderer:
         self.view: View | None = None
         self._marker_scale = 1.0
         self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name
-        self._bank = _Banking(m, self.idx, header)
+        self._bank = Banking(m, self.idx, header)
 
     def _layout(self) -> Layout:
         from PIL import ImageFont
