@@ -43,6 +43,8 @@ CAMERAS = ("overview", "topdown", "target/follow")
 # The airframe's inertia in uav.xml belongs to this mass; it scales with it.
 _UAV_REFERENCE_MASS_KG = 18.0
 _TARGET_REFERENCE_MASS_KG = 1500.0
+#: Standard gravity, m/s^2 (the bank-to-turn airframe's coordinated turn w = g tan(phi) / V).
+G = 9.80665
 
 
 @dataclass(frozen=True)
@@ -179,6 +181,12 @@ def _configure_uav(root: ET.Element, scenario) -> None:
     kv_yaw = float(inertia[2]) / mj.yaw_servo_tau_s
     yaw = _el(root, "velocity", UAV_ACT_YAW)
     yaw.set("kv", _nums(kv_yaw))
+    if mj.airframe == "bank_to_turn":
+        # The yaw servo follows the coordinated turn's rate g tan(phi) / V, which the
+        # bank limit bounds by g tan(phi_max) / v_min (the controller keeps |w| <= w_max;
+        # the servo's range only has to let the airframe's turn through).
+        w_ct = G * math.tan(mj.bank_limit_rad) / ctl.speed_limits_mps[0]
+        w_lo, w_hi = min(w_lo, -w_ct), max(w_hi, w_ct)
     yaw.set("ctrlrange", _nums(w_lo, w_hi))
     tq = mj.thrust_margin * kv_yaw * (w_hi - w_lo)
     yaw.set("forcelimited", "true")
