@@ -7,7 +7,7 @@
     mjtrack analyze RUN.mcap [MORE.mcap ...] --out DIR
     mjtrack export RUN.mcap --format csv|parquet [--out DIR]
     mjtrack recover RUN.mcap.partial [--out RUN.mcap]
-    mjtrack fidelity SCENARIO [--out DIR]
+    mjtrack fidelity SCENARIO [--grid KEY=V1,V2 ...] [--seeds S] [--engine local|ray|serial] [--out DIR]
     mjtrack sweep SCENARIO --seeds N [--grid KEY=V1,V2 ...] [--plant P1,P2] [--workers K]
                   [--engine local|ray|serial] [--address RAY_ADDRESS] --out DIR
     mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario

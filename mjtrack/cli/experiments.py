@@ -27,30 +27,83 @@ from .progress import command_seconds
 __all__ = ["sweep", "fidelity"]
 
 
-@app.command(short_help="Compare the MuJoCo plant with ideal Eq. (10).")
+@app.command(short_help="Compare the MuJoCo plant with ideal Eq. (10), over a grid of values.")
 def fidelity(
     scenario: ScenarioArg,
     out: Annotated[
-        Path, typer.Option(parser=out_path, metavar="DIR", help="Output directory for fidelity.json and fidelity.png.")
+        Path,
+        typer.Option(
+            parser=out_path,
+            metavar="DIR",
+            help="Output directory: fidelity.json and fidelity.png; with --grid or --seeds: "
+            "runs/, study.csv, study.json, study.png.",
+        ),
     ] = Path("out/fidelity"),
     seed: Annotated[
-        int | None, typer.Option(metavar="N", help="Random seed (overrides run.seed).", show_default=False)
+        int | None,
+        typer.Option(metavar="N", help="Random seed (overrides run.seed; a study's base seed).", show_default=False),
+    ] = None,
+    grid: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="KEY=V1,V2",
+            help="Scenario values to study, e.g. wind.speed_mps=0,4,8,12. Repeatable; every combination "
+            "is a grid point, compared on each of --seeds seeds.",
+            show_default=False,
+        ),
+    ] = None,
+    seeds: Annotated[
+        int | None,
+        typer.Option(
+            metavar="S",
+            help="Seeds per grid point (seed i from the base seed and i, as in sweep) [default: 1].",
+            show_default=False,
+        ),
+    ] = None,
+    engine: Annotated[
+        str, typer.Option(metavar="NAME", help="A study's engine: local (process pool), ray, or serial.")
+    ] = "local",
+    workers: Annotated[
+        int | None, typer.Option(metavar="K", help="A study's parallel jobs (default: all cores).", show_default=False)
+    ] = None,
+    duration: Annotated[
+        float | None,
+        typer.Option(
+            metavar="SECONDS", help="Simulated time per run, s [default: run.duration_s].", show_default=False
+        ),
     ] = None,
     set_: SetOpt = None,
     progress: ProgressOpt = True,
     allow_large: AllowLargeOpt = False,
 ) -> None:
-    """Compare the MuJoCo plant with ideal Eq. (10).
+    """Compare the MuJoCo plant with ideal Eq. (10), once or over a grid.
 
     Drives both plants with one command sequence (open loop: RMS speed and heading
     error, position divergence at 10 s and 60 s, realised acceleration and turn rate
     against their limits) and runs the closed loop on both. Writes DIR/fidelity.json
     and DIR/fidelity.png.
+
+    With --grid or --seeds above 1, a study: that comparison for every grid point and
+    seed, run like a sweep (engines, resume: re-running into the same DIR skips what is
+    done), writing DIR/study.csv (one row per grid point and seed), DIR/study.json
+    (median, 10 % and 90 % per grid point, and what produced them) and DIR/study.png.
     """
-    from ..experiments.fidelity import FIDELITY_GOAL, FIDELITY_RUNS, fidelity_report, plot_fidelity
+    from ..experiments.fidelity import FIDELITY_RUNS
+    from ..experiments.sweep import ENGINES
+
+    if seeds is not None and seeds < 1:
+        fail(f"--seeds: must be >= 1, got {seeds}")
+    if engine not in ENGINES:
+        fail(f"--engine: unknown engine {engine!r}, choose one of: {', '.join(ENGINES)}")
+    if workers is not None and workers < 1:
+        fail(f"--workers: must be >= 1, got {workers}")
+    if grid or (seeds or 1) > 1:
+        _fidelity_study(scenario, out, seed, grid, seeds or 1, engine, workers, duration, set_, progress, allow_large)
+        return
+    from ..experiments.fidelity import FIDELITY_GOAL, fidelity_report, plot_fidelity
     from ..progress import Progress
 
-    s = load(scenario, set_, None, seed)
+    s = load(scenario, set_, duration, seed)
     check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
     prepare_out(out)
     n_runs = len(FIDELITY_RUNS)
@@ -94,6 +147,49 @@ def fidelity(
             ]
         )
     )
+
+
+def _fidelity_study(
+    scenario: Path,
+    out: Path,
+    seed: int | None,
+    grid: list[str] | None,
+    seeds: int,
+    engine: str,
+    workers: int | None,
+    duration: float | None,
+    set_: list[str] | None,
+    progress: bool,
+    allow_large: bool,
+) -> None:
+    """``mjtrack fidelity --grid/--seeds``: a sweep of kind ``fidelity`` (see :mod:`mjtrack.experiments.fidelity`)."""
+    from ..experiments.fidelity import FIDELITY_RUNS, format_study, study_aggregates, study_rows
+    from ..experiments.sweep import Sweep, parse_grid, run_sweep
+
+    s = load(scenario, set_, None, seed)
+    sw = Sweep(s, seeds, parse_grid(grid or []), duration_s=duration, kind="fidelity")
+    n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
+    largest = max(sw.point_scenarios, key=lambda ps: ps.n_uav * ps.n_ticks)  # the budget of its costliest job
+    check_budget(
+        largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
+    )
+    prepare_out(out)
+    res = run_sweep(sw, out, engine, workers, None, progress=progress_mode(progress))
+    rows = res["rows"]
+    failed = rows[rows["status"] != "ok"] if len(rows) else rows
+    lines = [
+        f"{s.run.name}: fidelity study, {len(sw.points)} grid points x {seeds} seeds = {len(rows)} comparisons "
+        f"({res['done']} run now in {res['wall_s']:.1f} s with engine {engine}, {res['skipped']} already done), "
+        f"{len(failed)} failed; whole command {command_seconds():.1f} s"
+    ]
+    if len(rows):
+        lines += format_study(study_aggregates(study_rows(rows, sw), sw), sw)
+    for _, r in failed.iterrows():
+        lines.append(f"  failed {r['run_id']} (seed {r['seed']}): {str(r['error']).splitlines()[0]}")
+    lines.append(f"  wrote {out / 'study.csv'}, study.json, study.png (runs in {out / 'runs'})")
+    typer.echo("\n".join(lines))
+    if len(failed):
+        raise typer.Exit(1)
 
 
 @app.command(short_help="Many seeds over a grid of values and plants, in parallel.")

@@ -5,21 +5,48 @@ realistic command sequence (a_i(k), w_i(k)) and target accelerations w(k);
 both plants are then driven by exactly that sequence and their states are
 compared tick by tick. Closed loop: the whole method is run on both plants
 with the same seed and the summaries are compared.
+
+A fidelity study (``mjtrack fidelity SCENARIO --grid KEY=V1,V2 --seeds S``)
+does both for every grid point and seed. It is a sweep of kind
+``fidelity`` (:class:`mjtrack.experiments.sweep.Sweep`): the same grid
+parsing, seeds (:func:`~mjtrack.experiments.sweep.run_seed`), engines,
+resume and progress; a worker runs :func:`study_metrics` and
+:func:`write_study` writes ``study.csv``, ``study.json`` and ``study.png``.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..files import atomic_output
+from ..files import atomic_output, atomic_write, to_json
 from ..sim.loop import Simulation
 from ..sim.plants import make_plant
 from ..sim.records import RunEnd, RunHeader, StepRecord
 
-__all__ = ["FIDELITY_GOAL", "FIDELITY_RUNS", "open_loop", "fidelity_report", "plot_fidelity"]
+if TYPE_CHECKING:
+    from .sweep import Sweep
+
+__all__ = [
+    "FIDELITY_GOAL",
+    "FIDELITY_RUNS",
+    "STUDY_METRICS",
+    "open_loop",
+    "fidelity_report",
+    "plot_fidelity",
+    "study_metrics",
+    "study_rows",
+    "study_aggregates",
+    "write_study",
+    "plot_study",
+    "format_study",
+]
 
 #: Goals on paper Example 1 with default parameters (issue #3).
 FIDELITY_GOAL = {"speed_rms_error_mps": 0.5, "heading_rms_error_rad": 0.02, "limit_overshoot": 0.02}
@@ -95,9 +122,9 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     dtheta = np.angle(np.exp(1j * (mj["heading"] - ref["heading"])))
     div = np.linalg.norm(mj["q"] - ref["q"], axis=2)  # (K+1, N)
 
-    def at(ts):
-        k = min(round(ts / T), len(t) - 1)
-        return float(div[k].max())
+    def at(ts):  # the largest divergence at time ts; NaN if the run is shorter
+        k = round(ts / T)
+        return float(div[k].max()) if k < len(t) else float("nan")
 
     a_real = np.diff(mj["speed"], axis=0) / T
     w_real = np.diff(np.unwrap(mj["heading"], axis=0), axis=0) / T
@@ -192,3 +219,282 @@ def plot_fidelity(ol: dict, path: str | Path) -> Path:
         fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return Path(path)
+
+
+# ---------------------------------------------------------------- fidelity studies
+#: The metrics of a study, as in fidelity.json: key -> what it is (unit in brackets).
+#: The first four are open loop (MuJoCo against the kinematic plant on the same
+#: commands), the rest closed loop on each plant.
+STUDY_METRICS = {
+    "speed_rms_error_mps": "speed RMS error [m/s]",
+    "heading_rms_error_rad": "heading RMS error [rad]",
+    "position_divergence_10s_m": "position divergence at 10 s [m]",
+    "position_divergence_60s_m": "position divergence at 60 s [m]",
+    "closed_loop_kinematic_mean_error_after_10s_m": "closed loop, kinematic: mean error after 10 s [m]",
+    "closed_loop_mujoco_mean_error_after_10s_m": "closed loop, MuJoCo: mean error after 10 s [m]",
+    "closed_loop_kinematic_min_pair_distance_m": "closed loop, kinematic: min pair distance [m]",
+    "closed_loop_mujoco_min_pair_distance_m": "closed loop, MuJoCo: min pair distance [m]",
+    "closed_loop_kinematic_initial_links_kept": "closed loop, kinematic: initial links kept",
+    "closed_loop_mujoco_initial_links_kept": "closed loop, MuJoCo: initial links kept",
+}
+
+#: study.png's panels: (title, y label, {metric: series label}).
+_PANELS = (
+    ("Open loop: speed", "speed RMS error [m/s]", {"speed_rms_error_mps": "MuJoCo vs kinematic"}),
+    ("Open loop: heading", "heading RMS error [rad]", {"heading_rms_error_rad": "MuJoCo vs kinematic"}),
+    (
+        "Open loop: divergence at 10 s",
+        "max position divergence [m]",
+        {"position_divergence_10s_m": "MuJoCo vs kinematic"},
+    ),
+    (
+        "Open loop: divergence at 60 s",
+        "max position divergence [m]",
+        {"position_divergence_60s_m": "MuJoCo vs kinematic"},
+    ),
+    (
+        "Closed loop: estimation",
+        "mean error after 10 s [m]",
+        {
+            "closed_loop_kinematic_mean_error_after_10s_m": "kinematic",
+            "closed_loop_mujoco_mean_error_after_10s_m": "MuJoCo",
+        },
+    ),
+    (
+        "Closed loop: safety",
+        "min pair distance [m]",
+        {"closed_loop_kinematic_min_pair_distance_m": "kinematic", "closed_loop_mujoco_min_pair_distance_m": "MuJoCo"},
+    ),
+    (
+        "Closed loop: connectivity",
+        "initial links kept [fraction of seeds]",
+        {"closed_loop_kinematic_initial_links_kept": "kinematic", "closed_loop_mujoco_initial_links_kept": "MuJoCo"},
+    ),
+)
+
+
+def study_metrics(scenario, seed: int) -> dict:
+    """One job of a fidelity study: :func:`fidelity_report` of ``scenario``
+    with ``seed``, as a flat row (every metric of fidelity.json and the
+    ``version_*`` keys; not the goal, which a study does not judge)."""
+    report, _ = fidelity_report(scenario, seed)
+    return {k: v for k, v in report.items() if k not in ("goal", "scenario", "scenario_file", "seed")}
+
+
+def _number(v: Any) -> float | bool:
+    """A metric's value as stored: a bool stays one, anything missing (None, a failed run) is NaN."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def study_rows(rows, sweep: Sweep) -> list[dict]:
+    """study.csv's rows, one per grid point and seed in run-id order: ``point``,
+    the grid keys' values, ``seed_index``, ``seed``, the :data:`STUDY_METRICS`
+    (NaN where a run failed or is too short), ``status``, ``error``, ``repeat``.
+    ``rows``: the sweep's per-run table (:func:`~mjtrack.experiments.sweep.load_rows`)."""
+    out = []
+    for r in rows.to_dict("records"):
+        j = int(r["point"])
+        rec: dict[str, Any] = {"point": j, **sweep.points[j][1]}  # (a lost worker's row holds no parameters)
+        rec.update({"seed_index": int(r["seed_index"]), "seed": int(r["seed"])})
+        rec.update({m: _number(r.get(m)) for m in STUDY_METRICS})
+        rec["status"] = r["status"]
+        for k in ("error", "repeat"):
+            rec[k] = r[k] if isinstance(r.get(k), str) else ""
+        out.append(rec)
+    return out
+
+
+def _quantiles(values: list) -> dict[str, float]:
+    """median, q10, q90 and mean of the finite values (bools as 0/1: the mean is the fraction true)."""
+    v = np.asarray([float(x) for x in values], float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return dict.fromkeys(("median", "q10", "q90", "mean"), float("nan"))
+    q10, med, q90 = np.quantile(v, [0.1, 0.5, 0.9])
+    return {"median": float(med), "q10": float(q10), "q90": float(q90), "mean": float(v.mean())}
+
+
+def study_aggregates(records: list[dict], sweep: Sweep) -> list[dict]:
+    """Per grid point (in order): its parameters, runs, failed, and for each of
+    the :data:`STUDY_METRICS` the median, q10, q90 and mean over its seeds
+    (finished runs only; NaN where no run has a value)."""
+    out = []
+    for j, (_variant, params) in enumerate(sweep.points):
+        g = [r for r in records if r["point"] == j]
+        ok = [r for r in g if r["status"] == "ok"]
+        out.append(
+            {
+                "point": j,
+                "params": params,
+                "runs": len(g),
+                "failed": len(g) - len(ok),
+                "metrics": {m: _quantiles([r[m] for r in ok]) for m in STUDY_METRICS},
+            }
+        )
+    return out
+
+
+def write_study(rows, out: Path, sweep: Sweep) -> None:
+    """study.csv, study.json and study.png of a fidelity study, each atomically.
+
+    study.json: what produced it (the sweep's key: scenario file and SHA-256,
+    grid, seeds, base seed, duration; the scenario's name, each seed index's
+    seed, the package versions of the first finished run) and, per grid point,
+    :func:`study_aggregates`."""
+    from .sweep import run_seed
+
+    if rows.empty:
+        return
+    records = study_rows(rows, sweep)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(records[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(records)
+    atomic_write(out / "study.csv", buf.getvalue())
+    versions = next(
+        (
+            {k: v for k, v in r.items() if k.startswith("version_")}
+            for r in rows.to_dict("records")
+            if r["status"] == "ok"
+        ),
+        {},
+    )
+    agg = study_aggregates(records, sweep)
+    meta = {
+        "study": "fidelity: the MuJoCo plant against the kinematic reference (Eq. 10)",
+        "scenario": sweep.scenario.run.name,
+        **sweep.key(),
+        "seed_of_index": [run_seed(sweep.base_seed, i) for i in range(sweep.seeds)],
+        **versions,
+        "runs": len(records),
+        "failed": sum(r["status"] != "ok" for r in records),
+        "metrics": STUDY_METRICS,
+        "points": agg,
+    }
+    atomic_write(out / "study.json", to_json(meta))
+    plot_study(agg, sweep, out / "study.png")
+
+
+def _axis(sweep: Sweep) -> tuple[str, list, list[str], bool]:
+    """The x axis of study.png: (label, positions per grid value, tick labels,
+    numeric?). The first grid key is x; a key with non-numeric values gets
+    one evenly spaced position per value."""
+    if not sweep.grid:
+        return ("base scenario", [0.0], ["base"], False)
+    key, values = sweep.grid[0]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    pos = [float(v) for v in values] if numeric else [float(i) for i in range(len(values))]
+    return (key, pos, [str(v) for v in values], numeric)
+
+
+def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
+    """study.png: each metric against the first grid key, median line and
+    10-90 % band over the seeds, one line per combination of the other grid
+    keys (closed-loop metrics: kinematic dashed, MuJoCo solid). Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xlabel, pos, ticks, numeric = _axis(sweep)
+    first = sweep.grid[0][0] if sweep.grid else None
+    x_of = dict(zip(ticks, pos))
+    # Series: one per combination of the other grid keys, each over the first key's values.
+    groups: dict[str, list[tuple[float, dict]]] = {}
+    for a in agg:
+        rest = ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in a["params"].items() if k != first)
+        x = x_of[str(a["params"][first])] if first else 0.0
+        groups.setdefault(rest, []).append((x, a))
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), constrained_layout=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (title, ylabel, series) in zip(axes.flat, _PANELS):
+        drawn = False
+        for gi, (rest, pts) in enumerate(groups.items()):
+            pts = sorted(pts, key=lambda p: p[0])
+            xs = np.array([p[0] for p in pts])
+            for m, label in series.items():
+                q = [p[1]["metrics"][m] for p in pts]
+                style = "--" if label == "kinematic" else "-"
+                # One group: a colour per plant (kinematic grey); several: a colour per group.
+                color = ("C7" if label == "kinematic" else "C0") if len(groups) == 1 else colors[gi % len(colors)]
+                name = label + (f" ({rest})" if rest else "")
+                key = "mean" if m.endswith("_kept") else "median"  # a yes/no per seed: the fraction of seeds
+                y = np.array([d[key] for d in q], float)
+                drawn |= bool(np.isfinite(y).any())
+                ax.plot(xs, y, style, marker="o", color=color, label=name)
+                if key == "median":
+                    ax.fill_between(xs, [d["q10"] for d in q], [d["q90"] for d in q], color=color, alpha=0.18, lw=0)
+                else:
+                    ax.set_ylim(-0.05, 1.05)
+        if not drawn:
+            why = "runs shorter than that" if "divergence at" in title else "no finished run"
+            ax.text(0.5, 0.5, f"no values: {why}", ha="center", va="center", transform=ax.transAxes, color="0.4")
+        ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+        if not numeric:
+            ax.set_xticks(pos, ticks)
+        ax.grid(alpha=0.3)
+        if drawn and len(series) * len(groups) > 1:
+            ax.legend(fontsize=8, loc="best")
+    info = axes.flat[-1]
+    info.axis("off")
+    runs = sum(a["runs"] for a in agg)
+    failed = sum(a["failed"] for a in agg)
+    s = sweep.scenario
+    dur = sweep.duration_s if sweep.duration_s is not None else s.run.duration_s
+    info.text(
+        0.0,
+        1.0,
+        "\n".join(
+            [
+                f"Fidelity study: {s.run.name}",
+                f"{len(agg)} grid points x {sweep.seeds} seeds = {runs} comparisons"
+                + (f" ({failed} failed)" if failed else ""),
+                f"{dur:g} s each, base seed {sweep.base_seed}",
+                "",
+                "Open loop: the kinematic closed loop's commands",
+                "replayed on both plants; errors of MuJoCo",
+                "against the kinematic plant (max over UAVs",
+                "for the divergence).",
+                "Closed loop: the whole method on each plant.",
+                "",
+                "Lines: median over seeds; bands: 10-90 %.",
+            ]
+        ),
+        va="top",
+        fontsize=10,
+        transform=info.transAxes,
+    )
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return Path(path)
+
+
+def format_study(agg: list[dict], sweep: Sweep) -> list[str]:
+    """Lines of text: per grid point, the medians of the main metrics."""
+
+    def f(x: float, spec: str) -> str:
+        return "nan" if not math.isfinite(x) else format(x, spec)
+
+    keys = [k for k, _ in sweep.grid]
+    head = "  ".join(keys) or "point"
+    lines = [
+        f"  {head}  |  medians: speed RMS [m/s], heading RMS [rad], divergence 10 s / 60 s [m], "
+        "closed-loop mean error kinematic / MuJoCo [m]"
+    ]
+    for a in agg:
+        m = {k: v["median"] for k, v in a["metrics"].items()}
+        vals = "  ".join(f"{a['params'][k]!s:>{len(k)}}" for k in keys) or "base "
+        lines.append(
+            f"  {vals}  |  {f(m['speed_rms_error_mps'], '.4f')}, {f(m['heading_rms_error_rad'], '.5f')}, "
+            f"{f(m['position_divergence_10s_m'], '.2f')} / {f(m['position_divergence_60s_m'], '.2f')}, "
+            f"{f(m['closed_loop_kinematic_mean_error_after_10s_m'], '.2f')} / "
+            f"{f(m['closed_loop_mujoco_mean_error_after_10s_m'], '.2f')}"
+            + (f"  ({a['failed']} of {a['runs']} failed)" if a["failed"] else "")
+        )
+    return lines

@@ -16,6 +16,13 @@ Engines, all behind one :class:`concurrent.futures.Executor`-shaped loop:
 small spec (scenario TOML text, plant, seed) and send back one small row
 (summary metrics, wall time) plus the mean-error curve; no logs travel.
 
+A sweep's job is one of :data:`KINDS`: ``run`` (one closed-loop run on one
+plant: ``mjtrack sweep``) or ``fidelity`` (one open- and closed-loop
+comparison of the MuJoCo plant with the kinematic reference per grid point
+and seed: ``mjtrack fidelity --grid``, see :mod:`mjtrack.experiments.fidelity`).
+Both share the grid, the seeds, the engines, resume and progress here; they
+differ only in what a worker computes and in the tables written at the end.
+
 Each finished run is written at once to ``DIR/runs/RUN_ID.json`` (atomic
 rename), so re-running the same sweep into the same directory skips what is
 done, and an interrupted sweep leaves only whole files. The tables
@@ -44,9 +51,11 @@ from ..core.metrics import CLAIMS, claims
 from ..files import atomic_output, atomic_write, json_safe
 from ..sim.scenario import Scenario, ScenarioError, parse_scenario
 
-__all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES"]
+__all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES", "KINDS"]
 
 ENGINES = ("local", "ray", "serial")
+#: What one job of a sweep is: a closed-loop run on one plant, or a fidelity comparison of both plants.
+KINDS = ("run", "fidelity")
 
 
 def run_seed(base_seed: int, index: int) -> int:
@@ -90,12 +99,15 @@ class RunSpec:
     scenario_toml: str  # the grid point's full scenario
     scenario_file: str
     duration_s: float | None
+    kind: str = "run"  # one of KINDS
 
 
 def run_one(spec: RunSpec) -> dict:
-    """Run one spec; never raises: a failure is a row with status 'failed'."""
-    from ..sim.loop import Simulation
+    """Run one spec; never raises: a failure is a row with status 'failed'.
 
+    ``spec.kind`` says what runs: ``run``, the closed loop on ``spec.plant``
+    (its summary metrics, ``claim.*`` and the mean-error curve), or
+    ``fidelity``, :func:`mjtrack.experiments.fidelity.study_metrics` (both plants)."""
     row = {
         "run_id": spec.run_id,
         "point": spec.point,
@@ -106,26 +118,22 @@ def run_one(spec: RunSpec) -> dict:
         **{f"param.{k}": v for k, v in spec.params.items()},
     }
     sets = " ".join(f"--set {k}={_toml_value(v)}" for k, v in spec.overrides.items())
-    row["repeat"] = (
-        f"mjtrack run {spec.scenario_file} {sets} --seed {spec.seed} --plant {spec.plant}"
-        + (f" --duration {spec.duration_s:g}" if spec.duration_s else "")
-    ).replace("  ", " ")
+    command = f"fidelity {spec.scenario_file} {sets} --seed {spec.seed}"
+    if spec.kind == "run":
+        command = f"run {spec.scenario_file} {sets} --seed {spec.seed} --plant {spec.plant}"
+    if spec.duration_s:
+        command += f" --duration {spec.duration_s:g}"
+    row["repeat"] = f"mjtrack {command}".replace("  ", " ")
     t0 = time.perf_counter()
     try:
         s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
-        sim = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s)
-        summary = sim.run()
-        curve = sim.team_series.mean_error.tolist()  # the mean-error curve, for error bands across seeds
-        row.update(
-            {
-                k: v
-                for k, v in summary.items()
-                if not k.startswith("version_") and k not in ("scenario_file", "min_pair")
-            }
-        )
-        row.update({f"claim.{k}": v for k, v in claims(summary, s.sensing.sigma0_m, s.network.comm_range_m).items()})
+        if spec.kind == "fidelity":
+            from .fidelity import study_metrics
+
+            row.update(study_metrics(s, spec.seed))
+        else:
+            row.update(_run_metrics(s, spec))
         row["status"], row["error"] = "ok", ""
-        row["curve_mean_error_m"] = curve
     except Exception as e:  # reported per run; the sweep goes on
         row["status"] = "failed"
         row["error"] = f"{type(e).__name__}: {e}"
@@ -133,6 +141,19 @@ def run_one(spec: RunSpec) -> dict:
             row["error"] += "\n" + traceback.format_exc()
     row["run_wall_s"] = time.perf_counter() - t0
     row["worker_pid"] = os.getpid()
+    return row
+
+
+def _run_metrics(s: Scenario, spec: RunSpec) -> dict:
+    """One closed-loop run of ``s`` on ``spec.plant``: its summary metrics,
+    ``claim.*`` and ``curve_mean_error_m`` (for error bands across seeds)."""
+    from ..sim.loop import Simulation
+
+    sim = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s)
+    summary = sim.run()
+    row = {k: v for k, v in summary.items() if not k.startswith("version_") and k not in ("scenario_file", "min_pair")}
+    row.update({f"claim.{k}": v for k, v in claims(summary, s.sensing.sigma0_m, s.network.comm_range_m).items()})
+    row["curve_mean_error_m"] = sim.team_series.mean_error.tolist()
     return row
 
 
@@ -161,11 +182,27 @@ class Sweep:
         duration_s: overrides run.duration_s for every run.
         variants: [(name, {dotted key: value})], crossed with the grid
             (variant-major); none: the grid alone.
+        kind: what each job is (:data:`KINDS`); a ``fidelity`` job runs both
+            plants itself, so ``plants`` is ignored (the plant under test, mujoco).
     """
 
-    def __init__(self, scenario: Scenario, seeds: int, grid=(), plants=("mujoco",), duration_s=None, variants=()):
+    def __init__(
+        self,
+        scenario: Scenario,
+        seeds: int,
+        grid=(),
+        plants=("mujoco",),
+        duration_s=None,
+        variants=(),
+        kind: str = "run",
+    ):
         from ..sim.plants import PLANTS
 
+        if kind not in KINDS:
+            raise ValueError(f"unknown sweep kind {kind!r}, choose from {', '.join(KINDS)}")
+        self.kind = kind
+        if kind == "fidelity":
+            plants = ("mujoco",)
         if seeds < 1:
             raise ScenarioError("--seeds", "seeds", f"must be >= 1, got {seeds}")
         for p in plants:
@@ -228,6 +265,7 @@ class Sweep:
             "seeds": self.seeds,
             "base_seed": self.base_seed,
             "duration_s": self.duration_s,
+            **({"kind": self.kind} if self.kind != "run" else {}),
         }
 
     def specs(self) -> list[RunSpec]:
@@ -238,7 +276,7 @@ class Sweep:
                 for i in range(self.seeds):
                     out.append(
                         RunSpec(
-                            f"g{j:03d}-{plant}-s{i:04d}",
+                            f"g{j:03d}-{plant if self.kind == 'run' else self.kind}-s{i:04d}",
                             j,
                             params,
                             variant,
@@ -249,6 +287,7 @@ class Sweep:
                             text,
                             self.scenario_file,
                             self.duration_s,
+                            self.kind,
                         )
                     )
         return out
@@ -294,7 +333,12 @@ def _executor(engine: str, workers: int, address: str | None):
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init), cf.as_completed
     if engine == "ray":
-        import ray
+        try:
+            import ray
+        except ImportError:
+            raise ScenarioError(
+                "--engine", "ray", "Ray is not installed (pip install ray), use --engine local"
+            ) from None
 
         if not ray.is_initialized():
             kw = {"address": address} if address else {"num_cpus": workers}
@@ -358,11 +402,12 @@ def run_sweep(
 
     mode = progress if isinstance(progress, str) else progress_mode(progress)
     skipped = len(specs) - len(todo)
+    title, unit = ("sweep", "runs") if sweep.kind == "run" else (sweep.kind, "comparisons")
     bar = Progress(
-        f"sweep {sweep.scenario.run.name}",
+        f"{title} {sweep.scenario.run.name}",
         max(len(todo), 1),
         counts=lambda done, total: (
-            f"{done:.0f}/{total:.0f} runs ({done - failed:.0f} ok, {failed} failed"
+            f"{done:.0f}/{total:.0f} {unit} ({done - failed:.0f} ok, {failed} failed"
             + (f", {skipped} done before" if skipped else "")
             + ")"
         ),
@@ -370,9 +415,10 @@ def run_sweep(
     )
     bar.update(note=f"starting {engine} engine" if todo else "")
     if todo:
-        ex, as_completed = _executor(engine, min(workers, len(todo)), address)
-        bar.update(note="")
-        try:
+        ex = None
+        try:  # (an engine that cannot start, e.g. Ray not installed, closes the bar too)
+            ex, as_completed = _executor(engine, min(workers, len(todo)), address)
+            bar.update(note="")
             for spec, row in _completed(ex, as_completed, todo, serial=engine == "serial"):
                 failed += row["status"] != "ok"
                 atomic_write(runs_dir / f"{spec.run_id}.json", json.dumps(json_safe(row)) + "\n")
@@ -382,12 +428,18 @@ def run_sweep(
             bar.close("stopped")
             raise
         finally:
-            ex.shutdown(cancel_futures=True)
+            if ex is not None:
+                ex.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t0
     try:
         bar.update(note="writing the tables and figures")
         rows = load_rows(runs_dir, [s.run_id for s in specs])
-        write_tables(rows, out, sweep)
+        if sweep.kind == "fidelity":
+            from .fidelity import write_study
+
+            write_study(rows, out, sweep)
+        else:
+            write_tables(rows, out, sweep)
     finally:
         bar.close("done")
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
