@@ -228,6 +228,19 @@ def test_a_wind_grid_runs(tmp_path):
     assert [r["wind.speed_mps"] for r in rows] == [0, 0, 8, 8]
 
 
+def test_two_keys_one_of_words(tmp_path):
+    """A key with words for values (x: one position per value) crossed with a numeric one (a line each)."""
+    grid = ["--grid", "mujoco.airframe=servo,bank_to_turn", "--grid", "control.command_delay_ticks=0,3"]
+    assert main(["fidelity", EX1, *grid, "--duration", "2", "--no-progress", "--out", str(tmp_path)]) == 0
+    with open(tmp_path / "study.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    got = [(r["mujoco.airframe"], r["control.command_delay_ticks"]) for r in rows]
+    assert got == [("servo", "0"), ("servo", "3"), ("bank_to_turn", "0"), ("bank_to_turn", "3")]
+    meta = json.loads((tmp_path / "study.json").read_text())
+    assert [p["params"] for p in meta["points"]][1] == {"mujoco.airframe": "servo", "control.command_delay_ticks": 3}
+    assert (tmp_path / "study.png").stat().st_size > 20_000
+
+
 @pytest.mark.slow
 def test_the_acceptance_wind_grid_has_16_rows(tmp_path):
     args = ["fidelity", EX1, "--grid", "wind.speed_mps=0,4,8,12", "--seeds", "4", "--duration", "11", "--no-progress"]

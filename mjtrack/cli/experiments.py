@@ -178,7 +178,8 @@ def _fidelity_study(
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
     lines = [
-        f"{s.run.name}: fidelity study, {len(sw.points)} grid points x {seeds} seeds = {len(rows)} comparisons "
+        f"{s.run.name}: fidelity study, {_count(len(sw.points), 'grid point')} x {_count(seeds, 'seed')} "
+        f"= {_count(len(rows), 'comparison')} "
         f"({res['done']} run now in {res['wall_s']:.1f} s with engine {engine}, {res['skipped']} already done), "
         f"{len(failed)} failed; whole command {command_seconds():.1f} s"
     ]
@@ -190,6 +191,10 @@ def _fidelity_study(
     typer.echo("\n".join(lines))
     if len(failed):
         raise typer.Exit(1)
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
 
 
 @app.command(short_help="Many seeds over a grid of values and plants, in parallel.")

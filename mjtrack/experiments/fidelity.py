@@ -395,7 +395,10 @@ def _axis(sweep: Sweep) -> tuple[str, list, list[str], bool]:
 def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
     """study.png: each metric against the first grid key, median line and
     10-90 % band over the seeds, one line per combination of the other grid
-    keys (closed-loop metrics: kinematic dashed, MuJoCo solid). Written atomically."""
+    keys (closed-loop metrics: kinematic dashed with open squares, MuJoCo
+    solid with dots); a key with
+    non-numeric values (e.g. an airframe) gets median points with 10-90 %
+    bars per value instead. Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -419,24 +422,33 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
             xs = np.array([p[0] for p in pts])
             for m, label in series.items():
                 q = [p[1]["metrics"][m] for p in pts]
-                style = "--" if label == "kinematic" else "-"
+                kin = label == "kinematic"  # dashed, open squares
+                style, mark = ("--", dict(marker="s", mfc="white")) if kin else ("-", dict(marker="o"))
                 # One group: a colour per plant (kinematic grey); several: a colour per group.
                 color = ("C7" if label == "kinematic" else "C0") if len(groups) == 1 else colors[gi % len(colors)]
                 name = label + (f" ({rest})" if rest else "")
                 key = "mean" if m.endswith("_kept") else "median"  # a yes/no per seed: the fraction of seeds
                 y = np.array([d[key] for d in q], float)
                 drawn |= bool(np.isfinite(y).any())
-                ax.plot(xs, y, style, marker="o", color=color, label=name)
-                if key == "median":
-                    ax.fill_between(xs, [d["q10"] for d in q], [d["q90"] for d in q], color=color, alpha=0.18, lw=0)
-                else:
+                lo, hi = np.array([d["q10"] for d in q], float), np.array([d["q90"] for d in q], float)
+                if numeric:  # a line over the values, its band around it
+                    ax.plot(xs, y, style, color=color, label=name, **mark)
+                    if key == "median":
+                        ax.fill_between(xs, lo, hi, color=color, alpha=0.18, lw=0)
+                else:  # categories: nothing between them to draw a line through; the band as a bar
+                    k = list(series).index(m) + gi * len(series)
+                    dx = 0.08 * (k - (len(series) * len(groups) - 1) / 2)  # side by side
+                    yerr = np.abs(np.stack([y - lo, hi - y])) if key == "median" else None
+                    ax.errorbar(xs + dx, y, yerr=yerr, ls="none", capsize=4, color=color, label=name, **mark)
+                if key == "mean":
                     ax.set_ylim(-0.05, 1.05)
         if not drawn:
-            why = "runs shorter than that" if "divergence at" in title else "no finished run"
+            why = f"runs shorter than {title.split(' at ')[-1]}" if " at " in title else "no finished run"
             ax.text(0.5, 0.5, f"no values: {why}", ha="center", va="center", transform=ax.transAxes, color="0.4")
         ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
         if not numeric:
             ax.set_xticks(pos, ticks)
+            ax.set_xlim(pos[0] - 0.5, pos[-1] + 0.5)
         ax.grid(alpha=0.3)
         if drawn and len(series) * len(groups) > 1:
             ax.legend(fontsize=8, loc="best")
@@ -452,8 +464,8 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
         "\n".join(
             [
                 f"Fidelity study: {s.run.name}",
-                f"{len(agg)} grid points x {sweep.seeds} seeds = {runs} comparisons"
-                + (f" ({failed} failed)" if failed else ""),
+                f"{len(agg)} grid point{'s' * (len(agg) != 1)} x {sweep.seeds} seed{'s' * (sweep.seeds != 1)}"
+                f" = {runs} comparison{'s' * (runs != 1)}" + (f" ({failed} failed)" if failed else ""),
                 f"{dur:g} s each, base seed {sweep.base_seed}",
                 "",
                 "Open loop: the kinematic closed loop's commands",
@@ -462,7 +474,7 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
                 "for the divergence).",
                 "Closed loop: the whole method on each plant.",
                 "",
-                "Lines: median over seeds; bands: 10-90 %.",
+                "Lines: median over seeds; bands: 10-90 %." if numeric else "Points: median over seeds; bars: 10-90 %.",
             ]
         ),
         va="top",
