@@ -134,6 +134,8 @@ def fidelity(
                 f"(goal < {FIDELITY_GOAL['speed_rms_error_mps']})",
                 f"  heading RMS error   {r['heading_rms_error_rad']:.5f} rad   "
                 f"(goal < {FIDELITY_GOAL['heading_rms_error_rad']})",
+                f"  from the positions: ground speed RMS error {r['ground_speed_rms_error_mps']:.4f} m/s, "
+                f"track RMS error {r['track_rms_error_rad']:.5f} rad",
                 f"  divergence 10 s / 60 s   {r['position_divergence_10s_m']:.2f} / "
                 f"{r['position_divergence_60s_m']:.2f} m",
                 f"  max |a| {r['max_accel_mps2']:.3f} of {r['accel_limit_mps2']:g} m/s^2, "

@@ -105,7 +105,12 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     """Drive both plants with one command sequence; returns arrays and metrics.
 
     Arrays (K+1 ticks including t = 0): ``t``, and per plant ``q`` (K+1, N, 2),
-    ``speed``, ``heading`` (K+1, N), ``target`` (K+1, 4). ``progress(name)``
+    ``speed``, ``heading`` (K+1, N), ``target`` (K+1, 4). Metrics: RMS over
+    ticks and UAVs of the state's speed and heading errors, and of the ground
+    speed and track errors from the positions ((q(k+1) - q(k)) / T: under
+    wind the MuJoCo state's speed and heading are air-relative, these are
+    not); the largest position divergence over the UAVs at 10 s, 60 s (NaN
+    for a shorter run) and the end; realised limits. ``progress(name)``
     is called after each of the first three :data:`FIDELITY_RUNS`.
     """
     log = _CommandLog()
@@ -126,6 +131,10 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
         k = round(ts / T)
         return float(div[k].max()) if k < len(t) else float("nan")
 
+    # Ground velocity over each tick from the positions, (K, N) complex: what the state's
+    # speed and heading are not when the air moves (a plant in wind reports airspeed and air heading).
+    v_ref, v_mj = (np.diff(r["q"][..., 0] + 1j * r["q"][..., 1], axis=0) / T for r in (ref, mj))
+    dtrack = np.angle(v_mj * np.conj(v_ref))
     a_real = np.diff(mj["speed"], axis=0) / T
     w_real = np.diff(np.unwrap(mj["heading"], axis=0), axis=0) / T
     ctl = scenario.control
@@ -135,6 +144,8 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
         "duration_s": float(t[-1]),
         "speed_rms_error_mps": float(np.sqrt(np.mean((mj["speed"] - ref["speed"]) ** 2))),
         "heading_rms_error_rad": float(np.sqrt(np.mean(dtheta**2))),
+        "ground_speed_rms_error_mps": float(np.sqrt(np.mean((np.abs(v_mj) - np.abs(v_ref)) ** 2))),
+        "track_rms_error_rad": float(np.sqrt(np.mean(dtrack**2))),
         "max_heading_error_rad": float(np.abs(dtheta).max()),
         "position_divergence_10s_m": at(10.0),
         "position_divergence_60s_m": at(60.0),
@@ -223,11 +234,13 @@ def plot_fidelity(ol: dict, path: str | Path) -> Path:
 
 # ---------------------------------------------------------------- fidelity studies
 #: The metrics of a study, as in fidelity.json: key -> what it is (unit in brackets).
-#: The first four are open loop (MuJoCo against the kinematic plant on the same
+#: The first six are open loop (MuJoCo against the kinematic plant on the same
 #: commands), the rest closed loop on each plant.
 STUDY_METRICS = {
     "speed_rms_error_mps": "speed RMS error [m/s]",
     "heading_rms_error_rad": "heading RMS error [rad]",
+    "ground_speed_rms_error_mps": "ground speed RMS error [m/s]",
+    "track_rms_error_rad": "ground track RMS error [rad]",
     "position_divergence_10s_m": "position divergence at 10 s [m]",
     "position_divergence_60s_m": "position divergence at 60 s [m]",
     "closed_loop_kinematic_mean_error_after_10s_m": "closed loop, kinematic: mean error after 10 s [m]",
@@ -240,8 +253,16 @@ STUDY_METRICS = {
 
 #: study.png's panels: (title, y label, {metric: series label}).
 _PANELS = (
-    ("Open loop: speed", "speed RMS error [m/s]", {"speed_rms_error_mps": "MuJoCo vs kinematic"}),
-    ("Open loop: heading", "heading RMS error [rad]", {"heading_rms_error_rad": "MuJoCo vs kinematic"}),
+    (
+        "Open loop: speed",
+        "RMS error [m/s]",
+        {"speed_rms_error_mps": "speed (plant state)", "ground_speed_rms_error_mps": "ground speed (positions)"},
+    ),
+    (
+        "Open loop: heading",
+        "RMS error [rad]",
+        {"heading_rms_error_rad": "heading (plant state)", "track_rms_error_rad": "ground track (positions)"},
+    ),
     (
         "Open loop: divergence at 10 s",
         "max position divergence [m]",
@@ -271,6 +292,14 @@ _PANELS = (
         {"closed_loop_kinematic_initial_links_kept": "kinematic", "closed_loop_mujoco_initial_links_kept": "MuJoCo"},
     ),
 )
+
+
+#: study.png's line style and marker by (kinematic?, from the positions?).
+_STYLES: dict[tuple[bool, bool], tuple[str, dict]] = {
+    (True, False): ("--", {"marker": "s", "mfc": "white"}),
+    (False, True): (":", {"marker": "^"}),
+    (False, False): ("-", {"marker": "o"}),
+}
 
 
 def study_metrics(scenario, seed: int) -> dict:
@@ -396,7 +425,8 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
     """study.png: each metric against the first grid key, median line and
     10-90 % band over the seeds, one line per combination of the other grid
     keys (closed-loop metrics: kinematic dashed with open squares, MuJoCo
-    solid with dots); a key with
+    solid with dots; ground speed and track from the positions dotted with
+    triangles); a key with
     non-numeric values (e.g. an airframe) gets median points with 10-90 %
     bars per value instead. Written atomically."""
     import matplotlib
@@ -422,10 +452,10 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
             xs = np.array([p[0] for p in pts])
             for m, label in series.items():
                 q = [p[1]["metrics"][m] for p in pts]
-                kin = label == "kinematic"  # dashed, open squares
-                style, mark = ("--", dict(marker="s", mfc="white")) if kin else ("-", dict(marker="o"))
+                kin, ground = label == "kinematic", "(positions)" in label
+                style, mark = _STYLES[(kin, ground)]
                 # One group: a colour per plant (kinematic grey); several: a colour per group.
-                color = ("C7" if label == "kinematic" else "C0") if len(groups) == 1 else colors[gi % len(colors)]
+                color = ("C7" if kin else "C1" if ground else "C0") if len(groups) == 1 else colors[gi % len(colors)]
                 name = label + (f" ({rest})" if rest else "")
                 key = "mean" if m.endswith("_kept") else "median"  # a yes/no per seed: the fraction of seeds
                 y = np.array([d[key] for d in q], float)
