@@ -27,7 +27,7 @@ from .progress import command_seconds
 __all__ = ["sweep", "fidelity"]
 
 
-@app.command(short_help="Compare the MuJoCo plant with ideal Eq. (10), over a grid of values.")
+@app.command(short_help="MuJoCo plant vs ideal Eq. (10), once or over a grid.")
 def fidelity(
     scenario: ScenarioArg,
     out: Annotated[
@@ -79,9 +79,10 @@ def fidelity(
     """Compare the MuJoCo plant with ideal Eq. (10), once or over a grid.
 
     Drives both plants with one command sequence (open loop: RMS speed and heading
-    error, position divergence at 10 s and 60 s, realised acceleration and turn rate
-    against their limits) and runs the closed loop on both. Writes DIR/fidelity.json
-    and DIR/fidelity.png.
+    error, of the state and of the ground velocity from the positions, position
+    divergence at 10 s and 60 s, realised acceleration and turn rate against their
+    limits) and runs the closed loop on both. Writes DIR/fidelity.json and
+    DIR/fidelity.png.
 
     With --grid or --seeds above 1, a study: that comparison for every grid point and
     seed, run like a sweep (engines, resume: re-running into the same DIR skips what is
