@@ -17,8 +17,10 @@ resume and progress; a worker runs :func:`study_metrics` and
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,6 +30,7 @@ import numpy as np
 from ..files import atomic_output, atomic_write, to_json
 from ..sim.loop import Simulation
 from ..sim.plants import make_plant
+from ..sim.plants.kinematic import IdealPlantWarning
 from ..sim.records import RunEnd, RunHeader, StepRecord
 
 if TYPE_CHECKING:
@@ -101,6 +104,20 @@ def _done(progress: Callable[[str], None] | None, k: int) -> None:
         progress(FIDELITY_RUNS[k])
 
 
+def _as_reference(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run ``fn`` with the kinematic plant as the ideal reference: its warning that it
+    ignores wind and the airframe is the point of the comparison, not news."""
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kw: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IdealPlantWarning)
+            return fn(*args, **kw)
+
+    return wrapped
+
+
+@_as_reference
 def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None] | None = None) -> dict:
     """Drive both plants with one command sequence; returns arrays and metrics.
 
@@ -161,6 +178,7 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     return {"t": t, "runs": runs, "metrics": metrics, "commands": {"a": log.a, "w": log.w}}
 
 
+@_as_reference
 def fidelity_report(
     scenario, seed: int | None = None, progress: Callable[[str], None] | None = None
 ) -> tuple[dict, dict]:

@@ -43,6 +43,11 @@ def unicycle_step(q, v, theta, a, w, dt):
     return q + np.stack([dx, dy], axis=1), v1, th1
 
 
+class IdealPlantWarning(UserWarning):
+    """The kinematic plant was asked for physics it does not have (wind, airframe, mass spread).
+    Where it is the reference on purpose (``mjtrack fidelity``) this is filtered out."""
+
+
 class KinematicPlant:
     """Ideal Eq. (10) plant for a scenario (see module docstring)."""
 
@@ -66,6 +71,7 @@ class KinematicPlant:
             warnings.warn(
                 f"{scenario.source}: the kinematic plant is the ideal Eq. (10) and ignores "
                 f"{' and '.join(ignored)} (use the mujoco plant)",
+                IdealPlantWarning,
                 stacklevel=2,
             )
 
