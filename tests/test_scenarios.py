@@ -180,7 +180,17 @@ def test_paper_example_values():
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 @pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
 def test_every_shipped_scenario_runs_finite(path, plant):
-    res = mjtrack.run(load_scenario(path), plant=plant, duration_s=3.0)
+    import warnings
+
+    from mjtrack.sim.plants.kinematic import IdealPlantWarning
+
+    s = load_scenario(path)
+    physical = s.wind.active or s.mujoco.airframe != "servo" or s.mujoco.mass_spread > 0
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        res = mjtrack.run(s, plant=plant, duration_s=3.0)
+    said = [w for w in seen if issubclass(w.category, IdealPlantWarning)]
+    assert len(said) == (plant == "kinematic" and physical)  # the ideal plant says once what it leaves out
     assert np.isfinite(res.x_hat).all() and np.isfinite(res.q).all()
     assert res.summary.get("mujoco_warnings", 0) == 0
 
