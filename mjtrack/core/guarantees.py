@@ -112,7 +112,17 @@ def energy_series(
     x = q - np.stack([live_mean(q[..., c], alive) for c in (0, 1)], axis=1)[:, None, :]
     v = vel - np.stack([live_mean(vel[..., c], alive) for c in (0, 1)], axis=1)[:, None, :]
     kinetic = 0.5 * p.c1 * np.einsum("kn,kni,kni->k", w, x, x) + 0.5 * np.einsum("kn,kni,kni->k", w, v, v)
-    V = np.array([_potential(g, initial, p) for g in graphs])
+    if graphs and graphs[0].scatter is not None:  # small teams: every tick's links in one pass (call overhead)
+        counts = np.array([g.a.size for g in graphs])
+        a = np.concatenate([g.a for g in graphs])
+        b = np.concatenate([g.b for g in graphs])
+        dist = np.concatenate([g.dist for g in graphs])
+        sig = sigma_of_distance(dist, p.eps)
+        per_link = varphi_a(sig, p.r, p.r_a, p.alpha1, p.eps)
+        per_link += varphi_c(sig, p.r_c, p.R, p.alpha2, p.eps) * initial.contains(a, b)
+        V = np.bincount(np.repeat(np.arange(len(graphs)), counts), weights=per_link, minlength=len(graphs))
+    else:
+        V = np.array([_potential(g, initial, p) for g in graphs])
     out: np.ndarray = V + kinetic
     return out
 

@@ -296,7 +296,7 @@ def summarize(
 class SummaryMetrics:
     """Streaming summary of a run (a consumer; the loop always runs one).
 
-    Records are buffered in chunks of at most 64 ticks and ~16k UAV-ticks
+    Records are buffered in chunks of at most 256 ticks and ~16k UAV-ticks
     and their team metrics computed per chunk with
     :func:`~mjtrack.core.metrics.team_series`, so memory stays small at any
     team size: only the (K,) team series are kept, not the per-UAV errors
@@ -311,7 +311,7 @@ class SummaryMetrics:
         self._params = self.scenario.potential_params()
         self._initial = LinkSet(header.n, header.initial_i, header.initial_j)
         self._guard: list[np.ndarray] = []  # (K, 3) per chunk: energy, feedback_error_max, target speed
-        self._chunk = max(1, min(64, 16384 // max(1, header.n)))
+        self._chunk = max(1, min(256, 16384 // max(1, header.n)))  # (a chunk's cost is mostly per call at small N)
         self._buf: list[StepRecord] = []
         self._t: list[np.ndarray] = []
         self._parts: list[TeamSeries] = []
@@ -333,28 +333,22 @@ class SummaryMetrics:
         if b:
             self._t.append(np.array([r.t for r in b]))
             alive = np.stack([r.faults.alive for r in b if r.faults is not None]) if b[0].faults else None
+            q, target, x_hat = (np.stack(c) for c in zip(*((r.truth.q, r.truth.target, r.x_hat) for r in b)))
+            graphs = [r.graph for r in b]
             ts = team_series(
-                np.stack([r.truth.q for r in b]),
-                np.stack([r.truth.target for r in b]),
-                np.stack([r.x_hat for r in b]),
-                np.stack([r.M for r in b]),
-                [r.graph for r in b],
-                b[0].initial,
-                [r.lambda2 for r in b],
-                alive,
+                q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive
             )
             f = fault_columns(b, self.header.n)
             self._faults.append(np.stack([f[k] for k in FAULT_TEAM], axis=1))
             none = np.empty((len(b), 0))  # O(ticks) kept, not O(ticks x N)
             self._parts.append(ts._replace(error=none, state_error=none, nees=none))
-            target = np.stack([r.truth.target for r in b])
-            q, vel = np.stack([r.truth.q for r in b]), np.stack([r.truth.p for r in b])
+            vel = np.stack([r.truth.p for r in b])
             prm = self._params
-            fe = feedback_error(np.stack([r.x_hat for r in b]), target, prm.c1, prm.c2)  # (K, N)
+            fe = feedback_error(x_hat, target, prm.c1, prm.c2)  # (K, N)
             self._guard.append(
                 np.stack(
                     [
-                        energy_series(q, vel, [r.graph for r in b], self._initial, prm, alive),
+                        energy_series(q, vel, graphs, self._initial, prm, alive),
                         (fe if alive is None else np.where(alive, fe, 0.0)).max(axis=1),  # b' over the live UAVs
                         np.hypot(target[:, 2], target[:, 3]),
                     ],
