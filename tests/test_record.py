@@ -307,6 +307,9 @@ class _T:
         self.saturated = np.array(sat)
         self.a_cmd = self.w_cmd = np.zeros(3)
 
+    def has(self, name):  # (as a Tick: a run without faults)
+        return hasattr(self, name)
+
 
 def test_events_from_synthetic_ticks():
     det = EventDetector(3, r_a=120.0, r=50.0, initial_i=np.array([0, 1]), initial_j=np.array([1, 2]))

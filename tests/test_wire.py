@@ -109,6 +109,18 @@ def test_frame_transforms_encoder_equals_protobuf(rng, n):
         assert FrameTransforms.FromString(enc.encode(t_ns, xyz, quat)) == ref
 
 
+@pytest.mark.parametrize("n", [1, 4, 130])
+def test_frame_transforms_of_a_batch_equal_one_tick_at_a_time(rng, n):
+    """encode_ticks (a batch's ticks as byte matrices, grouped by the timestamp's
+    length) gives each tick's encode() bytes exactly."""
+    enc = FrameTransformsEncoder([f"uav{k}" for k in range(n)] + ["target"])
+    t_ns = [0, 100_000_000, 123_456_789, 5 * 10**9 + 7, 127 * 10**9, 128 * 10**9 + 1, 3600 * 10**9]
+    xyz = rng.normal(0, 1e3, (len(t_ns), n + 1, 3))
+    quat = rng.normal(0, 1, (len(t_ns), n + 1, 4))
+    got = enc.encode_ticks(t_ns, xyz, quat)
+    assert got == [enc.encode(t, xyz[k], quat[k]) for k, t in enumerate(t_ns)]
+
+
 @pytest.mark.parametrize("p", [0, 1, 2, 301])
 def test_point3s_equal_protobuf_line_points(rng, p):
     from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive

@@ -122,7 +122,7 @@ class EventDetector:
                 )
             )
         self._sat = sat.copy()
-        if hasattr(tick, "alive"):  # a run with faults
+        if tick.has("alive"):  # a run with faults
             out += self._faults(tick, t)
         while self._failures and self._failures[0][0] <= t + 1e-9:
             _t0, level, kind, msg = self._failures.pop(0)

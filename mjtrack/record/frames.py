@@ -393,7 +393,7 @@ class Overlays:
         ppm = view.px_per_m()
         # Links at UAV altitude; with faults, a link that lost a packet this tick (either way) is
         # dashed orange, and a failed UAV gets a grey cross over its airframe.
-        delivered = getattr(tk, "link_delivered", None)  # (L,) directions delivered, 0-2 (runs with faults)
+        delivered = tk.link_delivered if tk.has("link_delivered") else None  # (L,) directions through, 0-2
         lost = delivered < 2 if delivered is not None else np.zeros(tk.link_i.size, bool)
         for a, b, ini, gone in zip(tk.link_i, tk.link_j, tk.link_initial, lost):
             pa, pb = np.array([*f.q[a], z]), np.array([*f.q[b], z])
@@ -403,7 +403,7 @@ class Overlays:
                 self._line(scn, pa, pb, INITIAL_LINK_RGBA, 3.0)
             else:
                 self._line(scn, pa, pb, OTHER_LINK_RGBA, 1.5)
-        alive = getattr(tk, "alive", None)
+        alive = tk.alive if tk.has("alive") else None
         if alive is not None and not alive.all():
             arm = 1.2 * MARKER_PX / ppm
             for i in (~alive).nonzero()[0]:

@@ -139,6 +139,8 @@ class McapSink:
         per tick only the protobuf messages are filled in."""
         if len(ticks):
             pre = _Prepared(ticks, self._encoder, self.scene_every, self.z_uav)
+            t_ns = [round(t * 1e9) for t in ticks.t.tolist()]
+            pre.tf = self._tf_encoder.encode_ticks(t_ns, *pre.all_frames())  # (every tick's /tf at once)
             for k, tick in enumerate(ticks):
                 self._write_tick(tick, pre, k)
             # Close the chunk and hand it to the OS with every batch, so a hard
@@ -192,8 +194,7 @@ class McapSink:
             self._write(topic, cls, messages[k], t_ns)
 
     def _write_tf(self, pre: _Prepared, k: int, t_ns: int) -> None:
-        xyz, quat = pre.frames(k)
-        self._write("/tf", FrameTransforms, self._tf_encoder.encode(t_ns, xyz, quat), t_ns)
+        self._write("/tf", FrameTransforms, pre.tf[k], t_ns)
 
     def _templates(self) -> None:
         """Messages reused every tick: only their numbers change (building
@@ -365,6 +366,7 @@ class _Prepared:
         K, n = b.q.shape[:2]
         x, M = b.x_hat, b.M
         self.z_uav = z_uav
+        self.tf: list[bytes] = []  # every tick's /tf message (McapSink.write fills it)
         # The numeric topics: (topic, message class, [bytes per tick]), one per
         # group of FIELDS, then one per shadow estimator.
         off = b.link_offsets
@@ -402,13 +404,13 @@ class _Prepared:
         self.estimates = {int(k): est[r] for k, r in self._scene_row.items()}
         self._b = b
 
-    def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Translations (N + 1, 3) and rotations (N + 1, 4) x, y, z, w of tick k's /tf."""
-        p = self.poses[k]
-        z = np.full(p.shape[0], self.z_uav)
-        z[-1] = 0.0  # (the target is on the ground)
-        zero = np.zeros(p.shape[0])
-        return np.stack([p[:, 0], p[:, 1], z], axis=1), np.stack([zero, zero, p[:, 2], p[:, 3]], axis=1)
+    def all_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Translations (K, N + 1, 3) and rotations (K, N + 1, 4) x, y, z, w of every tick's /tf."""
+        p = self.poses  # (K, N + 1, 4): x, y, qz, qw
+        z = np.full(p.shape[:2], self.z_uav)
+        z[:, -1] = 0.0  # (the target is on the ground)
+        zero = np.zeros(p.shape[:2])
+        return np.stack([p[..., 0], p[..., 1], z], axis=2), np.stack([zero, zero, p[..., 2], p[..., 3]], axis=2)
 
     def scene_poses(self, k: int) -> list:
         return self.poses[k].tolist()

@@ -240,6 +240,34 @@ class FrameTransformsEncoder:
         geo_at = start[:, None] + 2 + ts_len + np.arange(self._geo.shape[1])
         return template, ts_at, geo_at
 
+    def encode_ticks(self, t_ns: Sequence[int], xyz: np.ndarray, quat: np.ndarray) -> list[bytes]:
+        """K messages at once (the same bytes as :meth:`encode` of each tick):
+        t_ns (K,) ns, xyz (K, n, 3), quat (K, n, 4). Ticks whose timestamps
+        encode to the same length share a layout and are filled as one
+        (K', message length) byte matrix."""
+        nums = np.ascontiguousarray(np.concatenate([xyz, quat], axis=2), _F8)  # (K, n, 7)
+        cols = np.array([3 + 9 * c for c in range(3)] + [5 + self._VEC + 9 * c for c in range(4)])
+        geo = np.broadcast_to(self._geo, (len(t_ns), *self._geo.shape)).copy()  # (K, n, G)
+        geo[:, :, cols[:, None] + np.arange(8)] = nums.view(np.uint8).reshape(len(t_ns), self.n, 7, 8)
+        stamps = []
+        for t in t_ns:
+            sec, nanos = divmod(int(t), 1_000_000_000)
+            ts = b"\x08" + varint(sec) + b"\x10" + varint(nanos)
+            stamps.append(b"\x0a" + _len(len(ts)) + ts)
+        out: list[bytes] = [b""] * len(stamps)
+        for length in {len(x) for x in stamps}:
+            ks = [k for k, x in enumerate(stamps) if len(x) == length]
+            if length - 2 not in self._layouts:
+                self._layouts[length - 2] = self._prepare(length - 2)
+            template, ts_at, geo_at = self._layouts[length - 2]
+            buf = np.broadcast_to(np.frombuffer(template, np.uint8), (len(ks), len(template))).copy()
+            buf[:, ts_at] = np.frombuffer(b"".join(stamps[k] for k in ks), np.uint8).reshape(len(ks), 1, length)
+            buf[:, geo_at] = geo[ks]
+            flat, w = buf.tobytes(), buf.shape[1]
+            for r, k in enumerate(ks):
+                out[k] = flat[r * w : (r + 1) * w]
+        return out
+
     def encode(self, t_ns: int, xyz: np.ndarray, quat: np.ndarray) -> bytes:
         """One message at time t_ns (ns) for the frames' translations xyz
         (n, 3) m and rotations quat (n, 4) as x, y, z, w."""

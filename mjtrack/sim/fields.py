@@ -602,6 +602,10 @@ class Tick:
     def t(self) -> float:
         return float(self._batch.t[self._k])
 
+    def has(self, name: str) -> bool:
+        """Whether the run has field ``name`` (an optional one, e.g. ``alive``, only with faults)."""
+        return name in self._batch.fields
+
     def __getattr__(self, name: str) -> Any:
         if name.startswith("_"):  # (unpickling and copying probe for dunders before the slots are set)
             raise AttributeError(name)
