@@ -133,12 +133,23 @@ def test_mcap_scene_equals_the_records(recorded):
         assert init.shape == (6, 2, 2) and not ents["links"].lines[1].points  # Example 1 keeps its 6 links
         for a, b in init:
             assert np.min(np.linalg.norm(q - a, axis=1)) < 1e-9 and np.min(np.linalg.norm(q - b, axis=1)) < 1e-9
+        for e in scenes[k].entities:  # every entity stamped with the tick's time
+            assert e.timestamp.seconds * 10**9 + e.timestamp.nanos == round(traj.t[k] * 1e9), e.id
+        cube = ents["target"].cubes[0].pose
+        np.testing.assert_allclose([cube.position.x, cube.position.y], traj.target[k, :2], rtol=1e-12)
+        np.testing.assert_allclose(
+            2 * np.arctan2(cube.orientation.z, cube.orientation.w), np.arctan2(traj.target[k, 3], traj.target[k, 2])
+        )
         sp = ents["estimates"].spheres
         for i in range(n):
             dot, ell = sp[2 * i], sp[2 * i + 1]
             np.testing.assert_allclose([dot.pose.position.x, dot.pose.position.y], traj.x_hat[k, i, :2])
-            lam = np.linalg.eigvalsh(traj.M[k, i, :2, :2])  # ascending
+            np.testing.assert_allclose([ell.pose.position.x, ell.pose.position.y], traj.x_hat[k, i, :2])
+            lam, vec = np.linalg.eigh(traj.M[k, i, :2, :2])  # ascending
             np.testing.assert_allclose([ell.size.x, ell.size.y], 4 * np.sqrt(lam[::-1]), rtol=1e-9)
+            major = 2 * np.arctan2(ell.pose.orientation.z, ell.pose.orientation.w)  # the ellipse's x axis
+            if lam[1] > 1.01 * lam[0]:  # (a round ellipse has no axis)
+                assert abs(np.sin(major - np.arctan2(vec[1, 1], vec[0, 1]))) < 1e-6  # along the largest eigenvector
         if k == 0:
             assert "trail" not in ents
         else:

@@ -143,3 +143,33 @@ def test_point3s_equal_protobuf_line_points(rng, p):
         SceneEntity(id="links").SerializeToString() + length_delimited(11, got.SerializeToString())
     )
     assert ent.id == "links" and ent.lines[0] == want
+
+
+def test_double_slots_fill_a_template_like_protobuf(rng):
+    """A SceneEntity serialised with sentinels, filled from an array, parses as the
+    entity built with those numbers (zeros included); a sentinel seen twice is refused."""
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+    from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+
+    from mjtrack.record.wire import DoubleSlots
+
+    def entity(x):
+        return SceneEntity(
+            id="e",
+            spheres=[
+                SpherePrimitive(
+                    pose=Pose(position=Vector3(x=x[i, 0], y=x[i, 1], z=1.0), orientation=Quaternion(w=x[i, 2]))
+                )
+                for i in range(x.shape[0])
+            ],
+        )
+
+    S = DoubleSlots.sentinels(9).reshape(3, 3)
+    slots = DoubleSlots(entity(S).SerializeToString(), S.ravel())
+    vals = rng.normal(0, 100, (5, 3, 3))
+    vals[0] = 0.0
+    for got, v in zip(slots.fill(vals.reshape(5, -1)), vals):
+        assert SceneEntity.FromString(got) == entity(v)
+    with pytest.raises(ValueError, match="exactly once"):
+        DoubleSlots(entity(np.full((3, 3), S[0, 0])).SerializeToString(), S.ravel())

@@ -68,7 +68,7 @@ from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_R
 from .ellipse import cov_ellipses
 from .events import EventDetector
 from .schemas import SCHEMAS
-from .wire import FrameTransformsEncoder, MessageEncoder, length_delimited, point3s
+from .wire import DoubleSlots, FrameTransformsEncoder, MessageEncoder, length_delimited, point3s, varint
 
 __all__ = ["McapSink", "TOPICS"]
 
@@ -88,7 +88,8 @@ TRAIL_S = 30.0  # seconds of trail kept in the 3D view
 _ENTITIES = SceneUpdate.DESCRIPTOR.fields_by_name["entities"].number
 _LINES = SceneEntity.DESCRIPTOR.fields_by_name["lines"].number
 _POINTS = LinePrimitive.DESCRIPTOR.fields_by_name["points"].number
-SCENE_REUSE = 200  # scene updates written with one SceneUpdate message before it is rebuilt (see _new_scene_update)
+_TIMESTAMP = SceneEntity.DESCRIPTOR.fields_by_name["timestamp"].number
+_ID = SceneEntity.DESCRIPTOR.fields_by_name["id"].number
 _GLYPH_M = 25.0  # airframe glyph length in the 3D view (the real airframe is 1.6 m)
 
 
@@ -141,6 +142,7 @@ class McapSink:
             pre = _Prepared(ticks, self._encoder, self.scene_every, self.z_uav)
             t_ns = [round(t * 1e9) for t in ticks.t.tolist()]
             pre.tf = self._tf_encoder.encode_ticks(t_ns, *pre.all_frames())  # (every tick's /tf at once)
+            pre.scene_bodies = [slots.fill(v) for slots, v in zip(self._slots, pre.scene_values)]
             for k, tick in enumerate(ticks):
                 self._write_tick(tick, pre, k)
             # Close the chunk and hand it to the OS with every batch, so a hard
@@ -197,16 +199,23 @@ class McapSink:
         self._write("/tf", FrameTransforms, pre.tf[k], t_ns)
 
     def _templates(self) -> None:
-        """Messages reused every tick: only their numbers change (building
-        protobuf objects is most of an MCAP writer's cost)."""
+        """The scene's entities as bytes (protobuf's per-field cost was most of
+        an MCAP writer's time): each entity serialised once, its changing
+        numbers left as slots (:class:`~.wire.DoubleSlots`) that each batch
+        fills from its arrays; the timestamp goes in front per update (a
+        message's fields may come in any order)."""
         n, z = self.n, self.z_uav
         g = _GLYPH_M
-        self._uavs = SceneEntity(
+        S = DoubleSlots.sentinels
+        u = S(4 * n).reshape(n, 4)  # per UAV: x, y, qz, qw
+        uavs = SceneEntity(
             frame_id="world",
             id="uavs",
             arrows=[
                 ArrowPrimitive(
-                    pose=Pose(position=Vector3(z=z), orientation=Quaternion(w=1.0)),
+                    pose=Pose(
+                        position=Vector3(x=u[k, 0], y=u[k, 1], z=z), orientation=Quaternion(z=u[k, 2], w=u[k, 3])
+                    ),
                     shaft_length=0.6 * g,
                     shaft_diameter=0.25 * g,
                     head_length=0.4 * g,
@@ -216,21 +225,49 @@ class McapSink:
                 for k in range(n)
             ],
         )
-        self._target = SceneEntity(
+        c = S(4)  # the target's x, y, qz, qw
+        target = SceneEntity(
             frame_id="world",
             id="target",
             cubes=[
                 CubePrimitive(
-                    pose=Pose(position=Vector3(z=2.0), orientation=Quaternion(w=1.0)),
+                    pose=Pose(position=Vector3(x=c[0], y=c[1], z=2.0), orientation=Quaternion(z=c[2], w=c[3])),
                     size=Vector3(x=20.0, y=10.0, z=4.0),
                     color=_colour(TARGET_RGBA),
                 )
             ],
         )
-        # The links (the bulk of a large team's scene: 2 points a link) are written
-        # as bytes: the entity's head (timestamp, frame, id) from protobuf, each
-        # line's fixed fields once, its points from the segment arrays (wire.point3s).
-        self._links_head = SceneEntity(frame_id="world", id="links")
+        e = S(8 * n).reshape(n, 8)  # per UAV: the dot's x, y; the ellipse's x, y, qz, qw, size x, size y
+        est = SceneEntity(
+            frame_id="world",
+            id="estimates",
+            spheres=[
+                sp
+                for k in range(n)
+                for sp in (
+                    SpherePrimitive(
+                        pose=Pose(position=Vector3(x=e[k, 0], y=e[k, 1], z=1.0), orientation=Quaternion(w=1.0)),
+                        size=Vector3(x=6.0, y=6.0, z=6.0),
+                        color=self.colours[k],
+                    ),
+                    SpherePrimitive(
+                        pose=Pose(
+                            position=Vector3(x=e[k, 2], y=e[k, 3], z=0.5), orientation=Quaternion(z=e[k, 4], w=e[k, 5])
+                        ),
+                        size=Vector3(x=e[k, 6], y=e[k, 7], z=0.2),
+                        color=Color(r=self.colours[k].r, g=self.colours[k].g, b=self.colours[k].b, a=ESTIMATE_ALPHA),
+                    ),
+                )
+            ],
+        )
+        self._slots = [
+            DoubleSlots(uavs.SerializeToString(), u.ravel()),
+            DoubleSlots(target.SerializeToString(), c),
+            DoubleSlots(est.SerializeToString(), e.ravel()),
+        ]
+        # The links (the bulk of a large team's scene: 2 points a link): each line's
+        # fixed fields once, its points from the segment arrays (wire.point3s).
+        self._links_head = SceneEntity(frame_id="world", id="links").SerializeToString()
         self._link_lines = [
             LinePrimitive(
                 type=LinePrimitive.LINE_LIST, thickness=3.0, scale_invariant=True, color=_colour(INITIAL_LINK_RGBA)
@@ -239,100 +276,48 @@ class McapSink:
                 type=LinePrimitive.LINE_LIST, thickness=1.5, scale_invariant=True, color=_colour(OTHER_LINK_RGBA)
             ).SerializeToString(),
         ]
-        self._est = SceneEntity(
-            frame_id="world",
-            id="estimates",
-            spheres=[
-                sp
-                for k in range(n)
-                for sp in (
-                    SpherePrimitive(
-                        pose=Pose(position=Vector3(z=1.0), orientation=Quaternion(w=1.0)),
-                        size=Vector3(x=6.0, y=6.0, z=6.0),
-                        color=self.colours[k],
-                    ),
-                    SpherePrimitive(
-                        pose=Pose(position=Vector3(z=0.5), orientation=Quaternion(w=1.0)),
-                        size=Vector3(z=0.2),
-                        color=Color(r=self.colours[k].r, g=self.colours[k].g, b=self.colours[k].b, a=ESTIMATE_ALPHA),
-                    ),
-                )
-            ],
-        )
-        self._trail = SceneEntity(
-            frame_id="world",
-            lifetime=Duration(seconds=int(TRAIL_S)),
-            lines=[
-                LinePrimitive(
-                    type=LinePrimitive.LINE_LIST,
-                    thickness=1.5,
-                    scale_invariant=True,
-                    colors=[c for c in self.colours for _ in (0, 1)],
-                ),
-                LinePrimitive(
-                    type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True, color=_colour(TARGET_RGBA)
-                ),
-            ],
-        )
-        self._templates_scene = (self._uavs, self._target, self._est)
-        self._new_scene_update()
-
-    def _new_scene_update(self) -> None:
-        """One SceneUpdate, mutated in place for :data:`SCENE_REUSE` updates
-        (constructing one copies every entity), then built anew: with
-        protobuf's upb backend a message's memory is an arena that only grows,
-        and the links and the trail segment are deleted and re-added every
-        update, so a message kept for a whole run grew by ~1 GB an hour at 64
-        UAVs. A fresh message frees the old arena."""
-        self._upd = SceneUpdate(entities=list(self._templates_scene))
-        self._uavs, self._target, self._est = self._upd.entities
-        self._upd_uses = 0
+        # One trail segment an update (id trail/<tick>), expiring after TRAIL_S.
+        self._trail_head = SceneEntity(frame_id="world", lifetime=Duration(seconds=int(TRAIL_S))).SerializeToString()
+        self._trail_lines = [
+            LinePrimitive(
+                type=LinePrimitive.LINE_LIST,
+                thickness=1.5,
+                scale_invariant=True,
+                colors=[c for c in self.colours for _ in (0, 1)],
+            ).SerializeToString(),
+            LinePrimitive(
+                type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True, color=_colour(TARGET_RGBA)
+            ).SerializeToString(),
+        ]
 
     def _write_scene(self, pre: _Prepared, k: int, t_ns: int) -> None:
         sec, ns = divmod(t_ns, 1_000_000_000)
-        z = self.z_uav
-        if self._upd_uses >= SCENE_REUSE:
-            self._new_scene_update()
-        self._upd_uses += 1
-        upd = self._upd
-        del upd.entities[3:]  # the last update's trail segment
-        for e in upd.entities:
-            e.timestamp.seconds, e.timestamp.nanos = sec, ns
-        poses = pre.scene_poses(k)  # N UAV rows, then the target's: x, y, qz, qw
-        for arrow, (x, y, qz, qw) in zip(self._uavs.arrows, poses):
-            p, o = arrow.pose.position, arrow.pose.orientation
-            p.x, p.y, o.z, o.w = x, y, qz, qw
-        cube = self._target.cubes[0].pose
-        cube.position.x, cube.position.y, cube.orientation.z, cube.orientation.w = poses[-1]
-        head = self._links_head
-        head.timestamp.seconds, head.timestamp.nanos = sec, ns
-        links = head.SerializeToString() + b"".join(
-            length_delimited(_LINES, fixed + point3s(_POINTS, pts))
-            for fixed, pts in zip(self._link_lines, pre.segments(k))
-        )
-        sp = self._est.spheres
-        for i, (x, y, sx, sy, oz, ow) in enumerate(pre.estimates[k].tolist()):
-            dot, ell = sp[2 * i], sp[2 * i + 1]
-            dot.pose.position.x, dot.pose.position.y = x, y
-            ell.pose.position.x, ell.pose.position.y = x, y
-            ell.pose.orientation.z, ell.pose.orientation.w = oz, ow
-            ell.size.x, ell.size.y = sx, sy
-        cur = (poses, pre.target[k].tolist())
+        ts = length_delimited(_TIMESTAMP, b"\x08" + varint(sec) + b"\x10" + varint(ns))
+        row = pre.scene_row[k]
+        ents = [ts + bodies[row] for bodies in pre.scene_bodies]  # the UAVs, the target, the estimates
+        poses, tg = pre.poses[k], pre.target[k]
         if self._prev is not None:  # one trail segment per scene update, expiring after TRAIL_S
-            (p0, tg0), tg = self._prev, cur[1]
-            trail = upd.entities.add()
-            trail.CopyFrom(self._trail)
-            trail.id = f"trail/{self.ticks}"
-            trail.timestamp.seconds, trail.timestamp.nanos = sec, ns
-            add = trail.lines[0].points.add
-            for (x0, y0, _, _), (x1, y1, _, _) in zip(p0[:-1], poses[:-1]):  # (the last rows are the target's)
-                add(x=x0, y=y0, z=z)
-                add(x=x1, y=y1, z=z)
-            lt = trail.lines[1].points
-            lt.add(x=tg0[0], y=tg0[1], z=0.5)
-            lt.add(x=tg[0], y=tg[1], z=0.5)
-        self._prev = cur
-        self._write("/scene", SceneUpdate, upd.SerializeToString() + length_delimited(_ENTITIES, links), t_ns)
+            p0, tg0 = self._prev
+            seg = np.empty((self.n, 2, 3))
+            seg[:, 0, :2], seg[:, 1, :2], seg[..., 2] = p0[:-1, :2], poses[:-1, :2], self.z_uav
+            tgt = np.array([[tg0[0], tg0[1], 0.5], [tg[0], tg[1], 0.5]])
+            ents.append(
+                ts
+                + self._trail_head
+                + length_delimited(_ID, f"trail/{self.ticks}".encode())
+                + length_delimited(_LINES, self._trail_lines[0] + point3s(_POINTS, seg))
+                + length_delimited(_LINES, self._trail_lines[1] + point3s(_POINTS, tgt))
+            )
+        self._prev = (poses, tg)
+        ents.append(
+            ts
+            + self._links_head
+            + b"".join(
+                length_delimited(_LINES, fixed + point3s(_POINTS, pts))
+                for fixed, pts in zip(self._link_lines, pre.segments(k))
+            )
+        )
+        self._write("/scene", SceneUpdate, b"".join(length_delimited(_ENTITIES, x) for x in ents), t_ns)
 
 
 def _columns(fields: Any, get: Any, group: str, K: int, n: int, present: Any = None) -> dict[str, np.ndarray]:
@@ -393,7 +378,7 @@ class _Prepared:
         self.poses = np.concatenate([uav, tgt], axis=1)
         self.target = b.target
         scene = np.flatnonzero(b.k % scene_every == 0)
-        self._scene_row = {int(k): r for r, k in enumerate(scene)}
+        self.scene_row = {int(k): r for r, k in enumerate(scene)}
         # Estimates with their 2-sigma ellipses (scene ticks): x, y, diameters, orientation (qz, qw).
         ax, ay, ang = cov_ellipses(M[scene, :, :2, :2].reshape(-1, 2, 2), 2.0)
         xs = x[scene]
@@ -401,7 +386,10 @@ class _Prepared:
             [xs[..., 0].ravel(), xs[..., 1].ravel(), 2 * ax, 2 * ay, np.sin(ang / 2), np.cos(ang / 2)], axis=1
         )
         est = est.reshape(scene.size, n, 6)
-        self.estimates = {int(k): est[r] for k, r in self._scene_row.items()}
+        # The scene's slot values (McapSink._templates' order) for the scene ticks, filled by McapSink.write.
+        dots = np.concatenate([est[..., :2], est[..., :2], est[..., 4:6], est[..., 2:4]], axis=2)  # (R, N, 8)
+        self.scene_values = [self.poses[scene, :n].reshape(scene.size, -1), self.poses[scene, n], dots]
+        self.scene_bodies: list[list[bytes]] = []
         self._b = b
 
     def all_frames(self) -> tuple[np.ndarray, np.ndarray]:
@@ -411,9 +399,6 @@ class _Prepared:
         z[:, -1] = 0.0  # (the target is on the ground)
         zero = np.zeros(p.shape[:2])
         return np.stack([p[..., 0], p[..., 1], z], axis=2), np.stack([zero, zero, p[..., 2], p[..., 3]], axis=2)
-
-    def scene_poses(self, k: int) -> list:
-        return self.poses[k].tolist()
 
     def segments(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Tick k's link end points (2 L, 3) x, y, z, each link's two in turn:

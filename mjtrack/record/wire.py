@@ -27,7 +27,15 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["varint", "varints", "length_delimited", "point3s", "MessageEncoder", "FrameTransformsEncoder"]
+__all__ = [
+    "DoubleSlots",
+    "varint",
+    "varints",
+    "length_delimited",
+    "point3s",
+    "MessageEncoder",
+    "FrameTransformsEncoder",
+]
 
 _DOUBLE, _VARINT, _LEN = 1, 0, 2
 _F8 = np.dtype("<f8")
@@ -191,6 +199,44 @@ class MessageEncoder:
             else:
                 per_field.append([key + varint(int(x)) for x in col.ravel().tolist()])
         return [b"".join(p) for p in zip(*per_field)] if per_field else [b""] * K
+
+
+class DoubleSlots:
+    """A message's bytes with some of its double fields left as slots, filled from arrays.
+
+    ``data`` is the message serialised with the distinct values
+    :meth:`sentinels` in its changing double fields (each must occur once in
+    the bytes); a double is always 8 bytes on the wire, so the slots sit at
+    fixed offsets and :meth:`fill` writes K messages' numbers as one byte
+    matrix. (A slot that holds 0.0 is then written explicitly, which proto3
+    readers accept; the template's other fields are as serialised.)
+    """
+
+    @staticmethod
+    def sentinels(count: int) -> np.ndarray:
+        """``count`` distinct doubles that no scene number takes (about 1e299)."""
+        out: np.ndarray = 1.0e299 * (1.0 + np.arange(1, count + 1) * 2.0**-20)
+        return out
+
+    def __init__(self, data: bytes, sentinels: np.ndarray):
+        offsets = []
+        for v in np.asarray(sentinels, _F8):
+            pat = v.tobytes()
+            at = data.find(pat)
+            if at < 0 or data.find(pat, at + 1) >= 0:
+                raise ValueError("each sentinel must occur exactly once in the template")
+            offsets.append(at)
+        self.template = np.frombuffer(data, np.uint8)
+        self.at = np.array(offsets, np.int64)[:, None] + np.arange(8)  # (S, 8) byte positions
+        self.size = len(offsets)
+
+    def fill(self, values: np.ndarray) -> list[bytes]:
+        """K messages from values (K, S), in the slots' order."""
+        values = np.ascontiguousarray(values, _F8).reshape(-1, self.size)
+        buf = np.broadcast_to(self.template, (values.shape[0], self.template.size)).copy()
+        buf[:, self.at] = values.view(np.uint8).reshape(values.shape[0], self.size, 8)
+        flat, w = buf.tobytes(), buf.shape[1]
+        return [flat[r * w : (r + 1) * w] for r in range(values.shape[0])]
 
 
 class FrameTransformsEncoder:
