@@ -368,3 +368,25 @@ def test_ctrl_c_leaves_a_finalised_mcap(tmp_path):
         assert min(n.values()) > 10
     ticks = list(iter_ticks(tmp_path / "run.mcap"))
     assert len(ticks) == int(md["mjtrack.end"]["ticks"])
+
+
+def test_large_team_scene_every_few_ticks_whatever_the_batches(tmp_path):
+    """Beyond 64 UAVs /scene is written every ceil(N / 64) ticks: batches of any
+    size (one tick, none of them a scene tick) give the same /scene ticks."""
+    from mjtrack.record.mcap_writer import McapSink
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"uavs.positions_m": None, "uavs.grid": {"count": 130, "spacing_m": 150.0}, "run.duration_s": 1.2}
+    )
+    run = mjtrack.run(s, plant="kinematic", covariances=True)
+    b, K = run.ticks, len(run.ticks.t)
+    for size in (1, 2, 25):
+        sink = McapSink(tmp_path / f"b{size}.mcap", run.header)
+        assert sink.scene_every == 3
+        for lo in range(0, K, size):
+            sink.write(b.slice(lo, min(lo + size, K)))
+        sink.close(run.end)
+        f, r = _reader(tmp_path / f"b{size}.mcap")
+        with f:
+            times = [m.log_time for _, _, m in r.iter_messages(topics=["/scene"])]
+        assert times == [round(t * 1e9) for t in b.t[::3]], size

@@ -388,7 +388,7 @@ class _Prepared:
         est = est.reshape(scene.size, n, 6)
         # The scene's slot values (McapSink._templates' order) for the scene ticks, filled by McapSink.write.
         dots = np.concatenate([est[..., :2], est[..., :2], est[..., 4:6], est[..., 2:4]], axis=2)  # (R, N, 8)
-        self.scene_values = [self.poses[scene, :n].reshape(scene.size, -1), self.poses[scene, n], dots]
+        self.scene_values = [self.poses[scene, :n].reshape(scene.size, 4 * n), self.poses[scene, n], dots]
         self.scene_bodies: list[list[bytes]] = []
         self._b = b
 
