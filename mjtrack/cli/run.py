@@ -77,7 +77,9 @@ def run(
     --no-rerun) and, with --video, DIR/run.mp4 and DIR/run.png.
     """
     from ..sim.plants import PLANTS
+    from ..sim.provenance import prefetch
 
+    prefetch()  # (the git revision for the outputs, looked up while the rest loads)
     if plant not in PLANTS:
         fail(f"--plant: unknown plant {plant!r}, choose one of: {', '.join(PLANTS)}")
     if video and out is None:

@@ -7,6 +7,7 @@ import functools
 import importlib.metadata as md
 import platform
 import subprocess
+import sys
 from pathlib import Path
 
 __all__ = ["versions"]
@@ -19,13 +20,44 @@ def versions() -> dict[str, str]:
     return dict(_versions())
 
 
-def _dist_version(*names: str) -> str:
+def _dist_version(module: str, *names: str) -> str:
+    """The version of an imported ``module`` (its ``__version__``: the loop has
+    imported them all, and reading the installed metadata costs 13 ms cold),
+    else of the first installed distribution of ``names``."""
+    v = getattr(sys.modules.get(module), "__version__", None)
+    if isinstance(v, str):
+        return v
     for name in names:
         try:
             return md.version(name)
         except md.PackageNotFoundError:
             continue
     return "unknown"
+
+
+def prefetch() -> None:
+    """Start the git lookup in the background now (a command calls this first
+    thing, so the subprocess overlaps its imports and set-up)."""
+    global _git
+    if _git is None:
+        _git = _start_git()
+
+
+def _start_git() -> subprocess.Popen[str] | None:
+    here = Path(__file__).resolve().parent
+    try:  # one git call: the short hash, "-dirty" if tracked files changed (a source checkout only)
+        return subprocess.Popen(
+            ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
+            cwd=here,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+    except OSError:
+        return None
+
+
+_git: subprocess.Popen[str] | None = None
 
 
 @functools.lru_cache(maxsize=1)
@@ -35,21 +67,17 @@ def _versions() -> dict[str, str]:
     out = {
         "python": platform.python_version(),
         "mjtrack": __version__,
-        "numpy": _dist_version("numpy"),
-        "scipy": _dist_version("scipy"),
-        "mujoco": _dist_version("mujoco", "mujoco-core"),
+        "numpy": _dist_version("numpy", "numpy"),
+        "scipy": _dist_version("scipy", "scipy"),
+        "mujoco": _dist_version("mujoco", "mujoco", "mujoco-core"),
     }
-    here = Path(__file__).resolve().parent
-    try:  # one git call: the short hash, "-dirty" if tracked files changed (a source checkout only)
-        rev = subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        if rev.returncode == 0 and rev.stdout.strip():
-            out["git_revision"] = rev.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
+    proc = _git or _start_git()
+    if proc is not None:
+        try:
+            rev, _ = proc.communicate(timeout=5)
+            if proc.returncode == 0 and rev.strip():
+                out["git_revision"] = rev.strip()
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
     return out
