@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -40,7 +41,9 @@ def test_serial_local_and_ray_rows_identical(serial, tmp_path):
     loc = run_sweep(small_sweep(), tmp_path / "local", engine="local", workers=2, progress=False)
     assert loc["failed"] == 0 and len(loc["rows"]) == 6
     pd.testing.assert_frame_equal(rows_of(ser), rows_of(loc))
-    assert loc["rows"]["worker_pid"].nunique() == 2  # really ran in two processes
+    # really ran in worker processes (which of the two pool workers takes which run is up to
+    # the scheduler: short runs can all go to the first one started)
+    assert not (loc["rows"]["worker_pid"] == os.getpid()).any() and 1 <= loc["rows"]["worker_pid"].nunique() <= 2
     import ray
 
     try:
