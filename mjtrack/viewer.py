@@ -39,18 +39,16 @@ from typing import Any
 import numpy as np
 
 from .record.frames import (
-    MARKER_PX,
-    Banking,
     CameraRig,
     FrameState,
     Layout,
     Overlays,
+    Poser,
     View,
     legend_entries,
     panel_image,
     render_model,
 )
-from .sim.plants.scene import TARGET_PREFIX, UAV_MARKERS, UAV_PREFIX, resolve_index
 from .sim.records import RunHeader
 
 __all__ = ["ViewOptions", "ViewerError", "check_display", "view_ticks", "live_ticks", "KEYS"]
@@ -172,14 +170,8 @@ class _Window:
         self.data = mujoco.MjData(m)
         if m.nkey:
             mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.idx = resolve_index(m, header.n)
-        n = header.n
-        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
-        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
-        self.marker_size0 = m.geom_size[self.marker_ids].copy()
-        self.target_size0 = m.geom_size[self.target_marker].copy()
-        self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])
-        self.bank = Banking(m, self.idx, header)  # (bank-to-turn runs: the airframes bank)
+        self.poser = Poser(m, header)
+        self.idx = self.poser.idx
         self.fovy = float(m.vis.global_.fovy)
         self.overlays = Overlays(header)
         # The viewer's C++ side installs its own SIGINT and SIGTERM handlers (they close the
@@ -253,21 +245,10 @@ class _Window:
     def draw(self, f: FrameState, status: list[tuple[str, str]], keys_help: str) -> None:
         """Pose the model at ``f``, draw the overlays, the status box ((label,
         value) rows), the legend and the key help, and hand it to the window."""
-        mj, m, d, ix = self.mj, self.model, self.data, self.idx
+        mj = self.mj
         with self.handle.lock():
             view = self._camera(f)
-            d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
-            d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
-            d.qpos[ix.uav_qpos[:, 2]] = f.heading
-            d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
-            d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
-            if f.target[2] or f.target[3]:
-                d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
-            s = max(1.0, MARKER_PX / (view.px_per_m() * self.marker_len))
-            m.geom_size[self.marker_ids] = self.marker_size0 * s
-            m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
-            self.bank(m, f.tick)
-            mj.mj_kinematics(m, d)
+            s = self.poser(self.data, f, view.px_per_m())
             scn = self.handle.user_scn
             scn.ngeom = 0
             self.overlays.remember(f)

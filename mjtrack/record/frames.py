@@ -592,6 +592,40 @@ class Layout:
         return cls(width, height, font, 0, (margin, font * 1.6 + margin, width - margin, height - bottom))
 
 
+class Poser:
+    """Puts a run's state into its drawing model (``render_model``): UAV and
+    target poses from a :class:`FrameState`, the markers scaled to stay
+    MARKER_PX long on screen, the airframes banked (:class:`Banking`), then
+    the kinematics. Shared by the video frames and the live viewer."""
+
+    def __init__(self, m: mujoco.MjModel, header: RunHeader):
+        n = header.n
+        self.model, self.idx = m, resolve_index(m, n)
+        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
+        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
+        self.marker_size0 = m.geom_size[self.marker_ids].copy()
+        self.target_size0 = m.geom_size[self.target_marker].copy()
+        self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
+        self.bank = Banking(m, self.idx, header)  # (bank-to-turn runs: the airframes bank)
+
+    def __call__(self, d: mujoco.MjData, f: FrameState, px_per_m: float) -> float:
+        """Pose ``d`` at ``f`` for a view of ``px_per_m``; returns the markers' scale."""
+        m, ix = self.model, self.idx
+        d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
+        d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
+        d.qpos[ix.uav_qpos[:, 2]] = f.heading
+        d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
+        d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
+        if f.target[2] or f.target[3]:
+            d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
+        s = max(1.0, MARKER_PX / (px_per_m * self.marker_len))
+        m.geom_size[self.marker_ids] = self.marker_size0 * s
+        m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+        self.bank(m, f.tick)
+        mujoco.mj_kinematics(m, d)
+        return s
+
+
 class Banking:
     """Banks the airframes of a bank-to-turn run (MuJoCo plant) in the drawing.
 
@@ -645,14 +679,10 @@ class FrameRenderer:
         self.data = mujoco.MjData(m)
         if m.nkey:
             mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.idx = resolve_index(m, header.n)
+        self.poser = Poser(m, header)
+        self.idx = self.poser.idx
         n = header.n
         self.colours = uav_colours(n)
-        self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
-        self.target_marker = m.geom(TARGET_PREFIX + "marker").id
-        self.marker_size0 = m.geom_size[self.marker_ids].copy()
-        self.target_size0 = m.geom_size[self.target_marker].copy()
-        self._marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
         max_geom = 2000 + n * (_TRAIL_POINTS + 10) + 4 * n * n
         self.renderer = mujoco.Renderer(m, opts.height, opts.width, max_geom=min(max_geom, 200_000))
         self.cam = mujoco.MjvCamera()
@@ -669,7 +699,6 @@ class FrameRenderer:
         self.view: View | None = None
         self._marker_scale = 1.0
         self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name
-        self._bank = Banking(m, self.idx, header)
 
     def _layout(self) -> Layout:
         from PIL import ImageFont
@@ -693,20 +722,7 @@ class FrameRenderer:
 
     # -- state -> render data ---------------------------------------------------
     def _pose(self, f: FrameState) -> None:
-        m, d, ix = self.model, self.data, self.idx
-        d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
-        d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
-        d.qpos[ix.uav_qpos[:, 2]] = f.heading
-        d.qpos[ix.target_qpos[0]] = f.target[0] - ix.target_origin[0]
-        d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
-        if f.target[2] or f.target[3]:
-            d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
-        s = max(1.0, MARKER_PX / (self.px_per_m() * self._marker_len))
-        m.geom_size[self.marker_ids] = self.marker_size0 * s
-        m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
-        self._bank(m, f.tick)
-        mujoco.mj_kinematics(m, d)
-        self._marker_scale = s
+        self._marker_scale = self.poser(self.data, f, self.px_per_m())
 
     def _aim(self, f: FrameState) -> None:
         self.view = self.rig.aim(f)

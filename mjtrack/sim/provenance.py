@@ -3,6 +3,7 @@ shape its numbers, recorded in every output."""
 
 from __future__ import annotations
 
+import atexit
 import functools
 import importlib.metadata as md
 import platform
@@ -41,6 +42,14 @@ def prefetch() -> None:
     global _git
     if _git is None:
         _git = _start_git()
+        if _git is not None:  # (a command that fails before it writes anything still reaps it)
+            atexit.register(_reap, _git)
+
+
+def _reap(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.communicate()
 
 
 def _start_git() -> subprocess.Popen[str] | None:
