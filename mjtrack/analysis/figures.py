@@ -151,8 +151,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             ax.plot([], [], color="grey", lw=0.7, label="per UAV (colour: UAV)")
     ax.plot(t, run.mean_error, color="k", lw=1.8, label=f"mean over UAVs ({h.estimator})")
     shadows = {m: run.ticks.estimator(m) for m in run.ticks.methods}
-    for m, view in shadows.items():
-        ax.plot(t, view.mean_error, color=_METHOD_COLOURS.get(m, "tab:grey"), lw=1.4, ls="--", label=f"{m} (shadow)")
+    _shadow_curves(ax, t, shadows, "mean_error", lw=1.4)
     ax.set(
         xlabel="time (s)",
         ylabel=r"estimation error $\|q_\xi - \hat{q}_i\|$ (m)",
@@ -167,15 +166,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     if "mean_state_error" in run.fields:
         fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
         ax.plot(t, run.mean_state_error, color="k", lw=1.8, label=f"{h.estimator}")
-        for m, view in shadows.items():
-            ax.plot(
-                t,
-                view.mean_state_error,
-                color=_METHOD_COLOURS.get(m, "tab:grey"),
-                lw=1.4,
-                ls="--",
-                label=f"{m} (shadow)",
-            )
+        _shadow_curves(ax, t, shadows, "mean_state_error", lw=1.4)
         ax.set(
             xlabel="time (s)",
             ylabel=r"$\frac{1}{N}\sum_i \|\eta_i\|$ (m, m/s)",
@@ -199,8 +190,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
         )
         ax.axhline(STATE_DIM, color="tab:green", lw=1.0, ls=":", label=f"{STATE_DIM}: consistent on average")
         ax.plot(t, run.mean_nees, color="k", lw=1.2, label=f"{h.estimator}")
-        for m, view in shadows.items():
-            ax.plot(t, view.mean_nees, color=_METHOD_COLOURS.get(m, "tab:grey"), lw=1.0, ls="--", label=f"{m} (shadow)")
+        _shadow_curves(ax, t, shadows, "mean_nees", lw=1.0)
         top = max(float(np.nanpercentile(c, 99)) for c in [run.mean_nees, *(v.mean_nees for v in shadows.values())])
         ax.set_ylim(0, max(hi, top) * 1.3)
         ax.set(
@@ -231,6 +221,12 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax2.legend(fontsize=8, loc="lower right")
     made["connectivity"] = _save(fig, out, "connectivity")[0]
     return made
+
+
+def _shadow_curves(ax, t: np.ndarray, shadows: dict, what: str, lw: float) -> None:
+    """Each shadow estimator's team curve ``what`` (e.g. ``mean_error``), dashed in its method's colour."""
+    for m, view in shadows.items():
+        ax.plot(t, getattr(view, what), color=_METHOD_COLOURS.get(m, "tab:grey"), lw=lw, ls="--", label=f"{m} (shadow)")
 
 
 def _legend_outside(ax) -> None:
