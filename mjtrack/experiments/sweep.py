@@ -101,6 +101,18 @@ class RunSpec:
     duration_s: float | None
     kind: str = "run"  # one of KINDS
 
+    def identity(self) -> dict:
+        """The columns that say which run a row is (every row starts with them)."""
+        return {
+            "run_id": self.run_id,
+            "point": self.point,
+            "plant": self.plant,
+            "seed_index": self.seed_index,
+            "seed": self.seed,
+            "variant": self.variant,
+            **{f"param.{k}": v for k, v in self.params.items()},
+        }
+
 
 def run_one(spec: RunSpec) -> dict:
     """Run one spec; never raises: a failure is a row with status 'failed'.
@@ -108,15 +120,7 @@ def run_one(spec: RunSpec) -> dict:
     ``spec.kind`` says what runs: ``run``, the closed loop on ``spec.plant``
     (its summary metrics, ``claim.*`` and the mean-error curve), or
     ``fidelity``, :func:`mjtrack.experiments.fidelity.study_metrics` (both plants)."""
-    row = {
-        "run_id": spec.run_id,
-        "point": spec.point,
-        "plant": spec.plant,
-        "seed_index": spec.seed_index,
-        "seed": spec.seed,
-        "variant": spec.variant,
-        **{f"param.{k}": v for k, v in spec.params.items()},
-    }
+    row = spec.identity()
     sets = " ".join(f"--set {k}={_toml_value(v)}" for k, v in spec.overrides.items())
     command = f"fidelity {spec.scenario_file} {sets} --seed {spec.seed}"
     if spec.kind == "run":
@@ -458,15 +462,7 @@ def _completed(ex, as_completed, todo: list[RunSpec], serial: bool):
         try:
             row = f.result()
         except Exception as e:  # the worker itself died
-            row = {
-                "run_id": spec.run_id,
-                "point": spec.point,
-                "plant": spec.plant,
-                "seed_index": spec.seed_index,
-                "seed": spec.seed,
-                "status": "failed",
-                "error": f"worker lost: {type(e).__name__}: {e}",
-            }
+            row = {**spec.identity(), "status": "failed", "error": f"worker lost: {type(e).__name__}: {e}"}
         yield spec, row
 
 
