@@ -144,7 +144,7 @@ class McapSink:
             pre.tf = self._tf_encoder.encode_ticks(t_ns, *pre.all_frames())  # (every tick's /tf at once)
             pre.scene_bodies = [slots.fill(v) for slots, v in zip(self._slots, pre.scene_values)]
             for k, tick in enumerate(ticks):
-                self._write_tick(tick, pre, k)
+                self._write_tick(tick, pre, k, t_ns[k])
             # Close the chunk and hand it to the OS with every batch, so a hard
             # kill of the run loses only what had not reached this worker.
             self.w.flush()
@@ -163,8 +163,7 @@ class McapSink:
             self._channels[topic] = ch
         self.w.add_message(ch, log_time=t_ns, data=data, publish_time=t_ns)
 
-    def _write_tick(self, tick: Tick, pre: _Prepared, k: int) -> None:
-        t_ns = round(tick.t * 1e9)
+    def _write_tick(self, tick: Tick, pre: _Prepared, k: int, t_ns: int) -> None:
         self._write_numeric(pre, k, t_ns)
         self._write_tf(pre, k, t_ns)
         if tick.k % self.scene_every == 0:
