@@ -33,9 +33,27 @@ from ._lazy import lazy_attributes as _lazy_attributes
 
 # MuJoCo chooses its OpenGL backend when it is first imported; headless Linux
 # renders offscreen through EGL (Mesa llvmpipe on a CPU, the driver on a GPU).
+_USER_GL = "MUJOCO_GL" in _os.environ
 if _sys.platform.startswith("linux") and "mujoco" not in _sys.modules:
     _os.environ.setdefault("MUJOCO_GL", "egl")
     _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
+
+#: The OpenGL backend offscreen rendering uses (``MUJOCO_GL`` as the user set
+#: it, else EGL on Linux): what the video workers get, even where this process
+#: itself loads no OpenGL (:func:`no_gl_in_process`).
+RENDER_GL = _os.environ.get("MUJOCO_GL", "")
+
+
+def no_gl_in_process() -> None:
+    """Let MuJoCo load no OpenGL in this process (``MUJOCO_GL=disable``).
+
+    For commands that never render in their own process (the video renders
+    in worker processes, which get :data:`RENDER_GL`): loading EGL costs
+    about 30 ms of every start. Does nothing once ``mujoco`` is imported, or
+    where the user chose a backend.
+    """
+    if not _USER_GL and "mujoco" not in _sys.modules and _os.environ.get("MUJOCO_GL") == "egl":
+        _os.environ["MUJOCO_GL"] = "disable"
 
 __version__ = "0.2.0"
 

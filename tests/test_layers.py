@@ -8,6 +8,7 @@ plus two fresh interpreters that check what importing really loads.
 from __future__ import annotations
 
 import ast
+import os
 import json
 import subprocess
 import sys
@@ -27,7 +28,7 @@ LAYERS = [
     ("experiments", ["mjtrack.experiments", "mjtrack.bench", "mjtrack.viewer"]),
     ("cli", ["mjtrack.cli", "mjtrack.__main__"]),
 ]
-FACADE = "mjtrack"  # the lazy top-level package: only __version__ is taken from it below
+FACADE = "mjtrack"  # the lazy top-level package: only __version__ and the GL backend are taken from it below
 
 #: What the numerical core may import besides the standard library and itself.
 CORE_EXTERNAL = {"numpy", "scipy", "numba"}
@@ -118,7 +119,7 @@ def test_no_module_imports_a_layer_above_it(module):
         if not target.startswith("mjtrack"):
             continue
         if target == FACADE:
-            continue  # `from .. import __version__`: the facade itself imports nothing eagerly
+            continue  # `from .. import __version__` (or RENDER_GL): the facade itself imports nothing eagerly
         assert layer_of(target) <= own, (
             f"{module} (layer {LAYERS[own][0]}) imports {target} (layer {LAYERS[layer_of(target)][0]}) at line {line}"
         )
@@ -193,3 +194,26 @@ def test_import_mjtrack_is_lazy():
     assert "numpy" not in loaded and not {h for h in HEAVY if h in loaded}
     loaded = _loaded_after("import mjtrack.sim.loop, mjtrack.sim.results")
     assert not {h for h in ("mujoco", "mcap", "rerun", "matplotlib", "pandas", "typer") if h in loaded}
+
+
+def _cli_loads(args: list[str], **env: str) -> tuple[set[str], str]:
+    """The modules a CLI command leaves loaded, and the MUJOCO_GL it ran with."""
+    probe = (
+        "import json, os, sys\nfrom mjtrack.cli import main\n"
+        f"rc = main({args!r})\n"
+        "print(json.dumps([rc, os.environ.get('MUJOCO_GL'), sorted(sys.modules)]))"
+    )
+    environ = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")} | env
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=environ)
+    rc, gl, mods = json.loads(out.stdout.strip().splitlines()[-1])
+    assert rc == 0, out.stderr
+    return set(mods), gl
+
+
+def test_a_run_loads_no_opengl_unless_the_user_chose_a_backend():
+    # Nothing in `mjtrack run` draws in its own process (videos render in workers), so EGL (30 ms) is not loaded.
+    args = ["run", str(PKG.parent / "scenarios" / "paper_example1.toml"), "--duration", "0.5"]
+    mods, gl = _cli_loads(args)
+    assert "mujoco" in mods and "OpenGL" not in mods and gl == "disable"
+    mods, gl = _cli_loads(args, MUJOCO_GL="egl")  # a backend the user set is kept
+    assert "OpenGL" in mods and gl == "egl"

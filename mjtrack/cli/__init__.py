@@ -33,6 +33,7 @@ from typing import Any
 import typer
 from typer.exceptions import Abort, Exit, TyperException
 
+from .. import no_gl_in_process
 from ..sim.scenario import ScenarioError
 from .common import CliError, app
 
@@ -68,13 +69,17 @@ def _usage_line(e: TyperException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: runs the app and turns every failure into one line."""
+    args = sys.argv[1:] if argv is None else argv
+    if next((a for a in args if not a.startswith("-")), None) != "view":
+        # Only the live viewer draws in this process (videos render in worker processes).
+        no_gl_in_process()
     from ..sim.loop import RunInterrupted
 
     warnings.showwarning = _show_warning
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # stop like Ctrl-C does: between ticks, files finalised
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        rv = app(args=argv, standalone_mode=False, prog_name="mjtrack")
+        rv = app(args=args, standalone_mode=False, prog_name="mjtrack")
         if isinstance(rv, int) and rv:  # typer turns a Ctrl-C that escapes a command into a return of 130
             if rv == 130:
                 typer.echo("error: interrupted", err=True)

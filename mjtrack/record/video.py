@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
 from ..sim.records import RunEnd, RunHeader
@@ -124,7 +125,8 @@ class VideoPipeline:
         # 25.1 ms/frame against 26.6 with 2).
         self.k = workers or min(4, (os.cpu_count() or 1) + 1)
         self.tick_conns, self.frame_conns, self.procs = [], [], []
-        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+        # The backend chosen at ``import mjtrack`` (this process may have turned its own GL off).
+        env = dict(os.environ, MUJOCO_GL=RENDER_GL or "egl")
         env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
         if self.k > 1:
             # llvmpipe: rasterise in the worker's own thread (0 = no helper threads;
@@ -268,7 +270,8 @@ class VideoRecorder(TickConsumer):
     Rendering runs in worker processes (see :class:`VideoPipeline`), fed
     batches of ticks. MuJoCo picks its GL backend at ``import mujoco``;
     ``import mjtrack`` sets ``MUJOCO_GL=egl`` on Linux unless it is already
-    set, and the workers get MUJOCO_GL=egl unless it is set otherwise.
+    set, and the workers get that backend (:data:`mjtrack.RENDER_GL`) even
+    where the CLI turned OpenGL off in its own process.
     ``on_frame`` (progress) as for :class:`VideoPipeline`; it may be set
     until the run starts.
     """
