@@ -151,6 +151,16 @@ def test_one_pass_scene_equals_attach_built_scene(n):
     np.testing.assert_array_equal(dn.qpos, dr.qpos)
 
 
+def test_a_scene_without_textures_simulates_alike_and_saves_them_full_size():
+    s = team_scenario(4)
+    full, bare = S.build_scene(s), S.build_scene(s, textures=False)
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(bare.model, f), getattr(full.model, f), err_msg=f)
+    assert list(bare.model.tex_width) == [8, 8] and list(full.model.tex_width) == [512, 512]
+    assert bare.to_xml() == full.to_xml()  # what renderers and model.xml get: the full-size textures
+    assert list(mujoco.MjModel.from_xml_string(bare.to_xml()).tex_width) == [512, 512]
+
+
 def test_saved_scene_of_a_large_team_round_trips():
     """The composed model's MJCF (what model.xml holds) compiles to the same model."""
     sc = S.build_scene(team_scenario(300))

@@ -85,7 +85,7 @@ class MujocoPlant:
 
     def __init__(self, scenario):
         self.scenario = scenario
-        self.scene = build_scene(scenario)
+        self.scene = build_scene(scenario, textures=False)  # simulated only: renderers load to_xml()
         self._xml: str | None = None
         self.model = self.scene.model
         self.data = mujoco.MjData(self.model)

@@ -209,8 +209,14 @@ def _configure_target(root: ET.Element, scenario) -> None:
 _INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
 
 
-def build_scene(scenario) -> Scene:
+def build_scene(scenario, textures: bool = True) -> Scene:
     """Compose, configure and compile the scene for ``scenario``.
+
+    ``textures=False`` compiles the arena's builtin textures (the sky and the
+    ground grid, generated pixel by pixel: 17 of the 18 ms an N = 4 scene
+    takes to compile) at 8 x 8 pixels, for a model that is only simulated:
+    the physics is the same, and :meth:`Scene.to_xml` (what renderers load)
+    keeps the full-size ones.
 
     The whole team is written as one MJCF document (:func:`compose_mjcf`)
     and parsed and compiled once (one ``MjSpec.attach`` per UAV cost more the
@@ -229,13 +235,28 @@ def build_scene(scenario) -> Scene:
     # models ever change shape.
     layout = _predicted_index(n)
     spec.add_key(name=KEYFRAME, **_initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1)))
-    model = spec.compile()
+    model = _compile(spec, textures)
     idx = resolve_index(model, n)
     if not _same_layout(idx, layout) or model.nq != 3 * (n + 1) or model.na != 2 * (n + 1):
         spec.delete(spec.key(KEYFRAME))
         spec.add_key(name=KEYFRAME, **_initial_state(scenario, idx, model.nq, model.na, model.qpos0))
-        model = spec.compile()
+        model = _compile(spec, textures)
     return Scene(spec, model, idx)
+
+
+def _compile(spec: mujoco.MjSpec, textures: bool) -> mujoco.MjModel:
+    """``spec`` compiled; without ``textures``, its textures at 8 x 8 pixels
+    (the spec itself is left as it was)."""
+    if textures:
+        return spec.compile()
+    sizes = [(t.width, t.height) for t in spec.textures]
+    try:
+        for t in spec.textures:
+            t.width = t.height = 8
+        return spec.compile()
+    finally:
+        for t, (w, h) in zip(spec.textures, sizes, strict=True):
+            t.width, t.height = w, h
 
 
 #: Attributes of models/uav.xml and models/target.xml elements that hold an
