@@ -55,6 +55,7 @@ def no_gl_in_process() -> None:
     if not _USER_GL and "mujoco" not in _sys.modules and _os.environ.get("MUJOCO_GL") == "egl":
         _os.environ["MUJOCO_GL"] = "disable"
 
+
 __version__ = "0.2.0"
 
 __all__ = [

@@ -8,8 +8,8 @@ plus two fresh interpreters that check what importing really loads.
 from __future__ import annotations
 
 import ast
-import os
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path

@@ -20,6 +20,11 @@ files and exit 130 and 143. Anything unexpected is one line and exit 1, with
 the traceback only under ``MJTRACK_DEBUG=1``. Outputs are written to
 ``NAME.partial`` and renamed into place, so a file that exists is complete;
 a ``.partial`` file left behind is named in the error.
+
+The command modules (run, view, logs, experiments, common) do not use
+``from __future__ import annotations``: typer reads every command's
+signature with ``typing.get_type_hints`` at each start, and evaluating
+string annotations cost 8 of the 13 ms that takes.
 """
 
 from __future__ import annotations

@@ -1,7 +1,5 @@
 """What every command shares: the app, its errors, options and output checks."""
 
-from __future__ import annotations
-
 import os
 from pathlib import Path
 from typing import Annotated, Any, NoReturn

@@ -1,7 +1,5 @@
 """Commands over many runs: ``sweep`` and ``fidelity``."""
 
-from __future__ import annotations
-
 import os
 from pathlib import Path
 from typing import Annotated

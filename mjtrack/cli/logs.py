@@ -1,7 +1,5 @@
 """Commands on recorded runs: ``render``, ``analyze``, ``export`` and ``recover``."""
 
-from __future__ import annotations
-
 import itertools
 import warnings
 from pathlib import Path

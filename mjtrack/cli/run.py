@@ -1,7 +1,5 @@
 """``mjtrack run`` and ``mjtrack scenario``."""
 
-from __future__ import annotations
-
 import signal
 from collections.abc import Sequence
 from pathlib import Path

@@ -1,7 +1,5 @@
 """``mjtrack view``: watch a run live in MuJoCo's viewer, or replay a log in it."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Any
 
