@@ -151,14 +151,32 @@ def test_one_pass_scene_equals_attach_built_scene(n):
     np.testing.assert_array_equal(dn.qpos, dr.qpos)
 
 
-def test_a_scene_without_textures_simulates_alike_and_saves_them_full_size():
-    s = team_scenario(4)
-    full, bare = S.build_scene(s), S.build_scene(s, textures=False)
+#: What a scene without visuals leaves out: the vehicles' geoms and sites (and its textures are 8 x 8).
+VISUAL_FIELDS = {"ngeom", "nsite", "geom_type", "geom_bodyid", "geom_size", "geom_pos", "geom_quat", "geom_rgba",
+                 "geom_group", "geom_contype", "geom_conaffinity", "site_pos", "site_size"}  # fmt: skip
+
+
+@pytest.mark.parametrize("airframe", ["servo", "bank_to_turn"])
+def test_a_scene_without_visuals_simulates_alike_and_saves_them(airframe):
+    s = team_scenario(4).with_overrides({"mujoco.airframe": airframe})
+    full, bare = S.build_scene(s), S.build_scene(s, visuals=False)
     for f in FIELDS:
-        np.testing.assert_array_equal(getattr(bare.model, f), getattr(full.model, f), err_msg=f)
+        if f not in VISUAL_FIELDS:
+            np.testing.assert_array_equal(getattr(bare.model, f), getattr(full.model, f), err_msg=f)
+    assert (bare.model.ngeom, bare.model.nsite) == (1, 0)  # the ground only
     assert list(bare.model.tex_width) == [8, 8] and list(full.model.tex_width) == [512, 512]
-    assert bare.to_xml() == full.to_xml()  # what renderers and model.xml get: the full-size textures
-    assert list(mujoco.MjModel.from_xml_string(bare.to_xml()).tex_width) == [512, 512]
+    assert bare.to_xml() == full.to_xml()  # what renderers and model.xml get: the full model
+    again = mujoco.MjModel.from_xml_string(bare.to_xml())
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(again, f), getattr(full.model, f), err_msg=f)
+    # the dynamics are the same to the bit
+    db, df = mujoco.MjData(bare.model), mujoco.MjData(full.model)
+    for m, d in ((bare.model, db), (full.model, df)):
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        d.ctrl[:] = 0.3 * m.actuator_ctrlrange[:, 1]
+        mujoco.mj_step(m, d, 200)
+    for f in ("qpos", "qvel", "act", "qacc", "xpos", "xquat"):
+        np.testing.assert_array_equal(getattr(db, f), getattr(df, f), err_msg=f)
 
 
 def test_saved_scene_of_a_large_team_round_trips():

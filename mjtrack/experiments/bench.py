@@ -553,8 +553,9 @@ def bench_safety(n: int = 1024, reps: int = 20) -> list[dict]:
 
 
 def _scene_build_in_child(n: int) -> dict:
-    """Compose the scene of an n-UAV grid in a fresh process: its build time
-    and the process's peak RSS (the import floor included)."""
+    """Compose the scene of an n-UAV grid in a fresh process, as the MuJoCo
+    plant does (without the visuals: see ``build_scene``): its build time and
+    the process's peak RSS (the import floor included)."""
     import json
     import subprocess
     import sys
@@ -564,7 +565,7 @@ def _scene_build_in_child(n: int) -> dict:
         "from mjtrack.experiments.bench import team_scenario\n"
         "from mjtrack.sim.plants.scene import build_scene\n"
         f"s = team_scenario({n})\n"
-        "t0 = time.perf_counter(); build_scene(s); t = time.perf_counter() - t0\n"
+        "t0 = time.perf_counter(); build_scene(s, visuals=False); t = time.perf_counter() - t0\n"
         "print(json.dumps({'s': t, 'rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3}))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout

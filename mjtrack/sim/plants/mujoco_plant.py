@@ -61,6 +61,12 @@ per UAV, so the plant holds (N, k) *views* of qpos, qvel, ctrl and act
 (resolved once from names, checked to be blocks): a tick reads and writes
 them without index gathers. Nothing writes qpos or qvel after the keyframe
 reset.
+
+The plant's ``model`` is the physics only: the vehicles' bodies, joints,
+inertia and actuators, without the airframe and marker geoms (massless
+drawing parts; see :func:`~mjtrack.sim.plants.scene.build_scene`), which
+made a step of 1024 UAVs a fifth slower. The full model, what the video,
+the viewer and ``model.xml`` use, is :meth:`description`.
 """
 
 from __future__ import annotations
@@ -85,7 +91,7 @@ class MujocoPlant:
 
     def __init__(self, scenario):
         self.scenario = scenario
-        self.scene = build_scene(scenario, textures=False)  # simulated only: renderers load to_xml()
+        self.scene = build_scene(scenario, visuals=False)  # simulated only: renderers load to_xml()
         self._xml: str | None = None
         self.model = self.scene.model
         self.data = mujoco.MjData(self.model)

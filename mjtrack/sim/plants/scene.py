@@ -13,6 +13,11 @@ Why one document: ``MjSpec.attach`` per UAV costs more the larger the spec
 bodies to one spec directly (MuJoCo 4.0 re-lists and re-hashes the whole tree
 on every element added) and MJCF ``replicate`` (an attach per copy: 2.6 s at
 1024). One generated document, parsed once, took 0.56 s at N = 1024.
+Even so the parser's cost per element grows with the document (a document
+twice as long takes 4-5x as long to parse), so the plant's model leaves out
+what only drawing needs (``build_scene(..., visuals=False)``); the full
+model, what renderers and ``model.xml`` get, is composed as text on demand
+(:meth:`Scene.to_xml`) and parsed only by whoever draws it.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -75,13 +81,17 @@ class SceneIndex:
 
 @dataclass
 class Scene:
-    spec: mujoco.MjSpec
+    """A compiled scene: ``model`` (with or without its visuals, see
+    :func:`build_scene`), its ``index``, and what it was composed from."""
+
+    scenario: Any
+    keyframe: dict[str, np.ndarray]
     model: mujoco.MjModel
     index: SceneIndex
 
     def to_xml(self) -> str:
-        """The composed model as MJCF (with the ``init`` keyframe)."""
-        return self.spec.to_xml()
+        """The full composed model as MJCF (visuals and the ``init`` keyframe included)."""
+        return compose_mjcf(self.scenario, keyframe=self.keyframe)
 
 
 def resolve_index(model: mujoco.MjModel, n: int) -> SceneIndex:
@@ -209,14 +219,8 @@ def _configure_target(root: ET.Element, scenario) -> None:
 _INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
 
 
-def build_scene(scenario, textures: bool = True) -> Scene:
+def build_scene(scenario, visuals: bool = True) -> Scene:
     """Compose, configure and compile the scene for ``scenario``.
-
-    ``textures=False`` compiles the arena's builtin textures (the sky and the
-    ground grid, generated pixel by pixel: 17 of the 18 ms an N = 4 scene
-    takes to compile) at 8 x 8 pixels, for a model that is only simulated:
-    the physics is the same, and :meth:`Scene.to_xml` (what renderers load)
-    keeps the full-size ones.
 
     The whole team is written as one MJCF document (:func:`compose_mjcf`)
     and parsed and compiled once (one ``MjSpec.attach`` per UAV cost more the
@@ -224,39 +228,41 @@ def build_scene(scenario, textures: bool = True) -> Scene:
     initial state: UAVs at their positions, headings and speed (velocity
     set-points equal to the velocity), the target at its initial position
     and velocity.
+
+    ``visuals=False`` compiles a model for simulation only: the vehicles
+    without their geoms and sites (all massless drawing parts that collide
+    with nothing: the bodies' inertia is explicit) and the arena's builtin
+    textures at 8 x 8 pixels (generated pixel by pixel, they were 17 of the
+    18 ms an N = 4 scene took to compile). The dynamics are the same to the
+    bit; MuJoCo's parser costs more per element the more elements a document
+    has, so leaving out 7 of a UAV's 14 elements cut the scene of 4096 UAVs
+    from 12 to 3.5 s, and a physics step of 1024 UAVs by a fifth (no geom
+    poses to compute). :meth:`Scene.to_xml`, what renderers and
+    ``model.xml`` get, is the full model either way.
     """
     n = scenario.uav_positions().shape[0]
-    spec = mujoco.MjSpec.from_string(compose_mjcf(scenario))
-    # Initial state as a keyframe, so a saved model reproduces the run's start.
-    # Its vectors are laid out for the composed tree (each vehicle's x, y, yaw
-    # joints and its two velocity-servo activations, UAVs first, then the
-    # target), so the scene compiles once; the layout is checked against the
-    # compiled model's own addresses, and composed again the slow way if the
-    # models ever change shape.
+    # The keyframe's vectors are laid out for the composed tree (each vehicle's
+    # x, y, yaw joints and its two velocity-servo activations, UAVs first, then
+    # the target), so the scene compiles once; the layout is checked against the
+    # compiled model's own addresses, and the keyframe written again from them
+    # if the models ever change shape.
     layout = _predicted_index(n)
-    spec.add_key(name=KEYFRAME, **_initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1)))
-    model = _compile(spec, textures)
+    key = _initial_state(scenario, layout, 3 * (n + 1), 2 * (n + 1))
+    model = _compile(compose_mjcf(scenario, keyframe=key, visuals=visuals), visuals)
     idx = resolve_index(model, n)
     if not _same_layout(idx, layout) or model.nq != 3 * (n + 1) or model.na != 2 * (n + 1):
-        spec.delete(spec.key(KEYFRAME))
-        spec.add_key(name=KEYFRAME, **_initial_state(scenario, idx, model.nq, model.na, model.qpos0))
-        model = _compile(spec, textures)
-    return Scene(spec, model, idx)
+        key = _initial_state(scenario, idx, model.nq, model.na, model.qpos0)
+        model = _compile(compose_mjcf(scenario, keyframe=key, visuals=visuals), visuals)
+    return Scene(scenario, key, model, idx)
 
 
-def _compile(spec: mujoco.MjSpec, textures: bool) -> mujoco.MjModel:
-    """``spec`` compiled; without ``textures``, its textures at 8 x 8 pixels
-    (the spec itself is left as it was)."""
-    if textures:
-        return spec.compile()
-    sizes = [(t.width, t.height) for t in spec.textures]
-    try:
+def _compile(xml: str, textures: bool) -> mujoco.MjModel:
+    """The model of the MJCF ``xml``; without ``textures``, its textures at 8 x 8 pixels."""
+    spec = mujoco.MjSpec.from_string(xml)
+    if not textures:
         for t in spec.textures:
             t.width = t.height = 8
-        return spec.compile()
-    finally:
-        for t, (w, h) in zip(spec.textures, sizes, strict=True):
-            t.width, t.height = w, h
+    return spec.compile()
 
 
 #: Attributes of models/uav.xml and models/target.xml elements that hold an
@@ -303,8 +309,10 @@ def _prefixed(el: ET.Element, prefix: str, classes: bool) -> ET.Element:
     return el
 
 
-def compose_mjcf(scenario) -> str:
-    """The scene of ``scenario`` as one MJCF document (no keyframe).
+def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visuals: bool = True) -> str:
+    """The scene of ``scenario`` as one MJCF document, with the ``init``
+    ``keyframe`` if given ({"qpos": (nq,), "qvel": (nv,), "act": (na,)}) and
+    without the vehicles' geoms and sites unless ``visuals``.
 
     ``models/arena.xml`` with N copies of ``models/uav.xml``'s body and
     actuators (names prefixed ``uav{i}/``, each body in a frame at its initial
@@ -325,6 +333,11 @@ def compose_mjcf(scenario) -> str:
     compiler = dict(comp.attrib) if comp is not None else {}
     u_classes, u_body, u_acts = _vehicle_parts(uav, "models/uav.xml", compiler)
     t_classes, t_body, t_acts = _vehicle_parts(target, "models/target.xml", compiler)
+    if not visuals:
+        for body in (u_body, t_body):
+            for parent in list(body.iter()):
+                for child in [c for c in parent if c.tag in ("geom", "site")]:
+                    parent.remove(child)
 
     if scenario.mujoco.integrator not in _INTEGRATORS:
         raise ValueError(f"unknown integrator {scenario.mujoco.integrator!r}; choose one of {', '.join(_INTEGRATORS)}")
@@ -368,6 +381,9 @@ def compose_mjcf(scenario) -> str:
         body = body_xml.replace("@PREFIX@", prefix).replace("@RGBA@", _nums(*rgba))
         bodies.append(f'<frame pos="{_nums(q0[i, 0], q0[i, 1], 0.0)}">{body}</frame>')
         actuators.append(acts_xml.replace("@PREFIX@", prefix))
+    if keyframe is not None:
+        frames = _section(root, "keyframe")
+        ET.SubElement(frames, "key", name=KEYFRAME, **{k: _nums(*np.asarray(v, float)) for k, v in keyframe.items()})
     xml = ET.tostring(root, encoding="unicode")
     return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
 
