@@ -334,8 +334,8 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
     u_classes, u_body, u_acts = _vehicle_parts(uav, "models/uav.xml", compiler)
     t_classes, t_body, t_acts = _vehicle_parts(target, "models/target.xml", compiler)
     if not visuals:
-        for body in (u_body, t_body):
-            for parent in list(body.iter()):
+        for vehicle in (u_body, t_body):
+            for parent in list(vehicle.iter()):
                 for child in [c for c in parent if c.tag in ("geom", "site")]:
                     parent.remove(child)
 
@@ -383,7 +383,7 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
         actuators.append(acts_xml.replace("@PREFIX@", prefix))
     if keyframe is not None:
         frames = _section(root, "keyframe")
-        ET.SubElement(frames, "key", name=KEYFRAME, **{k: _nums(*np.asarray(v, float)) for k, v in keyframe.items()})
+        ET.SubElement(frames, "key", {"name": KEYFRAME, **{k: _nums(*np.asarray(v, float)) for k, v in keyframe.items()}})
     xml = ET.tostring(root, encoding="unicode")
     return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
 
