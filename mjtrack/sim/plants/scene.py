@@ -383,7 +383,9 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
         actuators.append(acts_xml.replace("@PREFIX@", prefix))
     if keyframe is not None:
         frames = _section(root, "keyframe")
-        ET.SubElement(frames, "key", {"name": KEYFRAME, **{k: _nums(*np.asarray(v, float)) for k, v in keyframe.items()}})
+        ET.SubElement(
+            frames, "key", {"name": KEYFRAME, **{k: _nums(*np.asarray(v, float)) for k, v in keyframe.items()}}
+        )
     xml = ET.tostring(root, encoding="unicode")
     return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
 
