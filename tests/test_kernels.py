@@ -153,3 +153,56 @@ def test_max_link_distance_equals_numpy(rng):
     d0 = q[:, g.b] - q[:, g.a]
     np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b), np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
     np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0]), np.zeros(5))
+
+
+def _numpy_graph(q):
+    """The same graph with the dense link operators (the small-team form, whose
+    code paths are numpy), for any N."""
+    a, b, dq, d = _all_pairs(q)
+    n, L = len(q), a.size
+    scatter = np.zeros((n, L))
+    scatter[a, np.arange(L)], scatter[b, np.arange(L)] = 1.0, -1.0
+    degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+    return Graph(n, a, b, dq, d, degree, scatter, np.ascontiguousarray(-scatter.T))
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+@pytest.mark.parametrize("eps, normalised", [(0.0, True), (0.1, True), (0.1, False)])
+def test_compiled_kcf_update_equals_numpy(rng, n, eps, normalised):
+    from mjtrack.core.estimation import kcf_update
+
+    for name, q in _layouts(rng, n):
+        x_bar = rng.normal(0, 50, (n, 4))
+        L = rng.normal(0, 3, (n, 4, 4))
+        P = L @ L.transpose(0, 2, 1) + 4.0 * np.eye(4)
+        z, rho = rng.normal(0, 50, (n, 2)), rng.uniform(1, 100, n)
+        for detected in (None, rng.uniform(size=n) < 0.7):
+            zz = z if detected is None else np.where(detected[:, None], z, np.nan)
+            ref = kcf_update(x_bar, P, zz, rho, _numpy_graph(q), eps, normalised, detected=detected)
+            out = kcf_update(x_bar, P, zz, rho, _sparse_graph(q), eps, normalised, detected=detected)
+            for a, b in zip(out, ref, strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9, err_msg=name)
+
+
+def test_nees_kernel_equals_the_linear_solve(rng):
+    L = rng.normal(size=(7, 40, 4, 4))
+    M = L @ L.transpose(0, 1, 3, 2) + 0.1 * np.eye(4)  # some nearly singular
+    eta = rng.normal(0, 10, (7, 40, 4))
+    ref = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
+    np.testing.assert_allclose(kernels.nees(eta, M), ref, rtol=1e-9)
+    M[2, 3] = -np.eye(4)  # not positive definite: NaN, not a number that looks right
+    assert np.isnan(kernels.nees(eta, M)[2, 3]) and np.isfinite(np.delete(kernels.nees(eta, M)[2], 3)).all()
+
+
+def test_team_metrics_of_a_large_team_equal_the_numpy_path(rng, monkeypatch):
+    from mjtrack.core import metrics
+
+    n = DENSE_MAX_N + 5
+    x_hat, target = rng.normal(0, 20, (6, n, 4)), rng.normal(0, 20, (6, 4))
+    L = rng.normal(size=(6, n, 4, 4))
+    M = L @ L.transpose(0, 1, 3, 2) + np.eye(4)
+    out = metrics.estimate_series(x_hat, M, target)
+    monkeypatch.setattr(metrics, "DENSE_MAX_N", n)  # the numpy path
+    ref = metrics.estimate_series(x_hat, M, target)
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9)

@@ -41,6 +41,8 @@ __all__ = [
     "potential_pass",
     "potential_energy",
     "max_link_distance",
+    "kcf_local_update",
+    "nees",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -350,3 +352,121 @@ def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     q (K, N, 2) m -> (K,) m (0 without links)."""
     out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b)
     return out
+
+
+@_jit
+def _kcf_local(
+    x_bar: np.ndarray,
+    P: np.ndarray,
+    z: np.ndarray,
+    rho: np.ndarray,
+    detected: np.ndarray,
+    dis: np.ndarray,
+    degree: np.ndarray,
+    eps: float,
+    normalised: bool,
+    consensus: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    n = x_bar.shape[0]
+    x_hat, M, Kt = np.empty((n, 4)), np.empty((n, 4, 4)), np.empty((2, 4))
+    for i in range(n):
+        # S_i^-1 = (H P_i H^T + rho_i I)^-1 by the 2 x 2 adjugate; K_i^T = S_i^-1 H P_i   Eq. (4)
+        s00, s01, s11 = P[i, 0, 0] + rho[i], P[i, 0, 1], P[i, 1, 1] + rho[i]
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        on = detected[i] if detected.size else True  # a missed detection: K_i = 0, M_i = P_i
+        for c in range(4):
+            Kt[0, c] = i00 * P[i, 0, c] + i01 * P[i, 1, c] if on else 0.0
+            Kt[1, c] = i01 * P[i, 0, c] + i11 * P[i, 1, c] if on else 0.0
+        e0 = z[i, 0] - x_bar[i, 0] if on else 0.0  # the innovation z_i - H x_bar_i
+        e1 = z[i, 1] - x_bar[i, 1] if on else 0.0
+        for r in range(4):  # M_i = P_i - K_i H P_i, then exactly symmetric
+            for c in range(4):
+                M[i, r, c] = P[i, r, c] - (P[i, 0, r] * Kt[0, c] + P[i, 1, r] * Kt[1, c])
+        for r in range(4):
+            for c in range(r + 1, 4):
+                v = 0.5 * (M[i, r, c] + M[i, c, r])
+                M[i, r, c] = v
+                M[i, c, r] = v
+        for c in range(4):
+            x_hat[i, c] = x_bar[i, c] + e0 * Kt[0, c] + e1 * Kt[1, c]
+        if consensus:  # + gamma_i M_i sum_j (x_bar_j - x_bar_i), gamma_i = eps / (1 + ||M_i||_F)   Eq. (3)
+            f2 = 0.0
+            for r in range(4):
+                for c in range(4):
+                    f2 += M[i, r, c] * M[i, r, c]
+            g = eps / (1.0 + math.sqrt(f2))
+            if normalised:
+                g /= max(degree[i], 1)
+            for c in range(4):
+                acc = 0.0
+                for r in range(4):
+                    acc += dis[i, r] * M[i, r, c]
+                x_hat[i, c] += g * acc
+    return x_hat, M
+
+
+def kcf_local_update(
+    x_bar: np.ndarray,
+    P: np.ndarray,
+    z: np.ndarray,
+    rho: np.ndarray,
+    detected: np.ndarray | None,
+    dis: np.ndarray | None,
+    degree: np.ndarray,
+    eps: float,
+    degree_normalised: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The measurement and consensus update of all N filters in one pass over
+    the agents (what :func:`mjtrack.core.estimation.kcf_update` computes with
+    numpy): x_bar (N, 4), P (N, 4, 4), z (N, 2), rho (N,); detected (N,) or
+    None (all); dis (N, 4) the consensus sums sum_j (x_bar_j - x_bar_i), None
+    for no consensus term; degree (N,) the |N_i| that normalise gamma_i.
+    Returns x_hat (N, 4), M (N, 4, 4)."""
+    f8 = np.ascontiguousarray
+    det = np.zeros(0, np.bool_) if detected is None else f8(detected, dtype=np.bool_)
+    consensus = dis is not None
+    sums = f8(dis, dtype=float) if dis is not None else np.zeros((0, 4))
+    out: tuple[np.ndarray, np.ndarray] = _kcf_local(
+        f8(x_bar, dtype=float), f8(P, dtype=float), f8(z, dtype=float), f8(rho, dtype=float), det, sums,
+        f8(degree, dtype=np.int64), float(eps), bool(degree_normalised), consensus,
+    )  # fmt: skip
+    return out
+
+
+@_jit
+def _nees(M: np.ndarray, eta: np.ndarray) -> np.ndarray:
+    n, d = eta.shape
+    out, L, y = np.empty(n), np.empty((d, d)), np.empty(d)
+    for p in range(n):
+        for r in range(d):  # Cholesky M_p = L L^T (NaN where M_p is not positive definite)
+            for c in range(r + 1):
+                s = M[p, r, c]
+                for k in range(c):
+                    s -= L[r, k] * L[c, k]
+                if r == c:
+                    L[r, r] = math.sqrt(s) if s > 0.0 else math.nan
+                else:
+                    L[r, c] = s / L[c, c]
+        acc = 0.0
+        for r in range(d):  # eta^T M^-1 eta = ||L^-1 eta||^2, by forward substitution
+            s = eta[p, r]
+            for k in range(r):
+                s -= L[r, k] * y[k]
+            y[r] = s / L[r, r]
+            acc += y[r] * y[r]
+        out[p] = acc
+    return out
+
+
+def nees(eta: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared eta^T M^-1 eta of every estimate:
+    eta (..., d) errors, M (..., d, d) their covariances (symmetric positive
+    definite; NaN where one is not). Returns (...). One Cholesky factor and
+    one forward substitution per estimate (np.linalg.solve's LU per 4 x 4
+    system costs 12x more at N = 1024)."""
+    d = eta.shape[-1]
+    out: np.ndarray = _nees(
+        np.ascontiguousarray(M, dtype=float).reshape(-1, d, d), np.ascontiguousarray(eta, dtype=float).reshape(-1, d)
+    )
+    return out.reshape(eta.shape[:-1])

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from .network import Graph
+from .network import DENSE_MAX_N, Graph
 
 __all__ = [
     "TeamTick",
@@ -72,7 +72,12 @@ def estimate_series(x_hat: FloatArray, M: FloatArray, target: FloatArray) -> Est
     eta = x_hat - target[:, None, :]  # (K, N, 4)
     err = np.hypot(eta[..., 0], eta[..., 1])
     state = np.sqrt(np.einsum("kni,kni->kn", eta, eta))
-    nees = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
+    if x_hat.shape[1] > DENSE_MAX_N:  # a large team: one compiled Cholesky pass (numba: loaded by large teams only)
+        from . import kernels
+
+        nees = kernels.nees(eta, M)
+    else:
+        nees = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
     return EstimateSeries(err, err.mean(axis=1), state, state.mean(axis=1), nees, nees.mean(axis=1))
 
 
