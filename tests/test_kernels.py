@@ -17,6 +17,7 @@ from mjtrack.core.network import (
     link_sum,
     proximity_graph,
 )
+from mjtrack.core.safety import SafetyFilter
 
 R = 350.0
 N_SIZES = [2, DENSE_MAX_N, DENSE_MAX_N + 1, 150]
@@ -153,3 +154,35 @@ def test_max_link_distance_equals_numpy(rng):
     d0 = q[:, g.b] - q[:, g.a]
     np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b), np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
     np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0]), np.zeros(5))
+
+
+def _safety_filter():
+    return SafetyFilter(r=50.0, R=R, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), speed_limits=(20.0, 30.0))
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+def test_compiled_safety_filter_equals_numpy(rng, n):
+    """The look-ahead filter's kernel against its numpy path, bit for bit: random
+    teams (some UAVs filtered), none linked (silent), all within 100 m (every
+    barrier at risk, few commands that clear), neighbours exactly R apart."""
+    saf = _safety_filter()
+    seen = set()
+    for name, q in _layouts(rng, n):
+        for _ in range(3):
+            q0 = q + rng.normal(0, 40, q.shape)
+            ctl = _controller(q0, "paper")
+            g = proximity_graph(q, R)
+            theta = rng.uniform(-np.pi, np.pi, n)
+            speed = rng.uniform(20.0, 30.0, n)
+            p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+            cmd = ctl(q, p, speed, theta, np.tile([600.0, 300.0, 20.0, 0.0], (n, 1)), g)
+            mask = ctl.initial_link_mask(g)
+            (ref, ref_on), (out, on) = (
+                f(q, p, speed, theta, cmd, g, mask) for f in (saf._filter_numpy, saf._filter_compiled)
+            )
+            np.testing.assert_array_equal(on, ref_on, err_msg=name)
+            np.testing.assert_array_equal(out.a, ref.a, err_msg=name)
+            np.testing.assert_array_equal(out.w, ref.w, err_msg=name)
+            assert (out.a is cmd.a) == (ref.a is cmd.a), name  # silent: the very same arrays, either path
+            seen.add("silent" if ref.a is cmd.a else "filtered" if on.any() else "no better command")
+    assert "silent" in seen and ("filtered" in seen or n == 2)  # (two UAVs: too few for random states to need it)

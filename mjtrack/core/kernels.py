@@ -350,3 +350,209 @@ def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     q (K, N, 2) m -> (K,) m (0 without links)."""
     out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b)
     return out
+
+
+@_jit
+def _own_path(
+    x: float, y: float, v: float, ct: float, st: float, a: float, w: float, dt: float, v_lo: float, v_hi: float,
+    zx: np.ndarray, zy: np.ndarray,
+) -> None:  # fmt: skip
+    """One UAV's predicted positions under a constant (a, w) into zx, zy (S,):
+    :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding)."""
+    h = 0.5 * dt
+    ch, sh = math.cos(h * w), math.sin(h * w)
+    tc, ts = ch * ch - sh * sh, 2.0 * sh * ch
+    hx, hy = ct * ch - st * sh, ct * sh + st * ch
+    for s in range(zx.size):
+        v_next = min(max(v + a * dt, v_lo), v_hi)
+        step = h * (v + v_next)
+        x = x + step * hx
+        y = y + step * hy
+        zx[s], zy[s] = x, y
+        v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
+
+
+@_jit
+def _shortfall(
+    zx: np.ndarray, zy: np.ndarray, ox: np.ndarray, oy: np.ndarray, k: int, link_steps: int, d0: float, initial: bool,
+    r_safe: float, R_safe: float,
+) -> float:  # fmt: skip
+    """The largest barrier shortfall (m) of one UAV-side link over the samples:
+    own path (zx, zy) (S,) against the neighbour's straight line, row k of
+    (ox, oy) (K, S); :meth:`.SafetyFilter._violation` for one entry."""
+    closest = far2 = 0.0
+    for s in range(zx.size):
+        ex, ey = zx[s] - ox[k, s], zy[s] - oy[k, s]
+        d2 = ex * ex + ey * ey
+        if s == 0:
+            closest = far2 = d2
+        else:
+            closest = min(closest, d2)
+            if s < link_steps:
+                far2 = max(far2, d2)
+    v = max(min(r_safe, d0) - math.sqrt(closest), 0.0)
+    if initial:
+        v = max(v, math.sqrt(far2) - max(R_safe, d0))
+    return v
+
+
+@_jit
+def _lookahead(
+    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
+    ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
+    cand_a: np.ndarray, cand_w: np.ndarray, scale_a: float, scale_w: float,
+    r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
+    H: float, H_link: float, close2: float, stretch: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
+    n, L, C = q.shape[0], ga.size, cand_a.size
+    # 1. the screen, one pass over the links; the at-risk ones listed
+    keep = np.empty(L, np.int64)
+    deg = np.zeros(n + 1, np.int64)
+    K = 0
+    for e in range(L):
+        i, j = ga[e], gb[e]
+        dqx, dqy = dq[e, 0], dq[e, 1]
+        dvx, dvy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+        vv = max(dvx * dvx + dvy * dvy, 1e-12)
+        t_star = min(max(-(dqx * dvx + dqy * dvy) / vv, 0.0), H)
+        cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        risky = cx * cx + cy * cy < close2
+        if not risky and initial[e]:
+            fx, fy = dqx + H_link * dvx, dqy + H_link * dvy
+            risky = max(dist[e], math.sqrt(fx * fx + fy * fy)) > stretch
+        if risky:
+            keep[K] = e
+            K += 1
+            deg[i + 1] += 1
+            deg[j + 1] += 1
+    a_out, w_out = cmd_a.copy(), cmd_w.copy()
+    active = np.zeros(n, np.bool_)
+    if K == 0:
+        return a_out, w_out, active, False
+    # 2. each at-risk link from both ends, grouped by UAV: first the links where it is a, then
+    # where it is b, each in link order (the order in which the numpy path sums them)
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    fill = deg[:n].copy()
+    nbr = np.empty(2 * K, np.int64)
+    side_link = np.empty(2 * K, np.int64)
+    for end in range(2):
+        for k in range(K):
+            e = keep[k]
+            i, j = (ga[e], gb[e]) if end == 0 else (gb[e], ga[e])
+            nbr[fill[i]], side_link[fill[i]] = j, e
+            fill[i] += 1
+    max_deg = 0
+    for i in range(n):
+        max_deg = max(max_deg, deg[i + 1] - deg[i])
+    ox = np.empty((max_deg, steps))
+    oy = np.empty((max_deg, steps))
+    zx, zy = np.empty(steps), np.empty(steps)
+    gap = np.empty(C)
+    order = np.empty(C, np.int64)
+    any_bad = False
+    # 3. per UAV: the nominal command, then (if it breaks a barrier) the candidates
+    for i in range(n):
+        lo, m = deg[i], deg[i + 1] - deg[i]
+        if m == 0:
+            continue
+        for k in range(m):  # the neighbours' straight lines, q_j + t p_j
+            j = nbr[lo + k]
+            for s in range(steps):
+                t = dt * (s + 1.0)
+                ox[k, s] = q[j, 0] + t * p[j, 0]
+                oy[k, s] = q[j, 1] + t * p[j, 1]
+        ct, st = math.cos(theta[i]), math.sin(theta[i])
+        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], cmd_w[i], dt, v_lo, v_hi, zx, zy)
+        bad = 0.0
+        for k in range(m):
+            e = side_link[lo + k]
+            bad += _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+        if not bad > 0.0:
+            continue
+        any_bad = True
+        # argmin over c of total_c * 100 + gap_c (first index on ties), by branch and bound: the
+        # candidates in order of gap_c, the distance from nominal (a lower bound of the score, as
+        # total_c >= 0), and a candidate dropped as soon as its running total can no longer win
+        # (a sum of shortfalls >= 0 only grows, and rounding is monotone: the bound is exact).
+        for c in range(C):
+            gap[c] = abs(cand_a[c] - cmd_a[i]) / scale_a + abs(cand_w[c] - cmd_w[i]) / scale_w
+            o = c
+            while o > 0 and gap[order[o - 1]] > gap[c]:  # insertion sort, stable: ties keep index order
+                order[o] = order[o - 1]
+                o -= 1
+            order[o] = c
+        best_score, best_c, best_total = math.inf, -1, math.inf
+        for o in range(C):
+            c = order[o]
+            if gap[c] > best_score or (gap[c] == best_score and c > best_c):
+                break  # every later candidate is as far or farther
+            _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cand_a[c], cand_w[c], dt, v_lo, v_hi, zx, zy)
+            total, lost = 0.0, False
+            for k in range(m):
+                e = side_link[lo + k]
+                total += _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+                bound = total * 100.0 + gap[c]
+                if bound > best_score or (bound == best_score and c > best_c):
+                    lost = True
+                    break
+            if not lost:
+                best_score, best_c, best_total = total * 100.0 + gap[c], c, total
+        if best_total < bad:
+            a_out[i], w_out[i] = cand_a[best_c], cand_w[best_c]
+            active[i] = True
+    return a_out, w_out, active, any_bad
+
+
+def lookahead_filter(
+    q: np.ndarray,
+    p: np.ndarray,
+    speed: np.ndarray,
+    theta: np.ndarray,
+    cmd_a: np.ndarray,
+    cmd_w: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    dq: np.ndarray,
+    dist: np.ndarray,
+    initial: np.ndarray,
+    *,
+    cand_a: np.ndarray,
+    cand_w: np.ndarray,
+    scale: tuple[float, float],
+    r_safe: float,
+    R_safe: float,
+    speed_limits: tuple[float, float],
+    dt: float,
+    steps: int,
+    link_steps: int,
+    H: float,
+    H_link: float,
+    close2: float,
+    stretch: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The look-ahead barrier filter (:class:`.SafetyFilter`) in one pass per
+    UAV: the screen over the links (a, b), then each UAV's at-risk links
+    against its nominal command and, where that breaks a barrier, against the
+    candidates (cand_a, cand_w) (C,) by branch and bound.
+
+    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad; cmd_a, cmd_w: (N,) the
+    nominal command, m/s^2, rad/s; dq (L, 2), dist (L,): q_b - q_a and its
+    length, m; initial: (L,) bool, the links of G_0; scale: the spans of a and
+    w that weigh the distance from nominal; r_safe, R_safe: r + margin and R -
+    margin, m; dt, steps, link_steps: the sampling step (s) and the samples of
+    the r and R barriers; H, H_link: their horizons, s; close2, stretch: the
+    screen's thresholds, the squared closest approach (m^2) and the link
+    length (m) beyond which a link is at risk. Returns the filtered a, w (N,)
+    (copies), where the filter changed them (N,) bool, and whether any UAV's
+    nominal command broke a barrier. Equal, bit for bit, to the numpy path.
+    """
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
+        np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
+        np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
+        a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
+        np.ascontiguousarray(initial, dtype=np.bool_), cand_a, cand_w, scale[0], scale[1],
+        r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
+    )  # fmt: skip
+    return out

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .control import ControlCommand
-from .network import Graph
+from .network import DENSE_MAX_N, Graph
 
 __all__ = ["SafetyFilter"]
 
@@ -81,28 +81,46 @@ class SafetyFilter:
         self.u_max = u_max
         self.deviation = 0.5 * u_max * (self.steps * self.dt) ** 2
         self.link_steps = max(1, min(self.steps, round(link_horizon_s / dt_s)))
+        # the screen's thresholds (see _screen): a closest approach below sqrt(close2), a link stretching beyond
+        # ``stretch`` over the link horizon
+        self.H, self.H_link = self.dt * self.steps, self.dt * self.link_steps
+        self.close2 = (self.r_safe + self.deviation) ** 2
+        self.stretch = self.R_safe - 0.5 * self.u_max * self.H_link**2
 
     def _own_paths(
         self, q: np.ndarray, speed: np.ndarray, theta: np.ndarray, a: np.ndarray, w: np.ndarray
     ) -> np.ndarray:
-        """Predicted positions x + iy (S, ...) at the samples t = dt, 2 dt, ...
-        under constant a, w (arrays broadcastable with speed and theta; q is
-        (U, 2) and broadcasts along their first axis).
+        """Predicted positions (2, S, ...), x then y in m, at the samples t =
+        dt, 2 dt, ... under constant a, w (arrays broadcastable with speed and
+        theta; q is (U, 2) and broadcasts along their first axis).
 
-        Positions are complex so that the heading is a unit phasor: a constant
-        turn rate rotates it by the same exp(i w dt) each step, one complex
-        product instead of a cosine and a sine."""
+        Midpoint steps of the unicycle (Eq. (10), speed clipped): the heading
+        at the step's midpoint is a unit vector that a constant turn rate
+        rotates by the same w dt each step, so cos and sin are taken once and
+        each step is a 2 x 2 rotation. The rotation is written out in real
+        arithmetic (not as a complex product): numpy multiplies long complex
+        arrays with fused multiply-adds and short ones without, so a complex
+        phasor would round differently with the team size, and the compiled
+        kernel of large teams (:func:`.kernels.lookahead_filter`) repeats these
+        exact operations."""
         shape = np.broadcast(speed, a).shape
         v = np.broadcast_to(speed, shape).astype(float)
-        head = np.broadcast_to(np.exp(1j * theta) * np.exp(0.5j * self.dt * w), shape)  # at the first midpoint
-        turn = np.exp(1j * self.dt * w)
-        z = (q[:, 0] + 1j * q[:, 1]).reshape(q.shape[:1] + (1,) * (len(shape) - 1))
-        out = np.empty((self.steps, *shape), complex)
+        h = 0.5 * self.dt
+        ct, st = np.cos(theta), np.sin(theta)
+        ch, sh = np.cos(h * w), np.sin(h * w)  # half a step's turn: the first midpoint
+        tc, ts = ch * ch - sh * sh, 2.0 * sh * ch  # a whole step's: twice the half (no second cos, sin)
+        hx = np.broadcast_to(ct * ch - st * sh, shape)
+        hy = np.broadcast_to(ct * sh + st * ch, shape)
+        col = q.shape[:1] + (1,) * (len(shape) - 1)
+        x, y = q[:, 0].reshape(col), q[:, 1].reshape(col)
+        out = np.empty((2, self.steps, *shape))
         lo, hi = self.v_lim
-        for s in range(self.steps):  # midpoint steps of the unicycle, speed clipped
+        for s in range(self.steps):
             v_next = np.minimum(np.maximum(v + a * self.dt, lo), hi)
-            z = out[s] = z + (0.5 * self.dt) * (v + v_next) * head
-            v, head = v_next, head * turn
+            step = h * (v + v_next)
+            x = out[0, s] = x + step * hx
+            y = out[1, s] = y + step * hy
+            v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
         return out
 
     def _violation(
@@ -110,9 +128,9 @@ class SafetyFilter:
     ) -> np.ndarray:
         """Largest barrier shortfall (m) over the samples of each (UAV-side link, candidate).
 
-        own: (S, U, C) complex, the UAVs' predicted positions per candidate;
-        row: (E,) each link's UAV as a row of ``own``; other: (S, E) complex,
-        the neighbour's straight-line positions; d0: (E,) the pair's
+        own: (2, S, U, C), the UAVs' predicted positions (x, y) per
+        candidate; row: (E,) each link's UAV as a row of ``own``; other: (2,
+        S, E), the neighbour's straight-line positions; d0: (E,) the pair's
         distance now; initial: (E,) the link belongs to G_0. A barrier
         already broken now counts only where it gets worse (a pair inside
         r + margin must not close further, an initial link beyond R - margin
@@ -121,9 +139,10 @@ class SafetyFilter:
         # Squared distances throughout; the square root is monotone, so it is taken after the min / max.
         closest = far2 = None
         for s in range(self.steps):
-            rel = own[s].take(row, axis=0)
-            rel -= other[s][:, None]
-            x, y = rel.real, rel.imag
+            x = own[0, s].take(row, axis=0)
+            x -= other[0, s][:, None]
+            y = own[1, s].take(row, axis=0)
+            y -= other[1, s][:, None]
             d2 = x * x
             d2 += y * y
             closest = d2 if closest is None else np.minimum(closest, d2, out=closest)
@@ -144,16 +163,16 @@ class SafetyFilter:
         + deviation, and an initial link whose stays below R - margin - that
         over the link horizon, is safe whatever the command. The bound is the
         same from both ends: one closest-approach formula per link."""
-        H, H_link = self.dt * self.steps, self.dt * self.link_steps
+        H, H_link = self.H, self.H_link
         dqx, dqy = graph.dq[:, 0], graph.dq[:, 1]
         dv = p.take(graph.b, axis=0) - p.take(graph.a, axis=0)
         dvx, dvy = dv[:, 0], dv[:, 1]
         vv = np.maximum(dvx * dvx + dvy * dvy, 1e-12)
         t_star = np.minimum(np.maximum(-(dqx * dvx + dqy * dvy) / vv, 0.0), H)
         cx, cy = dqx + t_star * dvx, dqy + t_star * dvy  # closest approach over the horizon (squared below)
-        risky = cx * cx + cy * cy < (self.r_safe + self.deviation) ** 2
+        risky = cx * cx + cy * cy < self.close2
         fx, fy = dqx + H_link * dvx, dqy + H_link * dvy  # the link's end of the link horizon
-        stretch = np.maximum(graph.dist, np.sqrt(fx * fx + fy * fy)) > self.R_safe - 0.5 * self.u_max * H_link**2
+        stretch = np.maximum(graph.dist, np.sqrt(fx * fx + fy * fy)) > self.stretch
         risky |= initial_mask & stretch
         out: np.ndarray = risky.nonzero()[0]
         return out
@@ -172,7 +191,48 @@ class SafetyFilter:
 
         q, p: (N, 2); speed, theta: (N,); cmd: the nominal command (within
         the limits); graph: G(q); initial_mask: (L,) which of its links are G_0's.
+        Teams beyond :data:`~mjtrack.core.network.DENSE_MAX_N` go through the
+        compiled kernel (the same numbers, bit for bit), small ones through numpy.
         """
+        if q.shape[0] > DENSE_MAX_N:
+            return self._filter_compiled(q, p, speed, theta, cmd, graph, initial_mask)
+        return self._filter_numpy(q, p, speed, theta, cmd, graph, initial_mask)
+
+    def _filter_compiled(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """:meth:`__call__` through :func:`.kernels.lookahead_filter` (large teams)."""
+        from . import kernels  # (numba: loaded by large teams only)
+
+        a, w, active, changed = kernels.lookahead_filter(
+            q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist, initial_mask,
+            cand_a=self.cand_a, cand_w=self.cand_w, scale=(float(self._scale[0]), float(self._scale[1])),
+            r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,
+            link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=self.close2, stretch=self.stretch,
+        )  # fmt: skip
+        if not changed:  # no nominal command broke a barrier: the very same command
+            return cmd, active
+        return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+
+    def _filter_numpy(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """:meth:`__call__` in numpy, vectorised over UAVs and links (small
+        teams, and the reference of the compiled kernel)."""
         n = q.shape[0]
         active = np.zeros(n, bool)
         if not graph.a.size:
@@ -186,14 +246,13 @@ class SafetyFilter:
         init = np.concatenate([initial_mask[keep], initial_mask[keep]])
         d0 = np.concatenate([graph.dist[keep], graph.dist[keep]])
         t = self.dt * np.arange(1, self.steps + 1)[:, None]
-        zq, zp = q[:, 0] + 1j * q[:, 1], p[:, 0] + 1j * p[:, 1]
-        straight = zq + t * zp  # (S, N): what each UAV's neighbours expect of it
+        straight = q.T[:, None] + t * p.T[:, None]  # (2, S, N): what each UAV's neighbours expect of it
         uavs = np.bincount(side, minlength=n).nonzero()[0]
         rows = np.empty(n, np.intp)  # each UAV's row in ``uavs`` (a gather: no sort)
         rows[uavs] = np.arange(uavs.size)
-        nominal = self._own_paths(q[uavs], speed[uavs], theta[uavs], cmd.a[uavs], cmd.w[uavs])  # (S, U)
+        nominal = self._own_paths(q[uavs], speed[uavs], theta[uavs], cmd.a[uavs], cmd.w[uavs])  # (2, S, U)
         row = rows[side]
-        viol = self._violation(nominal[..., None], row, straight[:, other], d0, init)[:, 0]  # (E,)
+        viol = self._violation(nominal[..., None], row, straight[:, :, other], d0, init)[:, 0]  # (E,)
         bad = np.bincount(side, weights=viol, minlength=n)
         who = (bad > 0).nonzero()[0]
         if not who.size:
@@ -203,7 +262,7 @@ class SafetyFilter:
         rows[who] = np.arange(who.size)
         row = rows[side[sel]]  # each selected link's UAV, as a row of ``who``
         own = self._own_paths(q[who], speed[who][:, None], theta[who][:, None], self.cand_a[None], self.cand_w[None])
-        cand_viol = self._violation(own, row, straight[:, other[sel]], d0[sel], init[sel])  # (E, C)
+        cand_viol = self._violation(own, row, straight[:, :, other[sel]], d0[sel], init[sel])  # (E, C)
         n_c = self.cand_a.size
         total = np.bincount((row[:, None] * n_c + np.arange(n_c)).ravel(), cand_viol.ravel(), who.size * n_c)
         total = total.reshape(who.size, n_c)  # (W, C): each UAV's summed shortfall per candidate
