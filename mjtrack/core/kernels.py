@@ -352,15 +352,36 @@ def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return out
 
 
-@_jit
+def _jit_inline(f: F) -> F:
+    """A helper of a kernel, compiled into its callers (a call costs more than its work)."""
+    return cast(F, numba.njit(cache=True, nogil=True, inline="always")(f))
+
+
+@_jit_inline
+def _sqrt_exceeds(x2: float, bound: float) -> bool:
+    """sqrt(x2) > bound as computed in floating point, mostly without the root:
+    it is correctly rounded and monotone, so a square 1e-12 (relative) away from
+    bound^2 decides the test; only the rare ones closer take the root."""
+    if bound < 0.0:
+        return True
+    b2 = bound * bound
+    if x2 > b2 * (1.0 + 1e-12):
+        return True
+    if x2 < b2 * (1.0 - 1e-12):
+        return False
+    return math.sqrt(x2) > bound
+
+
+@_jit_inline
 def _own_path(
-    x: float, y: float, v: float, ct: float, st: float, a: float, w: float, dt: float, v_lo: float, v_hi: float,
-    zx: np.ndarray, zy: np.ndarray,
+    x: float, y: float, v: float, ct: float, st: float, a: float, ch: float, sh: float, dt: float, v_lo: float,
+    v_hi: float, zx: np.ndarray, zy: np.ndarray,
 ) -> None:  # fmt: skip
-    """One UAV's predicted positions under a constant (a, w) into zx, zy (S,):
-    :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding)."""
+    """One UAV's predicted positions under a constant (a, w) into zx, zy (S,), m:
+    :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding).
+    (x, y, v): its position and speed now; (ct, st): cos and sin of its
+    heading; (ch, sh): of half a step's turn, w dt / 2."""
     h = 0.5 * dt
-    ch, sh = math.cos(h * w), math.sin(h * w)
     tc, ts = ch * ch - sh * sh, 2.0 * sh * ch
     hx, hy = ct * ch - st * sh, ct * sh + st * ch
     for s in range(zx.size):
@@ -372,7 +393,7 @@ def _own_path(
         v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
 
 
-@_jit
+@_jit_inline
 def _shortfall(
     zx: np.ndarray, zy: np.ndarray, ox: np.ndarray, oy: np.ndarray, k: int, link_steps: int, d0: float, initial: bool,
     r_safe: float, R_safe: float,
@@ -380,19 +401,23 @@ def _shortfall(
     """The largest barrier shortfall (m) of one UAV-side link over the samples:
     own path (zx, zy) (S,) against the neighbour's straight line, row k of
     (ox, oy) (K, S); :meth:`.SafetyFilter._violation` for one entry."""
-    closest = far2 = 0.0
-    for s in range(zx.size):
+    ex, ey = zx[0] - ox[k, 0], zy[0] - oy[k, 0]
+    closest = far2 = ex * ex + ey * ey
+    for s in range(1, zx.size):
         ex, ey = zx[s] - ox[k, s], zy[s] - oy[k, s]
         d2 = ex * ex + ey * ey
-        if s == 0:
-            closest = far2 = d2
-        else:
-            closest = min(closest, d2)
-            if s < link_steps:
-                far2 = max(far2, d2)
-    v = max(min(r_safe, d0) - math.sqrt(closest), 0.0)
+        closest = d2 if d2 < closest else closest
+        if s < link_steps:
+            far2 = d2 if d2 > far2 else far2
+    # the roots only where a barrier may be broken (see _sqrt_exceeds)
+    v = 0.0
+    r_k = min(r_safe, d0)
+    if not _sqrt_exceeds(closest, r_k):
+        v = max(r_k - math.sqrt(closest), 0.0)
     if initial:
-        v = max(v, math.sqrt(far2) - max(R_safe, d0))
+        R_k = max(R_safe, d0)
+        if _sqrt_exceeds(far2, R_k):
+            v = max(v, math.sqrt(far2) - R_k)
     return v
 
 
@@ -400,12 +425,14 @@ def _shortfall(
 def _lookahead(
     q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
     ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
-    cand_a: np.ndarray, cand_w: np.ndarray, scale_a: float, scale_w: float,
+    a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
     r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
     H: float, H_link: float, close2: float, stretch: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
-    n, L, C = q.shape[0], ga.size, cand_a.size
-    # 1. the screen, one pass over the links; the at-risk ones listed
+    n, L = q.shape[0], ga.size
+    n_a, n_w = a_set.size, w_set.size
+    C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), SafetyFilter.cand_a and cand_w
+    # 1. the screen, one pass over the links; the at-risk ones listed in link order
     keep = np.empty(L, np.int64)
     deg = np.zeros(n + 1, np.int64)
     K = 0
@@ -413,18 +440,21 @@ def _lookahead(
         i, j = ga[e], gb[e]
         dqx, dqy = dq[e, 0], dq[e, 1]
         dvx, dvy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
-        vv = max(dvx * dvx + dvy * dvy, 1e-12)
-        t_star = min(max(-(dqx * dvx + dqy * dvy) / vv, 0.0), H)
-        cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        dot = dqx * dvx + dqy * dvy
+        if dot < 0.0:  # closing: the closest approach within the horizon
+            vv = max(dvx * dvx + dvy * dvy, 1e-12)
+            t_star = min(-dot / vv, H)
+            cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        else:  # opening: it is now (t* = 0, the same numbers)
+            cx, cy = dqx, dqy
         risky = cx * cx + cy * cy < close2
         if not risky and initial[e]:
             fx, fy = dqx + H_link * dvx, dqy + H_link * dvy
-            risky = max(dist[e], math.sqrt(fx * fx + fy * fy)) > stretch
-        if risky:
-            keep[K] = e
-            K += 1
-            deg[i + 1] += 1
-            deg[j + 1] += 1
+            risky = dist[e] > stretch or _sqrt_exceeds(fx * fx + fy * fy, stretch)
+        keep[K] = e  # (branch-free: the at-risk links come in no pattern a predictor could learn)
+        K += risky
+        deg[i + 1] += risky
+        deg[j + 1] += risky
     a_out, w_out = cmd_a.copy(), cmd_w.copy()
     active = np.zeros(n, np.bool_)
     if K == 0:
@@ -445,13 +475,19 @@ def _lookahead(
     max_deg = 0
     for i in range(n):
         max_deg = max(max_deg, deg[i + 1] - deg[i])
-    ox = np.empty((max_deg, steps))
-    oy = np.empty((max_deg, steps))
+    ox, oy = np.empty((max_deg, steps)), np.empty((max_deg, steps))
     zx, zy = np.empty(steps), np.empty(steps)
-    gap = np.empty(C)
+    h = 0.5 * dt
+    # The candidates share their parts: the speed's steps h (v_s + v_s+1) depend on a only, the
+    # heading's on w only (the same numbers as each candidate's own recurrence): n_a + n_w, not C, of each.
+    w_ch, w_sh = np.cos(h * w_set), np.sin(h * w_set)
+    w_tc, w_ts = w_ch * w_ch - w_sh * w_sh, 2.0 * w_sh * w_ch
+    a_step = np.empty((n_a, steps))
+    w_hx, w_hy = np.empty((n_w, steps)), np.empty((n_w, steps))
+    a_gap, w_gap, gap = np.empty(n_a), np.empty(n_w), np.empty(C)  # distances from nominal
     order = np.empty(C, np.int64)
     any_bad = False
-    # 3. per UAV: the nominal command, then (if it breaks a barrier) the candidates
+    # 3. per UAV with an at-risk link: its nominal command, then (if that breaks a barrier) the candidates
     for i in range(n):
         lo, m = deg[i], deg[i + 1] - deg[i]
         if m == 0:
@@ -463,7 +499,8 @@ def _lookahead(
                 ox[k, s] = q[j, 0] + t * p[j, 0]
                 oy[k, s] = q[j, 1] + t * p[j, 1]
         ct, st = math.cos(theta[i]), math.sin(theta[i])
-        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], cmd_w[i], dt, v_lo, v_hi, zx, zy)
+        ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
+        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, zx, zy)
         bad = 0.0
         for k in range(m):
             e = side_link[lo + k]
@@ -471,12 +508,27 @@ def _lookahead(
         if not bad > 0.0:
             continue
         any_bad = True
+        for ia in range(n_a):
+            v = speed[i]
+            for s in range(steps):
+                v_next = min(max(v + a_set[ia] * dt, v_lo), v_hi)
+                a_step[ia, s] = h * (v + v_next)
+                v = v_next
+        for iw in range(n_w):
+            hx, hy = ct * w_ch[iw] - st * w_sh[iw], ct * w_sh[iw] + st * w_ch[iw]
+            for s in range(steps):
+                w_hx[iw, s], w_hy[iw, s] = hx, hy
+                hx, hy = hx * w_tc[iw] - hy * w_ts[iw], hx * w_ts[iw] + hy * w_tc[iw]
         # argmin over c of total_c * 100 + gap_c (first index on ties), by branch and bound: the
         # candidates in order of gap_c, the distance from nominal (a lower bound of the score, as
         # total_c >= 0), and a candidate dropped as soon as its running total can no longer win
         # (a sum of shortfalls >= 0 only grows, and rounding is monotone: the bound is exact).
+        for ia in range(n_a):
+            a_gap[ia] = abs(a_set[ia] - cmd_a[i]) / scale_a
+        for iw in range(n_w):
+            w_gap[iw] = abs(w_set[iw] - cmd_w[i]) / scale_w
         for c in range(C):
-            gap[c] = abs(cand_a[c] - cmd_a[i]) / scale_a + abs(cand_w[c] - cmd_w[i]) / scale_w
+            gap[c] = a_gap[c // n_w] + w_gap[c % n_w]
             o = c
             while o > 0 and gap[order[o - 1]] > gap[c]:  # insertion sort, stable: ties keep index order
                 order[o] = order[o - 1]
@@ -487,7 +539,12 @@ def _lookahead(
             c = order[o]
             if gap[c] > best_score or (gap[c] == best_score and c > best_c):
                 break  # every later candidate is as far or farther
-            _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cand_a[c], cand_w[c], dt, v_lo, v_hi, zx, zy)
+            ia, iw = c // n_w, c % n_w
+            x, y = q[i, 0], q[i, 1]
+            for s in range(steps):
+                x = x + a_step[ia, s] * w_hx[iw, s]
+                y = y + a_step[ia, s] * w_hy[iw, s]
+                zx[s], zy[s] = x, y
             total, lost = 0.0, False
             for k in range(m):
                 e = side_link[lo + k]
@@ -499,7 +556,7 @@ def _lookahead(
             if not lost:
                 best_score, best_c, best_total = total * 100.0 + gap[c], c, total
         if best_total < bad:
-            a_out[i], w_out[i] = cand_a[best_c], cand_w[best_c]
+            a_out[i], w_out[i] = a_set[best_c // n_w], w_set[best_c % n_w]
             active[i] = True
     return a_out, w_out, active, any_bad
 
@@ -517,8 +574,8 @@ def lookahead_filter(
     dist: np.ndarray,
     initial: np.ndarray,
     *,
-    cand_a: np.ndarray,
-    cand_w: np.ndarray,
+    a_set: np.ndarray,
+    w_set: np.ndarray,
     scale: tuple[float, float],
     r_safe: float,
     R_safe: float,
@@ -534,7 +591,8 @@ def lookahead_filter(
     """The look-ahead barrier filter (:class:`.SafetyFilter`) in one pass per
     UAV: the screen over the links (a, b), then each UAV's at-risk links
     against its nominal command and, where that breaks a barrier, against the
-    candidates (cand_a, cand_w) (C,) by branch and bound.
+    candidates, every a of a_set with every w of w_set (in that order, a
+    major), by branch and bound.
 
     q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad; cmd_a, cmd_w: (N,) the
     nominal command, m/s^2, rad/s; dq (L, 2), dist (L,): q_b - q_a and its
@@ -552,7 +610,7 @@ def lookahead_filter(
         np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
         np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
-        np.ascontiguousarray(initial, dtype=np.bool_), cand_a, cand_w, scale[0], scale[1],
+        np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
         r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
     )  # fmt: skip
     return out

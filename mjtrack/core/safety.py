@@ -72,7 +72,8 @@ class SafetyFilter:
         a_lo, a_hi = accel_limits
         w_lo, w_hi = turn_rate_limits
         a_set, w_set = np.array([a_lo, 0.0, a_hi]), np.array([w_lo, w_lo / 2, 0.0, w_hi / 2, w_hi])
-        self.cand_a = np.repeat(a_set, w_set.size)  # (C,)
+        self.a_set, self.w_set = a_set, w_set
+        self.cand_a = np.repeat(a_set, w_set.size)  # (C,): every a with every w, a major
         self.cand_w = np.tile(w_set, a_set.size)
         self._scale = np.array([max(a_hi - a_lo, 1e-9), max(w_hi - w_lo, 1e-9)])
         # how far a UAV can leave its straight line over the horizon: 1/2 u_max H^2, u_max its largest
@@ -213,7 +214,7 @@ class SafetyFilter:
 
         a, w, active, changed = kernels.lookahead_filter(
             q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist, initial_mask,
-            cand_a=self.cand_a, cand_w=self.cand_w, scale=(float(self._scale[0]), float(self._scale[1])),
+            a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
             r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,
             link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=self.close2, stretch=self.stretch,
         )  # fmt: skip
