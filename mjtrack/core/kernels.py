@@ -434,6 +434,9 @@ def _lookahead(
     C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), SafetyFilter.cand_a and cand_w
     # 1. the screen, one pass over the links; the at-risk ones listed in link order
     keep = np.empty(L, np.int64)
+    # the stretch test on squares (see _sqrt_exceeds): beyond stretch2hi surely, below stretch2lo surely not
+    stretch2hi = stretch * stretch * (1.0 + 1e-12) if stretch >= 0.0 else -1.0
+    stretch2lo = stretch * stretch * (1.0 - 1e-12) if stretch >= 0.0 else -1.0
     deg = np.zeros(n + 1, np.int64)
     K = 0
     for e in range(L):
@@ -441,16 +444,15 @@ def _lookahead(
         dqx, dqy = dq[e, 0], dq[e, 1]
         dvx, dvy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
         dot = dqx * dvx + dqy * dvy
-        if dot < 0.0:  # closing: the closest approach within the horizon
-            vv = max(dvx * dvx + dvy * dvy, 1e-12)
-            t_star = min(-dot / vv, H)
-            cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
-        else:  # opening: it is now (t* = 0, the same numbers)
-            cx, cy = dqx, dqy
-        risky = cx * cx + cy * cy < close2
-        if not risky and initial[e]:
-            fx, fy = dqx + H_link * dvx, dqy + H_link * dvy
-            risky = dist[e] > stretch or _sqrt_exceeds(fx * fx + fy * fy, stretch)
+        vv = max(dvx * dvx + dvy * dvy, 1e-12)
+        t_star = -dot / vv  # the closest approach, clipped to the horizon
+        t_star = min(t_star if t_star > 0.0 else 0.0, H)
+        cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        fx, fy = dqx + H_link * dvx, dqy + H_link * dvy
+        f2 = fx * fx + fy * fy
+        risky = (cx * cx + cy * cy < close2) | (initial[e] & ((dist[e] > stretch) | (f2 > stretch2hi)))
+        if not risky and initial[e] and f2 >= stretch2lo:  # (rare: within 1e-12 of the bound)
+            risky = _sqrt_exceeds(f2, stretch)
         keep[K] = e  # (branch-free: the at-risk links come in no pattern a predictor could learn)
         K += risky
         deg[i + 1] += risky
