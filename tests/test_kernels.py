@@ -164,11 +164,12 @@ def _safety_filter():
 def test_compiled_safety_filter_equals_numpy(rng, n):
     """The look-ahead filter's kernel against its numpy path, bit for bit: random
     teams (some UAVs filtered), none linked (silent), all within 100 m (every
-    barrier at risk, few commands that clear), neighbours exactly R apart."""
+    barrier at risk, few commands that clear), neighbours exactly R apart; and
+    nominal commands that are candidates (exact ties)."""
     saf = _safety_filter()
     seen = set()
     for name, q in _layouts(rng, n):
-        for _ in range(3):
+        for rep in range(3):
             q0 = q + rng.normal(0, 40, q.shape)
             ctl = _controller(q0, "paper")
             g = proximity_graph(q, R)
@@ -176,6 +177,8 @@ def test_compiled_safety_filter_equals_numpy(rng, n):
             speed = rng.uniform(20.0, 30.0, n)
             p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
             cmd = ctl(q, p, speed, theta, np.tile([600.0, 300.0, 20.0, 0.0], (n, 1)), g)
+            if rep == 2:  # nominal commands among the candidates': ties in the distance from nominal
+                cmd = cmd._replace(a=rng.choice([-5.0, 0.0, 5.0], n), w=rng.choice([-0.3, 0.0, 0.15, 0.3], n))
             mask = ctl.initial_link_mask(g)
             (ref, ref_on), (out, on) = (
                 f(q, p, speed, theta, cmd, g, mask) for f in (saf._filter_numpy, saf._filter_compiled)

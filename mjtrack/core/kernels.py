@@ -488,6 +488,13 @@ def _lookahead(
     w_hx, w_hy = np.empty((n_w, steps)), np.empty((n_w, steps))
     a_gap, w_gap, gap = np.empty(n_a), np.empty(n_w), np.empty(C)  # distances from nominal
     order = np.empty(C, np.int64)
+    nv, perm = np.empty(max_deg), np.empty(max_deg, np.int64)  # the nominal's shortfall per link, the trial order
+    cx_, cy_ = np.empty((C, steps)), np.empty((C, steps))  # each candidate's path
+    cv, part, done = (
+        np.empty((C, max_deg)),
+        np.empty(C),
+        np.empty(C, np.int64),
+    )  # its shortfalls, their sum, links tried
     any_bad = False
     # 3. per UAV with an at-risk link: its nominal command, then (if that breaks a barrier) the candidates
     for i in range(n):
@@ -506,7 +513,8 @@ def _lookahead(
         bad = 0.0
         for k in range(m):
             e = side_link[lo + k]
-            bad += _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+            nv[k] = _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+            bad += nv[k]
         if not bad > 0.0:
             continue
         any_bad = True
@@ -536,27 +544,67 @@ def _lookahead(
                 order[o] = order[o - 1]
                 o -= 1
             order[o] = c
+        # The links tried worst first (by the nominal's shortfall: a candidate near nominal most likely
+        # fails there too); the sums that decide stay in link order (the per-link shortfalls are kept).
+        for k in range(m):
+            t = k
+            while t > 0 and nv[perm[t - 1]] < nv[k]:
+                perm[t] = perm[t - 1]
+                t -= 1
+            perm[t] = k
+        # Phase 1, in order of gap: each candidate's links until the first broken barrier, up to the first
+        # candidate that breaks none (total 0: the winner unless one nearer nominal has a smaller total).
         best_score, best_c, best_total = math.inf, -1, math.inf
+        n_tried = 0
         for o in range(C):
             c = order[o]
-            if gap[c] > best_score or (gap[c] == best_score and c > best_c):
-                break  # every later candidate is as far or farther
             ia, iw = c // n_w, c % n_w
             x, y = q[i, 0], q[i, 1]
             for s in range(steps):
                 x = x + a_step[ia, s] * w_hx[iw, s]
                 y = y + a_step[ia, s] * w_hy[iw, s]
-                zx[s], zy[s] = x, y
-            total, lost = 0.0, False
-            for k in range(m):
+                cx_[c, s], cy_[c, s] = x, y
+            n_tried = o + 1
+            part[c], done[c] = 0.0, m
+            for t in range(m):
+                k = perm[t]
                 e = side_link[lo + k]
-                total += _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
-                bound = total * 100.0 + gap[c]
-                if bound > best_score or (bound == best_score and c > best_c):
-                    lost = True
+                v = _shortfall(cx_[c], cy_[c], ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+                cv[c, k] = v
+                part[c] += v
+                if v > 0.0:
+                    done[c] = t + 1
                     break
-            if not lost:
-                best_score, best_c, best_total = total * 100.0 + gap[c], c, total
+            if part[c] == 0.0:
+                best_score, best_c, best_total = gap[c], c, 0.0
+                break
+        # Phase 2: the candidates tried before it, by branch and bound. A running sum over the links in
+        # another order than the deciding one may round differently: one drops out only when its bound
+        # beats the best by 1e-12 (relative), far beyond rounding, and the winner's score is its exact one.
+        for o in range(n_tried):
+            c = order[o]
+            if c == best_c:
+                continue
+            if gap[c] > best_score or (gap[c] == best_score and c > best_c):
+                break  # every later candidate is as far or farther
+            lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+            t = done[c]
+            while not lost and t < m:
+                k = perm[t]
+                e = side_link[lo + k]
+                v = _shortfall(cx_[c], cy_[c], ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+                cv[c, k] = v
+                part[c] += v
+                lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+                t += 1
+            if lost:
+                continue
+            total = 0.0
+            for k in range(m):  # in link order, as the numpy path sums
+                total += cv[c, k]
+            score = total * 100.0 + gap[c]
+            if score < best_score or (score == best_score and c < best_c):
+                best_score, best_c, best_total = score, c, total
         if best_total < bad:
             a_out[i], w_out[i] = a_set[best_c // n_w], w_set[best_c % n_w]
             active[i] = True
