@@ -455,8 +455,9 @@ def _lookahead(
             risky = _sqrt_exceeds(f2, stretch)
         keep[K] = e  # (branch-free: the at-risk links come in no pattern a predictor could learn)
         K += risky
-        deg[i + 1] += risky
-        deg[j + 1] += risky
+    for k in range(K):  # each UAV's at-risk links (counted here, not above: one chain through memory less there)
+        deg[ga[keep[k]] + 1] += 1
+        deg[gb[keep[k]] + 1] += 1
     a_out, w_out = cmd_a.copy(), cmd_w.copy()
     active = np.zeros(n, np.bool_)
     if K == 0:
