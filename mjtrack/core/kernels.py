@@ -1,4 +1,4 @@
-"""Compiled per-link kernels for large teams (numba), one pass over the links each.
+"""Compiled kernels for large teams (numba), one pass over the links (or the UAVs) each.
 
 The per-link work of a tick (the neighbour search, the controller's pair
 terms, the filter's consensus sums, the energy) is a handful of flops per
@@ -7,7 +7,10 @@ over L-long temporaries (``take``, ``hypot``, a mask, a ``bincount`` per
 column), so a tick costs tens of passes over memory. Here every quantity is
 one loop over the links that reads each link once and accumulates into the
 agents' rows: near the memory-bandwidth floor (measured in ``python -m
-mjtrack.bench --only 12``).
+mjtrack.bench --only 12``). The safety filter's look-ahead
+(:func:`lookahead_filter`) is one pass per UAV instead: its at-risk links
+against its nominal command and, where that breaks a barrier, against the
+candidate commands, by branch and bound (``--only 11``).
 
 Why numba: it compiles these loops as written (the equations stay readable,
 with the paper's symbols), is a well-kept library with wheels for every
@@ -41,6 +44,7 @@ __all__ = [
     "potential_pass",
     "potential_energy",
     "max_link_distance",
+    "lookahead_filter",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
