@@ -399,16 +399,16 @@ def _own_path(
 
 @_jit_inline
 def _shortfall(
-    zx: np.ndarray, zy: np.ndarray, ox: np.ndarray, oy: np.ndarray, k: int, link_steps: int, d0: float, initial: bool,
+    zx: np.ndarray, zy: np.ndarray, ox: np.ndarray, oy: np.ndarray, j: int, link_steps: int, d0: float, initial: bool,
     r_safe: float, R_safe: float,
 ) -> float:  # fmt: skip
     """The largest barrier shortfall (m) of one UAV-side link over the samples:
     own path (zx, zy) (S,) against the neighbour's straight line, row k of
-    (ox, oy) (K, S); :meth:`.SafetyFilter._violation` for one entry."""
-    ex, ey = zx[0] - ox[k, 0], zy[0] - oy[k, 0]
+    (ox, oy) (N, S); :meth:`.SafetyFilter._violation` for one entry."""
+    ex, ey = zx[0] - ox[j, 0], zy[0] - oy[j, 0]
     closest = far2 = ex * ex + ey * ey
     for s in range(1, zx.size):
-        ex, ey = zx[s] - ox[k, s], zy[s] - oy[k, s]
+        ex, ey = zx[s] - ox[j, s], zy[s] - oy[j, s]
         d2 = ex * ex + ey * ey
         closest = d2 if d2 < closest else closest
         if s < link_steps:
@@ -482,7 +482,14 @@ def _lookahead(
     max_deg = 0
     for i in range(n):
         max_deg = max(max_deg, deg[i + 1] - deg[i])
-    ox, oy = np.empty((max_deg, steps)), np.empty((max_deg, steps))
+    # the straight lines q_j + t p_j that each UAV's neighbours expect of it, once per UAV (not per link end)
+    ox, oy = np.empty((n, steps)), np.empty((n, steps))
+    for j in range(n):
+        if deg[j + 1] > deg[j]:
+            for s in range(steps):
+                t = dt * (s + 1.0)
+                ox[j, s] = q[j, 0] + t * p[j, 0]
+                oy[j, s] = q[j, 1] + t * p[j, 1]
     zx, zy = np.empty(steps), np.empty(steps)
     h = 0.5 * dt
     # The candidates share their parts: the speed's steps h (v_s + v_s+1) depend on a only, the
@@ -506,19 +513,13 @@ def _lookahead(
         lo, m = deg[i], deg[i + 1] - deg[i]
         if m == 0:
             continue
-        for k in range(m):  # the neighbours' straight lines, q_j + t p_j
-            j = nbr[lo + k]
-            for s in range(steps):
-                t = dt * (s + 1.0)
-                ox[k, s] = q[j, 0] + t * p[j, 0]
-                oy[k, s] = q[j, 1] + t * p[j, 1]
         ct, st = math.cos(theta[i]), math.sin(theta[i])
         ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
         _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, zx, zy)
         bad = 0.0
         for k in range(m):
             e = side_link[lo + k]
-            nv[k] = _shortfall(zx, zy, ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+            nv[k] = _shortfall(zx, zy, ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
             bad += nv[k]
         if not bad > 0.0:
             continue
@@ -574,7 +575,7 @@ def _lookahead(
             for t in range(m):
                 k = perm[t]
                 e = side_link[lo + k]
-                v = _shortfall(cx_[c], cy_[c], ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+                v = _shortfall(cx_[c], cy_[c], ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
                 cv[c, k] = v
                 part[c] += v
                 if v > 0.0:
@@ -597,7 +598,7 @@ def _lookahead(
             while not lost and t < m:
                 k = perm[t]
                 e = side_link[lo + k]
-                v = _shortfall(cx_[c], cy_[c], ox, oy, k, link_steps, dist[e], initial[e], r_safe, R_safe)
+                v = _shortfall(cx_[c], cy_[c], ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
                 cv[c, k] = v
                 part[c] += v
                 lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
