@@ -1,4 +1,4 @@
-"""Compiled per-link kernels for large teams (numba), one pass over the links each.
+"""Compiled kernels for large teams (numba), one pass over the links (or the UAVs) each.
 
 The per-link work of a tick (the neighbour search, the controller's pair
 terms, the filter's consensus sums, the energy) is a handful of flops per
@@ -7,7 +7,10 @@ over L-long temporaries (``take``, ``hypot``, a mask, a ``bincount`` per
 column), so a tick costs tens of passes over memory. Here every quantity is
 one loop over the links that reads each link once and accumulates into the
 agents' rows: near the memory-bandwidth floor (measured in ``python -m
-mjtrack.bench --only 12``).
+mjtrack.bench --only 12``). The safety filter's look-ahead
+(:func:`lookahead_filter`) is one pass per UAV instead: its at-risk links
+against its nominal command and, where that breaks a barrier, against the
+candidate commands, by branch and bound (``--only 11``).
 
 Why numba: it compiles these loops as written (the equations stay readable,
 with the paper's symbols), is a well-kept library with wheels for every
@@ -43,6 +46,7 @@ __all__ = [
     "max_link_distance",
     "kcf_local_update",
     "nees",
+    "lookahead_filter",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -470,3 +474,319 @@ def nees(eta: np.ndarray, M: np.ndarray) -> np.ndarray:
         np.ascontiguousarray(M, dtype=float).reshape(-1, d, d), np.ascontiguousarray(eta, dtype=float).reshape(-1, d)
     )
     return out.reshape(eta.shape[:-1])
+
+
+def _jit_inline(f: F) -> F:
+    """A helper of a kernel, compiled into its callers (a call costs more than its work)."""
+    return cast(F, numba.njit(cache=True, nogil=True, inline="always")(f))
+
+
+@_jit_inline
+def _sqrt_exceeds(x2: float, bound: float) -> bool:
+    """sqrt(x2) > bound as computed in floating point, mostly without the root:
+    it is correctly rounded and monotone, so a square 1e-12 (relative) away from
+    bound^2 decides the test; only the rare ones closer take the root."""
+    if bound < 0.0:
+        return True
+    b2 = bound * bound
+    if x2 > b2 * (1.0 + 1e-12):
+        return True
+    if x2 < b2 * (1.0 - 1e-12):
+        return False
+    return math.sqrt(x2) > bound
+
+
+@_jit_inline
+def _own_path(
+    x: float, y: float, v: float, ct: float, st: float, a: float, ch: float, sh: float, dt: float, v_lo: float,
+    v_hi: float, zx: np.ndarray, zy: np.ndarray,
+) -> None:  # fmt: skip
+    """One UAV's predicted positions under a constant (a, w) into zx, zy (S,), m:
+    :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding).
+    (x, y, v): its position and speed now; (ct, st): cos and sin of its
+    heading; (ch, sh): of half a step's turn, w dt / 2."""
+    h = 0.5 * dt
+    tc, ts = ch * ch - sh * sh, 2.0 * sh * ch
+    hx, hy = ct * ch - st * sh, ct * sh + st * ch
+    for s in range(zx.size):
+        v_next = min(max(v + a * dt, v_lo), v_hi)
+        step = h * (v + v_next)
+        x = x + step * hx
+        y = y + step * hy
+        zx[s], zy[s] = x, y
+        v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
+
+
+@_jit_inline
+def _shortfall(
+    zx: np.ndarray, zy: np.ndarray, ox: np.ndarray, oy: np.ndarray, j: int, link_steps: int, d0: float, initial: bool,
+    r_safe: float, R_safe: float,
+) -> float:  # fmt: skip
+    """The largest barrier shortfall (m) of one UAV-side link over the samples:
+    own path (zx, zy) (S,) against the neighbour's straight line, row k of
+    (ox, oy) (N, S); :meth:`.SafetyFilter._violation` for one entry."""
+    ex, ey = zx[0] - ox[j, 0], zy[0] - oy[j, 0]
+    closest = far2 = ex * ex + ey * ey
+    for s in range(1, zx.size):
+        ex, ey = zx[s] - ox[j, s], zy[s] - oy[j, s]
+        d2 = ex * ex + ey * ey
+        closest = d2 if d2 < closest else closest
+        if s < link_steps:
+            far2 = d2 if d2 > far2 else far2
+    # the roots only where a barrier may be broken (see _sqrt_exceeds)
+    v = 0.0
+    r_k = min(r_safe, d0)
+    if not _sqrt_exceeds(closest, r_k):
+        v = max(r_k - math.sqrt(closest), 0.0)
+    if initial:
+        R_k = max(R_safe, d0)
+        if _sqrt_exceeds(far2, R_k):
+            v = max(v, math.sqrt(far2) - R_k)
+    return v
+
+
+@_jit
+def _lookahead(
+    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
+    ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
+    a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
+    r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
+    H: float, H_link: float, close2: float, stretch: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
+    n, L = q.shape[0], ga.size
+    n_a, n_w = a_set.size, w_set.size
+    C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), SafetyFilter.cand_a and cand_w
+    # 1. the screen, one pass over the links; the at-risk ones listed in link order
+    keep = np.empty(L, np.int64)
+    # the stretch test on squares (see _sqrt_exceeds): beyond stretch2hi surely, below stretch2lo surely not
+    stretch2hi = stretch * stretch * (1.0 + 1e-12) if stretch >= 0.0 else -1.0
+    stretch2lo = stretch * stretch * (1.0 - 1e-12) if stretch >= 0.0 else -1.0
+    deg = np.zeros(n + 1, np.int64)
+    K = 0
+    for e in range(L):
+        i, j = ga[e], gb[e]
+        dqx, dqy = dq[e, 0], dq[e, 1]
+        dvx, dvy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+        dot = dqx * dvx + dqy * dvy
+        vv = max(dvx * dvx + dvy * dvy, 1e-12)
+        t_star = -dot / vv  # the closest approach, clipped to the horizon
+        t_star = min(t_star if t_star > 0.0 else 0.0, H)
+        cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        fx, fy = dqx + H_link * dvx, dqy + H_link * dvy
+        f2 = fx * fx + fy * fy
+        risky = (cx * cx + cy * cy < close2) | (initial[e] & ((dist[e] > stretch) | (f2 > stretch2hi)))
+        if not risky and initial[e] and f2 >= stretch2lo:  # (rare: within 1e-12 of the bound)
+            risky = _sqrt_exceeds(f2, stretch)
+        keep[K] = e  # (branch-free: the at-risk links come in no pattern a predictor could learn)
+        K += risky
+    for k in range(K):  # each UAV's at-risk links (counted here, not above: one chain through memory less there)
+        deg[ga[keep[k]] + 1] += 1
+        deg[gb[keep[k]] + 1] += 1
+    a_out, w_out = cmd_a.copy(), cmd_w.copy()
+    active = np.zeros(n, np.bool_)
+    if K == 0:
+        return a_out, w_out, active, False
+    # 2. each at-risk link from both ends, grouped by UAV: first the links where it is a, then
+    # where it is b, each in link order (the order in which the numpy path sums them)
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    fill = deg[:n].copy()
+    nbr = np.empty(2 * K, np.int64)
+    side_link = np.empty(2 * K, np.int64)
+    for end in range(2):
+        for k in range(K):
+            e = keep[k]
+            i, j = (ga[e], gb[e]) if end == 0 else (gb[e], ga[e])
+            nbr[fill[i]], side_link[fill[i]] = j, e
+            fill[i] += 1
+    max_deg = 0
+    for i in range(n):
+        max_deg = max(max_deg, deg[i + 1] - deg[i])
+    # the straight lines q_j + t p_j that each UAV's neighbours expect of it, once per UAV (not per link end)
+    ox, oy = np.empty((n, steps)), np.empty((n, steps))
+    for j in range(n):
+        if deg[j + 1] > deg[j]:
+            for s in range(steps):
+                t = dt * (s + 1.0)
+                ox[j, s] = q[j, 0] + t * p[j, 0]
+                oy[j, s] = q[j, 1] + t * p[j, 1]
+    zx, zy = np.empty(steps), np.empty(steps)
+    h = 0.5 * dt
+    # The candidates share their parts: the speed's steps h (v_s + v_s+1) depend on a only, the
+    # heading's on w only (the same numbers as each candidate's own recurrence): n_a + n_w, not C, of each.
+    w_ch, w_sh = np.cos(h * w_set), np.sin(h * w_set)
+    w_tc, w_ts = w_ch * w_ch - w_sh * w_sh, 2.0 * w_sh * w_ch
+    a_step = np.empty((n_a, steps))
+    w_hx, w_hy = np.empty((n_w, steps)), np.empty((n_w, steps))
+    a_gap, w_gap, gap = np.empty(n_a), np.empty(n_w), np.empty(C)  # distances from nominal
+    order = np.empty(C, np.int64)
+    nv, perm = np.empty(max_deg), np.empty(max_deg, np.int64)  # the nominal's shortfall per link, the trial order
+    cx_, cy_ = np.empty((C, steps)), np.empty((C, steps))  # each candidate's path
+    cv, part, done = (
+        np.empty((C, max_deg)),
+        np.empty(C),
+        np.empty(C, np.int64),
+    )  # its shortfalls, their sum, links tried
+    any_bad = False
+    # 3. per UAV with an at-risk link: its nominal command, then (if that breaks a barrier) the candidates
+    for i in range(n):
+        lo, m = deg[i], deg[i + 1] - deg[i]
+        if m == 0:
+            continue
+        ct, st = math.cos(theta[i]), math.sin(theta[i])
+        ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
+        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, zx, zy)
+        bad = 0.0
+        for k in range(m):
+            e = side_link[lo + k]
+            nv[k] = _shortfall(zx, zy, ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
+            bad += nv[k]
+        if not bad > 0.0:
+            continue
+        any_bad = True
+        for ia in range(n_a):
+            v = speed[i]
+            for s in range(steps):
+                v_next = min(max(v + a_set[ia] * dt, v_lo), v_hi)
+                a_step[ia, s] = h * (v + v_next)
+                v = v_next
+        for iw in range(n_w):
+            hx, hy = ct * w_ch[iw] - st * w_sh[iw], ct * w_sh[iw] + st * w_ch[iw]
+            for s in range(steps):
+                w_hx[iw, s], w_hy[iw, s] = hx, hy
+                hx, hy = hx * w_tc[iw] - hy * w_ts[iw], hx * w_ts[iw] + hy * w_tc[iw]
+        # argmin over c of total_c * 100 + gap_c (first index on ties), by branch and bound: the
+        # candidates in order of gap_c, the distance from nominal (a lower bound of the score, as
+        # total_c >= 0), and a candidate dropped as soon as its running total can no longer win
+        # (a sum of shortfalls >= 0 only grows, and rounding is monotone: the bound is exact).
+        for ia in range(n_a):
+            a_gap[ia] = abs(a_set[ia] - cmd_a[i]) / scale_a
+        for iw in range(n_w):
+            w_gap[iw] = abs(w_set[iw] - cmd_w[i]) / scale_w
+        for c in range(C):
+            gap[c] = a_gap[c // n_w] + w_gap[c % n_w]
+            o = c
+            while o > 0 and gap[order[o - 1]] > gap[c]:  # insertion sort, stable: ties keep index order
+                order[o] = order[o - 1]
+                o -= 1
+            order[o] = c
+        # The links tried worst first (by the nominal's shortfall: a candidate near nominal most likely
+        # fails there too); the sums that decide stay in link order (the per-link shortfalls are kept).
+        for k in range(m):
+            t = k
+            while t > 0 and nv[perm[t - 1]] < nv[k]:
+                perm[t] = perm[t - 1]
+                t -= 1
+            perm[t] = k
+        # Phase 1, in order of gap: each candidate's links until the first broken barrier, up to the first
+        # candidate that breaks none (total 0: the winner unless one nearer nominal has a smaller total).
+        best_score, best_c, best_total = math.inf, -1, math.inf
+        n_tried = 0
+        for o in range(C):
+            c = order[o]
+            ia, iw = c // n_w, c % n_w
+            x, y = q[i, 0], q[i, 1]
+            for s in range(steps):
+                x = x + a_step[ia, s] * w_hx[iw, s]
+                y = y + a_step[ia, s] * w_hy[iw, s]
+                cx_[c, s], cy_[c, s] = x, y
+            n_tried = o + 1
+            part[c], done[c] = 0.0, m
+            for t in range(m):
+                k = perm[t]
+                e = side_link[lo + k]
+                v = _shortfall(cx_[c], cy_[c], ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
+                cv[c, k] = v
+                part[c] += v
+                if v > 0.0:
+                    done[c] = t + 1
+                    break
+            if part[c] == 0.0:
+                best_score, best_c, best_total = gap[c], c, 0.0
+                break
+        # Phase 2: the candidates tried before it, by branch and bound. A running sum over the links in
+        # another order than the deciding one may round differently: one drops out only when its bound
+        # beats the best by 1e-12 (relative), far beyond rounding, and the winner's score is its exact one.
+        for o in range(n_tried):
+            c = order[o]
+            if c == best_c:
+                continue
+            if gap[c] > best_score or (gap[c] == best_score and c > best_c):
+                break  # every later candidate is as far or farther
+            lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+            t = done[c]
+            while not lost and t < m:
+                k = perm[t]
+                e = side_link[lo + k]
+                v = _shortfall(cx_[c], cy_[c], ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
+                cv[c, k] = v
+                part[c] += v
+                lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+                t += 1
+            if lost:
+                continue
+            total = 0.0
+            for k in range(m):  # in link order, as the numpy path sums
+                total += cv[c, k]
+            score = total * 100.0 + gap[c]
+            if score < best_score or (score == best_score and c < best_c):
+                best_score, best_c, best_total = score, c, total
+        if best_total < bad:
+            a_out[i], w_out[i] = a_set[best_c // n_w], w_set[best_c % n_w]
+            active[i] = True
+    return a_out, w_out, active, any_bad
+
+
+def lookahead_filter(
+    q: np.ndarray,
+    p: np.ndarray,
+    speed: np.ndarray,
+    theta: np.ndarray,
+    cmd_a: np.ndarray,
+    cmd_w: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    dq: np.ndarray,
+    dist: np.ndarray,
+    initial: np.ndarray,
+    *,
+    a_set: np.ndarray,
+    w_set: np.ndarray,
+    scale: tuple[float, float],
+    r_safe: float,
+    R_safe: float,
+    speed_limits: tuple[float, float],
+    dt: float,
+    steps: int,
+    link_steps: int,
+    H: float,
+    H_link: float,
+    close2: float,
+    stretch: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The look-ahead barrier filter (:class:`.SafetyFilter`) in one pass per
+    UAV: the screen over the links (a, b), then each UAV's at-risk links
+    against its nominal command and, where that breaks a barrier, against the
+    candidates, every a of a_set with every w of w_set (in that order, a
+    major), by branch and bound.
+
+    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad; cmd_a, cmd_w: (N,) the
+    nominal command, m/s^2, rad/s; dq (L, 2), dist (L,): q_b - q_a and its
+    length, m; initial: (L,) bool, the links of G_0; scale: the spans of a and
+    w that weigh the distance from nominal; r_safe, R_safe: r + margin and R -
+    margin, m; dt, steps, link_steps: the sampling step (s) and the samples of
+    the r and R barriers; H, H_link: their horizons, s; close2, stretch: the
+    screen's thresholds, the squared closest approach (m^2) and the link
+    length (m) beyond which a link is at risk. Returns the filtered a, w (N,)
+    (copies), where the filter changed them (N,) bool, and whether any UAV's
+    nominal command broke a barrier. Equal, bit for bit, to the numpy path.
+    """
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
+        np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
+        np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
+        a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
+        np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
+        r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
+    )  # fmt: skip
+    return out
