@@ -11,7 +11,7 @@ from mjtrack.core import reference
 from mjtrack.core.comms import LinkFailure, Network, fade_probability
 from mjtrack.core.estimation import kcf_update
 from mjtrack.core.motion import cv_matrices
-from mjtrack.core.network import proximity_graph
+from mjtrack.core.network import DENSE_MAX_N, proximity_graph, subgraph
 
 T = 0.1
 
@@ -119,6 +119,55 @@ def test_hold_bridges_a_lost_packet_with_the_last_one_predicted_forward():
             assert not held.any()
         other = (box.i == 0) & (box.j == 2)
         assert other.sum() == 1 and box.age[other] == 0  # 0 - 2 (200 m) is not failed
+
+
+@pytest.mark.parametrize("n", [4, DENSE_MAX_N, DENSE_MAX_N + 1, 150])  # both sides of the dense/sparse switch
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(packet_loss=0.3),
+        dict(packet_loss=0.3, loss_model="gilbert_elliott", mean_burst_ticks=5.0, fade_start_m=250.0, latency_ticks=2),
+        dict(packet_loss=0.2, loss_model="gilbert_elliott", mean_burst_ticks=3.0, stale="hold", max_age_ticks=4,
+             link_failures=[LinkFailure(0, 2, 3, 30), LinkFailure(3, 1, 10, 12)]),
+        dict(packet_loss=0.1, fade_start_m=200.0, latency_ticks=1, stale={"estimate": "hold"}, channels=["state"]),
+        dict(packet_loss=0.5, loss_model="gilbert_elliott", latency_ticks=3, stale={"state": "hold"}, max_age_ticks=5),
+        dict(packet_loss=1.0, loss_model="gilbert_elliott", stale="hold"),
+    ],
+)  # fmt: skip
+def test_the_compiled_exchange_equals_the_numpy_steps(n, kw):
+    """kernels.link_exchange (every run's exchange) against the numpy path of
+    Network on random moving teams whose links come, go and come back, and
+    whose UAV 1 falls silent: every output identical, tick by tick."""
+    blocks = (("state", "state"), ("est", "estimate"), ("est2", "estimate"))
+    out = []
+    for compiled in (True, False):
+        rng = np.random.default_rng(7)
+        net = Network(n, T, 350.0, np.random.default_rng(8), blocks, compiled=compiled, **kw)
+        q = rng.uniform(0, 800 if n < 20 else 2500, (n, 2))
+        ticks = []
+        for k in range(40):
+            q = q + rng.normal(0, 40, (n, 2))
+            g = proximity_graph(q, 350.0)
+            if k >= 20:
+                g = subgraph(g, (g.a != 1) & (g.b != 1))
+            ticks.append(net.exchange(k, g, rng.normal(size=(n, 12))))
+        out.append(ticks)
+    used = 0
+    for c, r in zip(*out):
+        np.testing.assert_array_equal(c.delivered, r.delivered)
+        np.testing.assert_array_equal(c.edge_age, r.edge_age)
+        assert c.inboxes.keys() == r.inboxes.keys()
+        for name, box in c.inboxes.items():
+            ref = r.inboxes[name]
+            if box is None or ref is None:
+                assert box is ref is None
+                continue
+            for field in ("i", "j", "x", "age"):
+                np.testing.assert_array_equal(getattr(box, field), getattr(ref, field), err_msg=f"{name}.{field}")
+            f = np.random.default_rng(0).normal(size=(box.i.size, 3))
+            np.testing.assert_allclose(box.sum(f), ref.sum(f), rtol=1e-12, atol=1e-12)
+            used += box.i.size
+    assert (used > 0) == (kw["packet_loss"] < 1.0)
 
 
 # -- the filter and the controller with messages ----------------------------------------------------

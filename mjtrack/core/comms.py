@@ -41,24 +41,30 @@ all of them: a packet carries both messages); the others deliver every
 message at once, from the current graph. Draws come from the run's own
 ``comms`` stream, so turning faults on never shifts the target's or the
 sensors' random numbers. Everything is vectorised over the directed links
-of G(q): the loss chains, the packets in flight and the held messages are
-arrays aligned with them, remapped (by pair key) only on the ticks where the
-link set changes, and the payloads of the last ticks are kept once per UAV.
+of G(q), and the payloads of the last ticks are kept once per UAV. Each
+tick's per-link work (draws to outcomes, the chains, the packets in flight,
+the messages used) is one compiled pass (:func:`.kernels.link_exchange`,
+loaded only by runs with faults) that keeps the current links' state in
+arrays aligned with them, carried over by merging the sorted link lists;
+the per-pair tables hold only the links out of range. The numpy steps it
+replaces are kept as its reference (``Network(..., compiled=False)``):
+the same draws, the same results.
 """
 
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .network import DENSE_MAX_N, Graph, pair_keys
 
-__all__ = ["Inbox", "Exchange", "Network", "LinkFailure", "fade_probability", "CHANNELS"]
+__all__ = ["Inbox", "Exchange", "Network", "LinkFailure", "fade_probability", "incidence", "CHANNELS"]
 
 _NEVER = np.iinfo(np.int64).min // 4  # a tick long before any run
+_NO_KEYS, _NO_OK, _NO_DRAWS = np.empty(0, np.int64), np.empty(0, bool), np.empty(0)  # (kernel arguments unused)
 
 #: The two messages of a packet.
 CHANNELS = ("estimate", "state")
@@ -86,12 +92,13 @@ class Inbox:
 
     __slots__ = ("_scatter", "age", "i", "j", "n", "x")
 
-    def __init__(self, n: int, i: np.ndarray, j: np.ndarray, x: np.ndarray, age: np.ndarray):
+    def __init__(
+        self, n: int, i: np.ndarray, j: np.ndarray, x: np.ndarray, age: np.ndarray, scatter: np.ndarray | None = None
+    ):
         self.n, self.i, self.j, self.x, self.age = n, i, j, x, age
-        self._scatter: np.ndarray | None = None
-        if n <= DENSE_MAX_N:
-            self._scatter = np.zeros((n, i.size))
-            self._scatter[i, np.arange(i.size)] = 1.0
+        self._scatter = scatter  # (the inboxes of a tick with the same entries share one: :func:`incidence`)
+        if scatter is None and n <= DENSE_MAX_N:
+            self._scatter = incidence(n, i)
 
     @property
     def degree(self) -> np.ndarray:
@@ -108,6 +115,14 @@ class Inbox:
         for c in range(f.shape[1]):
             out[:, c] = np.bincount(self.i, weights=f[:, c], minlength=self.n)
         return out
+
+
+def incidence(n: int, i: np.ndarray) -> np.ndarray:
+    """(N, E) 1 at (i[e], e), else 0: its product with per-entry values (E, d)
+    is their sums per receiver (N, d)."""
+    out = np.zeros((n, i.size))
+    out[i, np.arange(i.size)] = 1.0
+    return out
 
 
 class Exchange(NamedTuple):
@@ -146,7 +161,9 @@ class Network:
     them all); packet_loss, loss_model, mean_burst_ticks, fade_start_m,
     latency_ticks, max_age_ticks, channels: as the ``comms`` keys; stale:
     ``drop`` or ``hold``, or one of them per channel; link_failures: the
-    scheduled :class:`LinkFailure` s.
+    scheduled :class:`LinkFailure` s; compiled: exchange with the compiled
+    pass of :func:`.kernels.link_exchange` (False: the numpy steps it is
+    tested against; the same draws and results).
     """
 
     def __init__(
@@ -166,6 +183,7 @@ class Network:
         max_age_ticks: int = 10,
         channels: Sequence[str] = CHANNELS,
         link_failures: Sequence[LinkFailure] = (),
+        compiled: bool = True,
     ):
         if loss_model not in ("iid", "gilbert_elliott"):
             raise ValueError(f"unknown loss model {loss_model!r}: iid or gilbert_elliott")
@@ -200,6 +218,25 @@ class Network:
         self._ring = np.zeros((len(self.blocks), self._H * n, 4))  # per block, rows slot * N + UAV
         lam = 1.0 - self._g_to_b - self._b_to_g  # the chain's one-step autocorrelation
         self._lam = lam
+        # The compiled pass, loaded here: a run with faults pays numba's import (about 0.1 s, once a
+        # process) while it is built; a run without them never does. It holds the state of the current
+        # links in arrays aligned with them (the tables above keep only the links out of range).
+        self._kernel: Any = None
+        if compiled:
+            from . import kernels
+
+            self._kernel = kernels.link_exchange
+            fade = fade_start_m is not None
+            self._fp = np.array([self.loss, lam, fade_start_m if fade else 0.0, self.R])
+            first = int(self.stale[self.channels[0]] == "hold") if self.channels else 0  # (the records' age)
+            used = {self.stale[c] for c in self.channels}
+            self._ip = np.array(
+                [n, 0, 0, self._H, self.max_age, ge, fade, self.latency > 0, first, "drop" in used, "hold" in used],
+                np.int64,
+            )
+            self._fail = np.array([list(f) for f in self.failures], np.int64).reshape(-1, 4)
+            # last tick's links (keys a N + b) and their state (2L,): chain, tick drawn, newest send tick
+            self._links: tuple[np.ndarray, ...] = (_NO_KEYS, np.empty(0, bool), _NO_KEYS, _NO_KEYS)
 
     def _lost(self, k: int, graph: Graph, keys: np.ndarray, recv: np.ndarray, send: np.ndarray) -> np.ndarray:
         """(2L,) True where this tick's packet on a directed link is lost."""
@@ -236,6 +273,52 @@ class Network:
         neither sends nor receives); payload: (N, 4 B) every UAV's blocks
         (see the class doc); alive: (N,) or None (unused: the graph says it).
         """
+        if self._kernel is None:
+            return self._exchange_numpy(k, graph, payload)
+        n, latency = self.n, self.latency
+        e = 2 * graph.a.size
+        u_loss = self.rng.random(e)  # (the numpy path's draws, in its order)
+        two = self.loss_model == "gilbert_elliott" and self.fade_start is not None  # (a second draw for the fading)
+        u_fade = self.rng.random(e) if two else _NO_DRAWS
+        k0 = k - latency
+        keys0, ok0 = _NO_KEYS, _NO_OK
+        if latency and self._flight and self._flight[0][0] <= k0:
+            _, keys0, ok0 = self._flight.popleft()
+        ip = self._ip
+        ip[1], ip[2] = k, k0
+        delivered, edge_age, ints, ages, count, *links = self._kernel(
+            graph.a, graph.b, graph.dist, u_loss, u_fade, self._fail, *self._links,
+            self._bad, self._drawn, self._last, keys0, ok0, self._fp, ip,
+        )  # fmt: skip
+        self._links = tuple(links)
+        if latency:
+            self._flight.append((k, links[0], delivered))
+        slot = k % self._H
+        self._ring[:, slot * n : (slot + 1) * n] = payload.reshape(n, -1, 4).transpose(1, 0, 2)
+        views: dict[str, tuple[Any, ...]] = {}
+        boxes: dict[str, Inbox | None] = {}
+        for b, (name, ch, _cols) in enumerate(self.blocks):
+            if ch not in self.channels:
+                boxes[name] = None
+                continue
+            policy = self.stale[ch]
+            if policy not in views:  # (the blocks on one policy share its entries and their incidence)
+                p = int(policy == "hold")
+                c = int(count[p])
+                i = ints[p, 0, :c]
+                scatter = incidence(n, i) if n <= DENSE_MAX_N else None
+                views[policy] = (i, ints[p, 1, :c], ints[p, 2, :c], ages[p, :c], scatter)
+            i, j, rows, age, scatter = views[policy]
+            x = self._ring[b].take(rows, axis=0)  # (E, 4): the messages as sent
+            if policy == "hold":  # brought to now: position + age T velocity (column by column: faster)
+                lead = age * self.T
+                x[:, 0] += lead * x[:, 2]
+                x[:, 1] += lead * x[:, 3]
+            boxes[name] = Inbox(n, i, j, x, age, scatter)
+        return Exchange(delivered, edge_age, boxes)
+
+    def _exchange_numpy(self, k: int, graph: Graph, payload: np.ndarray) -> Exchange:
+        """:meth:`exchange` in numpy, step by step (the reference of the compiled pass)."""
         recv, send = graph.i, graph.j  # directed links j -> i: the links (a <- b), then reversed
         keys = pair_keys(recv, send, self.n)
         delivered = ~self._lost(k, graph, keys, recv, send)

@@ -41,6 +41,7 @@ __all__ = [
     "potential_pass",
     "potential_energy",
     "max_link_distance",
+    "link_exchange",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -349,4 +350,256 @@ def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     """max_e ||q_b - q_a|| over the links (a, b) at each of K instants:
     q (K, N, 2) m -> (K,) m (0 without links)."""
     out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b)
+    return out
+
+
+@_jit
+def _carry(
+    a: np.ndarray,
+    b: np.ndarray,
+    n: int,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    ge: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """This tick's links' keys a N + b and state (see :func:`link_exchange`):
+    carried over from last tick's (both lists sorted by key), or read from the
+    per-pair tables for a link back in range; a link gone out of range leaves
+    its state there. (Only the few links that come and go touch the N^2
+    tables: gathering every link's state from them was a cache miss per link,
+    most of the exchange at N = 1024.)"""
+    L, Lp = a.size, prev.size
+    ukey = np.empty(L, np.int64)
+    s_bad = np.zeros(2 * L, np.bool_)
+    s_drawn = np.empty(2 * L, np.int64)
+    s_last = np.empty(2 * L, np.int64)
+    p = 0
+    for l in range(L + 1):
+        key = a[l] * n + b[l] if l < L else n * n  # (past every key: flushes the rest of last tick's)
+        while p < Lp and prev[p] < key:  # gone: to the tables
+            ka = prev[p]
+            kb = (ka % n) * n + ka // n
+            last[ka], last[kb] = st_last[p], st_last[Lp + p]
+            if ge:
+                bad[ka], bad[kb], drawn[ka], drawn[kb] = st_bad[p], st_bad[Lp + p], st_drawn[p], st_drawn[Lp + p]
+            p += 1
+        if l == L:
+            break
+        ukey[l] = key
+        if p < Lp and prev[p] == key:  # stayed
+            s_last[l], s_last[L + l] = st_last[p], st_last[Lp + p]
+            if ge:
+                s_bad[l], s_bad[L + l] = st_bad[p], st_bad[Lp + p]
+                s_drawn[l], s_drawn[L + l] = st_drawn[p], st_drawn[Lp + p]
+            p += 1
+        else:  # new, or back
+            kb = b[l] * n + a[l]
+            s_last[l], s_last[L + l] = last[key], last[kb]
+            if ge:
+                s_bad[l], s_bad[L + l], s_drawn[l], s_drawn[L + l] = bad[key], bad[kb], drawn[key], drawn[kb]
+    return ukey, s_bad, s_drawn, s_last
+
+
+@_jit
+def _draw(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    s_bad: np.ndarray,
+    s_drawn: np.ndarray,
+    fp: np.ndarray,
+    k: int,
+    ge: bool,
+    fade: bool,
+) -> np.ndarray:
+    """(2L,) whether each directed link's packet gets through; advances the
+    Gilbert-Elliott chains in s_bad, s_drawn. Without data-dependent
+    branches (bitwise | on the outcomes): a loss is a coin flip, and a
+    mispredicted branch per draw cost more than the rest of the pass."""
+    loss, lam, fade_start, R = fp[0], fp[1], fp[2], fp[3]
+    L = a.size
+    f_link = np.ones(L)
+    if fade:  # the raised cosine of comms.fade_probability, once per link (1 and 0 exactly at its ends: no cos)
+        for l in range(L):
+            x = (dist[l] - fade_start) / (R - fade_start)
+            if x > 0.0:
+                f_link[l] = 0.0 if x >= 1.0 else 0.5 * (1.0 + math.cos(math.pi * x))
+    delivered = np.empty(2 * L, np.bool_)
+    for e in range(2 * L):
+        l = e if e < L else e - L
+        if ge:  # the chain advanced in closed form over the m ticks since it was last drawn
+            m = k - s_drawn[e]
+            decay = lam if m == 1 else lam ** float(m)  # (m = 1, a link that stayed: no pow, the same value)
+            lost = u_loss[e] < loss + ((1.0 * s_bad[e]) - loss) * decay
+            s_bad[e], s_drawn[e] = lost, k
+            if fade:
+                lost = lost | (u_fade[e] >= f_link[l])
+        else:
+            lost = u_loss[e] >= (1.0 - loss) * f_link[l]
+        delivered[e] = not lost
+    for c in range(fail.shape[0]):  # scheduled failures: every packet on the link is lost
+        if fail[c, 2] <= k < fail[c, 3]:
+            for l in range(L):
+                if (a[l] == fail[c, 0] and b[l] == fail[c, 1]) or (a[l] == fail[c, 1] and b[l] == fail[c, 0]):
+                    delivered[l] = delivered[L + l] = False
+    return delivered
+
+
+@_jit
+def _arrive(
+    ukey: np.ndarray,
+    delivered: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    s_last: np.ndarray,
+    last: np.ndarray,
+    n: int,
+    k: int,
+    k0: int,
+    latency: bool,
+) -> None:
+    """The packets that arrive now set their links' newest send tick: those
+    sent ``latency`` ticks ago (keys0, ok0; keys sorted, as ukey), or now."""
+    L = ukey.size
+    if latency:
+        L0 = keys0.size
+        q = 0
+        for t in range(L0):
+            key = keys0[t]
+            while q < L and ukey[q] < key:
+                q += 1
+            if q < L and ukey[q] == key:
+                s_last[q] = k0 if ok0[t] else s_last[q]
+                s_last[L + q] = k0 if ok0[L0 + t] else s_last[L + q]
+            else:  # (a link out of range now: its table entry)
+                if ok0[t]:
+                    last[key] = k0
+                if ok0[L0 + t]:
+                    last[(key % n) * n + key // n] = k0
+    else:
+        for e in range(2 * L):
+            s_last[e] = k if delivered[e] else s_last[e]
+
+
+@_jit
+def _select(
+    a: np.ndarray, b: np.ndarray, s_last: np.ndarray, ip: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per policy (0: drop, 1: hold) the messages used (see
+    :func:`link_exchange`), compacted without branches: every entry is
+    written at the next free column, which advances if the entry is used."""
+    n, k, k0, H, max_age, age_policy = ip[0], ip[1], ip[2], ip[3], ip[4], ip[8]
+    want_drop, want_hold = ip[9] != 0, ip[10] != 0
+    L = a.size
+    E = 2 * L
+    ints = np.empty((2, 3, E), np.intp)
+    age = np.empty((2, E))
+    edge_age = np.empty(E)
+    c0 = c1 = 0
+    oldest, now_slot = k - max_age, k % H
+    for e in range(E):
+        l = e if e < L else e - L
+        i, j = (a[l], b[l]) if e < L else (b[l], a[l])
+        d = k - s_last[e]
+        # the ring slot of tick k - d, (k - d) % H without a division (right where d < H, as for every
+        # message used: d <= max(latency, max_age) < H)
+        row = (now_slot - d + (H if now_slot < d else 0)) * n + j
+        use0, use1 = k - d == k0, k - d >= oldest
+        if want_drop:
+            ints[0, 0, c0], ints[0, 1, c0], ints[0, 2, c0], age[0, c0] = i, j, row, d
+            c0 += use0
+        if want_hold:
+            ints[1, 0, c1], ints[1, 1, c1], ints[1, 2, c1], age[1, c1] = i, j, row, d
+            c1 += use1
+        edge_age[e] = d if (use1 if age_policy else use0) else np.nan
+    return edge_age, ints, age, np.array([c0, c1], np.int64)
+
+
+@_jit
+def _link_exchange(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    fp: np.ndarray,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    # (scalars packed: the dispatcher type-checks every argument, and this runs every tick)
+    n, k, k0 = ip[0], ip[1], ip[2]
+    ge, fade, latency = ip[5] != 0, ip[6] != 0, ip[7] != 0
+    ukey, s_bad, s_drawn, s_last = _carry(a, b, n, prev, st_bad, st_drawn, st_last, bad, drawn, last, ge)
+    delivered = _draw(a, b, dist, u_loss, u_fade, fail, s_bad, s_drawn, fp, k, ge, fade)
+    _arrive(ukey, delivered, keys0, ok0, s_last, last, n, k, k0, latency)
+    edge_age, ints, age, count = _select(a, b, s_last, ip)
+    return delivered, edge_age, ints, age, count, ukey, s_bad, s_drawn, s_last
+
+
+def link_exchange(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    fp: np.ndarray,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    """One tick of :meth:`.comms.Network.exchange`'s per-link work, one pass
+    over the directed links (the links (a, b), then reversed) per step:
+    what its numpy path (``Network(..., compiled=False)``) computes, from
+    the same uniform draws.
+
+    a, b, dist: (L,) the links, in lexicographic order, and their lengths,
+    m; u_loss, u_fade: (2L,) the tick's uniform draws for the loss process
+    and for the range fading (u_fade: only with both Gilbert-Elliott and
+    fading); fail: (F, 4) int64 link failures (a, b, start, stop); prev:
+    (Lp,) int64 last tick's links as keys a N + b (sorted), and st_bad
+    (bool), st_drawn, st_last (int64): (2 Lp,) their state (Gilbert-Elliott
+    chain, tick it was drawn, send tick of the newest packet received);
+    bad, drawn, last: the same per directed pair (N * N, key receiver N +
+    sender), for the links out of range, updated in place; keys0, ok0:
+    (L0,) keys and (2 L0,) delivery of the packets that arrive now (sent
+    ``latency`` ticks ago); fp: (loss, lambda, fade_start, R); ip: (N, k,
+    k0 (the send tick of what arrives now), H (ring slots), max_age,
+    Gilbert-Elliott?, fading?, latency?, policy of the records' age (0
+    drop, 1 hold), drop used?, hold used?).
+
+    Returns delivered (2L,) bool; edge_age (2L,) ticks (NaN: none); ints
+    (2, 3, 2L) intp, age (2, 2L) ticks and count (2,): for policy p (0
+    drop: what arrives now; 1 hold: the newest within max_age) the first
+    count[p] columns (0 for a policy not used) are its messages' receivers, senders and ring rows
+    (slot N + sender), and their ages; then this tick's keys (L,) and state
+    (2L,) bad, drawn, last, to pass back as prev and st_* next tick.
+    """
+    out: tuple[np.ndarray, ...] = _link_exchange(
+        a, b, dist, u_loss, u_fade, fail, prev, st_bad, st_drawn, st_last, bad, drawn, last, keys0, ok0, fp, ip
+    )
     return out
