@@ -64,7 +64,7 @@ from .network import DENSE_MAX_N, Graph, pair_keys
 __all__ = ["Inbox", "Exchange", "Network", "LinkFailure", "fade_probability", "incidence", "CHANNELS"]
 
 _NEVER = np.iinfo(np.int64).min // 4  # a tick long before any run
-_NO_KEYS, _NO_OK, _NO_DRAWS = np.empty(0, np.int64), np.empty(0, bool), np.empty(0)  # (kernel arguments unused)
+_NO_KEYS, _NO_OK = np.empty(0, np.int64), np.empty(0, bool)  # (kernel arguments unused)
 
 #: The two messages of a packet.
 CHANNELS = ("estimate", "state")
@@ -227,12 +227,17 @@ class Network:
 
             self._kernel = kernels.link_exchange
             fade = fade_start_m is not None
-            self._fp = np.array([self.loss, lam, fade_start_m if fade else 0.0, self.R])
+            self._two_draws = ge and fade  # (a second draw per packet for the fading)
+            self._fp = np.array([self.loss, lam, fade_start_m if fade else 0.0, self.R, self.T])
             first = int(self.stale[self.channels[0]] == "hold") if self.channels else 0  # (the records' age)
             used = {self.stale[c] for c in self.channels}
             self._ip = np.array(
-                [n, 0, 0, self._H, self.max_age, ge, fade, self.latency > 0, first, "drop" in used, "hold" in used],
+                [n, 0, 0, self._H, self.max_age, ge, fade, self.latency > 0, first, "drop" in used, "hold" in used,
+                 n <= DENSE_MAX_N],
                 np.int64,
+            )  # fmt: skip
+            self._policy = np.array(
+                [(self.stale[ch] == "hold") if ch in self.channels else -1 for _, ch, _ in self.blocks], np.int64
             )
             self._fail = np.array([list(f) for f in self.failures], np.int64).reshape(-1, 4)
             # last tick's links (keys a N + b) and their state (2L,): chain, tick drawn, newest send tick
@@ -277,44 +282,30 @@ class Network:
             return self._exchange_numpy(k, graph, payload)
         n, latency = self.n, self.latency
         e = 2 * graph.a.size
-        u_loss = self.rng.random(e)  # (the numpy path's draws, in its order)
-        two = self.loss_model == "gilbert_elliott" and self.fade_start is not None  # (a second draw for the fading)
-        u_fade = self.rng.random(e) if two else _NO_DRAWS
+        # the numpy path's draws, in its order (one call: a Generator's random(2 e) is random(e) twice)
+        draws = self.rng.random(2 * e if self._two_draws else e)
         k0 = k - latency
         keys0, ok0 = _NO_KEYS, _NO_OK
         if latency and self._flight and self._flight[0][0] <= k0:
             _, keys0, ok0 = self._flight.popleft()
         ip = self._ip
         ip[1], ip[2] = k, k0
-        delivered, edge_age, ints, ages, count, *links = self._kernel(
-            graph.a, graph.b, graph.dist, u_loss, u_fade, self._fail, *self._links,
-            self._bad, self._drawn, self._last, keys0, ok0, self._fp, ip,
+        delivered, edge_age, ij, x, age, scatter, count, *links = self._kernel(
+            graph.a, graph.b, graph.dist, draws[:e], draws[e:], self._fail, *self._links,
+            self._bad, self._drawn, self._last, keys0, ok0, self._ring, payload, self._policy, self._fp, ip,
         )  # fmt: skip
         self._links = tuple(links)
         if latency:
             self._flight.append((k, links[0], delivered))
-        slot = k % self._H
-        self._ring[:, slot * n : (slot + 1) * n] = payload.reshape(n, -1, 4).transpose(1, 0, 2)
-        views: dict[str, tuple[Any, ...]] = {}
         boxes: dict[str, Inbox | None] = {}
-        for b, (name, ch, _cols) in enumerate(self.blocks):
-            if ch not in self.channels:
+        for b, (name, _ch, _cols) in enumerate(self.blocks):
+            p = self._policy[b]
+            if p < 0:
                 boxes[name] = None
                 continue
-            policy = self.stale[ch]
-            if policy not in views:  # (the blocks on one policy share its entries and their incidence)
-                p = int(policy == "hold")
-                c = int(count[p])
-                i = ints[p, 0, :c]
-                scatter = incidence(n, i) if n <= DENSE_MAX_N else None
-                views[policy] = (i, ints[p, 1, :c], ints[p, 2, :c], ages[p, :c], scatter)
-            i, j, rows, age, scatter = views[policy]
-            x = self._ring[b].take(rows, axis=0)  # (E, 4): the messages as sent
-            if policy == "hold":  # brought to now: position + age T velocity (column by column: faster)
-                lead = age * self.T
-                x[:, 0] += lead * x[:, 2]
-                x[:, 1] += lead * x[:, 3]
-            boxes[name] = Inbox(n, i, j, x, age, scatter)
+            c = count[p]
+            i = ij[p, 0, :c]
+            boxes[name] = Inbox(n, i, ij[p, 1, :c], x[b, :c], age[p, :c], scatter[p, :, :c] if scatter.size else None)
         return Exchange(delivered, edge_age, boxes)
 
     def _exchange_numpy(self, k: int, graph: Graph, payload: np.ndarray) -> Exchange:

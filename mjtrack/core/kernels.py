@@ -491,19 +491,28 @@ def _arrive(
 
 @_jit
 def _select(
-    a: np.ndarray, b: np.ndarray, s_last: np.ndarray, ip: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per policy (0: drop, 1: hold) the messages used (see
-    :func:`link_exchange`), compacted without branches: every entry is
+    a: np.ndarray,
+    b: np.ndarray,
+    s_last: np.ndarray,
+    ring: np.ndarray,
+    policy: np.ndarray,
+    T: float,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per policy (0: drop, 1: hold) the messages used and their contents
+    (see :func:`link_exchange`), compacted without branches: every entry is
     written at the next free column, which advances if the entry is used."""
-    n, k, k0, H, max_age, age_policy = ip[0], ip[1], ip[2], ip[3], ip[4], ip[8]
+    n, k, k0, H, max_age, age_policy, dense = ip[0], ip[1], ip[2], ip[3], ip[4], ip[8], ip[11] != 0
     want_drop, want_hold = ip[9] != 0, ip[10] != 0
-    L = a.size
+    L, B = a.size, ring.shape[0]
     E = 2 * L
-    ints = np.empty((2, 3, E), np.intp)
+    ij = np.empty((2, 2, E), np.intp)
+    rows = np.empty((2, E), np.int64)  # ring rows, slot N + sender
+    x = np.empty((B, E, 4))  # (each block is on one policy)
     age = np.empty((2, E))
+    scatter = np.zeros((2, n, E) if dense else (2, 0, 0))
     edge_age = np.empty(E)
-    c0 = c1 = 0
+    c0 = c1 = 0  # (locals, not an array: the loop keeps them in registers)
     oldest, now_slot = k - max_age, k % H
     for e in range(E):
         l = e if e < L else e - L
@@ -513,14 +522,31 @@ def _select(
         # message used: d <= max(latency, max_age) < H)
         row = (now_slot - d + (H if now_slot < d else 0)) * n + j
         use0, use1 = k - d == k0, k - d >= oldest
+        edge_age[e] = d if (use1 if age_policy else use0) else np.nan
         if want_drop:
-            ints[0, 0, c0], ints[0, 1, c0], ints[0, 2, c0], age[0, c0] = i, j, row, d
+            ij[0, 0, c0], ij[0, 1, c0], rows[0, c0], age[0, c0] = i, j, row, d
+            if dense:
+                scatter[0, i, c0] = 1.0 if use0 else 0.0  # (a column not used is overwritten next)
             c0 += use0
         if want_hold:
-            ints[1, 0, c1], ints[1, 1, c1], ints[1, 2, c1], age[1, c1] = i, j, row, d
+            ij[1, 0, c1], ij[1, 1, c1], rows[1, c1], age[1, c1] = i, j, row, d
+            if dense:
+                scatter[1, i, c1] = 1.0 if use1 else 0.0
             c1 += use1
-        edge_age[e] = d if (use1 if age_policy else use0) else np.nan
-    return edge_age, ints, age, np.array([c0, c1], np.int64)
+    count = np.array([c0, c1], np.int64)
+    for blk in range(B):  # the messages, block by block (a tight gather each)
+        p = policy[blk]
+        if p < 0:
+            continue
+        for c in range(count[p]):
+            r = rows[p, c]
+            for col in range(4):
+                x[blk, c, col] = ring[blk, r, col]
+            if p == 1:  # held: brought to now, position + age T velocity
+                lead = age[p, c] * T
+                x[blk, c, 0] += lead * x[blk, c, 2]
+                x[blk, c, 1] += lead * x[blk, c, 3]
+    return edge_age, ij, x, age, scatter, count
 
 
 @_jit
@@ -540,6 +566,9 @@ def _link_exchange(
     last: np.ndarray,
     keys0: np.ndarray,
     ok0: np.ndarray,
+    ring: np.ndarray,
+    payload: np.ndarray,
+    policy: np.ndarray,
     fp: np.ndarray,
     ip: np.ndarray,
 ) -> tuple[np.ndarray, ...]:
@@ -549,8 +578,13 @@ def _link_exchange(
     ukey, s_bad, s_drawn, s_last = _carry(a, b, n, prev, st_bad, st_drawn, st_last, bad, drawn, last, ge)
     delivered = _draw(a, b, dist, u_loss, u_fade, fail, s_bad, s_drawn, fp, k, ge, fade)
     _arrive(ukey, delivered, keys0, ok0, s_last, last, n, k, k0, latency)
-    edge_age, ints, age, count = _select(a, b, s_last, ip)
-    return delivered, edge_age, ints, age, count, ukey, s_bad, s_drawn, s_last
+    slot = k % ip[3]  # this tick's payload, into the ring of the last ticks'
+    for blk in range(ring.shape[0]):
+        for u in range(n):
+            for col in range(4):
+                ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
+    edge_age, ij, x, age, scatter, count = _select(a, b, s_last, ring, policy, fp[4], ip)
+    return delivered, edge_age, ij, x, age, scatter, count, ukey, s_bad, s_drawn, s_last
 
 
 def link_exchange(
@@ -569,13 +603,15 @@ def link_exchange(
     last: np.ndarray,
     keys0: np.ndarray,
     ok0: np.ndarray,
+    ring: np.ndarray,
+    payload: np.ndarray,
+    policy: np.ndarray,
     fp: np.ndarray,
     ip: np.ndarray,
 ) -> tuple[np.ndarray, ...]:
-    """One tick of :meth:`.comms.Network.exchange`'s per-link work, one pass
-    over the directed links (the links (a, b), then reversed) per step:
-    what its numpy path (``Network(..., compiled=False)``) computes, from
-    the same uniform draws.
+    """One tick of :meth:`.comms.Network.exchange`: what its numpy steps
+    (``Network(..., compiled=False)``) compute, from the same uniform draws,
+    in a few passes over the directed links (the links (a, b), then reversed).
 
     a, b, dist: (L,) the links, in lexicographic order, and their lengths,
     m; u_loss, u_fade: (2L,) the tick's uniform draws for the loss process
@@ -587,19 +623,24 @@ def link_exchange(
     bad, drawn, last: the same per directed pair (N * N, key receiver N +
     sender), for the links out of range, updated in place; keys0, ok0:
     (L0,) keys and (2 L0,) delivery of the packets that arrive now (sent
-    ``latency`` ticks ago); fp: (loss, lambda, fade_start, R); ip: (N, k,
-    k0 (the send tick of what arrives now), H (ring slots), max_age,
-    Gilbert-Elliott?, fading?, latency?, policy of the records' age (0
-    drop, 1 hold), drop used?, hold used?).
+    ``latency`` ticks ago); ring: (B, H N, 4) the payloads of the last H
+    ticks (row slot N + UAV), this tick's written in from payload (N, 4 B);
+    policy: (B,) int64 each block's policy (0 drop, 1 hold, -1 not faulted);
+    fp: (loss, lambda, fade_start, R, T); ip: (N, k, k0 (the send tick of
+    what arrives now), H, max_age, Gilbert-Elliott?, fading?, latency?,
+    policy of the records' age, drop used?, hold used?, N <= DENSE_MAX_N?).
 
-    Returns delivered (2L,) bool; edge_age (2L,) ticks (NaN: none); ints
-    (2, 3, 2L) intp, age (2, 2L) ticks and count (2,): for policy p (0
-    drop: what arrives now; 1 hold: the newest within max_age) the first
-    count[p] columns (0 for a policy not used) are its messages' receivers, senders and ring rows
-    (slot N + sender), and their ages; then this tick's keys (L,) and state
-    (2L,) bad, drawn, last, to pass back as prev and st_* next tick.
+    Returns delivered (2L,) bool; edge_age (2L,) ticks (NaN: none); for
+    policy p (0 drop: what arrives now; 1 hold: the newest within max_age)
+    its count[p] (count: (2,)) messages, in the first columns of ij (2, 2,
+    2L) intp (receivers, senders), x (B, 2L, 4) (block b's messages on its
+    policy, a held one brought to now), age (2, 2L) ticks and, for small teams, scatter
+    (2, N, 2L) (their incidence, as :func:`.comms.incidence`; (2, 0, 0)
+    beyond); then this tick's keys (L,) and state (2L,) bad, drawn, last, to
+    pass back as prev and st_* next tick.
     """
     out: tuple[np.ndarray, ...] = _link_exchange(
-        a, b, dist, u_loss, u_fade, fail, prev, st_bad, st_drawn, st_last, bad, drawn, last, keys0, ok0, fp, ip
-    )
+        a, b, dist, u_loss, u_fade, fail, prev, st_bad, st_drawn, st_last, bad, drawn, last, keys0, ok0,
+        ring, payload, policy, fp, ip,
+    )  # fmt: skip
     return out
