@@ -70,6 +70,24 @@ def test_cell_list_equals_all_pairs_in_order(rng, n):
         np.testing.assert_array_equal(g.b, rb)
 
 
+@pytest.mark.parametrize("n", N_SIZES)
+def test_the_graph_of_the_live_agents_is_the_subgraph(rng, n):
+    """proximity_graph(q, R, alive) (in the cell list for large teams) equals
+    the whole graph with the links of the agents not alive taken out."""
+    from mjtrack.core.network import subgraph
+
+    for name, q in _layouts(rng, n):
+        alive = rng.random(n) < 0.7
+        g = proximity_graph(q, R)
+        want, got = subgraph(g, alive[g.a] & alive[g.b]), proximity_graph(q, R, alive)
+        for field in Graph._fields[1:]:
+            x, y = getattr(got, field), getattr(want, field)
+            if x is None or y is None:
+                assert x is y is None, (name, field)
+            else:
+                np.testing.assert_array_equal(x, y, err_msg=f"{name}: {field}")
+
+
 def test_cell_list_on_a_huge_spread_and_coincident_points(rng):
     q = np.vstack([rng.uniform(0, 500, (60, 2)), [[1e7, -1e7], [1e7, -1e7], [-3e6, 0.0]]])
     a, b, _, d = kernels.pairs_within(q, R)
@@ -128,6 +146,29 @@ def test_fused_pair_terms_equal_the_numpy_path(rng, n, method):
         args = (q, p, np.hypot(p[:, 0], p[:, 1]) + 20.0, rng.uniform(-3, 3, n), np.zeros((n, 4)))
         a1, a2 = ctl(*args, g), ctl(*args, sg)
         np.testing.assert_allclose(a1.u, a2.u, rtol=1e-12, atol=1e-11, err_msg=name)
+
+
+@pytest.mark.parametrize("n", N_SIZES)
+@pytest.mark.parametrize("method", ["paper", "flocking"])
+def test_message_terms_equal_the_numpy_path(rng, n, method):
+    """The controller's terms from the state messages received: the compiled
+    pass (large teams) against the numpy one, on random inboxes (some
+    messages lost, some held and stale, some from beyond R)."""
+    from mjtrack.core.comms import Inbox
+
+    for name, q in _layouts(rng, n):
+        q0 = q + rng.normal(0, 40, q.shape)
+        ctl = _controller(q0, method)
+        g = proximity_graph(q, R)
+        keep = rng.random(2 * g.n_links) < 0.7
+        i, j = g.i[keep], g.j[keep]
+        p = rng.normal(0, 20, (n, 2))
+        x = np.concatenate([q[j] + rng.normal(0, 30, (j.size, 2)), p[j] + rng.normal(0, 2, (j.size, 2))], axis=1)
+        box = Inbox(n, i, j, x, rng.integers(0, 3, j.size).astype(float))
+        ref = ctl._neighbour_terms(q, p, box)
+        np.testing.assert_allclose(ctl._message_terms(q, p, box), ref, rtol=1e-12, atol=1e-11, err_msg=name)
+        args = (q, p, np.hypot(p[:, 0], p[:, 1]) + 20.0, rng.uniform(-3, 3, n), np.zeros((n, 4)), g, box)
+        np.testing.assert_allclose(ctl(*args).u[:, 0], (ref - 0.04 * q - 0.4 * p)[:, 0], rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("n", N_SIZES)

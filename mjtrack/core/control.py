@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .comms import Inbox
-from .network import Graph, LinkSet, link_diff, link_sum
+from .network import DENSE_MAX_N, Graph, LinkSet, link_diff, link_sum
 
 __all__ = [
     "sigma_of_distance",
@@ -212,6 +212,21 @@ class PotentialController:
             u += self.b * np.sign(inbox.sum(dp))
         return u
 
+    def _message_terms(self, q: np.ndarray, p: np.ndarray, inbox: Inbox) -> np.ndarray:
+        """:meth:`_neighbour_terms` in one compiled pass over the messages
+        (:func:`.kernels.message_pass`), for large teams."""
+        from . import kernels  # (numba: loaded by large teams only)
+
+        paper = self.method == "paper"
+        force, vel = kernels.message_pass(
+            inbox.i, inbox.j, inbox.x, q, p, self.initial_links.table, self.n,
+            eps=self.eps, sigma_bands=(self._sr, self._sra, self._src, self._sR),
+            alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
+        )  # fmt: skip
+        if self.b:
+            force += self.b * np.sign(vel)
+        return force
+
     def _pair_terms(self, graph: Graph, p: np.ndarray) -> np.ndarray:
         """The potential force and the sgn velocity term of Eq. (15), (N, 2),
         from :func:`.kernels.potential_pass` (what :meth:`potential_force` and
@@ -247,7 +262,9 @@ class PotentialController:
         messages each UAV received when the network is imperfect (None: every
         neighbour's true state, this tick).
         """
-        if inbox is not None:
+        if inbox is not None and inbox.n > DENSE_MAX_N:  # a large team: one compiled pass over the messages
+            u = self._message_terms(q, p, inbox)
+        elif inbox is not None:
             u = self._neighbour_terms(q, p, inbox)
         elif graph.scatter is None:  # a large team: every pair term in one compiled pass over the links
             u = self._pair_terms(graph, p)

@@ -42,9 +42,11 @@ __all__ = [
     "potential_energy",
     "max_link_distance",
     "link_exchange",
+    "message_pass",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
+_EVERY = np.empty(0, np.bool_)  # (no mask: every agent)
 
 
 def _jit(f: F) -> F:
@@ -69,8 +71,9 @@ def _counting_sort(k: np.ndarray, v: np.ndarray, n: int) -> tuple[np.ndarray, np
 
 
 @_jit
-def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every pair a < b with ||q_b - q_a|| <= R, sorted by (a, b).
+def _links(q: np.ndarray, R: float, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair a < b with ||q_b - q_a|| <= R, sorted by (a, b) (only
+    between agents marked in ``alive``, unless it is empty).
 
     A cell list: agents sorted by their R x R cell; each cell is paired with
     itself and with 4 of its 8 neighbours (E, and the three cells of the next
@@ -131,11 +134,12 @@ def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                     h += ex * ex + ey * ey <= R2
     # exact test, original indices, a < b
     L = 0
+    every = alive.size == 0
     for e in range(h):
         s, t = ia[e], ib[e]
         ex, ey = qs[t, 0] - qs[s, 0], qs[t, 1] - qs[s, 1]
-        if math.sqrt(ex * ex + ey * ey) <= R:
-            i, j = order[s], order[t]
+        i, j = order[s], order[t]
+        if math.sqrt(ex * ex + ey * ey) <= R and (every or (alive[i] and alive[j])):
             ia[L], ib[L] = min(i, j), max(i, j)
             L += 1
     # (a, b) order: a radix sort, a stable counting sort by b, then by a
@@ -151,11 +155,15 @@ def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return a_out, b_out, dq, d
 
 
-def pairs_within(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def pairs_within(
+    q: np.ndarray, R: float, alive: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Links of the proximity graph: every pair a < b with ||q_b - q_a|| <= R,
-    in lexicographic (a, b) order. q: (N, 2) m; R: m. Returns a, b (L,) intp,
-    dq = q_b - q_a (L, 2) m, dist (L,) m."""
-    a, b, dq, d = _links(np.ascontiguousarray(q, dtype=float), float(R))
+    in lexicographic (a, b) order. q: (N, 2) m; R: m; alive: (N,) bool, only
+    the pairs of agents marked (None: all). Returns a, b (L,) intp, dq = q_b -
+    q_a (L, 2) m, dist (L,) m."""
+    live = _EVERY if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
+    a, b, dq, d = _links(np.ascontiguousarray(q, dtype=float), float(R), live)
     return a.astype(np.intp, copy=False), b.astype(np.intp, copy=False), dq, d
 
 
@@ -275,6 +283,82 @@ def potential_pass(
         eps, sr, sra, src, sR, np.array(bands, float), alpha1, alpha2, attract, align_all,
     )  # fmt: skip
     return force, vel, mask
+
+
+@_jit
+def _message_pass(
+    i_: np.ndarray,
+    j_: np.ndarray,
+    x: np.ndarray,
+    q: np.ndarray,
+    p: np.ndarray,
+    table: np.ndarray,
+    n: int,
+    fp: np.ndarray,
+    attract: bool,
+    align_all: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    eps, sr, sra, src, sR, alpha1, alpha2 = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    k_rep = math.pi / (sra - sr)
+    k_att = math.pi / (sR - src)
+    force = np.zeros((n, 2))
+    vel = np.zeros((n, 2))
+    for e in range(i_.size):
+        i, j = i_[e], j_[e]
+        dx, dy = x[e, 0] - q[i, 0], x[e, 1] - q[i, 1]  # q_ij as UAV i knows it
+        d = math.hypot(dx, dy)
+        initial = attract and table[i * n + j]  # j in N_i^0 (the paper's controller)
+        root = math.sqrt(1.0 + eps * (d * d))
+        s = (root - 1.0) / eps  # ||q_ij||_sigma
+        coef = 0.0
+        if sr < s < sra:  # phi_a, every neighbour                                  Eq. (14a)
+            coef = -alpha1 * math.sin(k_rep * (s - sr))
+        if initial and src < s < sR:  # phi_c, initial links only                    Eq. (14b)
+            coef += alpha2 * math.sin(k_att * (s - src))
+        c = coef / root  # phi sigma_eps(q_ij) = coef q_ij / root                     Eq. (15)
+        force[i, 0] += c * dx
+        force[i, 1] += c * dy
+        if align_all or initial:  # sum (p_j - p_i) of the sgn term
+            vel[i, 0] += x[e, 2] - p[i, 0]
+            vel[i, 1] += x[e, 3] - p[i, 1]
+    return force, vel
+
+
+def message_pass(
+    i: np.ndarray,
+    j: np.ndarray,
+    x: np.ndarray,
+    q: np.ndarray,
+    p: np.ndarray,
+    initial_table: np.ndarray,
+    n: int,
+    *,
+    eps: float,
+    sigma_bands: tuple[float, float, float, float],
+    alpha1: float,
+    alpha2: float,
+    attract: bool,
+    align_all: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The controller's neighbour terms of Eq. (15) from the state messages
+    received (:class:`.comms.Inbox`), one pass over them: what
+    ``PotentialController._neighbour_terms`` computes in numpy.
+
+    i, j: (E,) receivers and senders; x: (E, 4) the messages [q_j, p_j] as
+    UAV i knows them (m, m/s); q, p: (N, 2) the receivers' own positions (m)
+    and velocities (m/s); initial_table: (N * N,) bool, True at i * N + j
+    for the links of G_0; sigma_bands: (||r||_s, ||r_a||_s, ||r_c||_s,
+    ||R||_s); attract: phi_c on the initial links (the paper's controller;
+    False for flocking); align_all: the velocity sum over every message
+    (flocking) instead of those on initial links. Returns the potential
+    force on each receiver (N, 2) m/s^2 and sum (p_j - p_i) (N, 2) m/s.
+    """
+    fp = np.array([eps, *sigma_bands, alpha1, alpha2], float)
+    force, vel = _message_pass(
+        i, j, np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(q, dtype=float),
+        np.ascontiguousarray(p, dtype=float), initial_table, n, fp, attract, align_all,
+    )  # fmt: skip
+    return force, vel
 
 
 @_jit

@@ -134,8 +134,10 @@ class LinkSet:
         return found
 
 
-def proximity_graph(q: np.ndarray, R: float) -> Graph:
-    """G(q): links between agents at most R (m) apart. q: (N, 2), m.
+def proximity_graph(q: np.ndarray, R: float, alive: np.ndarray | None = None) -> Graph:
+    """G(q): links between agents at most R (m) apart. q: (N, 2), m; alive:
+    (N,) bool, only the links between the agents marked (the live UAVs;
+    None: all), as :func:`subgraph` of the whole graph would give, in one pass.
 
     The links are in lexicographic (a, b) order for every team size, so runs
     repeat exactly.
@@ -145,7 +147,10 @@ def proximity_graph(q: np.ndarray, R: float) -> Graph:
         a, b, scatter, diff, degree = _all_pairs(n)
         dq = diff @ q  # q_b - q_a of every pair
         d = np.hypot(dq[:, 0], dq[:, 1])
-        keep = (d <= R).nonzero()[0]
+        within = d <= R
+        if alive is not None:
+            within &= alive[a] & alive[b]
+        keep = within.nonzero()[0]
         if keep.size < a.size:  # (a complete graph, common in small teams, keeps the cached arrays)
             a, b, dq, d = a.take(keep), b.take(keep), dq.take(keep, axis=0), d.take(keep)
             scatter, diff = scatter.take(keep, axis=1), diff.take(keep, axis=0)
@@ -153,7 +158,7 @@ def proximity_graph(q: np.ndarray, R: float) -> Graph:
         return Graph(n, a, b, dq, d, degree, scatter, diff)
     from . import kernels  # (numba: loaded by large teams only)
 
-    a, b, dq, d = kernels.pairs_within(q, R)
+    a, b, dq, d = kernels.pairs_within(q, R, alive)
     degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
     return Graph(n, a, b, dq, d, degree)
 

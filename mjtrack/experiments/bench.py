@@ -943,8 +943,6 @@ def _fault_ticks(n: int) -> tuple[Callable[[], Any], Callable[[], Any]]:
     predict, controller; the plant is the same either way), without and with :data:`FAULTS`,
     both from the same mid-run state (so the team's behaviour under faults does
     not enter the comparison)."""
-    from ..core.network import subgraph
-
     base = load_scenario(EXAMPLE1) if n == 4 else team_scenario(n, 10.0)
     sim = Simulation(base.with_overrides(FAULTS), "kinematic")
     p = sim.build()
@@ -967,8 +965,7 @@ def _fault_ticks(n: int) -> tuple[Callable[[], Any], Callable[[], Any]]:
 
     def on() -> Any:
         k[0] += 1
-        g = proximity_graph(st.q, R)
-        g = subgraph(g, alive[g.a] & alive[g.b])
+        g = proximity_graph(st.q, R, alive)  # (as the loop: without the failed UAV's links)
         z, rho = sensor.measure(st.q, st.target)
         detected = det(st.q, st.target, alive)
         z = np.where(detected[:, None], z, np.nan)

@@ -42,7 +42,7 @@ from ..core.control import PotentialController
 from ..core.estimation import Estimator, make_estimator
 from ..core.metrics import TeamSeries
 from ..core.motion import TargetAccelSampler, cv_matrices
-from ..core.network import Connectivity, Graph, proximity_graph, subgraph
+from ..core.network import Connectivity, Graph, proximity_graph
 from ..core.safety import SafetyFilter
 from ..core.sensing import Detector, PositionSensor
 from .plants import Plant, PlantState, make_plant
@@ -274,13 +274,14 @@ class Simulation:
         zeros = np.zeros(truth.q.shape[0])
         queue: deque[tuple[np.ndarray, np.ndarray]] = deque([(zeros, zeros)] * delay)  # commands on their way
         for k in range(self.n_ticks):
-            graph = proximity_graph(truth.q, R)
+            if fail_tick is not None:  # a run with faults (a failed UAV is silent: its links are gone)
+                alive = k < fail_tick
+                graph = proximity_graph(truth.q, R, None if alive.all() else alive)
+            else:
+                graph = proximity_graph(truth.q, R)
             z, rho = sensor.measure(truth.q, truth.target)
             if detector is not None:  # a run with faults
-                assert fail_tick is not None
-                alive = k < fail_tick
-                if not alive.all():  # a failed UAV is silent: its links are gone
-                    graph = subgraph(graph, alive[graph.a] & alive[graph.b])
+                assert alive is not None
                 detected = detector(truth.q, truth.target, alive)
                 z = np.where(detected[:, None], z, nan)  # no detection, no measurement
                 if network is not None:
