@@ -211,7 +211,8 @@ class Network:
         ge = loss_model == "gilbert_elliott"  # and the tick it was (so a link back in range catches up)
         self._drawn = np.full(pairs if ge else 0, _NEVER, np.int64)
         self._last = np.full(pairs, _NEVER, np.int64)  # send tick of the newest packet received
-        # packets in flight: (send tick, pair keys, delivered) of the last ``latency`` ticks
+        # packets in flight: (send tick, pair keys, delivered) of the last ``latency`` ticks (compiled:
+        # the links' keys a N + b, and delivered per directed link)
         self._flight: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         # every UAV's payload of the last ticks, by tick modulo H (a held message is read from it)
         self._H = self.latency + (self.max_age if self.hold else 0) + 1
@@ -277,6 +278,8 @@ class Network:
         k: tick; graph: G(q) of the live UAVs (a failed UAV has no links, so it
         neither sends nor receives); payload: (N, 4 B) every UAV's blocks
         (see the class doc); alive: (N,) or None (unused: the graph says it).
+        One compiled pass (:func:`.kernels.link_exchange`) unless built with
+        ``compiled=False``.
         """
         if self._kernel is None:
             return self._exchange_numpy(k, graph, payload)
