@@ -61,6 +61,30 @@ def _all_pairs(n: int) -> tuple[np.ndarray, ...]:
     return _PAIRS[n]
 
 
+_SUBSETS: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
+
+
+def _link_operators(n: int, keep: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(a, b, scatter, diff, degree) of the graph of n agents whose links are
+    the pairs ``keep`` (indices into :func:`_all_pairs`). Cached: the link set
+    of a small team stays the same for many ticks (and with a failed UAV it
+    is never the complete graph), and these depend on it alone; callers must
+    not modify them."""
+    key = (n, keep.tobytes())
+    ops = _SUBSETS.get(key)
+    if ops is None:
+        a, b, scatter, diff, _ = _all_pairs(n)
+        a, b = a.take(keep), b.take(keep)
+        ops = (a, b, scatter.take(keep, axis=1), diff.take(keep, axis=0),
+               np.bincount(a, minlength=n) + np.bincount(b, minlength=n))  # fmt: skip
+        for x in ops:
+            x.flags.writeable = False
+        if len(_SUBSETS) >= 64:  # (bounded: a team moving through many link sets)
+            _SUBSETS.clear()
+        _SUBSETS[key] = ops
+    return ops
+
+
 class Graph(NamedTuple):
     """A proximity graph over N agents, held as its L undirected links.
 
@@ -152,9 +176,8 @@ def proximity_graph(q: np.ndarray, R: float, alive: np.ndarray | None = None) ->
             within &= alive[a] & alive[b]
         keep = within.nonzero()[0]
         if keep.size < a.size:  # (a complete graph, common in small teams, keeps the cached arrays)
-            a, b, dq, d = a.take(keep), b.take(keep), dq.take(keep, axis=0), d.take(keep)
-            scatter, diff = scatter.take(keep, axis=1), diff.take(keep, axis=0)
-            degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+            a, b, scatter, diff, degree = _link_operators(n, keep)
+            dq, d = dq.take(keep, axis=0), d.take(keep)
         return Graph(n, a, b, dq, d, degree, scatter, diff)
     from . import kernels  # (numba: loaded by large teams only)
 
