@@ -47,9 +47,12 @@ __all__ = [
     "kcf_local_update",
     "nees",
     "lookahead_filter",
+    "link_exchange",
+    "message_pass",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
+_EVERY = np.empty(0, np.bool_)  # (no mask: every agent)
 
 
 def _jit(f: F) -> F:
@@ -74,8 +77,9 @@ def _counting_sort(k: np.ndarray, v: np.ndarray, n: int) -> tuple[np.ndarray, np
 
 
 @_jit
-def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every pair a < b with ||q_b - q_a|| <= R, sorted by (a, b).
+def _links(q: np.ndarray, R: float, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair a < b with ||q_b - q_a|| <= R, sorted by (a, b) (only
+    between agents marked in ``alive``, unless it is empty).
 
     A cell list: agents sorted by their R x R cell; each cell is paired with
     itself and with 4 of its 8 neighbours (E, and the three cells of the next
@@ -136,11 +140,12 @@ def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                     h += ex * ex + ey * ey <= R2
     # exact test, original indices, a < b
     L = 0
+    every = alive.size == 0
     for e in range(h):
         s, t = ia[e], ib[e]
         ex, ey = qs[t, 0] - qs[s, 0], qs[t, 1] - qs[s, 1]
-        if math.sqrt(ex * ex + ey * ey) <= R:
-            i, j = order[s], order[t]
+        i, j = order[s], order[t]
+        if math.sqrt(ex * ex + ey * ey) <= R and (every or (alive[i] and alive[j])):
             ia[L], ib[L] = min(i, j), max(i, j)
             L += 1
     # (a, b) order: a radix sort, a stable counting sort by b, then by a
@@ -156,11 +161,15 @@ def _links(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return a_out, b_out, dq, d
 
 
-def pairs_within(q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def pairs_within(
+    q: np.ndarray, R: float, alive: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Links of the proximity graph: every pair a < b with ||q_b - q_a|| <= R,
-    in lexicographic (a, b) order. q: (N, 2) m; R: m. Returns a, b (L,) intp,
-    dq = q_b - q_a (L, 2) m, dist (L,) m."""
-    a, b, dq, d = _links(np.ascontiguousarray(q, dtype=float), float(R))
+    in lexicographic (a, b) order. q: (N, 2) m; R: m; alive: (N,) bool, only
+    the pairs of agents marked (None: all). Returns a, b (L,) intp, dq = q_b -
+    q_a (L, 2) m, dist (L,) m."""
+    live = _EVERY if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
+    a, b, dq, d = _links(np.ascontiguousarray(q, dtype=float), float(R), live)
     return a.astype(np.intp, copy=False), b.astype(np.intp, copy=False), dq, d
 
 
@@ -280,6 +289,82 @@ def potential_pass(
         eps, sr, sra, src, sR, np.array(bands, float), alpha1, alpha2, attract, align_all,
     )  # fmt: skip
     return force, vel, mask
+
+
+@_jit
+def _message_pass(
+    i_: np.ndarray,
+    j_: np.ndarray,
+    x: np.ndarray,
+    q: np.ndarray,
+    p: np.ndarray,
+    table: np.ndarray,
+    n: int,
+    fp: np.ndarray,
+    attract: bool,
+    align_all: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    eps, sr, sra, src, sR, alpha1, alpha2 = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    k_rep = math.pi / (sra - sr)
+    k_att = math.pi / (sR - src)
+    force = np.zeros((n, 2))
+    vel = np.zeros((n, 2))
+    for e in range(i_.size):
+        i, j = i_[e], j_[e]
+        dx, dy = x[e, 0] - q[i, 0], x[e, 1] - q[i, 1]  # q_ij as UAV i knows it
+        d = math.hypot(dx, dy)
+        initial = attract and table[i * n + j]  # j in N_i^0 (the paper's controller)
+        root = math.sqrt(1.0 + eps * (d * d))
+        s = (root - 1.0) / eps  # ||q_ij||_sigma
+        coef = 0.0
+        if sr < s < sra:  # phi_a, every neighbour                                  Eq. (14a)
+            coef = -alpha1 * math.sin(k_rep * (s - sr))
+        if initial and src < s < sR:  # phi_c, initial links only                    Eq. (14b)
+            coef += alpha2 * math.sin(k_att * (s - src))
+        c = coef / root  # phi sigma_eps(q_ij) = coef q_ij / root                     Eq. (15)
+        force[i, 0] += c * dx
+        force[i, 1] += c * dy
+        if align_all or initial:  # sum (p_j - p_i) of the sgn term
+            vel[i, 0] += x[e, 2] - p[i, 0]
+            vel[i, 1] += x[e, 3] - p[i, 1]
+    return force, vel
+
+
+def message_pass(
+    i: np.ndarray,
+    j: np.ndarray,
+    x: np.ndarray,
+    q: np.ndarray,
+    p: np.ndarray,
+    initial_table: np.ndarray,
+    n: int,
+    *,
+    eps: float,
+    sigma_bands: tuple[float, float, float, float],
+    alpha1: float,
+    alpha2: float,
+    attract: bool,
+    align_all: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The controller's neighbour terms of Eq. (15) from the state messages
+    received (:class:`.comms.Inbox`), one pass over them: what
+    ``PotentialController._neighbour_terms`` computes in numpy.
+
+    i, j: (E,) receivers and senders; x: (E, 4) the messages [q_j, p_j] as
+    UAV i knows them (m, m/s); q, p: (N, 2) the receivers' own positions (m)
+    and velocities (m/s); initial_table: (N * N,) bool, True at i * N + j
+    for the links of G_0; sigma_bands: (||r||_s, ||r_a||_s, ||r_c||_s,
+    ||R||_s); attract: phi_c on the initial links (the paper's controller;
+    False for flocking); align_all: the velocity sum over every message
+    (flocking) instead of those on initial links. Returns the potential
+    force on each receiver (N, 2) m/s^2 and sum (p_j - p_i) (N, 2) m/s.
+    """
+    fp = np.array([eps, *sigma_bands, alpha1, alpha2], float)
+    force, vel = _message_pass(
+        i, j, np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(q, dtype=float),
+        np.ascontiguousarray(p, dtype=float), initial_table, n, fp, attract, align_all,
+    )  # fmt: skip
+    return force, vel
 
 
 @_jit
@@ -788,5 +873,297 @@ def lookahead_filter(
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
         np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
         r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
+    )  # fmt: skip
+    return out
+
+
+def _carry(
+    a: np.ndarray,
+    b: np.ndarray,
+    n: int,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    ge: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """This tick's links' keys a N + b and state (see :func:`link_exchange`):
+    carried over from last tick's (both lists sorted by key), or read from the
+    per-pair tables for a link back in range; a link gone out of range leaves
+    its state there. (Only the few links that come and go touch the N^2
+    tables: gathering every link's state from them was a cache miss per link,
+    most of the exchange at N = 1024.)"""
+    L, Lp = a.size, prev.size
+    ukey = np.empty(L, np.int64)
+    s_bad = np.zeros(2 * L, np.bool_)
+    s_drawn = np.empty(2 * L, np.int64)
+    s_last = np.empty(2 * L, np.int64)
+    p = 0
+    for l in range(L + 1):
+        key = a[l] * n + b[l] if l < L else n * n  # (past every key: flushes the rest of last tick's)
+        while p < Lp and prev[p] < key:  # gone: to the tables
+            ka = prev[p]
+            kb = (ka % n) * n + ka // n
+            last[ka], last[kb] = st_last[p], st_last[Lp + p]
+            if ge:
+                bad[ka], bad[kb], drawn[ka], drawn[kb] = st_bad[p], st_bad[Lp + p], st_drawn[p], st_drawn[Lp + p]
+            p += 1
+        if l == L:
+            break
+        ukey[l] = key
+        if p < Lp and prev[p] == key:  # stayed
+            s_last[l], s_last[L + l] = st_last[p], st_last[Lp + p]
+            if ge:
+                s_bad[l], s_bad[L + l] = st_bad[p], st_bad[Lp + p]
+                s_drawn[l], s_drawn[L + l] = st_drawn[p], st_drawn[Lp + p]
+            p += 1
+        else:  # new, or back
+            kb = b[l] * n + a[l]
+            s_last[l], s_last[L + l] = last[key], last[kb]
+            if ge:
+                s_bad[l], s_bad[L + l], s_drawn[l], s_drawn[L + l] = bad[key], bad[kb], drawn[key], drawn[kb]
+    return ukey, s_bad, s_drawn, s_last
+
+
+@_jit
+def _draw(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    s_bad: np.ndarray,
+    s_drawn: np.ndarray,
+    fp: np.ndarray,
+    k: int,
+    ge: bool,
+    fade: bool,
+) -> np.ndarray:
+    """(2L,) whether each directed link's packet gets through; advances the
+    Gilbert-Elliott chains in s_bad, s_drawn. Without data-dependent
+    branches (bitwise | on the outcomes): a loss is a coin flip, and a
+    mispredicted branch per draw cost more than the rest of the pass."""
+    loss, lam, fade_start, R = fp[0], fp[1], fp[2], fp[3]
+    L = a.size
+    f_link = np.ones(L)
+    if fade:  # the raised cosine of comms.fade_probability, once per link (1 and 0 exactly at its ends: no cos)
+        for l in range(L):
+            x = (dist[l] - fade_start) / (R - fade_start)
+            if x > 0.0:
+                f_link[l] = 0.0 if x >= 1.0 else 0.5 * (1.0 + math.cos(math.pi * x))
+    delivered = np.empty(2 * L, np.bool_)
+    for e in range(2 * L):
+        l = e if e < L else e - L
+        if ge:  # the chain advanced in closed form over the m ticks since it was last drawn
+            m = k - s_drawn[e]
+            decay = lam if m == 1 else lam ** float(m)  # (m = 1, a link that stayed: no pow, the same value)
+            lost = u_loss[e] < loss + ((1.0 * s_bad[e]) - loss) * decay
+            s_bad[e], s_drawn[e] = lost, k
+            if fade:
+                lost = lost | (u_fade[e] >= f_link[l])
+        else:
+            lost = u_loss[e] >= (1.0 - loss) * f_link[l]
+        delivered[e] = not lost
+    for c in range(fail.shape[0]):  # scheduled failures: every packet on the link is lost
+        if fail[c, 2] <= k < fail[c, 3]:
+            for l in range(L):
+                if (a[l] == fail[c, 0] and b[l] == fail[c, 1]) or (a[l] == fail[c, 1] and b[l] == fail[c, 0]):
+                    delivered[l] = delivered[L + l] = False
+    return delivered
+
+
+@_jit
+def _arrive(
+    ukey: np.ndarray,
+    delivered: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    s_last: np.ndarray,
+    last: np.ndarray,
+    n: int,
+    k: int,
+    k0: int,
+    latency: bool,
+) -> None:
+    """The packets that arrive now set their links' newest send tick: those
+    sent ``latency`` ticks ago (keys0, ok0; keys sorted, as ukey), or now."""
+    L = ukey.size
+    if latency:
+        L0 = keys0.size
+        q = 0
+        for t in range(L0):
+            key = keys0[t]
+            while q < L and ukey[q] < key:
+                q += 1
+            if q < L and ukey[q] == key:
+                s_last[q] = k0 if ok0[t] else s_last[q]
+                s_last[L + q] = k0 if ok0[L0 + t] else s_last[L + q]
+            else:  # (a link out of range now: its table entry)
+                if ok0[t]:
+                    last[key] = k0
+                if ok0[L0 + t]:
+                    last[(key % n) * n + key // n] = k0
+    else:
+        for e in range(2 * L):
+            s_last[e] = k if delivered[e] else s_last[e]
+
+
+@_jit
+def _select(
+    a: np.ndarray,
+    b: np.ndarray,
+    s_last: np.ndarray,
+    ring: np.ndarray,
+    policy: np.ndarray,
+    T: float,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per policy (0: drop, 1: hold) the messages used and their contents
+    (see :func:`link_exchange`), compacted without branches: every entry is
+    written at the next free column, which advances if the entry is used."""
+    n, k, k0, H, max_age, age_policy, dense = ip[0], ip[1], ip[2], ip[3], ip[4], ip[8], ip[11] != 0
+    want_drop, want_hold = ip[9] != 0, ip[10] != 0
+    L, B = a.size, ring.shape[0]
+    E = 2 * L
+    ij = np.empty((2, 2, E), np.intp)
+    rows = np.empty((2, E), np.int64)  # ring rows, slot N + sender
+    x = np.empty((B, E, 4))  # (each block is on one policy)
+    age = np.empty((2, E))
+    scatter = np.zeros((2, n, E) if dense else (2, 0, 0))
+    edge_age = np.empty(E)
+    c0 = c1 = 0  # (locals, not an array: the loop keeps them in registers)
+    oldest, now_slot = k - max_age, k % H
+    for e in range(E):
+        l = e if e < L else e - L
+        i, j = (a[l], b[l]) if e < L else (b[l], a[l])
+        d = k - s_last[e]
+        # the ring slot of tick k - d, (k - d) % H without a division (right where d < H, as for every
+        # message used: d <= max(latency, max_age) < H)
+        row = (now_slot - d + (H if now_slot < d else 0)) * n + j
+        use0, use1 = k - d == k0, k - d >= oldest
+        edge_age[e] = d if (use1 if age_policy else use0) else np.nan
+        if want_drop:
+            ij[0, 0, c0], ij[0, 1, c0], rows[0, c0], age[0, c0] = i, j, row, d
+            if dense:
+                scatter[0, i, c0] = 1.0 if use0 else 0.0  # (a column not used is overwritten next)
+            c0 += use0
+        if want_hold:
+            ij[1, 0, c1], ij[1, 1, c1], rows[1, c1], age[1, c1] = i, j, row, d
+            if dense:
+                scatter[1, i, c1] = 1.0 if use1 else 0.0
+            c1 += use1
+    count = np.array([c0, c1], np.int64)
+    for blk in range(B):  # the messages, block by block (a tight gather each)
+        p = policy[blk]
+        if p < 0:
+            continue
+        for c in range(count[p]):
+            r = rows[p, c]
+            for col in range(4):
+                x[blk, c, col] = ring[blk, r, col]
+            if p == 1:  # held: brought to now, position + age T velocity
+                lead = age[p, c] * T
+                x[blk, c, 0] += lead * x[blk, c, 2]
+                x[blk, c, 1] += lead * x[blk, c, 3]
+    return edge_age, ij, x, age, scatter, count
+
+
+@_jit
+def _link_exchange(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    ring: np.ndarray,
+    payload: np.ndarray,
+    policy: np.ndarray,
+    fp: np.ndarray,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    # (scalars packed: the dispatcher type-checks every argument, and this runs every tick)
+    n, k, k0 = ip[0], ip[1], ip[2]
+    ge, fade, latency = ip[5] != 0, ip[6] != 0, ip[7] != 0
+    ukey, s_bad, s_drawn, s_last = _carry(a, b, n, prev, st_bad, st_drawn, st_last, bad, drawn, last, ge)
+    delivered = _draw(a, b, dist, u_loss, u_fade, fail, s_bad, s_drawn, fp, k, ge, fade)
+    _arrive(ukey, delivered, keys0, ok0, s_last, last, n, k, k0, latency)
+    slot = k % ip[3]  # this tick's payload, into the ring of the last ticks'
+    for blk in range(ring.shape[0]):
+        for u in range(n):
+            for col in range(4):
+                ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
+    edge_age, ij, x, age, scatter, count = _select(a, b, s_last, ring, policy, fp[4], ip)
+    return delivered, edge_age, ij, x, age, scatter, count, ukey, s_bad, s_drawn, s_last
+
+
+def link_exchange(
+    a: np.ndarray,
+    b: np.ndarray,
+    dist: np.ndarray,
+    u_loss: np.ndarray,
+    u_fade: np.ndarray,
+    fail: np.ndarray,
+    prev: np.ndarray,
+    st_bad: np.ndarray,
+    st_drawn: np.ndarray,
+    st_last: np.ndarray,
+    bad: np.ndarray,
+    drawn: np.ndarray,
+    last: np.ndarray,
+    keys0: np.ndarray,
+    ok0: np.ndarray,
+    ring: np.ndarray,
+    payload: np.ndarray,
+    policy: np.ndarray,
+    fp: np.ndarray,
+    ip: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    """One tick of :meth:`.comms.Network.exchange`: what its numpy steps
+    (``Network(..., compiled=False)``) compute, from the same uniform draws,
+    in a few passes over the directed links (the links (a, b), then reversed).
+
+    a, b, dist: (L,) the links, in lexicographic order, and their lengths,
+    m; u_loss, u_fade: (2L,) the tick's uniform draws for the loss process
+    and for the range fading (u_fade: only with both Gilbert-Elliott and
+    fading); fail: (F, 4) int64 link failures (a, b, start, stop); prev:
+    (Lp,) int64 last tick's links as keys a N + b (sorted), and st_bad
+    (bool), st_drawn, st_last (int64): (2 Lp,) their state (Gilbert-Elliott
+    chain, tick it was drawn, send tick of the newest packet received);
+    bad, drawn, last: the same per directed pair (N * N, key receiver N +
+    sender), for the links out of range, updated in place; keys0, ok0:
+    (L0,) keys and (2 L0,) delivery of the packets that arrive now (sent
+    ``latency`` ticks ago); ring: (B, H N, 4) the payloads of the last H
+    ticks (row slot N + UAV), this tick's written in from payload (N, 4 B);
+    policy: (B,) int64 each block's policy (0 drop, 1 hold, -1 not faulted);
+    fp: (loss, lambda, fade_start, R, T); ip: (N, k, k0 (the send tick of
+    what arrives now), H, max_age, Gilbert-Elliott?, fading?, latency?,
+    policy of the records' age, drop used?, hold used?, N <= DENSE_MAX_N?).
+
+    Returns delivered (2L,) bool; edge_age (2L,) ticks (NaN: none); for
+    policy p (0 drop: what arrives now; 1 hold: the newest within max_age)
+    its count[p] (count: (2,)) messages, in the first columns of ij (2, 2,
+    2L) intp (receivers, senders), x (B, 2L, 4) (block b's messages on its
+    policy, a held one brought to now), age (2, 2L) ticks and, for small teams, scatter
+    (2, N, 2L) (their incidence, as :func:`.comms.incidence`; (2, 0, 0)
+    beyond); then this tick's keys (L,) and state (2L,) bad, drawn, last, to
+    pass back as prev and st_* next tick.
+    """
+    out: tuple[np.ndarray, ...] = _link_exchange(
+        a, b, dist, u_loss, u_fade, fail, prev, st_bad, st_drawn, st_last, bad, drawn, last, keys0, ok0,
+        ring, payload, policy, fp, ip,
     )  # fmt: skip
     return out
