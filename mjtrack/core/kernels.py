@@ -877,6 +877,7 @@ def lookahead_filter(
     return out
 
 
+@_jit
 def _carry(
     a: np.ndarray,
     b: np.ndarray,
