@@ -219,16 +219,30 @@ class DoubleSlots:
         return out
 
     def __init__(self, data: bytes, sentinels: np.ndarray):
-        offsets = []
-        for v in np.asarray(sentinels, _F8):
-            pat = v.tobytes()
-            at = data.find(pat)
-            if at < 0 or data.find(pat, at + 1) >= 0:
-                raise ValueError("each sentinel must occur exactly once in the template")
-            offsets.append(at)
-        self.template = np.frombuffer(data, np.uint8)
-        self.at = np.array(offsets, np.int64)[:, None] + np.arange(8)  # (S, 8) byte positions
-        self.size = len(offsets)
+        # One pass over the template, not a bytes.find per sentinel (that was
+        # O(S x len): 1.3 s at N = 1024, 8192 slots in 300 kB): every 8-byte
+        # window read as a double, the windows that equal a sentinel kept.
+        s = np.asarray(sentinels, _F8).ravel()
+        buf = np.frombuffer(data, np.uint8)
+        if buf.size < 8:
+            raise ValueError("each sentinel must occur exactly once in the template")
+        windows = np.lib.stride_tricks.sliding_window_view(buf, 8)  # (len - 7, 8), a view
+        # (the sentinels share their top two bytes, the exponent: a cheap first cut)
+        top = s.view(np.uint8).reshape(-1, 8)[:, 6:]
+        cand = np.flatnonzero(np.isin(windows[:, 7], top[:, 1]) & np.isin(windows[:, 6], top[:, 0]))
+        vals = np.ascontiguousarray(windows[cand]).view(_F8).ravel()
+        order = np.argsort(s)
+        pos = np.minimum(np.searchsorted(s[order], vals), s.size - 1)
+        hit = s[order][pos] == vals
+        which, where = order[pos[hit]], cand[hit]  # sentinel index, offset of each match
+        counts = np.bincount(which, minlength=s.size)
+        if s.size and (counts != 1).any():
+            raise ValueError("each sentinel must occur exactly once in the template")
+        offsets = np.empty(s.size, np.int64)
+        offsets[which] = where
+        self.template = buf
+        self.at = offsets[:, None] + np.arange(8)  # (S, 8) byte positions
+        self.size = s.size
 
     def fill(self, values: np.ndarray) -> list[bytes]:
         """K messages from values (K, S), in the slots' order."""
