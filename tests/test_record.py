@@ -390,3 +390,48 @@ def test_large_team_scene_every_few_ticks_whatever_the_batches(tmp_path):
         with f:
             times = [m.log_time for _, _, m in r.iter_messages(topics=["/scene"])]
         assert times == [round(t * 1e9) for t in b.t[::3]], size
+
+
+def test_bulk_mcap_writer_reads_back_with_mcap_readers(tmp_path):
+    """The small writer (record.mcap_file) against mcap's own readers: the
+    indexed reader (summary, statistics, per-channel message indexes, time
+    order) and the streaming reader with every CRC checked, across several
+    chunks, with metadata and an attachment between them."""
+    from mcap.records import Chunk, Footer, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    from mjtrack.record.mcap_file import BulkMcapWriter
+
+    rng = np.random.default_rng(3)
+    sent = []
+    with open(tmp_path / "b.mcap", "wb") as f:
+        w = BulkMcapWriter(f, chunk_size=2000)
+        w.start(library="test")
+        w.add_metadata("m", {"a": "1"})
+        a = w.register_channel("/a", "raw", w.register_schema("A", "raw", b"schema-a"))
+        b = w.register_channel("/b", "raw", 0)
+        for k in range(200):
+            for ch in (a, b) if k % 3 else (a,):
+                data = rng.bytes(int(rng.integers(0, 90)))
+                w.add_message(ch, log_time=10 * k, data=data, publish_time=10 * k)
+                sent.append((ch, 10 * k, data))
+            if k == 120:
+                w.add_attachment(5, 6, "x.txt", "text/plain", b"hello")
+            if k % 50 == 49:
+                w.flush()
+        w.finish()
+    with open(tmp_path / "b.mcap", "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count == len(sent) and s.statistics.chunk_count == len(s.chunk_indexes) > 4
+        assert s.statistics.channel_message_counts == {a: 200, b: sum(1 for c, _, _ in sent if c == b)}
+        assert (s.statistics.message_start_time, s.statistics.message_end_time) == (0, 1990)
+        assert [m.name for m in r.iter_metadata()] == ["m"] and [x.data for x in r.iter_attachments()] == [b"hello"]
+        got = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(log_time_order=False)]
+        assert got == sent
+        only_b = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(topics=["/b"])]
+        assert only_b == [x for x in sent if x[0] == b]
+    with open(tmp_path / "b.mcap", "rb") as f:  # every record, the CRCs checked (chunks and summary)
+        recs = list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)
+    assert isinstance(recs[-1], Footer) and sum(isinstance(x, Chunk) for x in recs) == len(s.chunk_indexes)
+    assert sum(isinstance(x, MessageIndex) for x in recs) > len(s.chunk_indexes)

@@ -411,7 +411,9 @@ RECORD_SCRIPT = textwrap.dedent("""
         def start(self, header): self.fd = os.open(out + "/ticks", os.O_WRONLY | os.O_CREAT)
         def __call__(self, rec): os.pwrite(self.fd, b"%12d" % (rec.k + 1), 0)
         def finish(self, end): pass
-    mjtrack.Simulation(s, "kinematic").run([Recorders(out), Count()])
+    # (Count first: it is handed each tick before the recorders are, so the count
+    # is never behind what reached the log)
+    mjtrack.Simulation(s, "kinematic").run([Count(), Recorders(out)])
 """)
 
 

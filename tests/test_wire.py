@@ -29,6 +29,10 @@ def test_varints_equal_the_textbook_encoding(rng):
     # the short paths: all below 128 (one byte each), and few values (one at a time)
     for w in (v[:1], v[:3], v[:8], v[:24], v[:25], np.array([0, 1, 127]), np.ones(300, bool), rng.integers(0, 128, 50)):
         assert varints(w) == b"".join(_varint_ref(int(x)) for x in np.asarray(w).astype(np.uint64))
+    # the narrow (uint32) path: link ends and counts (two groups), and up to 2^32 - 1 (five)
+    for top in (2**14, 2**21, 2**32):
+        w = np.concatenate([[0, 127, 128, top - 1], rng.integers(0, top, 500)])
+        assert varints(w) == b"".join(_varint_ref(int(x)) for x in w)
 
 
 @pytest.mark.parametrize("group", sorted(SCHEMAS))

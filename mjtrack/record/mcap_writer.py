@@ -20,7 +20,7 @@ seed, plant, scenario name and file, ranges, G_0, versions and git
 revision); ``mjtrack.end`` is written on close (:meth:`RunEnd.metadata`:
 ``completed`` true or false, ``ticks``, ``wall_time_s``, plant warnings). Attachments: ``scenario.toml`` (the exact
 scenario) and, on the MuJoCo plant, ``model.xml`` (the composed MJCF).
-Chunks are zstd-compressed, and closed and handed to the OS with every batch of
+Chunks are zstd-compressed (level 1), and closed and handed to the OS with every batch of
 ticks (25 by default) or when they reach 4 MiB, so a hard kill of the run loses
 only the ticks that had not yet reached the worker (the batch being filled, and one
 in flight). The cut-short ``run.mcap.partial`` has no index: ``mjtrack recover``
@@ -33,9 +33,13 @@ The numeric topics and /tf are encoded from the batch's arrays straight to
 protobuf's wire format (:mod:`.wire`: no message object, no Python number
 per value; at N = 1024 the worker went from 22 to 6 ms a tick); the scene
 and the events, written less often, are filled in as protobuf objects. The
-writer is ``mcap``'s; foxglove-sdk's Rust writer was measured against it
-(``python -m mjtrack.bench --only 12``) and the per-message cost was never
-the bottleneck: building the messages was.
+file is written by :class:`~.mcap_file.BulkMcapWriter` (the ``mcap``
+package's record classes and file layout, with a message one ``struct.pack``
+and zstd at level 1: ``mcap``'s own writer cost about 10 us a message and
+compressed at level 3, 1.7x the CPU for 8 % smaller chunks at N = 1024);
+foxglove-sdk's Rust writer was measured against ``mcap``'s
+(``python -m mjtrack.bench --only 12``): building the messages, not writing
+them, was the bulk of the cost.
 """
 
 from __future__ import annotations
@@ -57,9 +61,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.duration_pb2 import Duration
-from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from ..sim.fields import ESTIMATOR_FIELDS, ESTIMATOR_TOPIC, GROUPS, Tick, TickBatch
 from ..sim.fields import TOPICS as FIELD_TOPICS
@@ -67,6 +69,7 @@ from ..sim.records import RunEnd, RunHeader
 from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA, uav_colours
 from .ellipse import cov_ellipses
 from .events import EventDetector
+from .mcap_file import BulkMcapWriter
 from .schemas import SCHEMAS
 from .wire import DoubleSlots, FrameTransformsEncoder, MessageEncoder, length_delimited, point3s, varint
 
@@ -110,7 +113,7 @@ class McapSink:
         self.n = n = header.n
         self.z_uav = header.altitude_m
         self._f = open(self.path, "wb")  # noqa: SIM115  (closed in close())
-        self.w = McapWriter(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w = BulkMcapWriter(self._f, chunk_size=chunk_size)
         self.w.start(profile="", library="mjtrack (mcap, protobuf)")
         self._channels: dict[str, int] = {}  # topic -> channel id
         self.w.add_metadata("mjtrack", header.metadata())
@@ -159,7 +162,10 @@ class McapSink:
         the topic's channel and protobuf schema are registered on first use."""
         ch = self._channels.get(topic)
         if ch is None:
-            ch = self.w.register_channel(topic, "protobuf", register_schema(self.w, cls))
+            schema = build_file_descriptor_set(cls).SerializeToString()  # (what mcap_protobuf registers)
+            ch = self.w.register_channel(
+                topic, "protobuf", self.w.register_schema(cls.DESCRIPTOR.full_name, "protobuf", schema)
+            )
             self._channels[topic] = ch
         self.w.add_message(ch, log_time=t_ns, data=data, publish_time=t_ns)
 

@@ -57,15 +57,22 @@ def varints(v: np.ndarray) -> bytes:
     if v.size <= _SMALL:  # (numpy's per-call overhead dominates: one varint at a time)
         return b"".join([varint(x) for x in v.tolist()])
     m = max(1, (top.bit_length() + 6) // 7)  # groups of the largest value
-    shifts = np.arange(m, dtype=np.uint64) * np.uint64(7)
-    groups = (v[:, None] >> shifts) & np.uint64(0x7F)  # (L, m)
-    size = np.ones(v.size, np.int64)
-    for k in range(1, m):
-        size += v >= np.uint64(1) << np.uint64(7 * k)
-    col = np.arange(m)
-    more = col[None, :] < (size[:, None] - 1)
-    out = (groups | (more.astype(np.uint64) << np.uint64(7))).astype(np.uint8)
-    return out[col[None, :] < size[:, None]].tobytes()
+    # Group by group over all values, in the narrowest integer type that
+    # holds them (link ends and counts are below 2^14: two groups, uint32):
+    # out[:, g] is group g with the continuation bit, keep[:, g] whether the
+    # value has a group g (it has one if its group g - 1 had more to come).
+    rest: np.ndarray = v.astype(np.uint32) if top < 1 << 32 else v
+    out = np.empty((v.size, m), np.uint8)
+    keep = np.empty((v.size, m), bool)
+    keep[:, 0] = True
+    for g in range(m - 1):
+        nxt = rest >> 7
+        more = nxt != 0
+        out[:, g] = (rest & 0x7F) | (more.view(np.uint8) << 7)
+        keep[:, g + 1] = more
+        rest = nxt
+    out[:, m - 1] = rest  # (below 0x80: the largest value's last group)
+    return out[keep].tobytes()
 
 
 def varint(v: int) -> bytes:
