@@ -146,6 +146,7 @@ class McapSink:
             t_ns = [round(t * 1e9) for t in ticks.t.tolist()]
             pre.tf = self._tf_encoder.encode_ticks(t_ns, *pre.all_frames())  # (every tick's /tf at once)
             pre.scene_bodies = [slots.fill(v) for slots, v in zip(self._slots, pre.scene_values)]
+            self._scene_geometry(pre)
             for k, tick in enumerate(ticks):
                 self._write_tick(tick, pre, k, t_ns[k])
             # Close the chunk and hand it to the OS with every batch, so a hard
@@ -295,32 +296,75 @@ class McapSink:
             ).SerializeToString(),
         ]
 
+    def _scene_geometry(self, pre: _Prepared) -> None:
+        """The point runs of every scene tick of the batch at once (a few numpy
+        calls a batch, not a few a tick: at N = 4 the per-call overhead was
+        most of /scene's cost): ``pre.trails[r]``, scene row r's trail
+        segments as (UAVs' run, target's run) bytes (None for the run's first
+        update: no segment yet), and ``pre.links[r]``, its (initial links',
+        other links') runs; a run is :func:`~.wire.point3s` bytes."""
+        b, n, z, rows = pre._b, self.n, self.z_uav, pre.scene
+        R = rows.size
+        poses = pre.poses[rows]  # (R, N + 1, 4)
+        tg = pre.target[rows, :2]  # (R, 2)
+        # Trails: from the previous scene update (the last batch's, or the row before) to this one.
+        if self._prev is not None:
+            p_prev = np.concatenate([self._prev[0][None, :n, :2], poses[:-1, :n, :2]])
+            t_prev = np.concatenate([self._prev[1][None, :2], tg[:-1]])
+            first = 0
+        else:
+            p_prev, t_prev = poses[:-1, :n, :2], tg[:-1]
+            first = 1
+        m = R - first  # rows with a segment
+        seg = np.empty((m, n, 2, 3))
+        seg[:, :, 0, :2], seg[:, :, 1, :2], seg[..., 2] = p_prev, poses[first:, :n, :2], z
+        tgt = np.empty((m, 2, 3))
+        tgt[:, 0, :2], tgt[:, 1, :2], tgt[..., 2] = t_prev, tg[first:], 0.5
+        uav_runs, tgt_runs = point3s(_POINTS, seg), point3s(_POINTS, tgt)
+        wu, wt = len(uav_runs) // max(m, 1), len(tgt_runs) // max(m, 1)
+        pre.trails = [None] * first + [
+            (uav_runs[r * wu : (r + 1) * wu], tgt_runs[r * wt : (r + 1) * wt]) for r in range(m)
+        ]
+        if R:
+            self._prev = (poses[-1], pre.target[rows[-1]])
+        # Links: every scene tick's links, grouped by tick, the initial ones first, as point pairs.
+        off = b.link_offsets
+        counts = off[rows + 1] - off[rows]
+        sel = np.concatenate([np.arange(off[k], off[k + 1]) for k in rows]) if R else np.empty(0, np.intp)
+        tick = np.repeat(np.arange(R), counts)
+        init = b.link_initial[sel]
+        order = np.argsort(2 * tick + ~init, kind="stable")
+        sel, tick, init = sel[order], tick[order], init[order]
+        kk = rows[tick]
+        pts = np.empty((sel.size, 2, 3))
+        pts[:, 0, :2], pts[:, 1, :2], pts[..., 2] = b.q[kk, b.link_i[sel]], b.q[kk, b.link_j[sel]], z
+        runs = point3s(_POINTS, pts)
+        w = len(runs) // max(2 * sel.size, 1) * 2  # bytes a link (two points)
+        start = np.concatenate([[0], np.cumsum(counts)])
+        n_init = np.bincount(tick[init], minlength=R) if R else np.zeros(0, np.intp)
+        pre.links = [
+            (runs[w * a : w * (a + i)], runs[w * (a + i) : w * e])
+            for a, i, e in zip(start[:-1].tolist(), n_init.tolist(), start[1:].tolist())
+        ]
+
     def _write_scene(self, pre: _Prepared, k: int, t_ns: int) -> None:
         sec, ns = divmod(t_ns, 1_000_000_000)
         ts = length_delimited(_TIMESTAMP, b"\x08" + varint(sec) + b"\x10" + varint(ns))
         row = pre.scene_row[k]
         ents = [ts + bodies[row] for bodies in pre.scene_bodies]  # the UAVs, the target, the estimates
-        poses, tg = pre.poses[k], pre.target[k]
-        if self._prev is not None:  # one trail segment per scene update, expiring after TRAIL_S
-            p0, tg0 = self._prev
-            seg = np.empty((self.n, 2, 3))
-            seg[:, 0, :2], seg[:, 1, :2], seg[..., 2] = p0[:-1, :2], poses[:-1, :2], self.z_uav
-            tgt = np.array([[tg0[0], tg0[1], 0.5], [tg[0], tg[1], 0.5]])
+        trail = pre.trails[row]
+        if trail is not None:  # one trail segment per scene update, expiring after TRAIL_S
             ents.append(
                 ts
                 + self._trail_head
                 + length_delimited(_ID, f"trail/{self.ticks}".encode())
-                + length_delimited(_LINES, self._trail_lines[0] + point3s(_POINTS, seg))
-                + length_delimited(_LINES, self._trail_lines[1] + point3s(_POINTS, tgt))
+                + length_delimited(_LINES, self._trail_lines[0] + trail[0])
+                + length_delimited(_LINES, self._trail_lines[1] + trail[1])
             )
-        self._prev = (poses, tg)
         ents.append(
             ts
             + self._links_head
-            + b"".join(
-                length_delimited(_LINES, fixed + point3s(_POINTS, pts))
-                for fixed, pts in zip(self._link_lines, pre.segments(k))
-            )
+            + b"".join(length_delimited(_LINES, fixed + pts) for fixed, pts in zip(self._link_lines, pre.links[row]))
         )
         self._write("/scene", SceneUpdate, b"".join(length_delimited(_ENTITIES, x) for x in ents), t_ns)
 
@@ -383,7 +427,10 @@ class _Prepared:
         self.poses = np.concatenate([uav, tgt], axis=1)
         self.target = b.target
         scene = np.flatnonzero(b.k % scene_every == 0)
+        self.scene = scene  # (R,) the batch rows that write /scene
         self.scene_row = {int(k): r for r, k in enumerate(scene)}
+        self.trails: list[tuple[bytes, bytes] | None] = []  # per scene row (McapSink._scene_geometry fills them)
+        self.links: list[tuple[bytes, bytes]] = []
         # Estimates with their 2-sigma ellipses (scene ticks): x, y, diameters, orientation (qz, qw).
         ax, ay, ang = cov_ellipses(M[scene, :, :2, :2].reshape(-1, 2, 2), 2.0)
         xs = x[scene]
@@ -404,13 +451,3 @@ class _Prepared:
         z[:, -1] = 0.0  # (the target is on the ground)
         zero = np.zeros(p.shape[:2])
         return np.stack([p[..., 0], p[..., 1], z], axis=2), np.stack([zero, zero, p[..., 2], p[..., 3]], axis=2)
-
-    def segments(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Tick k's link end points (2 L, 3) x, y, z, each link's two in turn:
-        the initial links', the others'."""
-        b = self._b
-        lo, hi = int(b.link_offsets[k]), int(b.link_offsets[k + 1])
-        i, j, init = b.link_i[lo:hi], b.link_j[lo:hi], b.link_initial[lo:hi]
-        pts = np.empty((hi - lo, 2, 3))
-        pts[:, 0, :2], pts[:, 1, :2], pts[..., 2] = b.q[k, i], b.q[k, j], self.z_uav
-        return pts[init].reshape(-1, 3), pts[~init].reshape(-1, 3)
