@@ -435,3 +435,34 @@ def test_bulk_mcap_writer_reads_back_with_mcap_readers(tmp_path):
         recs = list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)
     assert isinstance(recs[-1], Footer) and sum(isinstance(x, Chunk) for x in recs) == len(s.chunk_indexes)
     assert sum(isinstance(x, MessageIndex) for x in recs) > len(s.chunk_indexes)
+
+
+@pytest.mark.parametrize("name", ["paper_example1", "grid16"])
+def test_event_detector_quiet_batches_change_nothing(name):
+    """EventDetector.batch gives the events that passing every tick gives,
+    tick by tick (falling back to the ticks where it returns None), and takes
+    most batches whole."""
+    from mjtrack.core.network import LinkSet
+    from mjtrack.sim.fields import TickBatch
+
+    s = mjtrack.load_scenario(EXAMPLES[0].parent / f"{name}.toml")
+    sim = Simulation(s, "kinematic", duration_s=40.0)
+    parts = sim.build()
+    h = parts.header
+    recs = list(sim.steps(parts))
+    init = LinkSet(h.n, h.initial_i, h.initial_j)
+    batches = [TickBatch.from_records(recs[k : k + 25], init, None, sim.T) for k in range(0, len(recs), 25)]
+
+    def detector():
+        return EventDetector(h.n, h.r_a, h.r, h.initial_i, h.initial_j)
+
+    every, fast, whole, from_batch = detector(), detector(), 0, 0
+    want = [[(e.t, e.level, e.kind, e.message) for e in every(tick)] for b in batches for tick in b]
+    got = []
+    for b in batches:
+        ev = fast.batch(b)
+        whole += ev is not None
+        from_batch += sum(map(len, ev)) if ev is not None else 0
+        got += [[(e.t, e.level, e.kind, e.message) for e in x] for x in (ev if ev is not None else map(fast, b))]
+    assert got == want and any(want)
+    assert whole > 0 and from_batch > 0  # (close pairs and saturation starts found batch-wise)

@@ -73,6 +73,55 @@ class EventDetector:
         self._keys = self._initial
         self._d_order = np.arange(self._initial.size)
 
+    def batch(self, b) -> list[list[Event]] | None:
+        """The events of every tick of the :class:`~mjtrack.sim.fields.TickBatch`
+        b, found for the whole batch at once (a list per tick, as calling the
+        detector with each tick in turn gives, and the state moved past b), or
+        None, the state untouched, where b needs the per-tick path: its links
+        change (or are not the last tick's, in the same order), it has
+        faults, or a scheduled link failure falls in it. A per-tick call
+        costs about 60 us: at N = 4, most of an MCAP worker's time per tick
+        after the messages."""
+        K = len(b)
+        if not K or self._raw is None or "alive" in b.fields:
+            return None
+        if self._failures and self._failures[0][0] <= float(b.t[-1]) + 1e-9:
+            return None
+        L = len(self._raw[0]) // b.link_i.itemsize
+        if b.link_i.size != K * L or (np.diff(b.link_offsets) != L).any():
+            return None
+        prev_i = np.frombuffer(self._raw[0], b.link_i.dtype)
+        prev_j = np.frombuffer(self._raw[1], b.link_j.dtype)
+        if L and not ((b.link_i.reshape(K, L) == prev_i).all() and (b.link_j.reshape(K, L) == prev_j).all()):
+            return None
+        t = b.t.tolist()
+        out: list[list[Event]] = [[] for _ in range(K)]
+        keys = self._keys
+        dist = b.link_dist.reshape(K, L)[:, self._d_order]  # (K, L) in key order
+        if self._close_a.size or (dist.size and dist.min() < self.r_a):
+            for attr, close, kind, level, what in (
+                ("_close_a", dist < self.r_a, "within_r_a", INFO, f"closer than r_a = {self.r_a:g} m"),
+                ("_close_r", dist <= self.r, "within_r", ERROR, f"within safety distance r = {self.r:g} m"),
+            ):
+                before = np.isin(keys, getattr(self, attr))
+                new = close & ~np.concatenate([before[None], close[:-1]])  # pairs that came within, per tick
+                for k, m in zip(*new.nonzero()):
+                    out[k].append(Event(t[k], level, kind, f"{self._pair(keys[m])} {what} ({dist[k, m]:.1f} m)"))
+                setattr(self, attr, keys[close[-1]])
+        sat = np.asarray(b.saturated, bool).reshape(K, self.n)
+        started = sat & ~np.concatenate([self._sat[None], sat[:-1]])
+        for k, u in zip(*started.nonzero()):
+            out[k].append(
+                Event(
+                    t[k],
+                    INFO,
+                    "saturation",
+                    f"UAV {u} saturating its inputs (a = {b.a_cmd[k, u]:.2f} m/s^2, w = {b.w_cmd[k, u]:.3f} rad/s)",
+                )
+            )
+        self._sat = sat[-1].copy()
+        return out
+
     def _pair(self, key) -> str:
         return f"UAV {int(key) // self.n} - UAV {int(key) % self.n}"
 

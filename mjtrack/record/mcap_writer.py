@@ -63,7 +63,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.duration_pb2 import Duration
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from ..sim.fields import ESTIMATOR_FIELDS, ESTIMATOR_TOPIC, GROUPS, Tick, TickBatch
+from ..sim.fields import ESTIMATOR_FIELDS, ESTIMATOR_TOPIC, GROUPS, TickBatch
 from ..sim.fields import TOPICS as FIELD_TOPICS
 from ..sim.records import RunEnd, RunHeader
 from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA, uav_colours
@@ -147,8 +147,10 @@ class McapSink:
             pre.tf = self._tf_encoder.encode_ticks(t_ns, *pre.all_frames())  # (every tick's /tf at once)
             pre.scene_bodies = [slots.fill(v) for slots, v in zip(self._slots, pre.scene_values)]
             self._scene_geometry(pre)
-            for k, tick in enumerate(ticks):
-                self._write_tick(tick, pre, k, t_ns[k])
+            events = self.events.batch(ticks)  # (None: the batch needs the detector tick by tick)
+            for k, tick_k in enumerate(ticks.k.tolist()):
+                ev = events[k] if events is not None else self.events(ticks[k])
+                self._write_tick(tick_k, ev, pre, k, t_ns[k])
             # Close the chunk and hand it to the OS with every batch, so a hard
             # kill of the run loses only what had not reached this worker.
             self.w.flush()
@@ -170,12 +172,12 @@ class McapSink:
             self._channels[topic] = ch
         self.w.add_message(ch, log_time=t_ns, data=data, publish_time=t_ns)
 
-    def _write_tick(self, tick: Tick, pre: _Prepared, k: int, t_ns: int) -> None:
+    def _write_tick(self, tick_k: int, ev: list, pre: _Prepared, k: int, t_ns: int) -> None:
+        """Batch row k: tick number tick_k, its events ev."""
         self._write_numeric(pre, k, t_ns)
         self._write_tf(pre, k, t_ns)
-        if tick.k % self.scene_every == 0:
+        if tick_k % self.scene_every == 0:
             self._write_scene(pre, k, t_ns)
-        ev = self.events(tick)
         if ev:
             # One Log line per kind and tick: a large team changes dozens of links a
             # tick, and one record each would dominate the log's read time.
