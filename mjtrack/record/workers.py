@@ -155,6 +155,18 @@ def _serve(conn, paths, header) -> None:
             conn.send(("error", msg))
 
 
+#: Workers that finished their files and are exiting (see Recorders.close).
+_EXITING: list[Any] = []
+
+
+def _reap() -> None:
+    """Join the workers of earlier runs that have exited (no waiting)."""
+    for proc in list(_EXITING):
+        if not proc.is_alive():  # (is_alive reaps an exited child)
+            proc.join()
+            _EXITING.remove(proc)
+
+
 _NO_DIR = "the output directory does not exist (create it first, e.g. Path(out).mkdir(parents=True))"
 
 
@@ -185,6 +197,7 @@ class Recorders(TickConsumer):
         return list(self.paths.values())
 
     def open(self, header: RunHeader) -> None:
+        _reap()
         if not self.background:
             self._sinks = _SinkSet(self.paths, header)
             return
@@ -246,10 +259,16 @@ class Recorders(TickConsumer):
                     kind, msg = conn.recv()
             except (EOFError, OSError):
                 kind, msg = "error", self._worker_error(name, conn, proc)
-            proc.join(timeout=60)
             conn.close()
             if kind != "ok":
+                proc.join(timeout=60)
                 errors.append(msg)
+            else:
+                # "ok" comes after the sink closed and renamed its file: the run's
+                # files are complete. The worker's exit (tearing down a forked copy
+                # of this process, 10-25 ms) overlaps what the caller does next;
+                # it is reaped later (_reap), at the latest when Python exits.
+                _EXITING.append(proc)
         if errors:
             self._fail("; ".join(errors))
 
