@@ -466,3 +466,22 @@ def test_event_detector_quiet_batches_change_nothing(name):
         got += [[(e.t, e.level, e.kind, e.message) for e in x] for x in (ev if ev is not None else map(fast, b))]
     assert got == want and any(want)
     assert whole > 0 and from_batch > 0  # (close pairs and saturation starts found batch-wise)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_recorders_worker_layouts_write_the_same_files(tmp_path, workers):
+    """Both sinks in one worker (small teams' default) or one each: the same
+    MCAP messages as the sinks run inline, and the same Rerun entities."""
+    from rerun.chunk import RrdReader
+
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    out = {}
+    for name, kw in (("inline", {"background": False}), ("workers", {"workers": workers})):
+        (tmp_path / name).mkdir()
+        Simulation(s, "kinematic", duration_s=10.0).run([Recorders(tmp_path / name, **kw)])
+        with open(tmp_path / name / "run.mcap", "rb") as f:
+            out[name] = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+        chunks = RrdReader(tmp_path / name / "run.rrd").stream().to_chunks()
+        out[name + " rrd"] = sorted({(c.entity_path, c.is_static) for c in chunks})
+    assert out["workers"] == out["inline"] and len(out["inline"]) > 600
+    assert out["workers rrd"] == out["inline rrd"]

@@ -2,10 +2,11 @@
 
 :class:`Recorders` is a simulation consumer. It batches step records into
 :class:`~mjtrack.sim.fields.TickBatch` es and ships each batch (pickled
-once) over pipes to one forked worker per sink (MCAP, Rerun): the protobuf
-and arrow work runs beside the loop, the sinks do not wait for each other,
-and the loop's numbers cannot depend on the recorders (they only ever see
-copies).
+once) over pipes to forked workers: in large teams one per sink (MCAP,
+Rerun), so that the sinks do not wait for each other, in small ones one for
+both (see :class:`Recorders`). The protobuf and arrow work runs beside the
+loop, and the loop's numbers cannot depend on the recorders (they only ever
+see copies).
 
 Files are written as ``NAME.partial`` and renamed when closed. On Ctrl-C
 the workers (which ignore SIGINT) still close their sinks, so the files are
@@ -35,6 +36,9 @@ __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 
 #: Scheduling niceness of the recorder workers (see ``os.nice``).
 WORKER_NICENESS = 10
+
+#: Teams up to this many UAVs get one worker for all sinks (see Recorders).
+SHARED_WORKER_MAX_N = 64
 
 #: sink name -> output file name.
 SINKS = {"mcap": "run.mcap", "rerun": "run.rrd"}
@@ -176,12 +180,27 @@ class Recorders(TickConsumer):
     Args:
         out_dir: output directory (must exist).
         sinks: names from :data:`SINKS`.
-        background: run each sink in its own forked worker (default where fork
+        background: run the sinks in forked workers (default where fork
             exists); False runs them inline (same files, slower loop).
-        batch: ticks per message to the worker.
+        batch: ticks per message to the workers.
+        workers: worker processes, the sinks shared out among them. Default:
+            one for all sinks in teams of up to :data:`SHARED_WORKER_MAX_N`
+            UAVs, where each sink's work is small and a second worker mostly
+            adds its fixed costs (a fork, an exit, a copy and unpickling of
+            every batch); one per sink in larger teams, where the sinks'
+            work runs side by side (measured under load on 2 cores: Example 1
+            added 0.61x with one worker against 0.71x with two; N = 1024 ran
+            0.46x as fast with one, 0.51x with two).
     """
 
-    def __init__(self, out_dir: str | Path, sinks=("mcap", "rerun"), background: bool | None = None, batch: int = 25):
+    def __init__(
+        self,
+        out_dir: str | Path,
+        sinks=("mcap", "rerun"),
+        background: bool | None = None,
+        batch: int = 25,
+        workers: int | None = None,
+    ):
         self.out_dir = Path(out_dir)
         if not self.out_dir.is_dir():  # say so now, not as a worker that stopped
             raise FileNotFoundError(errno.ENOENT, _NO_DIR, str(self.out_dir))
@@ -191,6 +210,7 @@ class Recorders(TickConsumer):
         self.paths = {s: self.out_dir / SINKS[s] for s in sinks}
         self.background = ("fork" in mp.get_all_start_methods()) if background is None else background
         self.batch = batch
+        self.workers = workers
 
     @property
     def files(self) -> list[Path]:
@@ -206,11 +226,17 @@ class Recorders(TickConsumer):
         if "rerun" in self.paths:
             from . import rerun_writer  # noqa: F401
         ctx = mp.get_context("fork")
-        self._workers = {}  # sink name -> (connection, process)
-        self._in_flight = dict.fromkeys(self.paths, 0)  # batches sent and not yet written
-        for name, path in self.paths.items():
+        self._workers = {}  # sink names ("mcap+rerun" for a worker with both) -> (connection, process)
+        names = list(self.paths)
+        w = self.workers or (1 if header.n <= SHARED_WORKER_MAX_N else len(names))
+        w = max(1, min(len(names), w))
+        groups = [names[k::w] for k in range(w)]
+        self._in_flight = {"+".join(g): 0 for g in groups}  # batches sent and not yet written
+        for g in groups:
+            name = "+".join(g)
             conn, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, {name: path}, header), daemon=True, name=f"mjtrack-{name}")
+            paths = {s: self.paths[s] for s in g}
+            proc = ctx.Process(target=_serve, args=(child, paths, header), daemon=True, name=f"mjtrack-{name}")
             proc.start()
             child.close()
             self._workers[name] = (conn, proc)
