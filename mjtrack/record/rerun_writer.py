@@ -20,8 +20,8 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     plots/network/delivery_ratio, plots/network/message_age   (runs with faults)
 
 Everything is buffered and sent column-wise (``send_columns``) every
-``flush_ticks`` ticks and at the end; the geometry (ellipses, link
-segments) is computed per batch of ticks, vectorised over ticks and UAVs.
+``flush_ticks`` ticks (200, fewer in large teams: every batch from N = 512)
+and at the end; the geometry (ellipses, link segments) is computed per batch of ticks, vectorised over ticks and UAVs.
 The default blueprint opens on the map beside the error, distance,
 lambda_2, link-count and centre-target distance plots. Units: m, s.
 """
@@ -104,7 +104,10 @@ def blueprint():
 class RerunSink:
     """Writes ``run.rrd`` from a header and ticks (see the module doc)."""
 
-    def __init__(self, path: str | Path, header: RunHeader, flush_ticks: int = 200):
+    #: Default flush interval: about this many UAV-ticks (200 ticks at N = 64, every batch of 25 from N = 512).
+    FLUSH_UAV_TICKS = 12_800
+
+    def __init__(self, path: str | Path, header: RunHeader, flush_ticks: int | None = None):
         self.rr = rr
         self.path = Path(path)
         self.h = header
@@ -113,7 +116,12 @@ class RerunSink:
             "mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}"
         )
         self.rec.save(str(self.path), default_blueprint=blueprint())
-        self.flush_ticks = flush_ticks
+        # Sending is the bulk of this sink's work at large N (arrow conversion and
+        # Rerun's encoding): sent at 200 ticks, a 20 s run at N = 1024 did all of
+        # it at the end, after the loop, which then waited 0.5 s for the file.
+        # Sent every batch there, it runs beside the loop; small teams keep
+        # 200 ticks (each send has a fixed cost, 17 entities).
+        self.flush_ticks = flush_ticks or min(200, max(1, -(-self.FLUSH_UAV_TICKS // header.n)))
         n = header.n
         self.colours = _u8(uav_colours(n))
         self.labels = [f"uav{i}" for i in range(n)]
