@@ -468,20 +468,30 @@ def test_event_detector_quiet_batches_change_nothing(name):
     assert whole > 0 and from_batch > 0  # (close pairs and saturation starts found batch-wise)
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_recorders_worker_layouts_write_the_same_files(tmp_path, workers):
+def test_recorders_worker_layouts_write_the_same_files(tmp_path):
     """Both sinks in one worker (small teams' default) or one each: the same
-    MCAP messages as the sinks run inline, and the same Rerun entities."""
+    MCAP messages (and as the MCAP sink run inline) and the same Rerun data.
+    (Rerun is not run inline here: its threads would stay in this process,
+    and forking a process with threads risks a child stuck on a lock.)"""
     from rerun.chunk import RrdReader
 
     s = mjtrack.load_scenario(EXAMPLES[0])
     out = {}
-    for name, kw in (("inline", {"background": False}), ("workers", {"workers": workers})):
+    layouts = (("inline", {"sinks": ("mcap",), "background": False}), ("one", {"workers": 1}), ("two", {"workers": 2}))
+    for name, kw in layouts:
         (tmp_path / name).mkdir()
         Simulation(s, "kinematic", duration_s=10.0).run([Recorders(tmp_path / name, **kw)])
         with open(tmp_path / name / "run.mcap", "rb") as f:
             out[name] = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
-        chunks = RrdReader(tmp_path / name / "run.rrd").stream().to_chunks()
-        out[name + " rrd"] = sorted({(c.entity_path, c.is_static) for c in chunks})
-    assert out["workers"] == out["inline"] and len(out["inline"]) > 600
-    assert out["workers rrd"] == out["inline rrd"]
+    assert out["one"] == out["inline"] == out["two"] and len(out["inline"]) > 600
+    rrd = {}
+    for name in ("one", "two"):
+        rows: dict = {}
+        for c in RrdReader(tmp_path / name / "run.rrd").stream().to_chunks():
+            if not c.is_static:
+                rb = c.to_record_batch()
+                for col in rb.schema.names:
+                    if "rowid" not in col.lower().replace("_", ""):
+                        rows.setdefault((c.entity_path, col), []).extend(rb.column(col).to_pylist())
+        rrd[name] = rows
+    assert rrd["one"] == rrd["two"] and len(rrd["one"]) > 20
