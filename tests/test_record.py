@@ -390,3 +390,108 @@ def test_large_team_scene_every_few_ticks_whatever_the_batches(tmp_path):
         with f:
             times = [m.log_time for _, _, m in r.iter_messages(topics=["/scene"])]
         assert times == [round(t * 1e9) for t in b.t[::3]], size
+
+
+def test_bulk_mcap_writer_reads_back_with_mcap_readers(tmp_path):
+    """The small writer (record.mcap_file) against mcap's own readers: the
+    indexed reader (summary, statistics, per-channel message indexes, time
+    order) and the streaming reader with every CRC checked, across several
+    chunks, with metadata and an attachment between them."""
+    from mcap.records import Chunk, Footer, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    from mjtrack.record.mcap_file import BulkMcapWriter
+
+    rng = np.random.default_rng(3)
+    sent = []
+    with open(tmp_path / "b.mcap", "wb") as f:
+        w = BulkMcapWriter(f, chunk_size=2000)
+        w.start(library="test")
+        w.add_metadata("m", {"a": "1"})
+        a = w.register_channel("/a", "raw", w.register_schema("A", "raw", b"schema-a"))
+        b = w.register_channel("/b", "raw", 0)
+        for k in range(200):
+            for ch in (a, b) if k % 3 else (a,):
+                data = rng.bytes(int(rng.integers(0, 90)))
+                w.add_message(ch, log_time=10 * k, data=data, publish_time=10 * k)
+                sent.append((ch, 10 * k, data))
+            if k == 120:
+                w.add_attachment(5, 6, "x.txt", "text/plain", b"hello")
+            if k % 50 == 49:
+                w.flush()
+        w.finish()
+    with open(tmp_path / "b.mcap", "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count == len(sent) and s.statistics.chunk_count == len(s.chunk_indexes) > 4
+        assert s.statistics.channel_message_counts == {a: 200, b: sum(1 for c, _, _ in sent if c == b)}
+        assert (s.statistics.message_start_time, s.statistics.message_end_time) == (0, 1990)
+        assert [m.name for m in r.iter_metadata()] == ["m"] and [x.data for x in r.iter_attachments()] == [b"hello"]
+        got = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(log_time_order=False)]
+        assert got == sent
+        only_b = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(topics=["/b"])]
+        assert only_b == [x for x in sent if x[0] == b]
+    with open(tmp_path / "b.mcap", "rb") as f:  # every record, the CRCs checked (chunks and summary)
+        recs = list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)
+    assert isinstance(recs[-1], Footer) and sum(isinstance(x, Chunk) for x in recs) == len(s.chunk_indexes)
+    assert sum(isinstance(x, MessageIndex) for x in recs) > len(s.chunk_indexes)
+
+
+@pytest.mark.parametrize("name", ["paper_example1", "grid16"])
+def test_event_detector_quiet_batches_change_nothing(name):
+    """EventDetector.batch gives the events that passing every tick gives,
+    tick by tick (falling back to the ticks where it returns None), and takes
+    most batches whole."""
+    from mjtrack.core.network import LinkSet
+    from mjtrack.sim.fields import TickBatch
+
+    s = mjtrack.load_scenario(EXAMPLES[0].parent / f"{name}.toml")
+    sim = Simulation(s, "kinematic", duration_s=40.0)
+    parts = sim.build()
+    h = parts.header
+    recs = list(sim.steps(parts))
+    init = LinkSet(h.n, h.initial_i, h.initial_j)
+    batches = [TickBatch.from_records(recs[k : k + 25], init, None, sim.T) for k in range(0, len(recs), 25)]
+
+    def detector():
+        return EventDetector(h.n, h.r_a, h.r, h.initial_i, h.initial_j)
+
+    every, fast, whole, from_batch = detector(), detector(), 0, 0
+    want = [[(e.t, e.level, e.kind, e.message) for e in every(tick)] for b in batches for tick in b]
+    got = []
+    for b in batches:
+        ev = fast.batch(b)
+        whole += ev is not None
+        from_batch += sum(map(len, ev)) if ev is not None else 0
+        got += [[(e.t, e.level, e.kind, e.message) for e in x] for x in (ev if ev is not None else map(fast, b))]
+    assert got == want and any(want)
+    assert whole > 0 and from_batch > 0  # (close pairs and saturation starts found batch-wise)
+
+
+def test_recorders_worker_layouts_write_the_same_files(tmp_path):
+    """Both sinks in one worker (small teams' default) or one each: the same
+    MCAP messages (and as the MCAP sink run inline) and the same Rerun data.
+    (Rerun is not run inline here: its threads would stay in this process,
+    and forking a process with threads risks a child stuck on a lock.)"""
+    from rerun.chunk import RrdReader
+
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    out = {}
+    layouts = (("inline", {"sinks": ("mcap",), "background": False}), ("one", {"workers": 1}), ("two", {"workers": 2}))
+    for name, kw in layouts:
+        (tmp_path / name).mkdir()
+        Simulation(s, "kinematic", duration_s=10.0).run([Recorders(tmp_path / name, **kw)])
+        with open(tmp_path / name / "run.mcap", "rb") as f:
+            out[name] = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+    assert out["one"] == out["inline"] == out["two"] and len(out["inline"]) > 600
+    rrd = {}
+    for name in ("one", "two"):
+        rows: dict = {}
+        for c in RrdReader(tmp_path / name / "run.rrd").stream().to_chunks():
+            if not c.is_static:
+                rb = c.to_record_batch()
+                for col in rb.schema.names:
+                    if "rowid" not in col.lower().replace("_", ""):
+                        rows.setdefault((c.entity_path, col), []).extend(rb.column(col).to_pylist())
+        rrd[name] = rows
+    assert rrd["one"] == rrd["two"] and len(rrd["one"]) > 20

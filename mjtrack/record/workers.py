@@ -2,10 +2,11 @@
 
 :class:`Recorders` is a simulation consumer. It batches step records into
 :class:`~mjtrack.sim.fields.TickBatch` es and ships each batch (pickled
-once) over pipes to one forked worker per sink (MCAP, Rerun): the protobuf
-and arrow work runs beside the loop, the sinks do not wait for each other,
-and the loop's numbers cannot depend on the recorders (they only ever see
-copies).
+once) over pipes to forked workers: in large teams one per sink (MCAP,
+Rerun), so that the sinks do not wait for each other, in small ones one for
+both (see :class:`Recorders`). The protobuf and arrow work runs beside the
+loop, and the loop's numbers cannot depend on the recorders (they only ever
+see copies).
 
 Files are written as ``NAME.partial`` and renamed when closed. On Ctrl-C
 the workers (which ignore SIGINT) still close their sinks, so the files are
@@ -35,6 +36,9 @@ __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 
 #: Scheduling niceness of the recorder workers (see ``os.nice``).
 WORKER_NICENESS = 10
+
+#: Teams up to this many UAVs get one worker for all sinks (see Recorders).
+SHARED_WORKER_MAX_N = 64
 
 #: sink name -> output file name.
 SINKS = {"mcap": "run.mcap", "rerun": "run.rrd"}
@@ -155,6 +159,18 @@ def _serve(conn, paths, header) -> None:
             conn.send(("error", msg))
 
 
+#: Workers that finished their files and are exiting (see Recorders.close).
+_EXITING: list[Any] = []
+
+
+def _reap() -> None:
+    """Join the workers of earlier runs that have exited (no waiting)."""
+    for proc in list(_EXITING):
+        if not proc.is_alive():  # (is_alive reaps an exited child)
+            proc.join()
+            _EXITING.remove(proc)
+
+
 _NO_DIR = "the output directory does not exist (create it first, e.g. Path(out).mkdir(parents=True))"
 
 
@@ -164,12 +180,27 @@ class Recorders(TickConsumer):
     Args:
         out_dir: output directory (must exist).
         sinks: names from :data:`SINKS`.
-        background: run each sink in its own forked worker (default where fork
+        background: run the sinks in forked workers (default where fork
             exists); False runs them inline (same files, slower loop).
-        batch: ticks per message to the worker.
+        batch: ticks per message to the workers.
+        workers: worker processes, the sinks shared out among them. Default:
+            one for all sinks in teams of up to :data:`SHARED_WORKER_MAX_N`
+            UAVs, where each sink's work is small and a second worker mostly
+            adds its fixed costs (a fork, an exit, a copy and unpickling of
+            every batch); one per sink in larger teams, where the sinks'
+            work runs side by side (measured under load on 2 cores: Example 1
+            added 0.61x with one worker against 0.71x with two; N = 1024 ran
+            0.46x as fast with one, 0.51x with two).
     """
 
-    def __init__(self, out_dir: str | Path, sinks=("mcap", "rerun"), background: bool | None = None, batch: int = 25):
+    def __init__(
+        self,
+        out_dir: str | Path,
+        sinks=("mcap", "rerun"),
+        background: bool | None = None,
+        batch: int = 25,
+        workers: int | None = None,
+    ):
         self.out_dir = Path(out_dir)
         if not self.out_dir.is_dir():  # say so now, not as a worker that stopped
             raise FileNotFoundError(errno.ENOENT, _NO_DIR, str(self.out_dir))
@@ -179,12 +210,14 @@ class Recorders(TickConsumer):
         self.paths = {s: self.out_dir / SINKS[s] for s in sinks}
         self.background = ("fork" in mp.get_all_start_methods()) if background is None else background
         self.batch = batch
+        self.workers = workers
 
     @property
     def files(self) -> list[Path]:
         return list(self.paths.values())
 
     def open(self, header: RunHeader) -> None:
+        _reap()
         if not self.background:
             self._sinks = _SinkSet(self.paths, header)
             return
@@ -193,11 +226,17 @@ class Recorders(TickConsumer):
         if "rerun" in self.paths:
             from . import rerun_writer  # noqa: F401
         ctx = mp.get_context("fork")
-        self._workers = {}  # sink name -> (connection, process)
-        self._in_flight = dict.fromkeys(self.paths, 0)  # batches sent and not yet written
-        for name, path in self.paths.items():
+        self._workers = {}  # sink names ("mcap+rerun" for a worker with both) -> (connection, process)
+        names = list(self.paths)
+        w = self.workers or (1 if header.n <= SHARED_WORKER_MAX_N else len(names))
+        w = max(1, min(len(names), w))
+        groups = [names[k::w] for k in range(w)]
+        self._in_flight = {"+".join(g): 0 for g in groups}  # batches sent and not yet written
+        for g in groups:
+            name = "+".join(g)
             conn, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, {name: path}, header), daemon=True, name=f"mjtrack-{name}")
+            paths = {s: self.paths[s] for s in g}
+            proc = ctx.Process(target=_serve, args=(child, paths, header), daemon=True, name=f"mjtrack-{name}")
             proc.start()
             child.close()
             self._workers[name] = (conn, proc)
@@ -206,7 +245,10 @@ class Recorders(TickConsumer):
         if not self.background:
             self._sinks.write(ticks)
             return
-        data = ForkingPickler.dumps(("ticks", ticks))  # once for every worker
+        # Pickled once for every worker; protocol 5 writes each array's buffer in
+        # one piece (protocol 4, the default, went through a bytes copy: 2.4x the
+        # time, about 12 ms a batch at N = 1024). recv() reads any protocol.
+        data = ForkingPickler.dumps(("ticks", ticks), protocol=5)
         for name, (conn, proc) in self._workers.items():
             # At most one batch in flight per worker: wait for the last one to be
             # written (its "ack") before sending this one, so a hard kill loses at
@@ -246,10 +288,16 @@ class Recorders(TickConsumer):
                     kind, msg = conn.recv()
             except (EOFError, OSError):
                 kind, msg = "error", self._worker_error(name, conn, proc)
-            proc.join(timeout=60)
             conn.close()
             if kind != "ok":
+                proc.join(timeout=60)
                 errors.append(msg)
+            else:
+                # "ok" comes after the sink closed and renamed its file: the run's
+                # files are complete. The worker's exit (tearing down a forked copy
+                # of this process, 10-25 ms) overlaps what the caller does next;
+                # it is reaped later (_reap), at the latest when Python exits.
+                _EXITING.append(proc)
         if errors:
             self._fail("; ".join(errors))
 
