@@ -392,51 +392,6 @@ def test_large_team_scene_every_few_ticks_whatever_the_batches(tmp_path):
         assert times == [round(t * 1e9) for t in b.t[::3]], size
 
 
-def test_bulk_mcap_writer_reads_back_with_mcap_readers(tmp_path):
-    """The small writer (record.mcap_file) against mcap's own readers: the
-    indexed reader (summary, statistics, per-channel message indexes, time
-    order) and the streaming reader with every CRC checked, across several
-    chunks, with metadata and an attachment between them."""
-    from mcap.records import Chunk, Footer, MessageIndex
-    from mcap.stream_reader import StreamReader
-
-    from mjtrack.record.mcap_file import BulkMcapWriter
-
-    rng = np.random.default_rng(3)
-    sent = []
-    with open(tmp_path / "b.mcap", "wb") as f:
-        w = BulkMcapWriter(f, chunk_size=2000)
-        w.start(library="test")
-        w.add_metadata("m", {"a": "1"})
-        a = w.register_channel("/a", "raw", w.register_schema("A", "raw", b"schema-a"))
-        b = w.register_channel("/b", "raw", 0)
-        for k in range(200):
-            for ch in (a, b) if k % 3 else (a,):
-                data = rng.bytes(int(rng.integers(0, 90)))
-                w.add_message(ch, log_time=10 * k, data=data, publish_time=10 * k)
-                sent.append((ch, 10 * k, data))
-            if k == 120:
-                w.add_attachment(5, 6, "x.txt", "text/plain", b"hello")
-            if k % 50 == 49:
-                w.flush()
-        w.finish()
-    with open(tmp_path / "b.mcap", "rb") as f:
-        r = make_reader(f)
-        s = r.get_summary()
-        assert s.statistics.message_count == len(sent) and s.statistics.chunk_count == len(s.chunk_indexes) > 4
-        assert s.statistics.channel_message_counts == {a: 200, b: sum(1 for c, _, _ in sent if c == b)}
-        assert (s.statistics.message_start_time, s.statistics.message_end_time) == (0, 1990)
-        assert [m.name for m in r.iter_metadata()] == ["m"] and [x.data for x in r.iter_attachments()] == [b"hello"]
-        got = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(log_time_order=False)]
-        assert got == sent
-        only_b = [(m.channel_id, m.log_time, m.data) for _, _, m in r.iter_messages(topics=["/b"])]
-        assert only_b == [x for x in sent if x[0] == b]
-    with open(tmp_path / "b.mcap", "rb") as f:  # every record, the CRCs checked (chunks and summary)
-        recs = list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)
-    assert isinstance(recs[-1], Footer) and sum(isinstance(x, Chunk) for x in recs) == len(s.chunk_indexes)
-    assert sum(isinstance(x, MessageIndex) for x in recs) > len(s.chunk_indexes)
-
-
 @pytest.mark.parametrize("name", ["paper_example1", "grid16"])
 def test_event_detector_quiet_batches_change_nothing(name):
     """EventDetector.batch gives the events that passing every tick gives,
@@ -495,3 +450,34 @@ def test_recorders_worker_layouts_write_the_same_files(tmp_path):
                         rows.setdefault((c.entity_path, col), []).extend(rb.column(col).to_pylist())
         rrd[name] = rows
     assert rrd["one"] == rrd["two"] and len(rrd["one"]) > 20
+
+
+def test_workers_start_from_a_clean_server_where_native_threads_run(tmp_path):
+    """A process with a Rerun recording of its own (native threads a fork would
+    copy without their threads) starts the recorder workers from a forkserver;
+    the files are the same either way. In a fresh process it forks."""
+    code = f"""
+import json, sys
+from pathlib import Path
+import mjtrack
+from mjtrack.record import workers
+from mjtrack.record.workers import Recorders
+s = mjtrack.load_scenario({str(EXAMPLES[0])!r}).with_overrides({{"run.duration_s": 2.0}})
+out = Path({str(tmp_path)!r})
+(out / "a").mkdir(); (out / "b").mkdir()
+first = workers._start_method()
+mjtrack.Simulation(s, "kinematic").run([Recorders(out / "a")])
+mjtrack.Simulation(s, "kinematic").run([Recorders(out / "b", background=False)])  # Rerun threads in this process
+second = workers._start_method()
+mjtrack.Simulation(s, "kinematic").run([Recorders(out / "b")])
+print(json.dumps([first, second]))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == ["fork", "forkserver"]
+    a, b = (list(iter_ticks(tmp_path / d / "run.mcap")) for d in "ab")
+    assert len(a) == len(b) == 20
+    np.testing.assert_array_equal(np.array([t.q for t in a]), np.array([t.q for t in b]))
+    from rerun.chunk import RrdReader
+
+    assert [r.application_id for r in RrdReader(tmp_path / "b" / "run.rrd").recordings()] == ["mjtrack"]

@@ -721,10 +721,8 @@ def _swarm(duration_s: float, plant: str) -> dict:
 
 def _mcap_writers(n: int = 1024, duration_s: float = 3.0, reps: int = 3) -> dict:
     """The MCAP writer alone: the messages an n-UAV run logs (captured from the
-    recorder, its own encoders) written again by mjtrack's
-    :class:`~mjtrack.record.mcap_file.BulkMcapWriter` (what ``run.mcap``
-    uses: zstd level 1), by the ``mcap`` Python writer (level 3) and, if it
-    is installed, by foxglove-sdk's
+    recorder, its own encoders) written again by the ``mcap`` Python writer
+    (what ``run.mcap`` uses) and, if it is installed, by foxglove-sdk's
     Rust-backed writer (``foxglove.open_mcap``, a channel a topic, the same
     protobuf schemas, zstd, 4 MiB chunks); best of ``reps``, wall and CPU time
     (the Rust writer may compress on other threads) a message."""
@@ -767,27 +765,7 @@ def _mcap_writers(n: int = 1024, duration_s: float = 3.0, reps: int = 3) -> dict
                     w.add_message(ch[t], log_time=t_ns, data=data, publish_time=t_ns)
                 w.finish()
 
-        def bulk(path: Path) -> None:
-            from ..record.mcap_file import BulkMcapWriter
-
-            with open(path, "wb") as f:
-                w = BulkMcapWriter(f, chunk_size=1 << 22)
-                w.start(profile="", library="bench")
-                ch = {
-                    t: w.register_channel(
-                        t,
-                        "protobuf",
-                        w.register_schema(
-                            c.DESCRIPTOR.full_name, "protobuf", build_file_descriptor_set(c).SerializeToString()
-                        ),
-                    )
-                    for t, c in topics.items()
-                }
-                for t, _, data, t_ns in msgs:
-                    w.add_message(ch[t], log_time=t_ns, data=data, publish_time=t_ns)
-                w.finish()
-
-        writers: dict[str, Callable[[Path], None]] = {"mjtrack mcap_file": bulk, "mcap (Python)": py}
+        writers: dict[str, Callable[[Path], None]] = {"mcap (Python)": py}
         try:
             import foxglove
             from foxglove.mcap import MCAPCompression, MCAPWriteOptions

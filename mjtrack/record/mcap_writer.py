@@ -33,10 +33,7 @@ The numeric topics and /tf are encoded from the batch's arrays straight to
 protobuf's wire format (:mod:`.wire`: no message object, no Python number
 per value; at N = 1024 the worker went from 22 to 6 ms a tick); the scene
 and the events, written less often, are filled in as protobuf objects. The
-file is written by :class:`~.mcap_file.BulkMcapWriter` (the ``mcap``
-package's record classes and file layout, with a message one ``struct.pack``
-and zstd at level 1: ``mcap``'s own writer cost about 10 us a message and
-compressed at level 3, 1.7x the CPU for 8 % smaller chunks at N = 1024);
+file is written by the ``mcap`` package's writer (about 10 us a message);
 foxglove-sdk's Rust writer was measured against ``mcap``'s
 (``python -m mjtrack.bench --only 12``): building the messages, not writing
 them, was the bulk of the cost.
@@ -61,6 +58,8 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.duration_pb2 import Duration
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from ..sim.fields import ESTIMATOR_FIELDS, ESTIMATOR_TOPIC, GROUPS, TickBatch
@@ -69,7 +68,6 @@ from ..sim.records import RunEnd, RunHeader
 from ..style import ESTIMATE_ALPHA, INITIAL_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA, uav_colours
 from .ellipse import cov_ellipses
 from .events import EventDetector
-from .mcap_file import BulkMcapWriter
 from .schemas import SCHEMAS
 from .wire import DoubleSlots, FrameTransformsEncoder, MessageEncoder, length_delimited, point3s, varint
 
@@ -113,7 +111,7 @@ class McapSink:
         self.n = n = header.n
         self.z_uav = header.altitude_m
         self._f = open(self.path, "wb")  # noqa: SIM115  (closed in close())
-        self.w = BulkMcapWriter(self._f, chunk_size=chunk_size)
+        self.w = McapWriter(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile="", library="mjtrack (mcap, protobuf)")
         self._channels: dict[str, int] = {}  # topic -> channel id
         self.w.add_metadata("mjtrack", header.metadata())

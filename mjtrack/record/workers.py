@@ -111,7 +111,7 @@ class _SinkSet:
 _ABANDONED = RunEnd(completed=False, ticks=-1, wall_time_s=float("nan"))
 
 
-def _serve(conn, paths, header) -> None:
+def _serve(conn, paths, header, parent: int) -> None:
     """Worker loop: open sinks, write ticks as they come, close on request."""
     # Everything inherited from the parent stays out of this process's garbage
     # collections: traversing it would touch, and so copy, every page of the
@@ -130,13 +130,12 @@ def _serve(conn, paths, header) -> None:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 2)
         os.close(devnull)
-    parent = os.getppid()
     sinks = None
     try:
         sinks = _SinkSet(paths, header)
         while True:
             if not conn.poll(1.0):
-                if os.getppid() != parent:  # parent gone without a word: finalise what we have
+                if not _alive(parent):  # parent gone without a word: finalise what we have
                     sinks.close(_ABANDONED)
                     return
                 continue
@@ -157,6 +156,46 @@ def _serve(conn, paths, header) -> None:
                 sinks.close(_ABANDONED)
         with contextlib.suppress(OSError):
             conn.send(("error", msg))
+
+
+#: Threads of this process that forking is known to survive: the interpreter's
+#: own (and numpy's BLAS pool, which names none), and those ``import rerun``
+#: starts in every recording parent (its async runtime and allocator).
+_FORK_SAFE_THREADS = {"tokio-rt-worker", "jemalloc_bg_thd"}
+
+
+def _start_method() -> str:
+    """How to start the workers: ``fork`` (cheap: they inherit the imports),
+    unless native libraries have threads of their own running in this process
+    (Ray's gRPC, Mesa's rasterisers, a Rerun recording or reader used here):
+    a forked child gets their locks but not their threads, and a worker has
+    been seen to wait forever on one. Then ``forkserver``: the workers fork
+    from a clean server process (started once, importing the sinks once)."""
+    try:
+        tasks = os.listdir("/proc/self/task")
+        with open("/proc/self/comm") as f:
+            main = f.read().strip()
+        names = set()
+        for t in tasks:
+            with contextlib.suppress(OSError), open(f"/proc/self/task/{t}/comm") as f:
+                names.add(f.read().strip())
+    except OSError:  # not Linux: fork where it exists
+        return "fork"
+    if not names - _FORK_SAFE_THREADS - {main}:
+        return "fork"
+    mp.set_forkserver_preload([__name__, f"{__package__}.mcap_writer", f"{__package__}.rerun_writer"])
+    return "forkserver"
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still exists."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 #: Workers that finished their files and are exiting (see Recorders.close).
@@ -225,7 +264,7 @@ class Recorders(TickConsumer):
             from . import mcap_writer  # noqa: F401
         if "rerun" in self.paths:
             from . import rerun_writer  # noqa: F401
-        ctx = mp.get_context("fork")
+        ctx: Any = mp.get_context(_start_method())  # (fork or forkserver: both have Process)
         self._workers = {}  # sink names ("mcap+rerun" for a worker with both) -> (connection, process)
         names = list(self.paths)
         w = self.workers or (1 if header.n <= SHARED_WORKER_MAX_N else len(names))
@@ -236,7 +275,8 @@ class Recorders(TickConsumer):
             name = "+".join(g)
             conn, child = ctx.Pipe()
             paths = {s: self.paths[s] for s in g}
-            proc = ctx.Process(target=_serve, args=(child, paths, header), daemon=True, name=f"mjtrack-{name}")
+            args = (child, paths, header, os.getpid())
+            proc = ctx.Process(target=_serve, args=args, daemon=True, name=f"mjtrack-{name}")
             proc.start()
             child.close()
             self._workers[name] = (conn, proc)
