@@ -123,19 +123,30 @@ def kcf_update(
     M = 0.5 * (M + M.transpose(0, 2, 1))  # exact symmetry (round-off would otherwise accumulate)
 
     x_hat = x_bar + (innovation[:, None, :] @ Kt)[:, 0]  # x_bar + K (z - H x_bar)
-    if eps > 0.0 and (graph.a.size if inbox is None else inbox.i.size):
-        if inbox is None:
-            dis = disagreement(graph, x_bar)  # sum_{j in N_i} (x_bar_j - x_bar_i)
-            degree = graph.degree
-        else:  # the priors received: sum over the messages of (x_bar_j - x_bar_i)
-            dis = inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0))
-            degree = inbox.degree
+    dis, degree = _consensus_sums(x_bar, graph, eps, inbox)
+    if dis is not None:
         gamma = eps / (1.0 + np.sqrt(np.add.reduce(M * M, axis=(1, 2))))  # eps / (1 + ||M_i||_F)
         if degree_normalised:
             gamma /= np.maximum(degree, 1)
         # gamma_i M_i sum(...), as a row times M_i (M_i is symmetric)            Eq. (3)
         x_hat += ((gamma[:, None] * dis)[:, None, :] @ M)[:, 0]
     return x_hat, M
+
+
+def _consensus_sums(
+    x_bar: np.ndarray, graph: Graph, eps: float, inbox: Inbox | None
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The consensus sums of Eq. (3), sum_{j in N_i} (x_bar_j - x_bar_i) (N, 4),
+    over the neighbours of ``graph`` or over the priors received in ``inbox``,
+    and the |N_i| (N,) that normalise gamma_i; None for the sums when there is
+    no consensus term (eps = 0, or nothing to sum)."""
+    if inbox is None:
+        if eps > 0.0 and graph.a.size:
+            return disagreement(graph, x_bar), graph.degree
+        return None, graph.degree
+    if eps > 0.0 and inbox.i.size:
+        return inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0)), inbox.degree
+    return None, inbox.degree
 
 
 def _kcf_update_compiled(
@@ -154,12 +165,7 @@ def _kcf_update_compiled(
     large teams only); equal to the numpy path to round-off (tested)."""
     from . import kernels
 
-    dis, degree = None, graph.degree
-    if eps > 0.0 and (graph.a.size if inbox is None else inbox.i.size):
-        if inbox is None:
-            dis = disagreement(graph, x_bar)
-        else:
-            dis, degree = inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0)), inbox.degree
+    dis, degree = _consensus_sums(x_bar, graph, eps, inbox)
     return kernels.kcf_local_update(x_bar, P, z, rho, detected, dis, degree, eps, degree_normalised)
 
 
