@@ -104,8 +104,11 @@ def kcf_update(
     Returns:
         x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
     """
-    if graph.scatter is None:  # a large team: the same update as one compiled pass over the agents
-        return _kcf_update_compiled(x_bar, P, z, rho, graph, eps, degree_normalised, inbox, detected)
+    if graph.scatter is None:  # a large team: the per-agent algebra as one compiled pass (numba: large teams only)
+        from . import kernels
+
+        dis, degree = _consensus_sums(x_bar, graph, eps, inbox)
+        return kernels.kcf_local_update(x_bar, P, z, rho, detected, dis, degree, eps, degree_normalised)
     # S_i = H P_i H^T + R_i, (N, 2, 2): H selects the position block and S is
     # symmetric, so its inverse is the 2 x 2 adjugate over the determinant.
     s00, s01, s11 = P[:, 0, 0] + rho, P[:, 0, 1], P[:, 1, 1] + rho
@@ -147,26 +150,6 @@ def _consensus_sums(
     if eps > 0.0 and inbox.i.size:
         return inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0)), inbox.degree
     return None, inbox.degree
-
-
-def _kcf_update_compiled(
-    x_bar: np.ndarray,
-    P: np.ndarray,
-    z: np.ndarray,
-    rho: np.ndarray,
-    graph: Graph,
-    eps: float,
-    degree_normalised: bool,
-    inbox: Inbox | None,
-    detected: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`kcf_update` for large teams: the consensus sums as in it, the
-    per-agent algebra in :func:`.kernels.kcf_local_update` (numba: loaded by
-    large teams only); equal to the numpy path to round-off (tested)."""
-    from . import kernels
-
-    dis, degree = _consensus_sums(x_bar, graph, eps, inbox)
-    return kernels.kcf_local_update(x_bar, P, z, rho, detected, dis, degree, eps, degree_normalised)
 
 
 def kcf_predict(
