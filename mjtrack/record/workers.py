@@ -219,7 +219,8 @@ class Recorders(TickConsumer):
     Args:
         out_dir: output directory (must exist).
         sinks: names from :data:`SINKS`.
-        background: run the sinks in forked workers (default where fork
+        background: run the sinks in worker processes, forked (from a forkserver
+            where other native threads run here: see _start_method; default where fork
             exists); False runs them inline (same files, slower loop).
         batch: ticks per message to the workers.
         workers: worker processes, the sinks shared out among them. Default:
