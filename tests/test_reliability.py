@@ -166,8 +166,10 @@ def _full_dev(out: Path, names) -> None:
         (out / f"{n}.partial").symlink_to("/dev/full")
 
 
-@pytest.mark.parametrize("recorders", [False, True], ids=["summary only", "with recorders"])
+@pytest.mark.parametrize("recorders", [False, True, "rerun"], ids=["summary only", "with recorders", "rerun only"])
 def test_a_full_disk_is_one_line_naming_the_file(recorders, tmp_path, capsys):
+    """(Rerun only: its own file writer used to hang the run on a full disk, in
+    flush, disconnect or at exit; the .rrd is now written through a pipe.)"""
     with small_disk(tmp_path / "disk", "64k" if recorders else "1k") as disk:
         out = (disk or tmp_path) / "o"
         if disk is None:
@@ -187,7 +189,11 @@ def test_a_full_disk_is_one_line_naming_the_file(recorders, tmp_path, capsys):
         ]  # (the up-front estimate would refuse the tiny disk: get past it to the real failure)
         if not recorders:
             args += ["--no-mcap", "--no-rerun"]
+        elif recorders == "rerun":
+            args += ["--no-mcap"]
+        t0 = time.monotonic()
         rc, _, err = run_cli(args, capsys)
+        assert time.monotonic() - t0 < 60, "a full disk must stop the run, not stall it"
         assert_one_line_error(rc, err)
         assert "No space left on device" in err, err
         left = [p.name for p in out.glob("*.partial") if not p.is_symlink()]

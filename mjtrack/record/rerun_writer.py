@@ -28,6 +28,10 @@ lambda_2, link-count and centre-target distance plots. Units: m, s.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -115,7 +119,11 @@ class RerunSink:
         self.rec = rr.RecordingStream(
             "mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}"
         )
-        self.rec.save(str(self.path), default_blueprint=blueprint())
+        self._file = _FilePump(self.path)
+        try:
+            self.rec.save(self._file.pipe_path, default_blueprint=blueprint())
+        finally:
+            self._file.handed_over()
         # Sending is the bulk of this sink's work at large N (arrow conversion and
         # Rerun's encoding): sent at 200 ticks, a 20 s run at N = 1024 did all of
         # it at the end, after the loop, which then waited 0.5 s for the file.
@@ -294,6 +302,7 @@ class RerunSink:
         send("plots/distance/R", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.R))
         send("plots/distance/r", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.r))
         self._reset_buffers()
+        self._file.check()  # a full disk stops the run at the next send, as the MCAP sink does
 
     def close(self, end: RunEnd) -> None:
         completed = end.completed
@@ -303,3 +312,66 @@ class RerunSink:
         )
         self.rec.flush()
         self.rec.disconnect()
+        self._file.close()
+
+
+class _FilePump:
+    """The bytes of ``run.rrd``: Rerun writes them into a pipe, and a thread of
+    ours copies them into the file.
+
+    Why not ``rec.save(path)``: Rerun 0.41's file writer thread stops at its
+    first failed write (a full disk), and then ``flush``, ``disconnect``,
+    ``RecordingStream.__del__`` and Rerun's exit hook can wait forever
+    (measured on a 64 KiB tmpfs: the recorder worker hung in ``flush``, and
+    with a bounded flush in ``__del__``; a plain script hung at exit). A pipe
+    never fails, so Rerun always finishes; this thread keeps the file's first
+    OSError (naming the file), drains the rest, and :meth:`check` and
+    :meth:`close` raise it."""
+
+    #: Pipe capacity asked for: the copy thread waits for the GIL between reads.
+    PIPE_BYTES = 1 << 20
+
+    #: Longest wait for the last bytes once Rerun has disconnected, s.
+    CLOSE_TIMEOUT_S = 60.0
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.error: OSError | None = None
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)  # (a bad path fails here)
+        r, self._w = os.pipe()
+        with contextlib.suppress(AttributeError, OSError):  # (Linux) room for Rerun's writes between our reads
+            fcntl.fcntl(r, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)
+        #: Where Rerun writes: the pipe's write end, by name (Linux and macOS).
+        self.pipe_path = f"/dev/fd/{self._w}"
+        self._thread = threading.Thread(target=self._copy, args=(r,), name="mjtrack-rrd-file", daemon=True)
+        self._thread.start()
+
+    def handed_over(self) -> None:
+        """Rerun has opened the pipe (or failed to): drop our write end, so that
+        the copy ends when Rerun closes its own."""
+        os.close(self._w)
+
+    def _copy(self, r: int) -> None:
+        try:
+            while chunk := os.read(r, 1 << 20):
+                if self.error is not None:
+                    continue  # keep draining: Rerun must never block on a failed file
+                try:
+                    view = memoryview(chunk)
+                    while view:
+                        view = view[os.write(self._fd, view) :]
+                except OSError as e:
+                    self.error = OSError(e.errno, e.strerror, str(self.path))
+        finally:
+            os.close(r)
+            os.close(self._fd)
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+    def close(self) -> None:
+        self._thread.join(self.CLOSE_TIMEOUT_S)
+        if self._thread.is_alive():
+            raise TimeoutError(f"{self.path}: the last bytes from Rerun did not arrive in {self.CLOSE_TIMEOUT_S:.0f} s")
+        self.check()
