@@ -210,6 +210,15 @@ def _cli_loads(args: list[str], **env: str) -> tuple[set[str], str]:
     return set(mods), gl
 
 
+def test_a_small_run_loads_no_scipy():
+    """Example 1 from the CLI never imports scipy (0.3-0.4 s at start-up): its
+    summary's chi-square band, the scenario's closest-pair check and the
+    small-team graph are numpy; large teams import scipy where they use it."""
+    args = ["run", str(PKG.parent / "scenarios" / "paper_example1.toml"), "--duration", "2"]
+    mods, _ = _cli_loads(args)
+    assert "mjtrack.sim.summary" in mods and not [m for m in mods if m.split(".")[0] == "scipy"]
+
+
 def test_a_run_loads_no_opengl_unless_the_user_chose_a_backend():
     # Nothing in `mjtrack run` draws in its own process (videos render in workers), so EGL (30 ms) is not loaded.
     args = ["run", str(PKG.parent / "scenarios" / "paper_example1.toml"), "--duration", "0.5"]

@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from mjtrack.core.network import DENSE_MAX_N, LinkSet, algebraic_connectivity, link_sum, proximity_graph
+from mjtrack.core.network import (
+    CLOSEST_PAIR_DENSE_MAX_N,
+    DENSE_MAX_N,
+    LinkSet,
+    algebraic_connectivity,
+    closest_pair,
+    link_sum,
+    proximity_graph,
+)
 
 SIZES = [1, 2, 5, DENSE_MAX_N, DENSE_MAX_N + 1, 200]
 
@@ -154,3 +162,17 @@ def test_lambda2_of_random_graphs_equals_dense_solve(seed):
         ref = _dense_lambda2(g)
         assert conn(g) == pytest.approx(ref, rel=1e-9, abs=1e-9)
         assert algebraic_connectivity(g) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("n", [2, 3, 50, CLOSEST_PAIR_DENSE_MAX_N, CLOSEST_PAIR_DENSE_MAX_N + 1])
+def test_closest_pair_equals_a_kd_tree(rng, n):
+    """All pairs up to CLOSEST_PAIR_DENSE_MAX_N agents, a k-d tree beyond: both against scipy's cKDTree."""
+    from scipy.spatial import cKDTree
+
+    q = rng.uniform(-3000.0, 3000.0, (n, 2))
+    i, j, d = closest_pair(q)
+    dist, idx = cKDTree(q).query(q, k=2)
+    k = int(np.argmin(dist[:, 1]))
+    assert d == pytest.approx(dist[k, 1], rel=1e-12)
+    assert {i, j} == {k, int(idx[k, 1])} and i < j
+    assert np.hypot(*(q[j] - q[i])) == pytest.approx(d, rel=1e-12)

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from statistics import NormalDist
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
-from .network import DENSE_MAX_N, Graph
+from .network import DENSE_MAX_N, Graph, closest_pair
 
 __all__ = [
     "TeamTick",
@@ -27,6 +27,7 @@ __all__ = [
     "team_tick",
     "estimate_series",
     "nees_band",
+    "chi2_quantile",
     "nees_verdict",
     "live_mean",
     "mean_and_stderr",
@@ -86,13 +87,70 @@ def nees_band(n_uav: int, level: float = 0.95, dim: int = STATE_DIM) -> tuple[fl
     filter at one tick: (1/N) chi^2(dim N), treating the N UAVs' errors as
     independent (they are not quite: they estimate one target, and consensus
     correlates them, so the band is a guide, not a test)."""
-    # chi^2(k) quantiles as 2 P^-1(k/2, p), the inverse regularised lower incomplete gamma function:
-    # scipy.stats.chi2.ppf's numbers, without importing scipy.stats (0.4 s, every run's summary)
-    from scipy.special import gammaincinv
-
     k = dim * n_uav
-    lo, hi = 2.0 * gammaincinv(0.5 * k, np.array([(1 - level) / 2, (1 + level) / 2])) / n_uav
-    return float(lo), float(hi)
+    lo, hi = (chi2_quantile(p, k) / n_uav for p in ((1 - level) / 2, (1 + level) / 2))
+    return lo, hi
+
+
+def chi2_quantile(p: float, k: int) -> float:
+    """The p-quantile of chi^2(k): x with P(k/2, x/2) = p, P the regularised
+    lower incomplete gamma function.
+
+    Every run's summary needs two of these (:func:`nees_band`). scipy has them
+    (``scipy.stats.chi2.ppf``, ``scipy.special.gammaincinv``), but importing
+    either costs 0.3-0.4 s, more than a whole small run; nothing else in a
+    small team's run needs scipy. So: Newton's method from the Wilson-Hilferty
+    approximation, on P by its series below a + 1 and its continued fraction
+    above (Numerical Recipes, 6.2), to double precision (tested against
+    scipy.stats.chi2.ppf, 1e-12 relative, k = 1 ... 16384)."""
+    if not (0.0 < p < 1.0 and k > 0):
+        raise ValueError(f"chi2_quantile needs 0 < p < 1 and k > 0, got p = {p}, k = {k}")
+    a = 0.5 * k
+    h = 2.0 / (9.0 * k)
+    x = max(0.5 * k * (1.0 - h + NormalDist().inv_cdf(p) * math.sqrt(h)) ** 3, 1e-3)  # Wilson-Hilferty
+    log_norm = math.lgamma(a)
+    for _ in range(100):
+        log_pdf = (a - 1.0) * math.log(x) - x - log_norm  # dP/dx
+        lower, upper = _gamma_pq(a, x)
+        # (the residual from the smaller of P and Q = 1 - P: no cancellation in either tail)
+        step = (lower - p if lower < 0.5 else (1.0 - p) - upper) / math.exp(log_pdf)
+        x_new = x - step if step < x else 0.5 * x  # (stay positive)
+        if abs(x_new - x) <= 1e-15 * x:
+            return 2.0 * x_new
+        x = x_new
+    return 2.0 * x
+
+
+def _gamma_pq(a: float, x: float) -> tuple[float, float]:
+    """P(a, x) and Q(a, x) = 1 - P(a, x), the regularised incomplete gamma
+    functions (x > 0), the one computed directly first where it is small."""
+    log_front = a * math.log(x) - x - math.lgamma(a)
+    if x < a + 1.0:  # series: sum x^n / (a (a+1) ... (a+n))
+        term = total = 1.0 / a
+        n = 0
+        while abs(term) > abs(total) * 1e-17:
+            n += 1
+            term *= x / (a + n)
+            total += term
+        lower = total * math.exp(log_front)
+        return lower, 1.0 - lower
+    tiny = 1e-300  # continued fraction for Q = 1 - P, modified Lentz
+    b = x + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    f = d
+    for i in range(1, 10_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        f *= d * c
+        if abs(d * c - 1.0) < 1e-16:
+            break
+    upper = math.exp(log_front) * f
+    return 1.0 - upper, upper
 
 
 def mean_and_stderr(x: FloatArray) -> tuple[float, float]:
@@ -250,11 +308,10 @@ def team_series(
         if g.dist.size:
             e = int(g.dist.argmin())
             dmin[k], pair[k] = g.dist[e], (g.a[e], g.b[e])
-        elif n > 1 and (alive is None or alive[k].sum() > 1):  # nobody within R: the tree finds the closest pair
+        elif n > 1 and (alive is None or alive[k].sum() > 1):  # nobody within R: search all of them
             ids = np.arange(n) if alive is None else alive[k].nonzero()[0]
-            dist, idx = cKDTree(q[k, ids]).query(q[k, ids], k=2)
-            i = int(np.argmin(dist[:, 1]))
-            dmin[k], pair[k] = dist[i, 1], (ids[i], ids[idx[i, 1]])
+            i, j, dmin[k] = closest_pair(q[k, ids])
+            pair[k] = ids[i], ids[j]
         else:
             dmin[k] = np.inf
     if initial.a.size and initial.scatter is None and alive is None:  # a large team: one compiled pass

@@ -16,14 +16,17 @@ pass over the links beyond.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-from scipy import sparse
+
+if TYPE_CHECKING:  # (scipy is imported where it is used: small teams' runs never load it, 0.2-0.4 s)
+    from scipy import sparse
 
 __all__ = [
     "Graph",
     "proximity_graph",
+    "closest_pair",
     "link_sum",
     "laplacian",
     "algebraic_connectivity",
@@ -158,6 +161,30 @@ class LinkSet:
         return found
 
 
+#: Up to this many agents :func:`closest_pair` compares every pair (about
+#: 10 ms and 25 MB at 1024); beyond, a k-d tree. (Importing scipy.spatial
+#: costs 0.3-0.4 s, more than a whole small run, which otherwise never loads scipy.)
+CLOSEST_PAIR_DENSE_MAX_N = 1024
+
+
+def closest_pair(q: np.ndarray) -> tuple[int, int, float]:
+    """The two closest of the agents at q (N, 2) m, N >= 2: (i, j, ||q_j - q_i||) with i < j."""
+    n = q.shape[0]
+    if n <= CLOSEST_PAIR_DENSE_MAX_N:
+        dx = q[:, 0, None] - q[None, :, 0]
+        dy = q[:, 1, None] - q[None, :, 1]
+        d2 = dx * dx + dy * dy
+        d2[np.arange(n), np.arange(n)] = np.inf
+        i, j = divmod(int(np.argmin(d2)), n)
+        return min(i, j), max(i, j), float(np.sqrt(d2[i, j]))
+    from scipy.spatial import cKDTree
+
+    dist, idx = cKDTree(q).query(q, k=2)
+    i = int(np.argmin(dist[:, 1]))
+    j = int(idx[i, 1])
+    return min(i, j), max(i, j), float(dist[i, 1])
+
+
 def proximity_graph(q: np.ndarray, R: float, alive: np.ndarray | None = None) -> Graph:
     """G(q): links between agents at most R (m) apart. q: (N, 2), m; alive:
     (N,) bool, only the links between the agents marked (the live UAVs;
@@ -253,6 +280,8 @@ def disagreement(graph: Graph, x: np.ndarray, w: np.ndarray | None = None) -> np
 
 def laplacian(graph: Graph) -> sparse.csr_matrix:
     """L = Delta - A (Section 2), sparse (N, N)."""
+    from scipy import sparse
+
     A = sparse.csr_matrix((np.ones(graph.i.size), (graph.i, graph.j)), shape=(graph.n, graph.n))
     return sparse.diags(graph.degree.astype(float)) - A
 

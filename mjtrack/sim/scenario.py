@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, ValidationInfo, model_validator
 
+from ..core.network import closest_pair
 from .tomltext import toml_text
 
 if TYPE_CHECKING:
@@ -667,20 +668,15 @@ def _check(s: Scenario) -> None:
     if isinstance(uav.initial_heading_rad, list) and len(uav.initial_heading_rad) != len(q):
         fail("uavs.initial_heading_rad", f"has {len(uav.initial_heading_rad)} entries for {len(q)} UAVs")
     if len(q) > 1:
-        from scipy.spatial import cKDTree
-
-        dist, idx = cKDTree(q).query(q, k=2)
-        i = int(np.argmin(dist[:, 1]))
-        if dist[i, 1] <= r:
-            j = int(idx[i, 1])
+        i, j, d = closest_pair(np.asarray(q, dtype=float))
+        if d <= r:
             fail(
                 "uavs.positions_m"
                 if uav.positions_m is not None
                 else "uavs.grid.spacing_m"
                 if uav.grid
                 else "uavs.random",
-                f"UAVs {min(i, j)} and {max(i, j)} start {dist[i, 1]:.3g} m apart, not farther than "
-                f"network.safety_distance_m ({r})",
+                f"UAVs {i} and {j} start {d:.3g} m apart, not farther than network.safety_distance_m ({r})",
             )
     if len(set(est.shadow)) != len(est.shadow):
         fail("estimation.shadow", f"lists an estimator twice: {est.shadow}")
