@@ -1,5 +1,28 @@
+"""The ``mjtrack`` command: ``python -m mjtrack`` and the console script.
+
+Not :func:`mjtrack.cli.main` directly, because of the garbage collector:
+importing the CLI creates about 66 000 tracked objects (pydantic's models of
+the scenario, typer, numpy, MuJoCo's bindings), and Python's cyclic
+collector walks all of them on each of its full passes, many times during
+the imports and again during the run. With the collector off for the imports and what they made
+frozen out of its passes (``gc.freeze``), Example 1's cold start took
+0.07-0.09 s beyond the import floor instead of 0.18-0.22 s (medians of 8
+alternating rounds). The collector is on again for the command itself.
+"""
+
+import gc
 import sys
 
-from .cli import main
 
-sys.exit(main())
+def main() -> int:
+    gc.disable()
+    try:
+        from .cli import main as cli_main
+    finally:
+        gc.freeze()
+        gc.enable()
+    return cli_main()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

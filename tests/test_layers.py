@@ -210,6 +210,21 @@ def _cli_loads(args: list[str], **env: str) -> tuple[set[str], str]:
     return set(mods), gl
 
 
+def test_the_command_freezes_its_start_up_out_of_the_collector():
+    """The console script's entry (mjtrack.__main__) imports the CLI with the
+    collector off, freezes what the imports made, and runs the command with
+    the collector on (a long run still collects its cycles)."""
+    ex1 = PKG.parent / "scenarios" / "paper_example1.toml"
+    probe = (
+        "import gc, sys\nimport mjtrack.__main__ as entry\n"
+        f"sys.argv = ['mjtrack', 'scenario', {str(ex1)!r}]\nrc = entry.main()\n"
+        "print(rc, gc.isenabled(), gc.get_freeze_count())"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    rc, enabled, frozen = out.stdout.strip().splitlines()[-1].split()
+    assert (rc, enabled) == ("0", "True") and int(frozen) > 30_000, out.stdout[-300:]
+
+
 def test_a_small_run_loads_no_scipy():
     """Example 1 from the CLI never imports scipy (0.3-0.4 s at start-up): its
     summary's chi-square band, the scenario's closest-pair check and the
