@@ -481,3 +481,43 @@ print(json.dumps([first, second]))
     from rerun.chunk import RrdReader
 
     assert [r.application_id for r in RrdReader(tmp_path / "b" / "run.rrd").recordings()] == ["mjtrack"]
+
+
+def test_the_rrd_closes_at_once_while_a_forked_process_holds_its_pipe(tmp_path):
+    """Inline recorders, and a process forked mid-run (as a video worker is)
+    that outlives the run: it holds a copy of the write end of the pipe that
+    run.rrd is written through, and the file still closes at once, complete."""
+    import os
+
+    from rerun.chunk import RrdReader
+
+    class Fork:
+        pid = 0
+
+        def start(self, header):
+            pass
+
+        def __call__(self, rec):
+            if rec.k == 5:
+                self.pid = os.fork()
+                if self.pid == 0:  # the child: hold every descriptor for a while
+                    time.sleep(30)
+                    os._exit(0)
+
+        def finish(self, end):
+            pass
+
+    fork = Fork()
+    t0 = time.monotonic()
+    try:
+        Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=3.0).run(
+            [fork, Recorders(tmp_path, ("rerun",), background=False)]
+        )
+        elapsed = time.monotonic() - t0
+    finally:
+        if fork.pid:
+            os.kill(fork.pid, signal.SIGKILL)
+            os.waitpid(fork.pid, 0)
+    assert elapsed < 15, elapsed
+    chunks = RrdReader(tmp_path / "run.rrd").stream().to_chunks()
+    assert sum(c.num_rows for c in chunks if c.entity_path == "/world/uavs" and not c.is_static) == 30

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import select
 import threading
 from pathlib import Path
 
@@ -331,7 +332,7 @@ class _FilePump:
     #: Pipe capacity asked for: the copy thread waits for the GIL between reads.
     PIPE_BYTES = 1 << 20
 
-    #: Longest wait for the last bytes once Rerun has disconnected, s.
+    #: Longest wait for the copy to finish once Rerun has disconnected, s.
     CLOSE_TIMEOUT_S = 60.0
 
     def __init__(self, path: Path):
@@ -341,37 +342,55 @@ class _FilePump:
         r, self._w = os.pipe()
         with contextlib.suppress(AttributeError, OSError):  # (Linux) room for Rerun's writes between our reads
             fcntl.fcntl(r, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)
+        # The end of the copy is "Rerun has disconnected and the pipe is empty",
+        # said on a second pipe, not the data pipe's end of file: a process
+        # forked meanwhile (a video worker) holds a copy of Rerun's write end
+        # and would keep that end of file from coming.
+        self._done_r, self._done_w = os.pipe()
         #: Where Rerun writes: the pipe's write end, by name (Linux and macOS).
         self.pipe_path = f"/dev/fd/{self._w}"
         self._thread = threading.Thread(target=self._copy, args=(r,), name="mjtrack-rrd-file", daemon=True)
         self._thread.start()
 
     def handed_over(self) -> None:
-        """Rerun has opened the pipe (or failed to): drop our write end, so that
-        the copy ends when Rerun closes its own."""
+        """Rerun has opened the pipe (or failed to): drop our write end."""
         os.close(self._w)
 
     def _copy(self, r: int) -> None:
         try:
-            while chunk := os.read(r, 1 << 20):
-                if self.error is not None:
-                    continue  # keep draining: Rerun must never block on a failed file
-                try:
-                    view = memoryview(chunk)
-                    while view:
-                        view = view[os.write(self._fd, view) :]
-                except OSError as e:
-                    self.error = OSError(e.errno, e.strerror, str(self.path))
+            while True:
+                ready, _, _ = select.select([r, self._done_r], [], [])
+                if r in ready:
+                    chunk = os.read(r, 1 << 20)
+                    if not chunk:
+                        break
+                    self._write(chunk)
+                elif self._done_r in ready:  # Rerun has disconnected, and nothing is left to read
+                    break
         finally:
-            os.close(r)
-            os.close(self._fd)
+            for fd in (r, self._fd, self._done_r):
+                os.close(fd)
+
+    def _write(self, chunk: bytes) -> None:
+        if self.error is not None:
+            return  # keep draining: Rerun must never block on a failed file
+        try:
+            view = memoryview(chunk)
+            while view:
+                view = view[os.write(self._fd, view) :]
+        except OSError as e:
+            self.error = OSError(e.errno, e.strerror, str(self.path))
 
     def check(self) -> None:
         if self.error is not None:
             raise self.error
 
     def close(self) -> None:
+        """Finish the copy; call after Rerun's ``disconnect`` (all it wrote is in the pipe)."""
+        with contextlib.suppress(BrokenPipeError):  # (the copy has ended already: Rerun's end of file)
+            os.write(self._done_w, b"x")
+        os.close(self._done_w)
         self._thread.join(self.CLOSE_TIMEOUT_S)
         if self._thread.is_alive():
-            raise TimeoutError(f"{self.path}: the last bytes from Rerun did not arrive in {self.CLOSE_TIMEOUT_S:.0f} s")
+            raise TimeoutError(f"{self.path}: the copy from Rerun did not finish in {self.CLOSE_TIMEOUT_S:.0f} s")
         self.check()
