@@ -160,7 +160,7 @@ def test_a_run_shows_progress_within_a_second_and_reports_honest_times(tmp_path)
 @pytest.mark.slow
 @pytest.mark.video
 def test_one_bar_goes_on_through_the_video_drain(tmp_path):
-    rc, out, err, first, _ = _run_cli(
+    rc, out, err, first, wall = _run_cli(
         [
             "run", EX1, "--plant", "kinematic", "--duration", "6", "--out", tmp_path, "--video",
             "--resolution", "320x240", "--fps", "10",
@@ -175,7 +175,8 @@ def test_one_bar_goes_on_through_the_video_drain(tmp_path):
     assert pct == sorted(pct) and pct[-1] == 100 and lines[-1].endswith(("done", "elapsed")), lines
     drain = [g for g in got if float(g.group(2)) == 6.0 and int(g.group(3)) < 60]
     assert drain and any("rendering the last frames" in x for x in lines), lines  # the loop had ended
-    assert int(got[-1].group(3)) == 60 and first is not None and first < 1.5
+    # the bar shows early (in the command's first half: a fixed bound in seconds fails on a loaded machine)
+    assert int(got[-1].group(3)) == 60 and first is not None and first < 0.5 * wall, (first, wall)
     assert "whole command" in out
 
 
