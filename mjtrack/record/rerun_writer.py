@@ -22,6 +22,8 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
 Everything is buffered and sent column-wise (``send_columns``) every
 ``flush_ticks`` ticks (200, fewer in large teams: every batch from N = 512)
 and at the end; the geometry (ellipses, link segments) is computed per batch of ticks, vectorised over ticks and UAVs.
+Rerun writes the file through a pipe that a thread of ours copies into
+``run.rrd`` (:class:`_FilePump`: Rerun's own file writer hangs on a full disk).
 The default blueprint opens on the map beside the error, distance,
 lambda_2, link-count and centre-target distance plots. Units: m, s.
 """
@@ -29,7 +31,6 @@ lambda_2, link-count and centre-target distance plots. Units: m, s.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import select
 import threading
@@ -120,11 +121,15 @@ class RerunSink:
         self.rec = rr.RecordingStream(
             "mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}"
         )
-        self._file = _FilePump(self.path)
-        try:
-            self.rec.save(self._file.pipe_path, default_blueprint=blueprint())
-        finally:
-            self._file.handed_over()
+        self._file: _FilePump | None = None
+        if os.path.isdir("/dev/fd"):  # (Linux, macOS: see _FilePump)
+            self._file = _FilePump(self.path)
+            try:
+                self.rec.save(self._file.pipe_path, default_blueprint=blueprint())
+            finally:
+                self._file.handed_over()
+        else:
+            self.rec.save(str(self.path), default_blueprint=blueprint())
         # Sending is the bulk of this sink's work at large N (arrow conversion and
         # Rerun's encoding): sent at 200 ticks, a 20 s run at N = 1024 did all of
         # it at the end, after the loop, which then waited 0.5 s for the file.
@@ -303,7 +308,8 @@ class RerunSink:
         send("plots/distance/R", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.R))
         send("plots/distance/r", indexes=times, columns=rr.Scalars.columns(scalars=const * self.h.r))
         self._reset_buffers()
-        self._file.check()  # a full disk stops the run at the next send, as the MCAP sink does
+        if self._file is not None:  # a full disk stops the run at the next send, as the MCAP sink does
+            self._file.check()
 
     def close(self, end: RunEnd) -> None:
         completed = end.completed
@@ -313,7 +319,8 @@ class RerunSink:
         )
         self.rec.flush()
         self.rec.disconnect()
-        self._file.close()
+        if self._file is not None:
+            self._file.close()
 
 
 class _FilePump:
@@ -340,7 +347,9 @@ class _FilePump:
         self.error: OSError | None = None
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)  # (a bad path fails here)
         r, self._w = os.pipe()
-        with contextlib.suppress(AttributeError, OSError):  # (Linux) room for Rerun's writes between our reads
+        with contextlib.suppress(ImportError, AttributeError, OSError):  # (Linux) room for Rerun's writes
+            import fcntl
+
             fcntl.fcntl(r, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)
         # The end of the copy is "Rerun has disconnected and the pipe is empty",
         # said on a second pipe, not the data pipe's end of file: a process
