@@ -15,12 +15,14 @@ import sys
 
 
 def main() -> int:
+    collecting = gc.isenabled()
     gc.disable()
     try:
         from .cli import main as cli_main
     finally:
         gc.freeze()
-        gc.enable()
+        if collecting:
+            gc.enable()
     return cli_main()
 
 

@@ -244,7 +244,7 @@ def test_the_nees_band_is_the_chi_square_quantiles():
     assert nees_band(1) == pytest.approx((0.4844, 11.1433), abs=1e-4)  # chi^2(4) table
     # both tails and the middle, 1 to 16384 degrees of freedom (N = 4096 UAVs)
     for k in (1, 2, 3, 5, 16, 99, 100, 1000, 16384):
-        for p in (1e-6, 0.001, 0.025, 0.3, 0.5, 0.7, 0.975, 0.999, 1 - 1e-6):
+        for p in (1e-300, 1e-30, 1e-6, 0.001, 0.025, 0.3, 0.5, 0.7, 0.975, 0.999, 1 - 1e-6):
             assert chi2_quantile(p, k) == pytest.approx(chi2.ppf(p, k), rel=1e-12), (p, k)
     with pytest.raises(ValueError, match="0 < p < 1"):
         chi2_quantile(1.0, 4)

@@ -176,3 +176,13 @@ def test_closest_pair_equals_a_kd_tree(rng, n):
     assert d == pytest.approx(dist[k, 1], rel=1e-12)
     assert {i, j} == {k, int(idx[k, 1])} and i < j
     assert np.hypot(*(q[j] - q[i])) == pytest.approx(d, rel=1e-12)
+
+
+def test_closest_pair_of_coinciding_agents_and_bad_input():
+    for n in (3, CLOSEST_PAIR_DENSE_MAX_N + 44):  # both paths: every agent at one point
+        i, j, d = closest_pair(np.zeros((n, 2)))
+        assert i < j and d == 0.0
+    with pytest.raises(ValueError, match="finite"):
+        closest_pair(np.array([[0.0, 0.0], [np.nan, 1.0]]))
+    with pytest.raises(ValueError, match="at least 2"):
+        closest_pair(np.zeros((1, 2)))

@@ -521,3 +521,30 @@ def test_the_rrd_closes_at_once_while_a_forked_process_holds_its_pipe(tmp_path):
     assert elapsed < 15, elapsed
     chunks = RrdReader(tmp_path / "run.rrd").stream().to_chunks()
     assert sum(c.num_rows for c in chunks if c.entity_path == "/world/uavs" and not c.is_static) == 30
+
+
+def test_the_rrd_file_pump_closes_twice_and_leaks_nothing_when_rerun_refuses(tmp_path, monkeypatch):
+    import os
+
+    from mjtrack.record import rerun_writer
+    from mjtrack.sim.records import RunHeader
+
+    def fds():
+        return len(os.listdir("/proc/self/fd"))
+
+    pump = rerun_writer._FilePump(tmp_path / "a.rrd")
+    pump.handed_over()
+    pump.close()
+    pump.close()  # (a worker closing its sinks again after a failure)
+    before = fds()
+
+    def refuse():
+        raise RuntimeError("no blueprint")
+
+    monkeypatch.setattr(rerun_writer, "blueprint", refuse)
+    sim = Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=1.0)
+    header = sim.build().header
+    assert isinstance(header, RunHeader)
+    with pytest.raises(RuntimeError, match="no blueprint"):
+        rerun_writer.RerunSink(tmp_path / "b.rrd", header)
+    assert fds() == before

@@ -99,26 +99,44 @@ def chi2_quantile(p: float, k: int) -> float:
     Every run's summary needs two of these (:func:`nees_band`). scipy has them
     (``scipy.stats.chi2.ppf``, ``scipy.special.gammaincinv``), but importing
     either costs 0.3-0.4 s, more than a whole small run; nothing else in a
-    small team's run needs scipy. So: Newton's method from the Wilson-Hilferty
-    approximation, on P by its series below a + 1 and its continued fraction
-    above (Numerical Recipes, 6.2), to double precision (tested against
-    scipy.stats.chi2.ppf, 1e-12 relative, k = 1 ... 16384)."""
+    small team's run needs scipy. So: Newton's method on log x, kept inside a
+    bracket of the root, from the Wilson-Hilferty approximation (or the
+    small-x bound below, where that is larger), on P by its series below
+    a + 1 and its continued fraction above (Numerical Recipes, 6.2), to double
+    precision (tested against scipy.stats.chi2.ppf, 1e-12 relative, k = 1 ...
+    16384, p = 1e-300 ... 1 - 1e-6)."""
     if not (0.0 < p < 1.0 and k > 0):
         raise ValueError(f"chi2_quantile needs 0 < p < 1 and k > 0, got p = {p}, k = {k}")
     a = 0.5 * k
     h = 2.0 / (9.0 * k)
-    x = max(0.5 * k * (1.0 - h + NormalDist().inv_cdf(p) * math.sqrt(h)) ** 3, 1e-3)  # Wilson-Hilferty
+    base = 1.0 - h + NormalDist().inv_cdf(p) * math.sqrt(h)
+    # P(a, x) <= x^a / Gamma(a + 1), so this x is never above the root: the bracket's lower end
+    lo = math.exp((math.log(p) + math.lgamma(a + 1.0)) / a)
+    if lo == 0.0:  # (below the smallest double: p = 1e-300 with one degree of freedom)
+        return 0.0
+    hi = math.inf
+    x = max(a * base**3 if base > 0 else 0.0, lo)  # (Wilson-Hilferty, in units of x = chi^2 / 2)
     log_norm = math.lgamma(a)
-    for _ in range(100):
-        log_pdf = (a - 1.0) * math.log(x) - x - log_norm  # dP/dx
+    for _ in range(200):
         lower, upper = _gamma_pq(a, x)
-        # (the residual from the smaller of P and Q = 1 - P: no cancellation in either tail)
-        step = (lower - p if lower < 0.5 else (1.0 - p) - upper) / math.exp(log_pdf)
-        x_new = x - step if step < x else 0.5 * x  # (stay positive)
-        if abs(x_new - x) <= 1e-15 * x:
+        dens = math.exp(a * math.log(x) - x - log_norm)  # x P'(x) = dP / d(log x)
+        # Newton on log P (or log Q = log(1 - P), the smaller of the two) against
+        # log x: nearly linear in either tail (P ~ x^a), and no cancellation
+        small, target, sign = (lower, p, 1.0) if lower < 0.5 else (upper, 1.0 - p, -1.0)
+        r = sign * math.log(small / target) if small > 0.0 else -sign * math.inf  # > 0: x above the root
+        if r > 0.0:
+            hi = x
+        else:
+            lo = x
+        # (d log(small) / d log x = dens / small)
+        step = r * small / dens if dens > 0.0 and math.isfinite(r) else math.nan
+        x_new = x * math.exp(-step) if abs(step) < 50.0 else math.nan
+        if not lo <= x_new <= hi:  # out of the bracket (or no step): halve it, geometrically
+            x_new = math.exp(0.5 * (math.log(lo) + math.log(hi))) if math.isfinite(hi) else 2.0 * x
+        if abs(x_new - x) <= 4e-15 * x or hi <= lo * (1.0 + 4e-14):  # (at the root P's rounding is a few ulp)
             return 2.0 * x_new
         x = x_new
-    return 2.0 * x
+    raise ArithmeticError(f"chi2_quantile({p}, {k}) did not converge")
 
 
 def _gamma_pq(a: float, x: float) -> tuple[float, float]:

@@ -161,15 +161,20 @@ class LinkSet:
         return found
 
 
-#: Up to this many agents :func:`closest_pair` compares every pair (about
-#: 10 ms and 25 MB at 1024); beyond, a k-d tree. (Importing scipy.spatial
-#: costs 0.3-0.4 s, more than a whole small run, which otherwise never loads scipy.)
-CLOSEST_PAIR_DENSE_MAX_N = 1024
+#: Up to this many agents :func:`closest_pair` compares every pair (0.7 ms at
+#: 256, 11 ms at 1024 against a k-d tree's 0.6 ms); beyond, a k-d tree.
+#: (Importing scipy.spatial costs 0.3-0.4 s, more than a whole small run,
+#: which otherwise never loads scipy.)
+CLOSEST_PAIR_DENSE_MAX_N = 256
 
 
 def closest_pair(q: np.ndarray) -> tuple[int, int, float]:
     """The two closest of the agents at q (N, 2) m, N >= 2: (i, j, ||q_j - q_i||) with i < j."""
     n = q.shape[0]
+    if n < 2:
+        raise ValueError(f"closest_pair needs at least 2 agents, got {n}")
+    if not np.isfinite(q).all():
+        raise ValueError("closest_pair needs finite positions")
     if n <= CLOSEST_PAIR_DENSE_MAX_N:
         dx = q[:, 0, None] - q[None, :, 0]
         dy = q[:, 1, None] - q[None, :, 1]
@@ -182,6 +187,8 @@ def closest_pair(q: np.ndarray) -> tuple[int, int, float]:
     dist, idx = cKDTree(q).query(q, k=2)
     i = int(np.argmin(dist[:, 1]))
     j = int(idx[i, 1])
+    if j == i:  # (coinciding agents: the tree may list i itself second)
+        j = int(idx[i, 0])
     return min(i, j), max(i, j), float(dist[i, 1])
 
 
@@ -316,8 +323,17 @@ def algebraic_connectivity(graph: Graph, nodes: np.ndarray | None = None) -> flo
         return 0.0
     from scipy.sparse.linalg import eigsh
 
-    vals = eigsh(L.tocsc(), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False)
+    vals = eigsh(L.tocsc(), k=2, sigma=-1e-3, which="LM", v0=_arpack_start(n), return_eigenvectors=False)
     return float(max(np.sort(vals)[1], 0.0))
+
+
+def _arpack_start(n: int) -> np.ndarray:
+    """ARPACK's starting vector, fixed: without one it draws from a random
+    state of its own that every call advances, so lambda_2 of one graph
+    depended on what the process had solved before (5 calls on one
+    Laplacian: 5 values, apart in the 16th digit), and a test of it failed
+    once in a full run, never alone. Runs must repeat exactly."""
+    return np.random.default_rng(0).uniform(0.5, 1.5, n)
 
 
 #: Up to this many agents :class:`Connectivity` solves lambda_2 densely every
@@ -386,7 +402,7 @@ class Connectivity:
                 self._X = X
                 return float(max(vals.min(), 0.0))
         self.cold_starts += 1
-        vals, vecs = eigsh(L.tocsc(), k=self.block + 1, sigma=-1e-3, which="LM")
+        vals, vecs = eigsh(L.tocsc(), k=self.block + 1, sigma=-1e-3, which="LM", v0=_arpack_start(n))
         order = np.argsort(vals)
         self._X = np.ascontiguousarray(vecs[:, order[1:]])  # (the lowest is the constant vector, lambda_1 = 0)
         return float(max(vals[order[1]], 0.0))

@@ -126,8 +126,12 @@ class RerunSink:
             self._file = _FilePump(self.path)
             try:
                 self.rec.save(self._file.pipe_path, default_blueprint=blueprint())
-            finally:
+            except BaseException:
                 self._file.handed_over()
+                with contextlib.suppress(Exception):  # (ends the copy, closes every descriptor)
+                    self._file.close()
+                raise
+            self._file.handed_over()
         else:
             self.rec.save(str(self.path), default_blueprint=blueprint())
         # Sending is the bulk of this sink's work at large N (arrow conversion and
@@ -346,7 +350,11 @@ class _FilePump:
         self.path = path
         self.error: OSError | None = None
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)  # (a bad path fails here)
-        r, self._w = os.pipe()
+        try:
+            r, self._w = os.pipe()
+        except OSError:
+            os.close(self._fd)
+            raise
         with contextlib.suppress(ImportError, AttributeError, OSError):  # (Linux) room for Rerun's writes
             import fcntl
 
@@ -395,10 +403,13 @@ class _FilePump:
             raise self.error
 
     def close(self) -> None:
-        """Finish the copy; call after Rerun's ``disconnect`` (all it wrote is in the pipe)."""
-        with contextlib.suppress(BrokenPipeError):  # (the copy has ended already: Rerun's end of file)
-            os.write(self._done_w, b"x")
-        os.close(self._done_w)
+        """Finish the copy; call after Rerun's ``disconnect`` (all it wrote is in
+        the pipe). A second call only reports the error again."""
+        if self._done_w >= 0:
+            with contextlib.suppress(BrokenPipeError):  # (the copy has ended already: Rerun's end of file)
+                os.write(self._done_w, b"x")
+            os.close(self._done_w)
+            self._done_w = -1
         self._thread.join(self.CLOSE_TIMEOUT_S)
         if self._thread.is_alive():
             raise TimeoutError(f"{self.path}: the copy from Rerun did not finish in {self.CLOSE_TIMEOUT_S:.0f} s")
