@@ -532,16 +532,20 @@ def test_the_rrd_file_pump_closes_twice_and_leaks_nothing_when_rerun_refuses(tmp
     def fds():
         return len(os.listdir("/proc/self/fd"))
 
+    class Silent:  # a recording that opens the pipe and writes nothing
+        def save(self, path, **kwargs):
+            pass
+
     pump = rerun_writer._FilePump(tmp_path / "a.rrd")
-    pump.handed_over()
+    pump.connect(Silent())
     pump.close()
     pump.close()  # (a worker closing its sinks again after a failure)
     before = fds()
 
-    def refuse():
+    def refuse(self, path, **kwargs):
         raise RuntimeError("no blueprint")
 
-    monkeypatch.setattr(rerun_writer, "blueprint", refuse)
+    monkeypatch.setattr(rerun_writer.rr.RecordingStream, "save", refuse)  # Rerun refuses the pipe
     sim = Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=1.0)
     header = sim.build().header
     assert isinstance(header, RunHeader)

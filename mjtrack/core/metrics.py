@@ -118,7 +118,7 @@ def chi2_quantile(p: float, k: int) -> float:
     x = max(a * base**3 if base > 0 else 0.0, lo)  # (Wilson-Hilferty, in units of x = chi^2 / 2)
     log_norm = math.lgamma(a)
     for _ in range(200):
-        lower, upper = _gamma_pq(a, x)
+        lower, upper = _gamma_pq(a, x, log_norm)
         dens = math.exp(a * math.log(x) - x - log_norm)  # x P'(x) = dP / d(log x)
         # Newton on log P (or log Q = log(1 - P), the smaller of the two) against
         # log x: nearly linear in either tail (P ~ x^a), and no cancellation
@@ -139,10 +139,11 @@ def chi2_quantile(p: float, k: int) -> float:
     raise ArithmeticError(f"chi2_quantile({p}, {k}) did not converge")
 
 
-def _gamma_pq(a: float, x: float) -> tuple[float, float]:
+def _gamma_pq(a: float, x: float, log_gamma_a: float) -> tuple[float, float]:
     """P(a, x) and Q(a, x) = 1 - P(a, x), the regularised incomplete gamma
-    functions (x > 0), the one computed directly first where it is small."""
-    log_front = a * math.log(x) - x - math.lgamma(a)
+    functions (x > 0; log_gamma_a = lgamma(a)), the one computed directly
+    first where it is small."""
+    log_front = a * math.log(x) - x - log_gamma_a
     if x < a + 1.0:  # series: sum x^n / (a (a+1) ... (a+n))
         term = total = 1.0 / a
         n = 0

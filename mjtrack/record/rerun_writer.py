@@ -35,6 +35,7 @@ import os
 import select
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas  # noqa: F401  rerun's arrow conversion imports it lazily on first save (0.2 s); import
@@ -121,19 +122,13 @@ class RerunSink:
         self.rec = rr.RecordingStream(
             "mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}"
         )
+        layout = blueprint()  # (before the file is opened: nothing to clean up if it fails)
         self._file: _FilePump | None = None
         if os.path.isdir("/dev/fd"):  # (Linux, macOS: see _FilePump)
             self._file = _FilePump(self.path)
-            try:
-                self.rec.save(self._file.pipe_path, default_blueprint=blueprint())
-            except BaseException:
-                self._file.handed_over()
-                with contextlib.suppress(Exception):  # (ends the copy, closes every descriptor)
-                    self._file.close()
-                raise
-            self._file.handed_over()
+            self._file.connect(self.rec, layout)
         else:
-            self.rec.save(str(self.path), default_blueprint=blueprint())
+            self.rec.save(str(self.path), default_blueprint=layout)
         # Sending is the bulk of this sink's work at large N (arrow conversion and
         # Rerun's encoding): sent at 200 ticks, a 20 s run at N = 1024 did all of
         # it at the end, after the loop, which then waited 0.5 s for the file.
@@ -369,8 +364,17 @@ class _FilePump:
         self._thread = threading.Thread(target=self._copy, args=(r,), name="mjtrack-rrd-file", daemon=True)
         self._thread.start()
 
-    def handed_over(self) -> None:
-        """Rerun has opened the pipe (or failed to): drop our write end."""
+    def connect(self, rec: rr.RecordingStream, blueprint: Any = None) -> None:
+        """``rec.save`` into the pipe, with its default blueprint. Our
+        write end is dropped either way; if Rerun refuses, the copy ends too
+        (every descriptor closed) and the error propagates."""
+        try:
+            rec.save(self.pipe_path, default_blueprint=blueprint)
+        except BaseException:
+            os.close(self._w)
+            with contextlib.suppress(Exception):
+                self.close()
+            raise
         os.close(self._w)
 
     def _copy(self, r: int) -> None:
