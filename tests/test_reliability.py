@@ -392,13 +392,19 @@ def _wait_for(path: Path, seconds=60.0):
 
 
 @pytest.mark.slow
-def test_sigterm_finalises_and_exits_143(tmp_path):
+@pytest.mark.parametrize("to", ["process", "group"])
+def test_sigterm_finalises_and_exits_143(tmp_path, to):
+    """SIGTERM to the process (``kill``) or to its whole process group (what
+    ``timeout`` and batch schedulers do: the recorder workers get it too)."""
     from mjtrack.analysis.logs import iter_ticks, read_end
 
-    p = _start([], tmp_path)
+    p = _start([], tmp_path, start_new_session=to == "group")
     _wait_for(tmp_path / "run.mcap.partial")
     time.sleep(1.5)
-    p.send_signal(signal.SIGTERM)
+    if to == "group":
+        os.killpg(p.pid, signal.SIGTERM)
+    else:
+        p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 143, err
     assert err.strip().startswith("error: SIGTERM: stopped at t =") and "Traceback" not in err

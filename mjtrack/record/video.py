@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -31,7 +30,7 @@ from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer
+from .consumer import TickConsumer, ignore_stop_signals
 
 __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "render_ticks", "CAMERAS", "VideoError"]
 
@@ -77,7 +76,7 @@ def _render_worker(rank: int, workers: int, tick_conn, frame_conn, header, opts)
     """
     from .frames import FrameRenderer, frame_states
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    ignore_stop_signals()  # the parent decides when to stop
     try:
         fr = FrameRenderer(header, opts)
         for f, st in enumerate(frame_states(_iter_conn(tick_conn), opts.fps)):

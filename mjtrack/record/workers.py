@@ -9,7 +9,8 @@ loop, and the loop's numbers cannot depend on the recorders (they only ever
 see copies).
 
 Files are written as ``NAME.partial`` and renamed when closed. On Ctrl-C
-the workers (which ignore SIGINT) still close their sinks, so the files are
+the workers (which ignore SIGINT and SIGTERM, so that a signal to the
+whole process group does not kill them first) still close their sinks, so the files are
 finalised and say ``completed = false``. If a worker dies or a sink fails,
 :class:`RecorderError` names the files left incomplete.
 """
@@ -22,7 +23,6 @@ import gc
 import multiprocessing as mp
 import os
 import shutil
-import signal
 import traceback
 from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
@@ -30,7 +30,7 @@ from typing import Any, NoReturn
 
 from ..files import partial_path
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer
+from .consumer import TickConsumer, ignore_stop_signals
 
 __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 
@@ -119,7 +119,7 @@ def _serve(conn, paths, header, parent: int) -> None:
     gc.freeze()
     with contextlib.suppress(OSError), open("/proc/self/comm", "w") as f:  # a name for top and ps: mjtrack-mcap
         f.write("mjtrack-" + "+".join(paths))
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    ignore_stop_signals()  # the parent decides when to stop
     try:  # below the loop: on a busy machine the simulation keeps its core and the recorders catch up
         os.nice(WORKER_NICENESS)
     except (AttributeError, OSError):
