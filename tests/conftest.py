@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,19 @@ import mjtrack
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 EXAMPLES = [ROOT / "scenarios" / "paper_example1.toml", ROOT / "scenarios" / "paper_example2.toml"]
+
+
+@pytest.fixture(autouse=True)
+def _keep_the_gl_backend(monkeypatch):
+    """Each test gets MUJOCO_GL back as it found it. The CLI's ``main`` turns
+    OpenGL off in its own process (``MUJOCO_GL=disable``, see
+    :func:`mjtrack.no_gl_in_process`) if MuJoCo is not imported yet; called
+    in the test process, that would reach every process a later test starts
+    (a video's renderers among them)."""
+    if "MUJOCO_GL" in os.environ:
+        monkeypatch.setenv("MUJOCO_GL", os.environ["MUJOCO_GL"])
+    else:
+        monkeypatch.delenv("MUJOCO_GL", raising=False)
 
 
 @pytest.fixture

@@ -160,6 +160,36 @@ def test_constant_error(tmp_path):
     assert m["claim_bounded_error"] is True and m["initial_links_kept"] is True
 
 
+def test_a_run_that_ends_by_10_s_does_not_judge_the_claims_after_10_s(tmp_path, capsys):
+    """Not FAIL: n/a (None), in the metrics, the CLI's verdict, the report and a sweep's fractions."""
+    from mjtrack.core.metrics import claims
+    from mjtrack.experiments.sweep import aggregate
+
+    synthetic_log(tmp_path / "x.mcap", lambda t: square(200.0), n_ticks=50)  # 0 ... 4.9 s
+    m = run_metrics(load_run(tmp_path / "x.mcap"))
+    assert m["claims"]["bounded_error"]["holds"] is None and m["claims"]["group_follows_target"]["holds"] is None
+    assert m["claims"]["links_kept"]["holds"] is True  # (judged over every tick)
+    assert main(["analyze", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "bounded_error: n/a" in out and "group_follows_target: n/a" in out and "FAIL" not in out
+    assert (tmp_path / "a" / "report.html").read_text().count("<td class=na>N/A</td>") == 2
+    long_ok = {"initial_links_kept": True, "safety_distance_kept": True,
+               "max_mean_error_after_10s_m": 1.0, "mean_centre_target_distance_after_10s_m": 100.0}  # fmt: skip
+    short = {**long_ok, "max_mean_error_after_10s_m": float("nan"), "mean_centre_target_distance_after_10s_m": None}
+    assert claims(short, 5.0, 350.0)["bounded_error"] is None and claims(long_ok, 5.0, 350.0)["bounded_error"]
+    rows = pd.DataFrame(
+        [
+            {"point": 0, "plant": "kinematic", "variant": "", "status": "ok",
+             **{f"claim.{k}": v for k, v in claims(x, 0.2, 350.0).items()}}
+            for x in (long_ok, short, short)
+        ]
+    )  # fmt: skip
+    agg = aggregate(rows, None)
+    # the error bound fails in the one run that judges it (1 m > 3 x 0.2 m): 0 of 1, not 0 of 3; the centre holds
+    assert agg["claim.bounded_error.fraction"].iloc[0] == 0.0
+    assert agg["claim.group_follows_target.fraction"].iloc[0] == 1.0 and agg["claim.links_kept.fraction"].iloc[0] == 1.0
+
+
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
     out = tmp_path_factory.mktemp("real")

@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from ..core.metrics import claim_word
 from ..files import atomic_write
 from ..sim.results import RunData
 from .figures import label
@@ -269,7 +270,8 @@ def write_report(
         marks = []
         for m in metrics:
             holds = m["claims"].get(k, {}).get("holds")
-            marks.append(f"<td class={'pass' if holds else 'fail'}>{'PASS' if holds else 'FAIL'}</td>")
+            css = "na" if holds is None else "pass" if holds else "fail"
+            marks.append(f"<td class={css}>{claim_word(holds).upper()}</td>")
         claim_rows.append(f"<tr><td>{html.escape(c['claim'])}</td>{''.join(marks)}</tr>")
     claims_head = "<tr><th>claim</th>" + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs) + "</tr>"
     prov, stills = [], []
@@ -313,7 +315,7 @@ def write_report(
 table{{border-collapse:collapse;margin:0.5em 0}}
 td,th{{border:1px solid #ccc;padding:3px 8px;font-size:13px;vertical-align:top;text-align:left}}
 td.num{{text-align:right;white-space:nowrap;font-variant-numeric:tabular-nums}}td.note{{color:#444;max-width:34em}}
-.pass{{background:#d8f5d8}}.fail{{background:#f8d0d0}}
+.pass{{background:#d8f5d8}}.fail{{background:#f8d0d0}}.na{{background:#eeeeee}}
 .grid{{display:grid;grid-template-columns:repeat(2,minmax(0,1fr));gap:14px;align-items:start}}
 figure{{margin:0}}figure img{{display:block;width:100%;height:360px;object-fit:contain;border:1px solid #ddd}}
 figcaption{{font-size:13px;text-align:center;padding:2px}}pre{{background:#f4f4f4;padding:8px;font-size:12px}}

@@ -185,11 +185,12 @@ def analyze(
         atomic_write(out / "metrics.json", to_json(doc))
         report = write_report(runs, metrics, figures, comparison, out)
         bar.update(steps, note="done")
+    from ..core.metrics import claim_word
     from .run import detail_lines
 
     lines = []
     for m in metrics:
-        verdict = ", ".join(f"{k}: {'pass' if c['holds'] else 'FAIL'}" for k, c in m["claims"].items())
+        verdict = ", ".join(f"{k}: {claim_word(c['holds'])}" for k, c in m["claims"].items())
         e10 = m["mean_error_after_10s_m"]
         e10 = "n/a (shorter than 10 s)" if e10 is None else f"{e10:.2f} m"
         lines.append(

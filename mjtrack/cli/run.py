@@ -177,7 +177,8 @@ def print_summary(
     lines = [
         f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, {m['sim_time_s']:.1f} s simulated",
         f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
-        f"  mean estimation error after 10 s  {e10:8.2f} m   (final {final:.2f} m)",
+        "  mean estimation error after 10 s  "
+        + (f"{e10:8.2f} m   (final {final:.2f} m)" if _num(e10) else f"n/a (no tick after 10 s; final {final:.2f} m)"),
         f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
         f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})",
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "

@@ -381,13 +381,24 @@ CLAIMS = {
 }
 
 
-def claims(summary: Mapping[str, object], sigma0_m: float, R: float) -> dict[str, bool]:
-    """Pass/fail of each of :data:`CLAIMS` for one run's summary."""
-    err = summary.get("max_mean_error_after_10s_m")
-    centre = summary.get("mean_centre_target_distance_after_10s_m")
+def claims(summary: Mapping[str, object], sigma0_m: float, R: float) -> dict[str, bool | None]:
+    """Pass/fail of each of :data:`CLAIMS` for one run's summary; None for a
+    claim the run cannot judge: the two about the time after 10 s, in a run
+    that ends by then (it has no tick after 10 s)."""
+
+    def at_most(v: object, bound: float) -> bool | None:
+        if not isinstance(v, int | float) or isinstance(v, bool) or v != v:  # (None or NaN: no tick after 10 s)
+            return None
+        return bool(v <= bound)
+
     return {
         "links_kept": bool(summary["initial_links_kept"]),
         "no_pair_closer_than_r": bool(summary["safety_distance_kept"]),
-        "bounded_error": isinstance(err, float) and err <= 3.0 * sigma0_m,
-        "group_follows_target": isinstance(centre, float) and centre <= R,
+        "bounded_error": at_most(summary.get("max_mean_error_after_10s_m"), 3.0 * sigma0_m),
+        "group_follows_target": at_most(summary.get("mean_centre_target_distance_after_10s_m"), R),
     }
+
+
+def claim_word(holds: bool | None) -> str:
+    """How a claim's verdict reads: pass, FAIL, or n/a (the run cannot judge it, see :func:`claims`)."""
+    return "n/a" if holds is None else "pass" if holds else "FAIL"

@@ -544,7 +544,8 @@ def aggregate(rows, sweep: Sweep):
             )
         for c in CLAIMS:
             col = f"claim.{c}"
-            rec[f"{col}.fraction"] = float(ok[col].astype(bool).mean()) if col in ok and len(ok) else float("nan")
+            judged = ok[col].dropna() if col in ok else ok.iloc[:0]  # (None: a run too short to judge it)
+            rec[f"{col}.fraction"] = float(judged.astype(bool).mean()) if len(judged) else float("nan")
         out.append(rec)
     return pd.DataFrame(out)
 

@@ -123,11 +123,15 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
                     label=f"{label} [{plant}]",
                 )
     runs = int(agg["runs"].max())
-    for ax, text in zip(axes, CLAIMS.values()):
+    for ax, (claim, text) in zip(axes, CLAIMS.items()):
         ax.set_title(text, fontsize=9, wrap=True)
         ax.set_xlabel(x_key)
-        ax.set_xscale("log", base=2)
         xs = sorted({float(v) for v in agg[x_col]})
+        if not np.isfinite(agg[f"claim.{claim}.fraction"].astype(float)).any():  # (its lines are all NaN)
+            ax.text(0.5, 0.5, "not judged:\nno run lasts beyond 10 s", ha="center", va="center", transform=ax.transAxes)
+            ax.set_xlim(xs[0] - 0.5, xs[-1] + 0.5)
+        else:
+            ax.set_xscale("log", base=2)
         ax.set_xticks(xs, [f"{v:g}" for v in xs])
         ax.set_ylim(-0.04, 1.04)
         ax.grid(alpha=0.3)
