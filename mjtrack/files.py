@@ -29,11 +29,12 @@ def partial_path(path: str | Path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
-    """Yield the temporary path to write ``path`` through; on success rename
-    it into place, on an exception remove it (nothing half-written remains)."""
+def atomic_output(path: str | Path, tmp: str | Path | None = None) -> Iterator[Path]:
+    """Yield the temporary path to write ``path`` through (``tmp``, default
+    :func:`partial_path`); on success rename it into place, on an exception
+    remove it (nothing half-written remains)."""
     final = Path(path)
-    tmp = partial_path(final)
+    tmp = partial_path(final) if tmp is None else Path(tmp)
     try:
         yield tmp
         os.replace(tmp, final)

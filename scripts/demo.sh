@@ -6,4 +6,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 echo "demo: mjtrack run scenarios/paper_example1.toml --out out/paper_example1 $*" >&2
-exec .venv/bin/mjtrack run scenarios/paper_example1.toml --out out/paper_example1 "$@"
+# (a child, not exec: the run's "whole command" time counts from its own start, not from the set-up's)
+.venv/bin/mjtrack run scenarios/paper_example1.toml --out out/paper_example1 "$@"

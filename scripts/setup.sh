@@ -2,7 +2,7 @@
 # Create .venv (if missing) and install mjtrack into it, editable, with the
 # test extras. Idempotent: a second run only checks that the install is there
 # (and prints nothing). A first run says what it does on stderr: one line per
-# package pip collects (about 150 on a fresh machine, 1-2 minutes); pip's
+# package pip collects (about 75 on a fresh machine, 1-2 minutes); pip's
 # full output goes to .venv/pip-install.log.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import signal
 import subprocess
@@ -16,6 +17,7 @@ from conftest import EXAMPLES, ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import mjtrack
 from mjtrack.cli import main
 
 EX1 = EXAMPLES[0]
@@ -137,10 +139,20 @@ def test_options_that_do_nothing_say_so(capsys):
 def test_bad_output_directories(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
-    for out, why in (("", "empty path"), (f, "not a directory"), (f / "below", "cannot create")):
+    cases = [("", "empty path"), (f, "not a directory"), (f / "below", "cannot create")]
+    if Path("/proc/self").is_dir():  # a directory that exists but takes no new entries: the reason, not its free space
+        cases.append((Path("/proc/nope"), "/proc/nope: --out: cannot create the directory"))
+    for out, why in cases:
         rc, _, err = run_cli(["run", EX1, "--plant", "kinematic", "--duration", "1", "--out", out], capsys)
         assert_one_line_error(rc, err)
-        assert why in err, err
+        assert why in err and "--allow-large" not in err, err
+
+
+def test_a_refused_run_leaves_no_directory_of_its_own(tmp_path, capsys):
+    out = tmp_path / "a" / "b"
+    rc, _, err = run_cli(["run", EX1, "--duration", "1e8", "--plant", "kinematic", "--out", out], capsys)
+    assert_one_line_error(rc, err)
+    assert "--allow-large" in err and not (tmp_path / "a").exists()
 
 
 @contextlib.contextmanager
@@ -456,6 +468,37 @@ def test_a_hard_kill_loses_at_most_two_batches(tmp_path):
     lost = done - recovered
     print(f"hard kill: {done} ticks done, {recovered} recovered, {lost} lost")
     assert 0 <= lost <= 2 * 25, (done, recovered)
+
+
+def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys, monkeypatch):
+    """recover writes beside its input, not over it: on a full disk (simulated)
+    run.mcap.partial is still there, byte for byte; after a recovery that
+    succeeds it is gone, replaced by run.mcap, and the command says so."""
+    import shutil
+
+    from mcap.writer import Writer
+
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EX1).with_overrides({"run.duration_s": 3.0})
+    (tmp_path / "run").mkdir()
+    mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path / "run", ("mcap",))])
+    part = tmp_path / "run.mcap.partial"
+    shutil.copyfile(tmp_path / "run" / "run.mcap", part)
+    before = part.read_bytes()
+
+    def full(self):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(Writer, "finish", full)
+        rc, _, err = run_cli(["recover", part], capsys)
+    assert_one_line_error(rc, err)
+    assert "No space left on device" in err and part.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap.partial"]  # nothing half-written
+    rc, out, _ = run_cli(["recover", part], capsys)
+    assert rc == 0 and "it replaces run.mcap.partial, now removed" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap"]
 
 
 # -- numerical divergence ------------------------------------------------------------------------------------

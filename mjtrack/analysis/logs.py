@@ -305,12 +305,18 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
     """Rebuild an indexed MCAP ``dst`` from a log cut short (``run.mcap.partial``):
     every record up to the damage, the numeric topics trimmed to the ticks
     every one of them holds, and an ``mjtrack.end`` record saying the run did
-    not complete (unless the log has one). Returns the ticks recovered."""
+    not complete (unless the log has one). Returns the ticks recovered.
+
+    ``src`` is left as it is until ``dst`` is complete: ``dst`` is written
+    through ``DST.recovering``, not ``DST.partial``, which for the default
+    ``dst`` is ``src`` itself (a recovery that failed, on a full disk say,
+    would have destroyed the only copy). Then ``src``, if it is ``dst``'s
+    ``.partial``, is removed: ``dst`` supersedes it."""
     from mcap.records import Attachment, Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
 
-    from ..files import atomic_output
+    from ..files import atomic_output, partial_path
 
     src, dst = Path(src), Path(dst)
     _, f = _open(src)
@@ -344,7 +350,7 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
     if ticks == 0:
         raise LogError(f"{src}: no complete tick reached the disk: nothing to recover")
     t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds
-    with atomic_output(dst) as tmp, open(tmp, "wb") as out:
+    with atomic_output(dst, dst.with_name(dst.name + ".recovering")) as tmp, open(tmp, "wb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
         w.start(profile="", library="mjtrack recover")
         sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
@@ -366,4 +372,6 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
                 RunEnd(False, ticks, float("nan"), None, "recovered from a run that was killed").metadata(),
             )
         w.finish()
+    if src.resolve() == partial_path(dst).resolve():
+        src.unlink()
     return ticks

@@ -1,5 +1,6 @@
 """What every command shares: the app, its errors, options and output checks."""
 
+import contextlib
 import os
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -125,14 +126,29 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
 def check_budget(
     s: Scenario, plant: str, recorders: bool, out: Path | None, allow_large: bool, runs: int = 1, workers: int = 1
 ) -> None:
-    """Refuse a run that cannot fit, and a huge one without ``--allow-large``."""
+    """Refuse a run that cannot fit, and a huge one without ``--allow-large``.
+
+    The output directory ``out`` is created first (:func:`prepare_out`): a
+    path that cannot be a directory fails for that reason, not for the free
+    space of whatever lies above it. A refused run leaves no directory of its
+    own making behind."""
     from ..sim.budget import Budget, estimate, problems
 
+    created: list[Path] = []
+    if out is not None:
+        missing = out.absolute()
+        while not missing.exists() and missing != missing.parent:
+            created.append(missing)
+            missing = missing.parent
+        prepare_out(out)
     b = estimate(s, plant, recorders)
     if runs > 1:  # a sweep: runs share the workers, each holds its own memory
         b = Budget(b.memory_bytes * min(runs, workers), b.wall_s * runs / max(1, workers), b.log_bytes * runs)
     issues = problems(b, out, allow_large)
     if issues:
+        for d in created:  # (deepest first; each is still empty)
+            with contextlib.suppress(OSError):
+                d.rmdir()
         fail(f"{s.source}: this run " + "; it ".join(issues) + "; pass --allow-large to run it anyway")
 
 

@@ -17,7 +17,6 @@ from .common import (
     fail,
     load,
     out_path,
-    prepare_out,
     progress_mode,
 )
 from .progress import command_seconds
@@ -104,7 +103,6 @@ def fidelity(
 
     s = load(scenario, set_, duration, seed)
     check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
-    prepare_out(out)
     n_runs = len(FIDELITY_RUNS)
     with Progress(
         f"fidelity {s.run.name}", n_runs, counts=lambda d, t: f"{d:.0f}/{t:.0f} runs", mode=progress_mode(progress)
@@ -174,7 +172,6 @@ def _fidelity_study(
     check_budget(
         largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
     )
-    prepare_out(out)
     res = run_sweep(sw, out, engine, workers, None, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
@@ -276,7 +273,6 @@ def sweep(
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     largest = max(sw.point_scenarios, key=lambda ps: ps.n_uav * ps.n_ticks)  # the budget of its costliest run
     check_budget(largest, sw.plants[0], False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
-    prepare_out(out)
     res = run_sweep(sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows

@@ -269,4 +269,5 @@ def recover(
         ticks = recover_log(log, out)
     except LogError as e:
         fail(str(e))
-    typer.echo(f"{log}: recovered {ticks} ticks\n  wrote {out}")
+    gone = "" if log.exists() else f" (it replaces {log.name}, now removed)"
+    typer.echo(f"{log}: recovered {ticks} ticks\n  wrote {out}{gone}")

@@ -21,7 +21,6 @@ from .common import (
     fail,
     load,
     out_path,
-    prepare_out,
     progress_mode,
     video_options,
     warn,
@@ -90,8 +89,6 @@ def run(
     s = load(scenario, set_, duration, seed)
     recording = out is not None and (mcap or rerun or video)
     check_budget(s, plant, recording, out, allow_large)
-    if out is not None:
-        prepare_out(out)
     # The bar shows from here: composing the scene and starting the recorders take a moment.
     bar = RunProgress(f"{s.run.name} [{plant}]", s.run.duration_s, opts.fps if opts else None, progress_mode(progress))
     try:

@@ -1181,9 +1181,11 @@ def main(argv=None) -> None:
             f"run.rrd {mem['bytes'].get('run.rrd', 0) / 1e6:.0f} MB"
         )
         for name, p in mem["processes"].items():
+            # (--quick: seconds of wall time, mostly start-up, say nothing of growth)
+            verdict = "not judged: --quick is too short" if args.quick else _goal(p["growth_mb_per_min"] <= 10.0)
             print(
                 f"   {name:<16} RSS {p['start_mb']:7.0f} -> {p['end_mb']:7.0f} MB (max {p['max_mb']:.0f}), "
-                f"growth {p['growth_mb_per_min']:+7.1f} MB/min of wall time (goal <= 10)"
+                f"growth {p['growth_mb_per_min']:+7.1f} MB/min of wall time (goal <= 10: {verdict})"
             )
 
     if want(10):

@@ -817,7 +817,7 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str], source: st
         items = []
         for o in overrides:
             if "=" not in o:
-                raise ScenarioError(source, o, "an override must look like KEY=VALUE")
+                raise ScenarioError(source, o, "an override (--set) must look like KEY=VALUE")
             k, v = o.split("=", 1)
             items.append((k.strip(), _parse_value(v.strip())))
     for key, value in items:
