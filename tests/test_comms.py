@@ -361,6 +361,11 @@ def test_the_faults_are_logged_and_read_back(tmp_path):
     for key in ("message_delivery_ratio", "mean_message_age_ticks", "uavs_failed", "detection_ratio"):
         assert m[key] == pytest.approx(mem.summary[key]), key
     assert 0.4 < m["message_delivery_ratio"] < 0.6 and m["uavs_failed"] == 1
+    # the packets counted from the log's links (each link's 0, 1 or 2 directions delivered), not a mean of the
+    # ticks' ratios: the ticks after UAV 1 failed have fewer links and count for fewer packets
+    sent = 2 * np.size(log.link_delivered)
+    assert m["message_delivery_ratio"] == pytest.approx(np.sum(log.link_delivered) / sent, rel=1e-12)
+    assert mem.summary["message_delivery_ratio"] == pytest.approx(np.sum(log.link_delivered) / sent, rel=1e-12)
 
 
 def test_bad_comms_and_faults_are_one_line(tmp_path):
@@ -382,6 +387,27 @@ def test_bad_comms_and_faults_are_one_line(tmp_path):
         with pytest.raises(ScenarioError) as e:
             s.with_overrides(over)
         assert key in str(e.value) and words in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_faults_that_the_run_ends_before_are_warned_of():
+    import warnings
+
+    from mjtrack.sim import Simulation
+
+    s = mjtrack.load_scenario(EXAMPLES[1])  # 0.1 s ticks
+    late = s.with_overrides({"comms.latency_ticks": 50, "comms.max_age_ticks": 50,
+                             "faults.uav_failures": [{"uav": 1, "t_s": 5.0}],
+                             "faults.link_failures": [{"a": 0, "b": 1, "t_s": 4.95, "duration_s": 1.0}]})  # fmt: skip
+    with pytest.warns(UserWarning) as got:
+        Simulation(late, "kinematic", duration_s=5.0)
+    said = [str(w.message) for w in got]
+    assert len(said) == 3 and all(m.startswith(str(s.source)) for m in said)
+    assert "comms.latency_ticks: 50 ticks is not less than the run's 50" in said[0]
+    assert "faults.uav_failures.0.t_s: 5 s is at or after the run's end (5 s)" in said[1]
+    assert "faults.link_failures.0.t_s" in said[2]  # (4.95 s: its tick, 50, is past the last)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Simulation(late, "kinematic", duration_s=5.1)  # each happens in the last tick: no warning
 
 
 def test_the_lossy_swarm_shows_its_faults():

@@ -334,6 +334,33 @@ def test_events_from_synthetic_ticks():
     assert det(_T(0.3, [0, 0], [1, 2], [40, 300], [0, 1, 0])) == []
 
 
+def test_events_of_faults_say_what_caused_them():
+    """A failed UAV's links go with it (INFO, after its failure: not an initial
+    link lost, which the claims over the live UAVs do not count), and a
+    scheduled failure of a pair out of range says so."""
+    from mjtrack.record.events import INFO
+
+    det = EventDetector(
+        3, r_a=120.0, r=50.0, initial_i=np.array([0, 1]), initial_j=np.array([1, 2]), link_failures=((2, 0, 0.2, 0.3),)
+    )
+
+    def tick(t, i, j, d, alive):
+        x = _T(t, i, j, d, [0, 0, 0])
+        x.alive, x.link_delivered = np.array(alive), np.full(len(i), 2)
+        return x
+
+    assert det(tick(0.0, [0, 1], [1, 2], [200, 200], [1, 1, 1])) == []
+    ev = det(tick(0.1, [], [], [], [1, 0, 1]))  # UAV 1 fails: both its (initial) links go
+    assert [(e.kind, e.level) for e in ev] == [("uav_failed", ERROR), ("link_lost", INFO), ("link_lost", INFO)]
+    assert all("with failed UAV 1" in e.message for e in ev[1:])
+    ev = det(tick(0.2, [], [], [], [1, 0, 1]))  # 0 - 2 scheduled to fail, but not linked
+    assert [(e.kind, e.level, e.message) for e in ev] == [
+        ("link_failed", INFO, "link failed (scheduled): UAV 2 - UAV 0 (not linked now)")
+    ]
+    ev = det(tick(0.3, [0], [2], [300], [1, 0, 1]))  # linked again as its failure ends
+    assert [(e.kind, e.level) for e in ev] == [("link_formed", INFO), ("link_restored", INFO)]
+
+
 @pytest.mark.slow
 def test_ctrl_c_leaves_a_finalised_mcap(tmp_path):
     cmd = [

@@ -113,7 +113,8 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "the series' autocorrelation time); pessimistic below, optimistic above.",
         "safety_active_fraction": "Fraction of UAV-ticks at which the safety filter changed the controller's command.",
         "message_delivery_ratio": "Fraction of the messages sent over links that arrived (1 on a perfect network).",
-        "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh).",
+        "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh): each tick's "
+        "mean over the messages it used, averaged over the ticks.",
         "detection_ratio": "Fraction of UAV-ticks at which the UAV measured the target (1: every UAV, every tick).",
         "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {h.r:g} m.",
         "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {h.R:g} m "

@@ -56,10 +56,13 @@ class EventDetector:
         self.n, self.r_a, self.r = n, r_a, r
         self._failures = sorted(
             [
-                (t0, WARNING, "link_failed", f"link failed (scheduled): UAV {a} - UAV {b}")
+                (t0, WARNING, "link_failed", (a, b), f"link failed (scheduled): UAV {a} - UAV {b}")
                 for a, b, t0, _ in link_failures
             ]
-            + [(t1, INFO, "link_restored", f"link restored: UAV {a} - UAV {b}") for a, b, _, t1 in link_failures]
+            + [
+                (t1, INFO, "link_restored", (a, b), f"link restored: UAV {a} - UAV {b}")
+                for a, b, _, t1 in link_failures
+            ]
         )
         self.outage_ticks = int(outage_ticks)
         self._silent_keys = np.empty(0, np.int64)  # links with ticks of no packet through, and how many
@@ -129,6 +132,10 @@ class EventDetector:
         t = tick.t
         d = tick.link_dist
         out: list[Event] = []
+        dead = None
+        if tick.has("alive"):  # a run with faults: its UAV failures first (they explain the links they take along)
+            out += self._faults(tick, t)
+            dead = ~np.asarray(tick.alive, bool)
         raw = (tick.link_i.tobytes(), tick.link_j.tobytes())
         if raw != self._raw:  # the links as given changed (same links in the same order: nothing to do)
             keys = pair_keys(tick.link_i, tick.link_j, self.n)
@@ -140,7 +147,10 @@ class EventDetector:
                     out.append(Event(t, INFO, "link_formed", f"link formed: {self._pair(k)}"))
                 lost = np.setdiff1d(self._links, keys, assume_unique=True)
                 for k, was_initial in zip(lost, np.isin(lost, self._initial, assume_unique=True)):
-                    if was_initial:
+                    gone = [u for u in divmod(int(k), self.n) if dead is not None and dead[u]]
+                    if gone:  # (not the team's to keep any more: the claims are over the live UAVs)
+                        out.append(Event(t, INFO, "link_lost", f"link lost with failed UAV {gone[0]}: {self._pair(k)}"))
+                    elif was_initial:
                         out.append(Event(t, WARNING, "initial_link_lost", f"initial link lost: {self._pair(k)}"))
                     else:
                         out.append(Event(t, INFO, "link_lost", f"link lost: {self._pair(k)}"))
@@ -171,10 +181,10 @@ class EventDetector:
                 )
             )
         self._sat = sat.copy()
-        if tick.has("alive"):  # a run with faults
-            out += self._faults(tick, t)
         while self._failures and self._failures[0][0] <= t + 1e-9:
-            _t0, level, kind, msg = self._failures.pop(0)
+            _t0, level, kind, (a, b), msg = self._failures.pop(0)
+            if not np.isin([a * self.n + b, b * self.n + a], self._keys).any():  # (a pair out of range)
+                level, msg = INFO, f"{msg} (not linked now)"
             out.append(Event(t, level, kind, msg))
         return out
 

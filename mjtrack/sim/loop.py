@@ -30,6 +30,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -128,6 +129,7 @@ class Simulation:
         if self.n_ticks < 1 or abs(self.n_ticks * T - dur) > 1e-6 * max(1.0, dur):
             raise ValueError(f"duration {dur} s is not a positive multiple of the sensor period {T} s")
         self.T = T
+        _warn_of_faults_beyond(scenario, self.n_ticks)
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         n = scenario.n_uav
         self.lambda2_every = int(lambda2_every or (1 if n <= 64 else 20 if n <= 256 else 50))
@@ -393,6 +395,31 @@ class Simulation:
             if errors and completed:
                 raise errors[0]
         return summary.result
+
+
+def _warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
+    """Warn (``warnings.warn``: the command line prints a ``warning:`` line) of
+    faults that a run of ``n_ticks`` ends before: valid, but surely not what
+    was meant (the run then has no fault of that kind, or no message at all)."""
+    T, end = s.timing.sensor_period_s, n_ticks * s.timing.sensor_period_s
+    if s.comms_faulty and s.comms.latency_ticks >= n_ticks:
+        warnings.warn(
+            f"{s.source}: comms.latency_ticks: {s.comms.latency_ticks} ticks is not less than the run's {n_ticks}: "
+            "no message arrives before it ends",
+            stacklevel=3,
+        )
+    starts = {
+        "uav_failures": [f.t_s for f in s.faults.uav_failures],
+        "link_failures": [f.t_s for f in s.faults.link_failures],
+    }
+    for what, times in starts.items():
+        for k, t_s in enumerate(times):
+            if _tick_of(t_s, T) >= n_ticks:
+                warnings.warn(
+                    f"{s.source}: faults.{what}.{k}.t_s: {t_s:g} s is at or after the run's end ({end:g} s): "
+                    "that failure does not happen",
+                    stacklevel=3,
+                )
 
 
 def _tick_of(t_s: float, T: float) -> int:

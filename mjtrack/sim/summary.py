@@ -206,10 +206,16 @@ def summarize_faults(n: int, team: Any) -> dict[str, Any]:
     if alive is None or not len(alive):
         return {"message_delivery_ratio": 1.0, "mean_message_age_ticks": 0.0, "uavs_failed": 0, "detection_ratio": 1.0}
     ratio, age = np.asarray(team.delivery_ratio, float), np.asarray(team.message_age, float)
+    # the packets delivered over those sent: each tick's ratio weighted by its 2 L_k packets (a plain mean of
+    # the ratios gave the ticks after a UAV failure, with fewer links, as much weight as the others)
+    sent = 2.0 * np.asarray(team.n_links, float)
+    sending = np.isfinite(ratio) & (sent > 0)
     live = float(np.sum(alive))
     return {
-        # means over the ticks that sent (used) any message
-        "message_delivery_ratio": float(np.nanmean(ratio)) if np.isfinite(ratio).any() else float("nan"),
+        "message_delivery_ratio": float(np.sum(ratio[sending] * sent[sending]) / np.sum(sent[sending]))
+        if sending.any()
+        else float("nan"),
+        # the mean over the ticks that used any message of each tick's mean age
         "mean_message_age_ticks": float(np.nanmean(age)) if np.isfinite(age).any() else float("nan"),
         "uavs_failed": int(n - alive[-1]),
         "detection_ratio": float(np.sum(team.detections) / live) if live else float("nan"),
