@@ -135,6 +135,55 @@ def test_bad_grid_is_one_line_before_running(tmp_path, capsys):
     assert not (tmp_path / "runs").exists()
 
 
+def test_a_grid_point_or_plant_given_twice_is_refused(tmp_path, capsys):
+    """Two alike would share run ids: one file, counted twice in the tables."""
+    base = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--duration", "2", "--out", str(tmp_path / "s")]
+    for extra, words in (
+        (["--plant", "kinematic,kinematic"], "--plant: plant: kinematic is given twice"),
+        (["--grid", "comms.packet_loss=0.5,0.5"], "--grid: comms.packet_loss: the value 0.5 is given twice"),
+        (["--grid", "comms.packet_loss=0,1.5"], "(at the grid point comms.packet_loss=1.5)"),
+    ):
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_stopped_sweep_stops_writes_its_tables_and_resumes(tmp_path, sig):
+    """The signal to the whole process group, as Ctrl-C and ``timeout`` send it:
+    the pool's workers leave stopping to the parent (one killed in the middle of
+    the pool's bookkeeping used to leave the sweep hanging), which stops them,
+    writes the tables of the runs done, says how many in one line and exits
+    128 + the signal; the same command then runs the rest."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "mjtrack", "sweep", str(EXAMPLES[0]), "--seeds", "8", "--duration", "600",
+           "--plant", "kinematic", "--out", str(out), "--no-progress"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((out / "runs").glob("*.json")):
+        time.sleep(0.1)
+    os.killpg(p.pid, getattr(signal, sig))
+    _, err = p.communicate(timeout=60)
+    num = getattr(signal, sig)
+    assert p.returncode == 128 + num, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {sig}: stopped with ") and "of 8 runs done" in lines[0]
+    with pytest.raises(ProcessLookupError):  # no worker left behind
+        os.killpg(p.pid, 0)
+    done = int(lines[0].split("stopped with ")[1].split()[0])
+    assert 1 <= done < 8 and len(pd.read_csv(out / "results.csv")) == done == len(list((out / "runs").glob("*")))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and f"{8 - done} run now" in again.stdout, again.stderr
+    assert len(pd.read_csv(out / "results.csv")) == 8
+
+
 def test_cli_sweep(tmp_path, capsys):
     rc = main(
         [

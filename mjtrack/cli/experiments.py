@@ -2,7 +2,7 @@
 
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -172,7 +172,7 @@ def _fidelity_study(
     check_budget(
         largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
     )
-    res = run_sweep(sw, out, engine, workers, None, progress=progress_mode(progress))
+    res = _stoppable(run_sweep, sw, out, engine, workers, None, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
     lines = [
@@ -185,10 +185,34 @@ def _fidelity_study(
         lines += format_study(study_aggregates(study_rows(rows, sw), sw), sw)
     for _, r in failed.iterrows():
         lines.append(f"  failed {r['run_id']} (seed {r['seed']}): {str(r['error']).splitlines()[0]}")
-    lines.append(f"  wrote {out / 'study.csv'}, study.json, study.png (runs in {out / 'runs'})")
+    lines.append(_wrote(out, "study.csv", "study.json", "study.png", "sweep.json") + f" (runs in {out / 'runs'})")
     typer.echo("\n".join(lines))
     if len(failed):
         raise typer.Exit(1)
+
+
+def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dict:
+    """``run_sweep(sw, out, ...)``; a stop signal is one line and exit 128 + its number."""
+    import signal
+
+    from ..experiments.sweep import SweepStopped
+
+    try:
+        res: dict = run_sweep(sw, out, *args, **kw)
+    except SweepStopped as e:
+        what = "comparisons" if sw.kind == "fidelity" else "runs"
+        fail(
+            f"{signal.Signals(e.signum).name}: stopped with {e.done} of {e.total} {what} done; the tables in "
+            f"{out} cover those, and the same command runs the rest",
+            128 + e.signum,
+        )
+    return res
+
+
+def _wrote(out: Path, *names: str) -> str:
+    """The "wrote" line: those of ``names`` that are in ``out`` (a figure with nothing to plot is not)."""
+    there = [n for n in names if (out / n).exists()]
+    return f"  wrote {out / there[0]}" + "".join(f", {n}" for n in there[1:]) if there else f"  wrote nothing to {out}"
 
 
 def _count(n: int, what: str) -> str:
@@ -273,7 +297,7 @@ def sweep(
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     largest = max(sw.point_scenarios, key=lambda ps: ps.n_uav * ps.n_ticks)  # the budget of its costliest run
     check_budget(largest, sw.plants[0], False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
-    res = run_sweep(sw, out, engine, workers, address, progress=progress_mode(progress))
+    res = _stoppable(run_sweep, sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
     lines = [
@@ -282,7 +306,8 @@ def sweep(
     ]
     for _, r in failed.iterrows():
         lines.append(f"  failed {r['run_id']} (seed {r['seed']}): {str(r['error']).splitlines()[0]}")
-    lines.append(f"  wrote {out / 'results.parquet'}, results.csv, aggregate.csv, error_bands.png, boxplots.png")
+    lines.append(_wrote(out, "results.parquet", "results.csv", "aggregate.csv", "error_bands.png", "boxplots.png",
+                        "claims.png", "sweep.json"))  # fmt: skip
     typer.echo("\n".join(lines))
     if len(failed):
         raise typer.Exit(1)

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..core.metrics import CLAIMS, claims
 from ..files import atomic_output, atomic_write, json_safe
+from ..sim.loop import RunInterrupted, deferred_stop_signals, ignore_stop_signals
 from ..sim.scenario import Scenario, ScenarioError, parse_scenario
 from ..sim.tomltext import toml_value
 
@@ -80,6 +81,9 @@ def parse_grid(items: Iterable[str], source: str = "--grid") -> list[tuple[str, 
                 parsed.append(v)
         if any(k == key for k, _ in out):
             raise ScenarioError(source, key, "given twice")
+        twice = [v for i, v in enumerate(parsed) if v in parsed[:i]]
+        if twice:  # (two grid points alike: their runs would count twice in the tables)
+            raise ScenarioError(source, key, f"the value {twice[0]!r} is given twice")
         out.append((key, parsed))
     return out
 
@@ -209,10 +213,16 @@ class Sweep:
             plants = ("mujoco",)
         if seeds < 1:
             raise ScenarioError("--seeds", "seeds", f"must be >= 1, got {seeds}")
-        for p in plants:
+        for k, p in enumerate(plants):
             if p not in PLANTS:
                 raise ScenarioError("--plant", "plant", f"unknown plant {p!r}, choose from {', '.join(PLANTS)}")
+            if p in plants[:k]:  # (the same run ids twice: one file, two rows in the tables)
+                raise ScenarioError("--plant", "plant", f"{p} is given twice")
         self.scenario, self.seeds, self.grid, self.plants = scenario, int(seeds), list(grid), list(plants)
+        for key, vals in self.grid:  # (a recipe's grid: the command line's is checked as it is parsed)
+            twice = [v for i, v in enumerate(vals) if v in vals[:i]]
+            if twice:
+                raise ScenarioError(scenario.source, f"sweep.grid.{key}", f"the value {twice[0]!r} is given twice")
         self.duration_s = duration_s
         self.variants = [(str(n), dict(o)) for n, o in variants]
         names = [n for n, _ in self.variants]
@@ -227,7 +237,13 @@ class Sweep:
         # Validate every grid point now: a bad value is one line before anything runs.
         src = scenario.source
         base = scenario.without_sweep()
-        self.point_scenarios = [base.with_overrides(o) if o else base for o in self.overrides]
+        self.point_scenarios = []
+        for (name, params), o in zip(self.points, self.overrides):
+            try:
+                self.point_scenarios.append(base.with_overrides(o) if o else base)
+            except ScenarioError as e:  # say which grid point (or variant) set the value
+                where = ", ".join([f"variant {name}"] * bool(name) + [f"{k}={v!r}" for k, v in params.items()])
+                raise ScenarioError(e.source, e.key, f"{e.reason} (at the grid point {where})") from None
         if duration_s is not None:
             self.point_scenarios = [
                 s.with_overrides({"run.duration_s": float(duration_s)}) for s in self.point_scenarios
@@ -300,42 +316,80 @@ class Sweep:
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+class SweepStopped(RunInterrupted):
+    """A sweep stopped by SIGINT or SIGTERM after ``done`` of its ``total``
+    runs (those before included); the tables cover them."""
+
+    def __init__(self, signum: int, done: int, total: int):
+        super().__init__(signum)
+        self.done, self.total = done, total
+
+
 def _worker_init() -> None:
     """Pool worker start-up. One BLAS thread per worker: the runs are parallel
     already, and a forked worker inherits the parent's BLAS pool, which would
     oversubscribe the cores (measured: 1.80x -> 1.98x speed-up on 2 cores).
-    And ``gc.freeze()``: the worker's collections would otherwise traverse
-    the heap inherited from the parent, copying every page of it."""
+    ``gc.freeze()``: the worker's collections would otherwise traverse the heap
+    inherited from the parent, copying every page of it. And the stop signals
+    ignored: the parent stops the workers (a worker that a group's SIGINT
+    killed in the middle of the pool's bookkeeping left the sweep hanging)."""
     import gc
 
     from threadpoolctl import threadpool_limits
 
+    ignore_stop_signals()
     gc.freeze()
     threadpool_limits(1)
 
 
-def _executor(engine: str, workers: int, address: str | None):
-    """(submit(fn, spec) -> future-like, wait-iterator, shutdown). Futures are
-    concurrent.futures ones for local/serial and wrapped Ray refs for ray."""
-    import concurrent.futures as cf
+class _Now:
+    """The serial engine: each run where it is submitted, in this process."""
 
-    if engine == "serial":
+    def submit(self, fn, arg):
+        import concurrent.futures as cf
 
-        class _Now:
-            def submit(self, fn, arg):
-                f: cf.Future = cf.Future()
-                f.set_result(fn(arg))
-                return f
+        f: cf.Future = cf.Future()
+        f.set_result(fn(arg))
+        return f
 
-            def shutdown(self, cancel_futures=False):
-                pass
+    def stop(self) -> None:
+        pass
 
-        return _Now(), cf.as_completed
-    if engine == "local":
+    def shutdown(self, cancel_futures=False):
+        pass
+
+
+class _Pool:
+    """The local engine: a process pool whose runs in flight ``stop`` abandons."""
+
+    def __init__(self, workers: int):
+        import concurrent.futures as cf
         import multiprocessing as mp
 
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init), cf.as_completed
+        self.ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+
+    def submit(self, fn, arg):
+        return self.ex.submit(fn, arg)
+
+    def stop(self) -> None:
+        """Kill the workers: their runs in flight are lost, nothing else (a
+        worker only computes; the parent writes every file). The pool has
+        no public way to, so this reads its process table."""
+        for p in list(getattr(self.ex, "_processes", {}).values()):
+            p.kill()
+
+    def shutdown(self, cancel_futures=False):
+        self.ex.shutdown(cancel_futures=cancel_futures)
+
+
+def _executor(engine: str, workers: int, address: str | None):
+    """The engine: submit(fn, spec) -> a concurrent.futures.Future; stop()
+    (abandon the runs in flight); shutdown(cancel_futures)."""
+    if engine == "serial":
+        return _Now()
+    if engine == "local":
+        return _Pool(workers)
     if engine == "ray":
         try:
             import ray
@@ -355,13 +409,21 @@ def _executor(engine: str, workers: int, address: str | None):
         remote = ray.remote(num_cpus=1)(run_one)
 
         class _Ray:
+            def __init__(self) -> None:
+                self.refs: list[Any] = []
+
             def submit(self, fn, arg):
-                return remote.remote(arg).future()  # a concurrent.futures.Future
+                self.refs.append(remote.remote(arg))
+                return self.refs[-1].future()  # a concurrent.futures.Future
+
+            def stop(self) -> None:
+                for ref in self.refs:
+                    ray.cancel(ref, force=True)
 
             def shutdown(self, cancel_futures=False):
                 pass
 
-        return _Ray(), cf.as_completed
+        return _Ray()
     raise ScenarioError("--engine", "engine", f"unknown engine {engine!r}, choose from {', '.join(ENGINES)}")
 
 
@@ -418,52 +480,69 @@ def run_sweep(
         mode=mode,
     )
     bar.update(note=f"starting {engine} engine" if todo else "")
-    if todo:
-        ex = None
-        try:  # (an engine that cannot start, e.g. Ray not installed, closes the bar too)
-            ex, as_completed = _executor(engine, min(workers, len(todo)), address)
-            bar.update(note="")
-            for spec, row in _completed(ex, as_completed, todo, serial=engine == "serial"):
-                failed += row["status"] != "ok"
-                atomic_write(runs_dir / f"{spec.run_id}.json", json.dumps(json_safe(row)) + "\n")
-                n_done += 1
-                bar.update(n_done)
-        except BaseException:
-            bar.close("stopped")
-            raise
-        finally:
-            if ex is not None:
-                ex.shutdown(cancel_futures=True)
-    wall = time.perf_counter() - t0
-    try:
-        bar.update(note="writing the tables and figures")
-        rows = load_rows(runs_dir, [s.run_id for s in specs])
-        if sweep.kind == "fidelity":
-            from .fidelity import write_study
+    # SIGINT and SIGTERM stop the sweep between runs: the workers' runs in flight are abandoned, the
+    # tables are written for the runs done, and SweepStopped says how many (a re-run resumes)
+    with deferred_stop_signals() as stop:
+        if todo:
+            ex = None
+            try:  # (an engine that cannot start, e.g. Ray not installed, closes the bar too)
+                ex = _executor(engine, min(workers, len(todo)), address)
+                bar.update(note="")
+                for spec, row in _completed(ex, todo, engine == "serial", stop):
+                    failed += row["status"] != "ok"
+                    atomic_write(runs_dir / f"{spec.run_id}.json", json.dumps(json_safe(row)) + "\n")
+                    n_done += 1
+                    bar.update(n_done)
+            except RunInterrupted as e:  # (the serial engine's run, stopped between its ticks)
+                stop.append(e.signum)
+            except BaseException:
+                bar.close("stopped")
+                raise
+            finally:
+                if ex is not None:
+                    if stop:
+                        ex.stop()
+                    ex.shutdown(cancel_futures=True)
+        wall = time.perf_counter() - t0
+        try:
+            bar.update(note="writing the tables and figures" + (" of the runs done" if stop else ""))
+            rows = load_rows(runs_dir, [s.run_id for s in specs])
+            if sweep.kind == "fidelity":
+                from .fidelity import write_study
 
-            write_study(rows, out, sweep)
-        else:
-            write_tables(rows, out, sweep)
-    finally:
-        bar.close("done")
+                write_study(rows, out, sweep)
+            else:
+                write_tables(rows, out, sweep)
+        finally:
+            bar.close("stopped" if stop else "done")
+    if stop:
+        raise SweepStopped(stop[0], skipped + n_done, len(specs))
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
 
 
-def _completed(ex, as_completed, todo: list[RunSpec], serial: bool):
-    """(spec, row) of each run as it finishes; the serial engine runs them one
-    by one here (so progress moves after each), the others as submitted."""
+def _completed(ex, todo: list[RunSpec], serial: bool, stop: list[int]):
+    """(spec, row) of each run as it finishes, until a stop signal is noted in
+    ``stop``; the serial engine runs them one by one here (so progress moves
+    after each), the others as submitted."""
+    import concurrent.futures as cf
+
     if serial:
         for spec in todo:
+            if stop:
+                return
             yield spec, run_one(spec)
         return
     futs = {ex.submit(run_one, s): s for s in todo}
-    for f in as_completed(futs):
-        spec = futs[f]
-        try:
-            row = f.result()
-        except Exception as e:  # the worker itself died
-            row = {**spec.identity(), "status": "failed", "error": f"worker lost: {type(e).__name__}: {e}"}
-        yield spec, row
+    pending = set(futs)
+    while pending and not stop:
+        done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+        for f in done:
+            spec = futs[f]
+            try:
+                row = f.result()
+            except Exception as e:  # the worker itself died
+                row = {**spec.identity(), "status": "failed", "error": f"worker lost: {type(e).__name__}: {e}"}
+            yield spec, row
 
 
 def _finished(path: Path) -> bool:

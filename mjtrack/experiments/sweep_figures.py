@@ -127,11 +127,14 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
         ax.set_title(text, fontsize=9, wrap=True)
         ax.set_xlabel(x_key)
         xs = sorted({float(v) for v in agg[x_col]})
-        if not np.isfinite(agg[f"claim.{claim}.fraction"].astype(float)).any():  # (its lines are all NaN)
+        judged = np.isfinite(agg[f"claim.{claim}.fraction"].astype(float)).any()
+        if not judged:  # (its lines are all NaN: a log axis with no data has no ticks to draw)
             ax.text(0.5, 0.5, "not judged:\nno run lasts beyond 10 s", ha="center", va="center", transform=ax.transAxes)
-            ax.set_xlim(xs[0] - 0.5, xs[-1] + 0.5)
-        else:
+        if judged and xs[0] > 0 and len(xs) > 1:  # (team sizes and the like: doubling steps; a loss of 0 is linear)
             ax.set_xscale("log", base=2)
+        else:
+            pad = 0.05 * (xs[-1] - xs[0]) or 0.5
+            ax.set_xlim(xs[0] - pad, xs[-1] + pad)
         ax.set_xticks(xs, [f"{v:g}" for v in xs])
         ax.set_ylim(-0.04, 1.04)
         ax.grid(alpha=0.3)

@@ -2,27 +2,11 @@
 
 from __future__ import annotations
 
-import signal
-
 from ..core.network import LinkSet
 from ..sim.fields import TickBatch
-from ..sim.loop import STOP_SIGNALS
 from ..sim.records import RunEnd, RunHeader, StepRecord
 
-__all__ = ["TickConsumer", "ignore_stop_signals"]
-
-
-def ignore_stop_signals() -> None:
-    """In a recorder's or a renderer's worker process: ignore the signals a
-    run stops on (SIGINT, SIGTERM). The parent decides when to stop: it ends
-    the run between two ticks and then closes its workers, which finalise
-    their files. A signal sent to the whole process group (Ctrl-C in a
-    terminal, ``timeout``, a batch scheduler cancelling a job) reaches the
-    workers too, and would otherwise kill them before they could. A worker
-    whose parent has gone finalises its files by itself (it checks), and
-    SIGKILL still stops it."""
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, signal.SIG_IGN)
+__all__ = ["TickConsumer"]
 
 
 class TickConsumer:

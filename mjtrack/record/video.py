@@ -29,8 +29,9 @@ import numpy as np
 from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
+from ..sim.loop import ignore_stop_signals
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer, ignore_stop_signals
+from .consumer import TickConsumer
 
 __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "render_ticks", "CAMERAS", "VideoError"]
 

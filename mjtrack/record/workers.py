@@ -29,8 +29,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ..files import partial_path
+from ..sim.loop import ignore_stop_signals
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer, ignore_stop_signals
+from .consumer import TickConsumer
 
 __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 

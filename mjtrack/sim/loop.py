@@ -52,7 +52,17 @@ from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
 from .scenario import Scenario
 from .summary import SummaryMetrics
 
-__all__ = ["Simulation", "RunParts", "RNG_STREAMS", "spawn_streams", "RunInterrupted", "NonFiniteState", "STOP_SIGNALS"]
+__all__ = [
+    "Simulation",
+    "RunParts",
+    "RNG_STREAMS",
+    "spawn_streams",
+    "RunInterrupted",
+    "NonFiniteState",
+    "STOP_SIGNALS",
+    "ignore_stop_signals",
+    "deferred_stop_signals",
+]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
 RNG_STREAMS = ("target", "sensing", "initial_estimate", "comms", "detection", "wind", "airframe")
@@ -360,7 +370,7 @@ class Simulation:
                     counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
                 )
             t0 = time.perf_counter()
-            with _stop_between_ticks() as stop:
+            with deferred_stop_signals() as stop:
                 for rec in self.steps(parts):
                     for c in consumers:
                         c(rec)
@@ -468,15 +478,31 @@ class NonFiniteState(FloatingPointError):
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def ignore_stop_signals() -> None:
+    """In a worker process of a run or a sweep (a recorder, a renderer, a
+    sweep's pool worker): ignore :data:`STOP_SIGNALS`. The parent decides when
+    to stop: it ends its work at a boundary (a tick, a finished run) and then
+    closes or stops its workers. A signal sent to the whole process group
+    (Ctrl-C in a terminal, ``timeout``, a batch scheduler cancelling a job)
+    reaches the workers too, and would otherwise kill them first: a recorder
+    before it finalised its files, a pool worker in the middle of the pool's
+    own bookkeeping (which then hung). A worker whose parent has gone notices
+    by itself, and SIGKILL still stops it."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 @contextlib.contextmanager
-def _stop_between_ticks() -> Iterator[list[int]]:
-    """Defer SIGINT and SIGTERM to the next tick boundary; yields the list the
-    first signal's number is appended to.
+def deferred_stop_signals() -> Iterator[list[int]]:
+    """Defer SIGINT and SIGTERM to the next boundary of the caller's work (a
+    run's tick, a sweep's finished run); yields the list the first signal's
+    number is appended to, which the caller checks at each boundary.
 
     A signal landing inside a consumer (say, halfway through sending a batch
     to a recorder process) would leave consumers disagreeing about how many
-    ticks they saw. The first signal is only noted (the loop raises
-    :class:`RunInterrupted` after the tick); a second one raises at once.
+    ticks they saw; one landing in a library's callback can be swallowed
+    there (numba's, in a sweep). The first signal is only noted (the caller
+    raises :class:`RunInterrupted` at its boundary); a second one raises at once.
     Outside the main thread, where handlers cannot be installed, nothing is
     deferred; a signal that is ignored (SIGINT in a background job or under
     ``nohup``) stays ignored.
