@@ -389,6 +389,18 @@ def test_bad_comms_and_faults_are_one_line(tmp_path):
         assert key in str(e.value) and words in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
+def test_a_team_that_fails_after_10_s_is_still_judged_on_the_ticks_before():
+    """Ticks with no live UAV have no error or centre (NaN): the claims about the
+    time after 10 s are judged over the ticks that have them, not left unjudged."""
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    run = mjtrack.run(s.with_overrides({"faults.uav_failures": [{"uav": u, "t_s": 20.0} for u in range(4)]}),
+                      plant="kinematic", duration_s=30.0)  # fmt: skip
+    m = mjtrack.run_metrics(run)
+    assert np.isnan(run.mean_error[-1]) and np.isfinite(m["max_mean_error_after_10s_m"])
+    assert m["claims"]["bounded_error"]["holds"] is not None
+    assert m["claims"]["group_follows_target"]["holds"] is not None
+
+
 def test_faults_that_the_run_ends_before_are_warned_of():
     import warnings
 

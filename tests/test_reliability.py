@@ -470,6 +470,28 @@ def test_a_hard_kill_loses_at_most_two_batches(tmp_path):
     assert 0 <= lost <= 2 * 25, (done, recovered)
 
 
+LEFT_OPEN = textwrap.dedent("""
+    import pathlib, sys, time, mjtrack
+    from mjtrack.record import Recorders
+    s = mjtrack.load_scenario(sys.argv[1])
+    parts = mjtrack.Simulation(s, "kinematic").build()
+    rec = Recorders(sys.argv[2], ("mcap",))
+    rec.start(parts.header)  # and never finished
+    while not (pathlib.Path(sys.argv[2]) / "run.mcap.partial").exists():  # (its worker has opened the log)
+        time.sleep(0.05)
+""")
+
+
+def test_a_script_that_leaves_recorders_open_still_exits(tmp_path):
+    """Their workers ignore SIGTERM, which is how multiprocessing stops daemon
+    processes at exit: the recorders close them first, and the log is finalised."""
+    from mjtrack.analysis.logs import read_end
+
+    p = subprocess.run([sys.executable, "-c", LEFT_OPEN, str(EX1), str(tmp_path)], timeout=60, capture_output=True)
+    assert p.returncode == 0, p.stderr
+    assert not read_end(tmp_path / "run.mcap").completed and not list(tmp_path.glob("*.partial"))
+
+
 def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys, monkeypatch):
     """recover writes beside its input, not over it: on a full disk (simulated)
     run.mcap.partial is still there, byte for byte; after a recovery that

@@ -184,6 +184,32 @@ def test_a_stopped_sweep_stops_writes_its_tables_and_resumes(tmp_path, sig):
     assert len(pd.read_csv(out / "results.csv")) == 8
 
 
+def _a_worker_dies(spec):
+    """run_one's stand-in: the first run kills its worker; the others hold theirs,
+    then return more than a pipe holds (64 KiB), which nobody reads once the pool is broken."""
+    import time
+
+    if spec.seed_index == 0:
+        os._exit(1)
+    time.sleep(2.0)
+    return {**spec.identity(), "status": "failed", "error": "x" * 200_000}
+
+
+def test_a_worker_that_dies_does_not_hang_the_sweep(tmp_path, monkeypatch):
+    """The pool stops its other workers with SIGTERM, which they ignore (a group's
+    signal is the parent's to act on): the sweep kills them itself."""
+    import time
+
+    from mjtrack.experiments import sweep as sweep_mod
+
+    monkeypatch.setattr(sweep_mod, "run_one", _a_worker_dies)
+    t0 = time.perf_counter()
+    res = run_sweep(small_sweep(3), tmp_path, engine="local", workers=2, progress=False)
+    assert time.perf_counter() - t0 < 30
+    lost = res["rows"][res["rows"]["status"] == "failed"]
+    assert len(lost) >= 1 and lost["error"].str.startswith("worker lost").all()
+
+
 def test_cli_sweep(tmp_path, capsys):
     rc = main(
         [

@@ -196,14 +196,21 @@ def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dic
     import signal
 
     from ..experiments.sweep import SweepStopped
+    from ..sim.loop import RunInterrupted
 
+    what = "comparisons" if sw.kind == "fidelity" else "runs"
     try:
         res: dict = run_sweep(sw, out, *args, **kw)
     except SweepStopped as e:
-        what = "comparisons" if sw.kind == "fidelity" else "runs"
         fail(
             f"{signal.Signals(e.signum).name}: stopped with {e.done} of {e.total} {what} done; the tables in "
             f"{out} cover those, and the same command runs the rest",
+            128 + e.signum,
+        )
+    except RunInterrupted as e:  # a second signal: at once
+        fail(
+            f"{signal.Signals(e.signum).name}: stopped at once (a second signal); the {what} done are in "
+            f"{out / 'runs'}, the tables not updated, and the same command runs the rest",
             128 + e.signum,
         )
     return res

@@ -32,14 +32,17 @@ rebuilt from those files at the end, also atomically.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
 import os
+import threading
 import time
 import tomllib
 import traceback
-from collections.abc import Iterable
+import warnings
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,7 +51,14 @@ import numpy as np
 
 from ..core.metrics import CLAIMS, claims
 from ..files import atomic_output, atomic_write, json_safe
-from ..sim.loop import RunInterrupted, deferred_stop_signals, ignore_stop_signals
+from ..sim.loop import (
+    STOP_SIGNALS,
+    FaultWarning,
+    RunInterrupted,
+    deferred_stop_signals,
+    ignore_stop_signals,
+    warn_of_faults_beyond,
+)
 from ..sim.scenario import Scenario, ScenarioError, parse_scenario
 from ..sim.tomltext import toml_value
 
@@ -135,12 +145,14 @@ def run_one(spec: RunSpec) -> dict:
     t0 = time.perf_counter()
     try:
         s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
-        if spec.kind == "fidelity":
-            from .fidelity import study_metrics
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FaultWarning)  # (said once, by the sweep: see Sweep)
+            if spec.kind == "fidelity":
+                from .fidelity import study_metrics
 
-            row.update(study_metrics(s, spec.seed))
-        else:
-            row.update(_run_metrics(s, spec))
+                row.update(study_metrics(s, spec.seed))
+            else:
+                row.update(_run_metrics(s, spec))
         row["status"], row["error"] = "ok", ""
     except Exception as e:  # reported per run; the sweep goes on
         row["status"] = "failed"
@@ -248,6 +260,8 @@ class Sweep:
             self.point_scenarios = [
                 s.with_overrides({"run.duration_s": float(duration_s)}) for s in self.point_scenarios
             ]
+        for ps in self.point_scenarios:  # (once here: the runs, in the workers, keep quiet about it)
+            warn_of_faults_beyond(ps, round(ps.run.duration_s / ps.timing.sensor_period_s))
         self.base_seed = scenario.run.seed
         self.scenario_file = src
 
@@ -380,6 +394,10 @@ class _Pool:
             p.kill()
 
     def shutdown(self, cancel_futures=False):
+        if getattr(self.ex, "_broken", False):
+            # A worker died: the pool stops the others with SIGTERM, which they ignore (see _worker_init), and
+            # would wait for them to finish whatever they hold (forever, if a result fills its pipe).
+            self.stop()
         self.ex.shutdown(cancel_futures=cancel_futures)
 
 
@@ -480,26 +498,36 @@ def run_sweep(
         mode=mode,
     )
     bar.update(note=f"starting {engine} engine" if todo else "")
+    ex = None
+    if todo:
+        try:  # (an engine that cannot start, e.g. Ray not installed, closes the bar too; Ray's start installs
+            # signal handlers of its own, so it starts before ours)
+            ex = _executor(engine, min(workers, len(todo)), address)
+        except BaseException:
+            bar.close("stopped")
+            raise
+        bar.update(note="")
     # SIGINT and SIGTERM stop the sweep between runs: the workers' runs in flight are abandoned, the
-    # tables are written for the runs done, and SweepStopped says how many (a re-run resumes)
+    # tables are written for the runs done, and SweepStopped says how many (a re-run resumes); a second
+    # signal stops it at once, the tables as they were
     with deferred_stop_signals() as stop:
-        if todo:
-            ex = None
-            try:  # (an engine that cannot start, e.g. Ray not installed, closes the bar too)
-                ex = _executor(engine, min(workers, len(todo)), address)
-                bar.update(note="")
+        if ex is not None:
+            try:
                 for spec, row in _completed(ex, todo, engine == "serial", stop):
                     failed += row["status"] != "ok"
                     atomic_write(runs_dir / f"{spec.run_id}.json", json.dumps(json_safe(row)) + "\n")
                     n_done += 1
                     bar.update(n_done)
-            except RunInterrupted as e:  # (the serial engine's run, stopped between its ticks)
-                stop.append(e.signum)
+            except RunInterrupted as e:
+                if stop:  # a second signal
+                    bar.close("stopped")
+                    raise
+                stop.append(e.signum)  # (the serial engine's run, stopped between its ticks)
             except BaseException:
                 bar.close("stopped")
                 raise
             finally:
-                if ex is not None:
+                with _signals_held():  # (a signal in the middle would leave workers behind)
                     if stop:
                         ex.stop()
                     ex.shutdown(cancel_futures=True)
@@ -515,7 +543,7 @@ def run_sweep(
                 write_tables(rows, out, sweep)
         finally:
             bar.close("stopped" if stop else "done")
-    if stop:
+    if stop and skipped + n_done < len(specs):
         raise SweepStopped(stop[0], skipped + n_done, len(specs))
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
 
@@ -532,6 +560,8 @@ def _completed(ex, todo: list[RunSpec], serial: bool, stop: list[int]):
                 return
             yield spec, run_one(spec)
         return
+    if stop:  # (a signal while the engine started)
+        return
     futs = {ex.submit(run_one, s): s for s in todo}
     pending = set(futs)
     while pending and not stop:
@@ -543,6 +573,25 @@ def _completed(ex, todo: list[RunSpec], serial: bool, stop: list[int]):
             except Exception as e:  # the worker itself died
                 row = {**spec.identity(), "status": "failed", "error": f"worker lost: {type(e).__name__}: {e}"}
             yield spec, row
+    for f in pending:  # stopped: the runs that finished meanwhile are kept, the others abandoned
+        if f.done() and not f.cancelled() and f.exception() is None:
+            yield futs[f], f.result()
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back (they are delivered after) where the main thread can; elsewhere nothing."""
+    import signal
+
+    held = set(STOP_SIGNALS)
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _finished(path: Path) -> bool:

@@ -23,14 +23,17 @@ def _label(row, params) -> str:
 
 def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     """error_bands.png: mean error over time, median and 10-90 % band per grid
-    point and plant; boxplots.png: key metrics per grid point and plant."""
+    point and plant; boxplots.png: key metrics per grid point and plant. Neither
+    when no run finished (nothing to draw: the failures are in the tables)."""
+    ok = rows[rows["status"] == "ok"]
+    if ok.empty:
+        return
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     params = [c for c in rows.columns if c.startswith("param.")]
-    ok = rows[rows["status"] == "ok"]
     groups = list(ok.groupby(["point", "plant"], sort=True))
     T = sweep.scenario.timing.sensor_period_s
     from ..analysis.figures import coinciding
@@ -129,7 +132,14 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
         xs = sorted({float(v) for v in agg[x_col]})
         judged = np.isfinite(agg[f"claim.{claim}.fraction"].astype(float)).any()
         if not judged:  # (its lines are all NaN: a log axis with no data has no ticks to draw)
-            ax.text(0.5, 0.5, "not judged:\nno run lasts beyond 10 s", ha="center", va="center", transform=ax.transAxes)
+            ax.text(
+                0.5,
+                0.5,
+                "not judged by any run\n(none lasts beyond 10 s,\nor none finished)",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+            )
         if judged and xs[0] > 0 and len(xs) > 1:  # (team sizes and the like: doubling steps; a loss of 0 is linear)
             ax.set_xscale("log", base=2)
         else:

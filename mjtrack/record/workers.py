@@ -17,6 +17,7 @@ finalised and say ``completed = false``. If a worker dies or a sink fails,
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import errno
 import gc
@@ -24,6 +25,7 @@ import multiprocessing as mp
 import os
 import shutil
 import traceback
+import weakref
 from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import Any, NoReturn
@@ -201,6 +203,27 @@ def _alive(pid: int) -> bool:
 
 #: Workers that finished their files and are exiting (see Recorders.close).
 _EXITING: list[Any] = []
+#: The Recorders whose workers run, to close if Python exits first (see _close_at_exit).
+_OPEN: weakref.WeakSet[Recorders] = weakref.WeakSet()
+_AT_EXIT: list[bool] = []
+
+
+def _close_at_exit(rec: Recorders) -> None:
+    """Close ``rec``'s workers if Python exits before it is closed (a script that
+    never finishes its run): they ignore SIGTERM (see
+    :func:`~mjtrack.sim.loop.ignore_stop_signals`), which is how
+    multiprocessing's own exit handler stops daemon processes before it waits
+    for them. Registered after that handler (once workers have started), so
+    it runs first."""
+    _OPEN.add(rec)
+    if not _AT_EXIT:
+        atexit.register(_close_left_open)
+        _AT_EXIT.append(True)
+
+
+def _close_left_open() -> None:
+    for r in list(_OPEN):
+        r._terminate()
 
 
 def _reap() -> None:
@@ -282,6 +305,7 @@ class Recorders(TickConsumer):
             proc.start()
             child.close()
             self._workers[name] = (conn, proc)
+        _close_at_exit(self)
 
     def ship(self, ticks) -> None:
         if not self.background:
@@ -317,6 +341,7 @@ class Recorders(TickConsumer):
             if errors:
                 raise RecorderError("; ".join(errors), self._incomplete())
             return
+        _OPEN.discard(self)
         for conn, _ in self._workers.values():
             try:
                 conn.send(("close", end))
@@ -367,6 +392,7 @@ class Recorders(TickConsumer):
 
     def _terminate(self) -> None:
         """Stop every worker still running (after one failed, the run ends)."""
+        _OPEN.discard(self)
         for conn, _proc in getattr(self, "_workers", {}).values():
             with contextlib.suppress(OSError, ValueError):
                 conn.send(("close", _ABANDONED))

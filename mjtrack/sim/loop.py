@@ -62,6 +62,8 @@ __all__ = [
     "STOP_SIGNALS",
     "ignore_stop_signals",
     "deferred_stop_signals",
+    "FaultWarning",
+    "warn_of_faults_beyond",
 ]
 
 #: Order of the spawned random streams. Append only: reordering changes runs.
@@ -139,7 +141,7 @@ class Simulation:
         if self.n_ticks < 1 or abs(self.n_ticks * T - dur) > 1e-6 * max(1.0, dur):
             raise ValueError(f"duration {dur} s is not a positive multiple of the sensor period {T} s")
         self.T = T
-        _warn_of_faults_beyond(scenario, self.n_ticks)
+        warn_of_faults_beyond(scenario, self.n_ticks)
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         n = scenario.n_uav
         self.lambda2_every = int(lambda2_every or (1 if n <= 64 else 20 if n <= 256 else 50))
@@ -407,8 +409,12 @@ class Simulation:
         return summary.result
 
 
-def _warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
-    """Warn (``warnings.warn``: the command line prints a ``warning:`` line) of
+class FaultWarning(UserWarning):
+    """A fault that the run ends before (see :func:`warn_of_faults_beyond`)."""
+
+
+def warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
+    """Warn (:class:`FaultWarning`: the command line prints a ``warning:`` line) of
     faults that a run of ``n_ticks`` ends before: valid, but surely not what
     was meant (the run then has no fault of that kind, or no message at all)."""
     T, end = s.timing.sensor_period_s, n_ticks * s.timing.sensor_period_s
@@ -416,6 +422,7 @@ def _warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
         warnings.warn(
             f"{s.source}: comms.latency_ticks: {s.comms.latency_ticks} ticks is not less than the run's {n_ticks}: "
             "no message arrives before it ends",
+            FaultWarning,
             stacklevel=3,
         )
     starts = {
@@ -428,6 +435,7 @@ def _warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
                 warnings.warn(
                     f"{s.source}: faults.{what}.{k}.t_s: {t_s:g} s is at or after the run's end ({end:g} s): "
                     "that failure does not happen",
+                    FaultWarning,
                     stacklevel=3,
                 )
 
@@ -486,8 +494,10 @@ def ignore_stop_signals() -> None:
     (Ctrl-C in a terminal, ``timeout``, a batch scheduler cancelling a job)
     reaches the workers too, and would otherwise kill them first: a recorder
     before it finalised its files, a pool worker in the middle of the pool's
-    own bookkeeping (which then hung). A worker whose parent has gone notices
-    by itself, and SIGKILL still stops it."""
+    own bookkeeping (which then hung). So whoever starts such workers stops
+    them with SIGKILL or a word on their pipe, never SIGTERM (multiprocessing's
+    own way, at exit or when a pool breaks: the recorders and the sweep's pool
+    see to it); a recorder whose parent has gone notices by itself."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
 

@@ -55,6 +55,12 @@ def _late_mean(a: np.ndarray, late: np.ndarray) -> float:
     return float(np.nanmean(a)) if a.size and np.isfinite(a).any() else float("nan")
 
 
+def _late_max(a: np.ndarray, late: np.ndarray) -> float:
+    """The largest value after 10 s, over the ticks that have one (NaN: a tick with no live UAV)."""
+    a = np.asarray(a, float)[late]
+    return float(np.nanmax(a)) if a.size and np.isfinite(a).any() else float("nan")
+
+
 def summarize_estimate(
     t: np.ndarray,
     n_uav: int,
@@ -72,14 +78,14 @@ def summarize_estimate(
     out: dict[str, Any] = {
         f"{prefix}mean_error_after_10s_m": _late_mean(err, late),
         f"{prefix}final_mean_error_m": float(err[-1]),
-        f"{prefix}max_mean_error_after_10s_m": float(err[late].max()) if late.any() else float("nan"),
+        f"{prefix}max_mean_error_after_10s_m": _late_max(err, late),
     }
     if mean_state_error is not None:
         st = np.asarray(mean_state_error, float)
         out |= {
             f"{prefix}mean_state_error_after_10s_m": _late_mean(st, late),
             f"{prefix}final_mean_state_error_m": float(st[-1]),
-            f"{prefix}max_mean_state_error_after_10s_m": float(st[late].max()) if late.any() else float("nan"),
+            f"{prefix}max_mean_state_error_after_10s_m": _late_max(st, late),
         }
     if mean_nees is not None:
         a = np.asarray(mean_nees, float)[late]
@@ -274,9 +280,10 @@ def summarize(
         "safety_distance_kept": bool(min_d[k_min] > header.r),
         "min_lambda2": float(np.nanmin(lam)) if np.isfinite(lam).any() else float("nan"),
         "lambda2_every_ticks": header.lambda2_every,
-        "mean_centre_target_distance_m": float(np.mean(centre)),
-        "mean_centre_target_distance_after_10s_m": float(np.mean(centre[late])) if late.any() else float("nan"),
-        "max_centre_target_distance_m": float(np.max(centre)),
+        # (over the ticks with a live UAV: NaN where the whole team has failed)
+        "mean_centre_target_distance_m": _late_mean(centre, np.ones(centre.size, bool)),
+        "mean_centre_target_distance_after_10s_m": _late_mean(centre, late),
+        "max_centre_target_distance_m": _late_max(centre, np.ones(centre.size, bool)),
         "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
         "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
         **summarize_faults(header.n, team),
