@@ -470,6 +470,22 @@ def test_a_hard_kill_loses_at_most_two_batches(tmp_path):
     assert 0 <= lost <= 2 * 25, (done, recovered)
 
 
+@pytest.mark.slow
+def test_a_hard_kill_of_the_loop_alone_leaves_a_log_that_says_so(tmp_path):
+    """SIGKILL to the simulation's process only: its recorder worker notices
+    that its parent has gone and finalises run.mcap, which says why it ends."""
+    from mjtrack.analysis.logs import read_end
+
+    p = subprocess.Popen([sys.executable, "-c", RECORD_SCRIPT, str(EX1), str(tmp_path)], start_new_session=True)
+    _wait_for(tmp_path / "run.mcap.partial")
+    time.sleep(1.0)
+    p.kill()
+    p.wait(timeout=30)
+    _wait_for(tmp_path / "run.mcap", 30)
+    end = read_end(tmp_path / "run.mcap")
+    assert not end.completed and "ended without closing the log" in (end.reason or ""), end
+
+
 LEFT_OPEN = textwrap.dedent("""
     import pathlib, sys, time, mjtrack
     from mjtrack.record import Recorders

@@ -37,7 +37,7 @@ def load_run(path: str | Path, topics: Iterable[str] | None = None) -> RunData:
     path = Path(path)
     header = read_header(path)
     known = log_topics(header)
-    topics = tuple(topics or known)
+    topics = (topics,) if isinstance(topics, str) else tuple(topics or known)  # (one topic, as a string)
     bad = [t for t in topics if t not in known]
     if bad:
         raise LogError(f"{path}: unknown topic(s) {', '.join(bad)}; choose from {', '.join(known)}")

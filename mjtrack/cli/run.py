@@ -89,12 +89,13 @@ def run(
     s = load(scenario, set_, duration, seed)
     recording = out is not None and (mcap or rerun or video)
     check_budget(s, plant, recording, out, allow_large)
+    if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
+        atomic_write(out / "scenario.toml", s.text)
     # The bar shows from here: composing the scene and starting the recorders take a moment.
     bar = RunProgress(f"{s.run.name} [{plant}]", s.run.duration_s, opts.fps if opts else None, progress_mode(progress))
     try:
         summary, sim, files = _run(s, plant, out, mcap, rerun, opts, bar)
         if out is not None:
-            atomic_write(out / "scenario.toml", s.text)
             model = sim.plant.description()
             if model:
                 atomic_write(out / "model.xml", model)

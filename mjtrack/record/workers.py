@@ -111,7 +111,9 @@ class _SinkSet:
         return errors
 
 
-_ABANDONED = RunEnd(completed=False, ticks=-1, wall_time_s=float("nan"))
+def _abandoned(reason: str) -> RunEnd:
+    """The end a recorder writes when its run did not tell it how it ended."""
+    return RunEnd(completed=False, ticks=-1, wall_time_s=float("nan"), reason=reason)
 
 
 def _serve(conn, paths, header, parent: int) -> None:
@@ -139,7 +141,7 @@ def _serve(conn, paths, header, parent: int) -> None:
         while True:
             if not conn.poll(1.0):
                 if not _alive(parent):  # parent gone without a word: finalise what we have
-                    sinks.close(_ABANDONED)
+                    sinks.close(_abandoned("the simulation's process ended without closing the log (killed?)"))
                     return
                 continue
             kind, payload = conn.recv()
@@ -156,7 +158,7 @@ def _serve(conn, paths, header, parent: int) -> None:
             msg += "\n" + traceback.format_exc()
         if sinks is not None:
             with contextlib.suppress(Exception):  # (on a full disk, closing fails as well)
-                sinks.close(_ABANDONED)
+                sinks.close(_abandoned(f"the recorder failed: {msg}"))
         with contextlib.suppress(OSError):
             conn.send(("error", msg))
 
@@ -395,7 +397,7 @@ class Recorders(TickConsumer):
         _OPEN.discard(self)
         for conn, _proc in getattr(self, "_workers", {}).values():
             with contextlib.suppress(OSError, ValueError):
-                conn.send(("close", _ABANDONED))
+                conn.send(("close", _abandoned("the recording was stopped before the run ended")))
         for _conn, proc in getattr(self, "_workers", {}).values():
             proc.join(timeout=10)
             if proc.is_alive():
