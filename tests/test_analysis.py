@@ -272,7 +272,13 @@ def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
         warnings.simplefilter("always")
         run = load_run(cut)
     assert any("cut short" in str(x.message) for x in w)
-    assert 0 < run.t.size < 200
+    assert 0 < run.t.size < 200 and not run.end.completed
+    tail = tmp_path / "tail.mcap"  # only the last bytes lost: the run's own end record is still there
+    tail.write_bytes(data[:-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole = load_run(tail)
+    assert whole.end.completed and whole.end == load_run(real["mujoco"] / "run.mcap").end and whole.t.size == 200
     assert main(["analyze", str(cut), "--out", str(tmp_path / "a")]) == 0
     err = capsys.readouterr().err
     assert "warning:" in err and "Traceback" not in err

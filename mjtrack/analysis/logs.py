@@ -113,9 +113,11 @@ def _open(path: str | Path) -> tuple[Path, IO[bytes]]:
     return path, f
 
 
-def read_meta(path: str | Path) -> tuple[dict[str, dict[str, str]], dict[str, bytes], Any]:
+def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str, str]], dict[str, bytes], Any]:
     """(metadata records by name, attachments by name, the first /uavs/links
-    message or None) of a log, indexed or cut short."""
+    message or None) of a log, indexed or cut short. A log without its index
+    is read up to its header's records, or with ``whole`` up to the damage
+    (where a log that lost only its last bytes still has its end record)."""
     path, f = _open(path)
     meta: dict[str, dict[str, str]] = {}
     att: dict[str, bytes] = {}
@@ -137,7 +139,7 @@ def read_meta(path: str | Path) -> tuple[dict[str, dict[str, str]], dict[str, by
                         meta[rec.name] = dict(rec.metadata)
                     elif isinstance(rec, Attachment):
                         att[rec.name] = bytes(rec.data)
-                    if "mjtrack" in meta and "scenario.toml" in att:
+                    if not whole and "mjtrack" in meta and "scenario.toml" in att:
                         break
             except Exception:  # a damaged record: keep what was read
                 pass
@@ -165,8 +167,8 @@ def read_header(path: str | Path) -> RunHeader:
 
 
 def read_end(path: str | Path) -> RunEnd | None:
-    """How the run ended (its ``mjtrack.end`` record), or None for a log cut short."""
-    meta, _, _ = read_meta(path)
+    """How the run ended (its ``mjtrack.end`` record), or None for a log cut short before it."""
+    meta, _, _ = read_meta(path, whole=True)
     return RunEnd.from_metadata(meta["mjtrack.end"]) if "mjtrack.end" in meta else None
 
 
@@ -194,7 +196,7 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
         except Exception as e:  # a truncated stream ends in a decode error
             if indexed:
                 raise LogError(f"{path}: unreadable after t = {t:.2f} s: {type(e).__name__}: {e}") from None
-            warnings.warn(f"{path}: stopped after t = {t:.2f} s: {type(e).__name__}", stacklevel=3)
+            warnings.warn(f"{path}: stopped after t = {t:.2f} s: {type(e).__name__}: {e}", stacklevel=3)
 
 
 # -- decoding by the field table ------------------------------------------------------
