@@ -12,6 +12,7 @@ read record by record up to the last complete chunk, with a warning.
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -374,6 +375,8 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
                 RunEnd(False, ticks, float("nan"), None, "recovered from a run that was killed").metadata(),
             )
         w.finish()
+        out.flush()
+        os.fsync(out.fileno())  # (on the disk before the rename and before its source is removed)
     if src.resolve() == partial_path(dst).resolve():
         src.unlink()
     return ticks

@@ -373,8 +373,9 @@ class TickBatch:
         """A shadow estimator's columns: ``batch.estimator("centralized").error`` (K, N)."""
         if method not in self.methods:
             raise KeyError(
-                f"no shadow estimator {method!r} in this run (it has: {', '.join(self.methods) or 'none'}; "
-                "see estimation.shadow)"
+                f"no shadow estimator {method!r} in these ticks (they have: {', '.join(self.methods) or 'none'}; "
+                f"see estimation.shadow; a log read with load_run(..., topics=[...]) has it only if the topics "
+                f"include {ESTIMATOR_TOPIC.format(method=method)})"
             )
         return EstimatorView(self, method)
 
