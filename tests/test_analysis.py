@@ -190,6 +190,22 @@ def test_a_run_that_ends_by_10_s_does_not_judge_the_claims_after_10_s(tmp_path, 
     assert agg["claim.group_follows_target.fraction"].iloc[0] == 1.0 and agg["claim.links_kept.fraction"].iloc[0] == 1.0
 
 
+def test_two_runs_of_one_name_are_told_apart_by_their_folders(tmp_path, capsys):
+    """Two variants of one scenario, plant and seed (say, with and without a --set):
+    the report and the comparison figure name each with its log's folder."""
+    from mjtrack.analysis.figures import label
+
+    for d in ("A", "B"):
+        (tmp_path / d).mkdir()
+        synthetic_log(tmp_path / d / "run.mcap", lambda t: square(200.0), n_ticks=50)
+    runs = [load_run(tmp_path / d / "run.mcap") for d in ("A", "B")]
+    assert [label(r, runs) for r in runs] == [f"synthetic / kinematic / seed 7 [{d}]" for d in ("A", "B")]
+    assert label(runs[0]) == label(runs[0], runs[:1]) == "synthetic / kinematic / seed 7"  # alone: no folder
+    assert main(["analyze", *(str(tmp_path / d / "run.mcap") for d in ("A", "B")), "--out", str(tmp_path / "c")]) == 0
+    page = (tmp_path / "c" / "report.html").read_text()
+    assert "seed 7 [A]" in page and "seed 7 [B]" in page
+
+
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
     out = tmp_path_factory.mktemp("real")

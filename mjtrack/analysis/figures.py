@@ -13,6 +13,7 @@ fidelity figure. Every figure is written as PNG and SVG.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -255,10 +256,21 @@ def coinciding(curves: list[np.ndarray], rtol: float = 0.005) -> list[tuple[int,
     return out
 
 
-def label(run: RunData) -> str:
-    """``scenario / plant / seed N``: how a run is named in figures and the report."""
+def label(run: RunData, runs: Sequence[RunData] = ()) -> str:
+    """``scenario / plant / seed N``: how a run is named in figures and the report;
+    among ``runs`` that share that name (two variants of one scenario, say), with
+    the shortest part of its log's folder that tells them apart: ``... [A]``."""
     h = run.header
-    return f"{h.scenario_name} / {h.plant} / seed {h.seed}"
+    base = f"{h.scenario_name} / {h.plant} / seed {h.seed}"
+    paths = sorted({Path(r.path).resolve() for r in runs if r.path is not None and label(r) == base})
+    if len(paths) < 2 or run.path is None:  # (alone, or the same log given twice)
+        return base
+    mine = Path(run.path).resolve()
+    for depth in range(1, len(mine.parts)):
+        tags = ["/".join(p.parts[-depth - 1 : -1]) or p.name for p in paths]
+        if len(set(tags)) == len(tags):
+            return f"{base} [{'/'.join(mine.parts[-depth - 1 : -1]) or mine.name}]"
+    return f"{base} [{mine}]"
 
 
 def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
@@ -270,9 +282,9 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
     on_top = coinciding([np.asarray(r.mean_error, float) for r in runs])
     styles = ["-", "--", ":", "-."]
     for k, (r, c) in enumerate(zip(runs, on_top)):
-        name = label(r)
+        name = label(r, runs)
         if c is not None:  # drawn dashed over the one it cannot be told from
-            name += f"  (on top of {label(runs[c[0]])}: at most {c[1]:.2g} m apart)"
+            name += f"  (on top of {label(runs[c[0]], runs)}: at most {c[1]:.2g} m apart)"
         ax.plot(r.t, r.mean_error, lw=2.4 if c is None else 1.3, ls=styles[k % len(styles)], label=name)
     ax.set(xlabel="time (s)", ylabel="mean estimation error (m)", title="Mean estimation error, all runs")
     ax.set_ylim(bottom=0)

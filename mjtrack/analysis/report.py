@@ -166,7 +166,7 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
     """Proposition 3's conditions per run (HTML), with each run's verdict below."""
     if not all("guarantee_verdict" in m for m in metrics):
         return ""
-    head = "<tr><th>condition</th>" + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs) + "</tr>"
+    head = "<tr><th>condition</th>" + "".join(f"<th>{html.escape(label(r, runs))}</th>" for r in runs) + "</tr>"
     rows = []
     for name, key, shown in _CONDITIONS:
         if not any(key in m for m in metrics):  # (a log older than the condition)
@@ -183,7 +183,7 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
             cells.append(f"<td class={'pass' if ok else 'fail'}>{'holds' if ok else 'FAILS'} {html.escape(value)}</td>")
         rows.append(f"<tr><td>{html.escape(name)}</td>{''.join(cells)}</tr>")
     verdicts = "".join(
-        f"<li><b>{html.escape(label(r))}</b>: {html.escape(str(m['guarantee_verdict']))}</li>"
+        f"<li><b>{html.escape(label(r, runs))}</b>: {html.escape(str(m['guarantee_verdict']))}</li>"
         for r, m in zip(runs, metrics)
     )
     return (
@@ -219,7 +219,7 @@ def _estimator_table(runs: list[RunData], metrics: list[dict]) -> str:
                 f"<td>{_fmt(m.get(f'{prefix}nees_verdict'))}</td></tr>"
             )
         parts.append(
-            f"<h3>{html.escape(label(r))}</h3><table><tr><th>estimator</th><th>mean error after 10 s (m)</th>"
+            f"<h3>{html.escape(label(r, runs))}</h3><table><tr><th>estimator</th><th>mean error after 10 s (m)</th>"
             "<th>ratio to centralized</th><th>full-state error (m, m/s)</th><th>mean NEES</th><th>covariance</th></tr>"
             + "".join(rows)
             + "</table>"
@@ -256,7 +256,7 @@ def write_report(
     rel = lambda p: html.escape(os.path.relpath(p, out), quote=True)  # noqa: E731
     head = (
         "<tr><th>metric</th>"
-        + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs)
+        + "".join(f"<th>{html.escape(label(r, runs))}</th>" for r in runs)
         + "<th>how to read it</th></tr>"
     )
     notes = metric_notes(metrics, runs)
@@ -274,13 +274,13 @@ def write_report(
             css = "na" if holds is None else "pass" if holds else "fail"
             marks.append(f"<td class={css}>{claim_word(holds).upper()}</td>")
         claim_rows.append(f"<tr><td>{html.escape(c['claim'])}</td>{''.join(marks)}</tr>")
-    claims_head = "<tr><th>claim</th>" + "".join(f"<th>{html.escape(label(r))}</th>" for r in runs) + "</tr>"
+    claims_head = "<tr><th>claim</th>" + "".join(f"<th>{html.escape(label(r, runs))}</th>" for r in runs) + "</tr>"
     prov, stills = [], []
     for r in runs:
         h = r.header
         links, still = _recordings(r, rel)
         prov.append(
-            f"<li><b>{html.escape(label(r))}</b>: log <code>{html.escape(str(r.path))}</code>, scenario file "
+            f"<li><b>{html.escape(label(r, runs))}</b>: log <code>{html.escape(str(r.path))}</code>, scenario file "
             f"<code>{html.escape(h.scenario_file)}</code>, {r.n} UAVs, T = {h.T:g} s, "
             f"estimator {html.escape(h.estimator)}, controller {html.escape(h.controller)}, "
             f"safety {html.escape(h.safety)}, "
@@ -291,14 +291,14 @@ def write_report(
         if still is not None:
             stills.append(
                 f"<figure><img src='{rel(still)}' alt='last video frame'>"
-                f"<figcaption>{html.escape(label(r))}: last frame of "
+                f"<figcaption>{html.escape(label(r, runs))}: last frame of "
                 f"<a href='{rel(still.with_suffix('.mp4'))}'>run.mp4</a></figcaption></figure>"
             )
     sections = []
     if comparison:
         sections.append(("Comparison", list(comparison.items())))
     for r, figs in zip(runs, figures):
-        sections.append((f"Figures: {label(r)}", list(figs.items())))
+        sections.append((f"Figures: {label(r, runs)}", list(figs.items())))
     fig_html = []
     for title, items in sections:
         cells = "".join(
@@ -327,5 +327,5 @@ figcaption{{font-size:13px;text-align:center;padding:2px}}pre{{background:#f4f4f
 {_guarantee_table(runs, metrics)}
 {_estimator_table(runs, metrics)}
 {"".join(fig_html)}
-<h2>Scenario ({html.escape(label(runs[0]))})</h2><pre>{scen}</pre></body></html>"""
+<h2>Scenario ({html.escape(label(runs[0], runs))})</h2><pre>{scen}</pre></body></html>"""
     return atomic_write(out / "report.html", page)
