@@ -32,17 +32,15 @@ rebuilt from those files at the end, also atomically.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import itertools
 import json
 import os
-import threading
 import time
 import tomllib
 import traceback
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,11 +50,11 @@ import numpy as np
 from ..core.metrics import CLAIMS, claims
 from ..files import atomic_output, atomic_write, json_safe
 from ..sim.loop import (
-    STOP_SIGNALS,
     FaultWarning,
     RunInterrupted,
     deferred_stop_signals,
     ignore_stop_signals,
+    stop_signals_held,
     warn_of_faults_beyond,
 )
 from ..sim.scenario import Scenario, ScenarioError, parse_scenario
@@ -91,11 +89,17 @@ def parse_grid(items: Iterable[str], source: str = "--grid") -> list[tuple[str, 
                 parsed.append(v)
         if any(k == key for k, _ in out):
             raise ScenarioError(source, key, "given twice")
-        twice = [v for i, v in enumerate(parsed) if v in parsed[:i]]
-        if twice:  # (two grid points alike: their runs would count twice in the tables)
-            raise ScenarioError(source, key, f"the value {twice[0]!r} is given twice")
+        _refuse_repeats(parsed, source, key)
         out.append((key, parsed))
     return out
+
+
+def _refuse_repeats(values: list[Any], source: str, key: str) -> None:
+    """A plant or grid value given twice: the same runs twice (one file, two rows in the tables)."""
+    twice = [v for i, v in enumerate(values) if v in values[:i]]
+    if twice:
+        what = f"{twice[0]}" if key == "plant" else f"the value {twice[0]!r}"
+        raise ScenarioError(source, key, f"{what} is given twice")
 
 
 @dataclass(frozen=True)
@@ -225,16 +229,13 @@ class Sweep:
             plants = ("mujoco",)
         if seeds < 1:
             raise ScenarioError("--seeds", "seeds", f"must be >= 1, got {seeds}")
-        for k, p in enumerate(plants):
+        for p in plants:
             if p not in PLANTS:
                 raise ScenarioError("--plant", "plant", f"unknown plant {p!r}, choose from {', '.join(PLANTS)}")
-            if p in plants[:k]:  # (the same run ids twice: one file, two rows in the tables)
-                raise ScenarioError("--plant", "plant", f"{p} is given twice")
+        _refuse_repeats(list(plants), "--plant", "plant")
         self.scenario, self.seeds, self.grid, self.plants = scenario, int(seeds), list(grid), list(plants)
         for key, vals in self.grid:  # (a recipe's grid: the command line's is checked as it is parsed)
-            twice = [v for i, v in enumerate(vals) if v in vals[:i]]
-            if twice:
-                raise ScenarioError(scenario.source, f"sweep.grid.{key}", f"the value {twice[0]!r} is given twice")
+            _refuse_repeats(vals, scenario.source, f"sweep.grid.{key}")
         self.duration_s = duration_s
         self.variants = [(str(n), dict(o)) for n, o in variants]
         names = [n for n, _ in self.variants]
@@ -261,7 +262,7 @@ class Sweep:
                 s.with_overrides({"run.duration_s": float(duration_s)}) for s in self.point_scenarios
             ]
         for ps in self.point_scenarios:  # (once here: the runs, in the workers, keep quiet about it)
-            warn_of_faults_beyond(ps, round(ps.run.duration_s / ps.timing.sensor_period_s))
+            warn_of_faults_beyond(ps, ps.n_ticks)
         self.base_seed = scenario.run.seed
         self.scenario_file = src
 
@@ -527,7 +528,7 @@ def run_sweep(
                 bar.close("stopped")
                 raise
             finally:
-                with _signals_held():  # (a signal in the middle would leave workers behind)
+                with stop_signals_held():  # (a signal in the middle would leave workers behind)
                     if stop:
                         ex.stop()
                     ex.shutdown(cancel_futures=True)
@@ -576,22 +577,6 @@ def _completed(ex, todo: list[RunSpec], serial: bool, stop: list[int]):
     for f in pending:  # stopped: the runs that finished meanwhile are kept, the others abandoned
         if f.done() and not f.cancelled() and f.exception() is None:
             yield futs[f], f.result()
-
-
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back (they are delivered after) where the main thread can; elsewhere nothing."""
-    import signal
-
-    held = set(STOP_SIGNALS)
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _finished(path: Path) -> bool:

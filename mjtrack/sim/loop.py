@@ -62,6 +62,7 @@ __all__ = [
     "STOP_SIGNALS",
     "ignore_stop_signals",
     "deferred_stop_signals",
+    "stop_signals_held",
     "FaultWarning",
     "warn_of_faults_beyond",
 ]
@@ -500,6 +501,21 @@ def ignore_stop_signals() -> None:
     see to it); a recorder whose parent has gone notices by itself."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Hold :data:`STOP_SIGNALS` back while the block runs (they are delivered
+    after it), where the main thread can; elsewhere nothing (a block that must
+    not be cut short, such as stopping a sweep's workers)."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager

@@ -50,13 +50,14 @@ class TeamColumns(Protocol):
     def centre_target_distance(self) -> np.ndarray: ...
 
 
-def _late_mean(a: np.ndarray, late: np.ndarray) -> float:
+def _late_mean(a: np.ndarray, late: np.ndarray | slice = slice(None)) -> float:
+    """The mean of the ticks ``late`` (default all) that have a value (NaN: a tick with no live UAV)."""
     a = np.asarray(a, float)[late]
     return float(np.nanmean(a)) if a.size and np.isfinite(a).any() else float("nan")
 
 
-def _late_max(a: np.ndarray, late: np.ndarray) -> float:
-    """The largest value after 10 s, over the ticks that have one (NaN: a tick with no live UAV)."""
+def _late_max(a: np.ndarray, late: np.ndarray | slice = slice(None)) -> float:
+    """The largest value of the ticks ``late`` (default all) that have one."""
     a = np.asarray(a, float)[late]
     return float(np.nanmax(a)) if a.size and np.isfinite(a).any() else float("nan")
 
@@ -281,9 +282,9 @@ def summarize(
         "min_lambda2": float(np.nanmin(lam)) if np.isfinite(lam).any() else float("nan"),
         "lambda2_every_ticks": header.lambda2_every,
         # (over the ticks with a live UAV: NaN where the whole team has failed)
-        "mean_centre_target_distance_m": _late_mean(centre, np.ones(centre.size, bool)),
+        "mean_centre_target_distance_m": _late_mean(centre),
         "mean_centre_target_distance_after_10s_m": _late_mean(centre, late),
-        "max_centre_target_distance_m": _late_max(centre, np.ones(centre.size, bool)),
+        "max_centre_target_distance_m": _late_max(centre),
         "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
         "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
         **summarize_faults(header.n, team),
