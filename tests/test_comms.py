@@ -79,6 +79,29 @@ def test_range_fading_and_link_failures():
         assert (through[~pair] == 2).all()
 
 
+def test_gilbert_elliott_with_fading_from_one_draw():
+    """Bursts and fading decided by one draw per packet: each link delivers
+    (1 - p) f(d) of its packets, the chain keeps its bursts (its state is
+    the Good/Bad of the draw alone), and fading is independent of it (a
+    Good packet fades with probability 1 - f(d), whatever the chain did the
+    tick before)."""
+    p, L, K = 0.3, 5.0, 20000
+    q, g = _line(4)  # links at 100, 200, 300 m: f = 1, 0.85, 0.15 with fading from 150 m
+    net = _net(4, packet_loss=p, loss_model="gilbert_elliott", mean_burst_ticks=L, fade_start_m=150.0)
+    got = np.stack([net.exchange(k, g, np.zeros((4, 8))).delivered for k in range(K)])  # (K, E)
+    f = fade_probability(np.concatenate([g.dist, g.dist]), 150.0, 350.0)
+    np.testing.assert_allclose(got.mean(axis=0), (1 - p) * f, atol=0.03)
+    near = got[:, g.dist.size :][:, 0]  # a 100 m link (f = 1): the chain alone, bursts of mean L
+    x = np.concatenate([[0], (~near).astype(int), [0]])
+    bursts = np.flatnonzero(np.diff(x) == -1) - np.flatnonzero(np.diff(x) == 1)
+    assert abs(bursts.mean() - L) < 4 * bursts.std() / np.sqrt(bursts.size), bursts.mean()
+    far = int(np.argmin(f))  # the 300 m link
+    good_before = got[:-1, far]  # delivered at k - 1: the chain was Good then
+    rate = got[1:, far][good_before].mean()  # P(delivered | delivered the tick before)
+    chain_stays_good = 1 - p / (L * (1 - p))
+    assert abs(rate - chain_stays_good * f[far]) < 0.03, (rate, chain_stays_good * f[far])
+
+
 def test_latency_delivers_the_packets_of_d_ticks_before():
     """With latency d every packet arrives d ticks after it was sent, as it was
     sent (drop); nothing arrives before tick d."""

@@ -150,6 +150,27 @@ def test_fused_pair_terms_equal_the_numpy_path(rng, n, method):
 
 
 @pytest.mark.parametrize("n", N_SIZES)
+def test_message_disagreement_equals_the_inbox_sums(rng, n):
+    """The filter's consensus sums over the estimate messages received: the
+    compiled pass (large teams) against the inbox's numpy sums, to the bit
+    (some UAVs hear nobody; no message at all)."""
+    from mjtrack.core.comms import Inbox
+
+    for name, q in _layouts(rng, n):
+        g = proximity_graph(q, R)
+        keep = rng.random(2 * g.n_links) < 0.6
+        i, j = g.i[keep], g.j[keep]
+        x_bar = rng.normal(0, 100, (n, 4))
+        x = x_bar[j] + rng.normal(0, 5, (j.size, 4))
+        box = Inbox(n, i, j, x, np.zeros(j.size))
+        dis, degree = kernels.message_disagreement(i, x, x_bar, n)
+        np.testing.assert_array_equal(dis, box.sum(x - x_bar[i]) if n > DENSE_MAX_N else dis, err_msg=name)
+        np.testing.assert_allclose(dis, box.sum(x - x_bar[i]), rtol=1e-12, atol=1e-9, err_msg=name)
+        np.testing.assert_array_equal(degree, box.degree, err_msg=name)
+        assert degree.dtype == box.degree.dtype
+
+
+@pytest.mark.parametrize("n", N_SIZES)
 @pytest.mark.parametrize("method", ["paper", "flocking"])
 def test_message_terms_equal_the_numpy_path(rng, n, method):
     """The controller's terms from the state messages received: the compiled
@@ -195,6 +216,37 @@ def test_max_link_distance_equals_numpy(rng):
     d0 = q[:, g.b] - q[:, g.a]
     np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b), np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
     np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0]), np.zeros(5))
+    # with failed UAVs: only the links whose two ends are alive at that instant (0 where none is)
+    alive = rng.random((5, 80)) < 0.7
+    alive[4] = False
+    lengths = np.where(alive[:, g.a] & alive[:, g.b], np.hypot(d0[..., 0], d0[..., 1]), 0.0)
+    np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b, alive), lengths.max(axis=1))
+    assert kernels.max_link_distance(q, g.a, g.b, alive)[4] == 0.0
+
+
+def test_link_outcomes_equal_a_per_tick_reference(rng):
+    """The network's per-tick and per-link records, against numpy tick by tick:
+    ticks with no links, with no message used (all NaN ages) and mixed."""
+    links = np.array([3, 0, 5, 1, 4])
+    delivered = rng.random(2 * links.sum()) < 0.6
+    edge_age = np.where(rng.random(delivered.size) < 0.3, np.nan, rng.integers(0, 4, delivered.size).astype(float))
+    o = 2 * np.concatenate([[0], np.cumsum(links)])
+    edge_age[o[3] : o[4]] = np.nan  # tick 3: nothing used
+    ratio, age, ld, la = kernels.link_outcomes(delivered, edge_age, links)
+    ref_ld, ref_la = [], []
+    for k, L in enumerate(links):
+        d, e = delivered[o[k] : o[k + 1]], edge_age[o[k] : o[k + 1]]
+        with np.errstate(invalid="ignore"):
+            np.testing.assert_equal(ratio[k], d.sum() / (2.0 * L) if L else np.nan)
+        np.testing.assert_equal(age[k], np.nanmean(e) if np.isfinite(e).any() else np.nan)
+        ref_ld.append(d[:L].astype(np.uint32) + d[L:])
+        ref_la.append(np.maximum(e[:L], e[L:]))
+    np.testing.assert_array_equal(ld, np.concatenate(ref_ld))
+    assert ld.dtype == np.uint32
+    np.testing.assert_array_equal(la, np.concatenate(ref_la))
+    r2, a2, ld2, la2 = kernels.link_outcomes(delivered, edge_age, links, per_link=False)
+    np.testing.assert_array_equal(r2, ratio), np.testing.assert_array_equal(a2, age)
+    assert ld2.size == la2.size == 0
 
 
 def _numpy_graph(q):

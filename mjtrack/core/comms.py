@@ -16,7 +16,10 @@ packet on each directed link j -> i is delivered or lost:
 * range fading (``comms.fade_start_m`` = d_f): a packet over distance d is
   delivered with probability f(d) = 1 for d <= d_f and
   f(d) = (1 + cos(pi (d - d_f) / (R - d_f))) / 2 on (d_f, R], falling
-  smoothly to 0 at R (independent of the loss process);
+  smoothly to 0 at R (independent of the loss process; one uniform draw
+  u per packet decides both: with Gilbert-Elliott, a packet the chain lets
+  through, u >= p_bad, fades if (u - p_bad) / (1 - p_bad), uniform on
+  [0, 1) and independent of the chain's step, is >= f(d));
 * scheduled link failures: every packet on a failed link (both directions)
   is lost over [t_s, t_s + duration).
 
@@ -228,7 +231,6 @@ class Network:
 
             self._kernel = kernels.link_exchange
             fade = fade_start_m is not None
-            self._two_draws = ge and fade  # (a second draw per packet for the fading)
             self._fp = np.array([self.loss, lam, fade_start_m if fade else 0.0, self.R, self.T])
             first = int(self.stale[self.channels[0]] == "hold") if self.channels else 0  # (the records' age)
             used = {self.stale[c] for c in self.channels}
@@ -240,9 +242,11 @@ class Network:
             self._policy = np.array(
                 [(self.stale[ch] == "hold") if ch in self.channels else -1 for _, ch, _ in self.blocks], np.int64
             )
+            # (block, name, policy) with Python ints: read every tick, and a numpy scalar costs more to index
+            self._block_policy = [(b, blk[0], int(p)) for b, (blk, p) in enumerate(zip(self.blocks, self._policy))]
             self._fail = np.array([list(f) for f in self.failures], np.int64).reshape(-1, 4)
-            # last tick's links (keys a N + b) and their state (2L,): chain, tick drawn, newest send tick
-            self._links: tuple[np.ndarray, ...] = (_NO_KEYS, np.empty(0, bool), _NO_KEYS, _NO_KEYS)
+            # last tick's links (keys a N + b) and their state (3, 2L): chain, tick drawn, newest send tick
+            self._links: tuple[np.ndarray, np.ndarray] = (_NO_KEYS, np.empty((3, 0), np.int64))
 
     def _lost(self, k: int, graph: Graph, keys: np.ndarray, recv: np.ndarray, send: np.ndarray) -> np.ndarray:
         """(2L,) True where this tick's packet on a directed link is lost."""
@@ -254,11 +258,13 @@ class Network:
             m = (k - self._drawn[keys]).astype(float)
             s = self._bad[keys].astype(float)
             p_bad = self.loss + (s - self.loss) * self._lam**m
-            lost = self.rng.random(e) < p_bad
+            u = self.rng.random(e)
+            lost = u < p_bad
             self._bad[keys], self._drawn[keys] = lost, k
-            if self.fade_start is not None:
+            if self.fade_start is not None:  # from the same draw: given Good, (u - p_bad) / (1 - p_bad) is uniform
                 dist = np.concatenate([graph.dist, graph.dist])
-                lost = lost | (self.rng.random(e) >= fade_probability(dist, self.fade_start, self.R))
+                rest = (u - p_bad) / np.where(p_bad < 1.0, 1.0 - p_bad, 1.0)
+                lost = lost | (rest >= fade_probability(dist, self.fade_start, self.R))
         else:
             p_deliver: float | np.ndarray = 1.0 - self.loss
             if self.fade_start is not None:
@@ -285,31 +291,30 @@ class Network:
             return self._exchange_numpy(k, graph, payload)
         n, latency = self.n, self.latency
         e = 2 * graph.a.size
-        # the numpy path's draws, in its order (one call: a Generator's random(2 e) is random(e) twice)
-        draws = self.rng.random(2 * e if self._two_draws else e)
+        draws = self.rng.random(e)  # (the numpy path's: one per packet)
         k0 = k - latency
         keys0, ok0 = _NO_KEYS, _NO_OK
         if latency and self._flight and self._flight[0][0] <= k0:
             _, keys0, ok0 = self._flight.popleft()
         ip = self._ip
         ip[1], ip[2] = k, k0
-        delivered, edge_age, ij, x, age, scatter, count, *links = self._kernel(
-            graph.a, graph.b, graph.dist, draws[:e], draws[e:], self._fail, *self._links,
+        delivered, ages, ij, x, scatter, keys, state, *count = self._kernel(
+            graph.a, graph.b, graph.dist, draws, self._fail, *self._links,
             self._bad, self._drawn, self._last, keys0, ok0, self._ring, payload, self._policy, self._fp, ip,
         )  # fmt: skip
-        self._links = tuple(links)
+        self._links = keys, state
         if latency:
-            self._flight.append((k, links[0], delivered))
+            self._flight.append((k, keys, delivered))
         boxes: dict[str, Inbox | None] = {}
-        for b, (name, _ch, _cols) in enumerate(self.blocks):
-            p = self._policy[b]
+        for b, name, p in self._block_policy:
             if p < 0:
                 boxes[name] = None
                 continue
             c = count[p]
-            i = ij[p, 0, :c]
-            boxes[name] = Inbox(n, i, ij[p, 1, :c], x[b, :c], age[p, :c], scatter[p, :, :c] if scatter.size else None)
-        return Exchange(delivered, edge_age, boxes)
+            boxes[name] = Inbox(
+                n, ij[p, 0, :c], ij[p, 1, :c], x[b, :c], ages[1 + p, :c], scatter[p, :, :c] if scatter.size else None
+            )
+        return Exchange(delivered, ages[0], boxes)
 
     def _exchange_numpy(self, k: int, graph: Graph, payload: np.ndarray) -> Exchange:
         """:meth:`exchange` in numpy, step by step (the reference of the compiled pass)."""

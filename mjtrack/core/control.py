@@ -23,12 +23,12 @@ V(q) = 1/2 sum_i [sum_{N_i} varphi_a + sum_{N_i ^ N_i^0} varphi_c] (Section 6).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .comms import Inbox
-from .network import DENSE_MAX_N, Graph, LinkSet, link_diff, link_sum
+from .network import Graph, LinkSet, link_diff, link_sum
 
 __all__ = [
     "sigma_of_distance",
@@ -159,6 +159,7 @@ class PotentialController:
         self._sr, self._sra, self._src, self._sR = (float(sigma_of_distance(d, eps)) for d in (r, r_a, r_c, R))
         self._k_rep = np.pi / (self._sra - self._sr)  # phase per sigma-metre of the bumps
         self._k_att = np.pi / (self._sR - self._src)
+        self._messages: Any = None  # (the compiled message pass, bound at its first use: _message_terms)
 
     def initial_link_mask(self, graph: Graph) -> np.ndarray:
         """(L,) True for the links (a, b) of ``graph`` that were links at t = 0,
@@ -197,7 +198,8 @@ class PotentialController:
         """The neighbour part of Eq. (15) from the state messages each UAV
         received (q_j, p_j as it knows them): (N, 2), m/s^2. One entry per
         message, summed at its receiver (the two ends of a link may know
-        different things of each other)."""
+        different things of each other). The numpy reference of
+        :meth:`_message_terms`, which the loop uses (the tests compare them)."""
         i, j = inbox.i, inbox.j
         dq = inbox.x[:, :2] - q.take(i, axis=0)  # q_ij as UAV i knows it
         if self.method == "flocking":
@@ -214,15 +216,21 @@ class PotentialController:
 
     def _message_terms(self, q: np.ndarray, p: np.ndarray, inbox: Inbox) -> np.ndarray:
         """:meth:`_neighbour_terms` in one compiled pass over the messages
-        (:func:`.kernels.message_pass`), for large teams."""
-        from . import kernels  # (numba: loaded by large teams only)
+        (:class:`.kernels.MessagePass`), for every team size: a run with an
+        imperfect network has loaded numba for its exchange already, and the
+        one call costs less than the numpy steps even at N = 4 (which stay
+        as the tests' reference)."""
+        if self._messages is None:  # (numba: loaded by runs with an imperfect network, or large teams)
+            from . import kernels
 
-        paper = self.method == "paper"
-        force, vel = kernels.message_pass(
-            inbox.i, inbox.j, inbox.x, q, p, self.initial_links.table, self.n,
-            eps=self.eps, sigma_bands=(self._sr, self._sra, self._src, self._sR),
-            alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
-        )  # fmt: skip
+            paper = self.method == "paper"
+            self._messages = kernels.MessagePass(
+                self.initial_links.table, self.n, eps=self.eps, bands=(self.r, self.r_a, self.r_c, self.R),
+                sigma_bands=(self._sr, self._sra, self._src, self._sR),
+                alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
+            )  # fmt: skip
+        force: np.ndarray
+        force, vel = self._messages(inbox.i, inbox.j, inbox.x, q, p)
         if self.b:
             force += self.b * np.sign(vel)
         return force
@@ -262,10 +270,8 @@ class PotentialController:
         messages each UAV received when the network is imperfect (None: every
         neighbour's true state, this tick).
         """
-        if inbox is not None and inbox.n > DENSE_MAX_N:  # a large team: one compiled pass over the messages
+        if inbox is not None:  # one compiled pass over the messages (numba: loaded with the network's exchange)
             u = self._message_terms(q, p, inbox)
-        elif inbox is not None:
-            u = self._neighbour_terms(q, p, inbox)
         elif graph.scatter is None:  # a large team: every pair term in one compiled pass over the links
             u = self._pair_terms(graph, p)
         elif self.method == "flocking":  # Olfati-Saber's flocking: no link kept, alignment with all current neighbours

@@ -57,7 +57,7 @@ from typing import Protocol
 import numpy as np
 
 from .comms import Inbox
-from .network import Graph, disagreement
+from .network import DENSE_MAX_N, Graph, disagreement
 
 __all__ = [
     "kcf_update",
@@ -115,13 +115,14 @@ def kcf_update(
     S_inv = np.empty((P.shape[0], 2, 2))
     S_inv[:, 0, 0], S_inv[:, 1, 1], S_inv[:, 0, 1] = s11, s00, -s01
     S_inv[:, 1, 0] = S_inv[:, 0, 1]
-    S_inv /= (s00 * s11 - s01 * s01)[:, None, None]
+    det = s00 * s11 - s01 * s01
+    innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
+    if detected is not None:  # no measurement: no gain (S_i^-1 = 0), so M_i = P_i exactly, and no innovation
+        det = np.where(detected, det, np.inf)
+        innovation = np.where(detected[:, None], innovation, 0.0)  # (z is NaN there)
+    S_inv /= det[:, None, None]
     HP = P[:, :2, :]  # (N, 2, 4)
     Kt = S_inv @ HP  # K_i^T = (H P H^T + R)^-1 H P, Eq. (4) transposed (P symmetric), (N, 2, 4)
-    innovation = z - x_bar[:, :2]  # z_i - H x_bar_i
-    if detected is not None:  # no measurement: no gain, so M_i = P_i exactly and no innovation
-        Kt[~detected] = 0.0
-        innovation[~detected] = 0.0
     M = P - HP.transpose(0, 2, 1) @ Kt  # P - K H P
     M = 0.5 * (M + M.transpose(0, 2, 1))  # exact symmetry (round-off would otherwise accumulate)
 
@@ -148,6 +149,10 @@ def _consensus_sums(
             return disagreement(graph, x_bar), graph.degree
         return None, graph.degree
     if eps > 0.0 and inbox.i.size:
+        if inbox.n > DENSE_MAX_N:  # a large team: one compiled pass (numba: large teams only)
+            from .kernels import message_disagreement
+
+            return message_disagreement(inbox.i, inbox.x, x_bar, inbox.n)
         return inbox.sum(inbox.x - x_bar.take(inbox.i, axis=0)), inbox.degree
     return None, inbox.degree
 

@@ -44,11 +44,14 @@ __all__ = [
     "potential_pass",
     "potential_energy",
     "max_link_distance",
+    "link_outcomes",
     "kcf_local_update",
     "nees",
     "lookahead_filter",
     "link_exchange",
     "message_pass",
+    "message_disagreement",
+    "MessagePass",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -305,29 +308,80 @@ def _message_pass(
     align_all: bool,
 ) -> tuple[np.ndarray, np.ndarray]:
     eps, sr, sra, src, sR, alpha1, alpha2 = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    # The bands in metres, squared (as _potential_pass: the sigma-norm increases with the distance, so a
+    # message outside both needs no square root, and the profiles are 0 at the bands' ends)
+    r2, ra2, rc2, R2 = fp[7] * fp[7], fp[8] * fp[8], fp[9] * fp[9], fp[10] * fp[10]
     k_rep = math.pi / (sra - sr)
     k_att = math.pi / (sR - src)
     force = np.zeros((n, 2))
     vel = np.zeros((n, 2))
+    need_table = attract or not align_all
     for e in range(i_.size):
         i, j = i_[e], j_[e]
         dx, dy = x[e, 0] - q[i, 0], x[e, 1] - q[i, 1]  # q_ij as UAV i knows it
-        d = math.hypot(dx, dy)
-        initial = attract and table[i * n + j]  # j in N_i^0 (the paper's controller)
-        root = math.sqrt(1.0 + eps * (d * d))
-        s = (root - 1.0) / eps  # ||q_ij||_sigma
-        coef = 0.0
-        if sr < s < sra:  # phi_a, every neighbour                                  Eq. (14a)
-            coef = -alpha1 * math.sin(k_rep * (s - sr))
-        if initial and src < s < sR:  # phi_c, initial links only                    Eq. (14b)
-            coef += alpha2 * math.sin(k_att * (s - src))
-        c = coef / root  # phi sigma_eps(q_ij) = coef q_ij / root                     Eq. (15)
-        force[i, 0] += c * dx
-        force[i, 1] += c * dy
+        d2 = dx * dx + dy * dy
+        initial = need_table and table[i * n + j]  # j in N_i^0
+        rep = r2 < d2 < ra2
+        att = attract and initial and rc2 < d2 < R2
+        if rep or att:
+            root = math.sqrt(1.0 + eps * d2)
+            s = (root - 1.0) / eps  # ||q_ij||_sigma
+            coef = 0.0
+            if rep and sr < s < sra:  # phi_a, every neighbour                              Eq. (14a)
+                coef = -alpha1 * math.sin(k_rep * (s - sr))
+            if att and src < s < sR:  # phi_c, initial links only (the paper's controller)    Eq. (14b)
+                coef += alpha2 * math.sin(k_att * (s - src))
+            c = coef / root  # phi sigma_eps(q_ij) = coef q_ij / root                         Eq. (15)
+            force[i, 0] += c * dx
+            force[i, 1] += c * dy
         if align_all or initial:  # sum (p_j - p_i) of the sgn term
             vel[i, 0] += x[e, 2] - p[i, 0]
             vel[i, 1] += x[e, 3] - p[i, 1]
     return force, vel
+
+
+class MessagePass:
+    """The controller's neighbour terms of Eq. (15) from the state messages
+    received (:class:`.comms.Inbox`), one pass over them: what
+    ``PotentialController._neighbour_terms`` computes in numpy. The
+    parameters are bound once (the controller calls it every tick, and at
+    N = 4 packing them would cost as much as the pass).
+
+    initial_table: (N * N,) bool, True at i * N + j for the links of G_0;
+    n: N; bands: (r, r_a, r_c, R), m; sigma_bands: (||r||_s, ||r_a||_s,
+    ||r_c||_s, ||R||_s); attract: phi_c on the initial links (the paper's
+    controller; False for flocking); align_all: the velocity sum over every
+    message (flocking) instead of those on initial links.
+    """
+
+    def __init__(
+        self,
+        initial_table: np.ndarray,
+        n: int,
+        *,
+        eps: float,
+        bands: tuple[float, float, float, float],
+        sigma_bands: tuple[float, float, float, float],
+        alpha1: float,
+        alpha2: float,
+        attract: bool,
+        align_all: bool,
+    ):
+        fp = np.array([eps, *sigma_bands, alpha1, alpha2, *bands], float)
+        self._args = (initial_table, n, fp, attract, align_all)
+
+    def __call__(
+        self, i: np.ndarray, j: np.ndarray, x: np.ndarray, q: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """i, j: (E,) receivers and senders; x: (E, 4) the messages [q_j, p_j]
+        as UAV i knows them (m, m/s); q, p: (N, 2) the receivers' own positions
+        (m) and velocities (m/s). Returns the potential force on each receiver
+        (N, 2) m/s^2 and sum (p_j - p_i) (N, 2) m/s."""
+        force, vel = _message_pass(
+            i, j, np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(q, dtype=float),
+            np.ascontiguousarray(p, dtype=float), *self._args,
+        )  # fmt: skip
+        return force, vel
 
 
 def message_pass(
@@ -338,33 +392,35 @@ def message_pass(
     p: np.ndarray,
     initial_table: np.ndarray,
     n: int,
-    *,
-    eps: float,
-    sigma_bands: tuple[float, float, float, float],
-    alpha1: float,
-    alpha2: float,
-    attract: bool,
-    align_all: bool,
+    **params: Any,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The controller's neighbour terms of Eq. (15) from the state messages
-    received (:class:`.comms.Inbox`), one pass over them: what
-    ``PotentialController._neighbour_terms`` computes in numpy.
+    """:class:`MessagePass` once: ``MessagePass(initial_table, n, **params)(i, j, x, q, p)``."""
+    return MessagePass(initial_table, n, **params)(i, j, x, q, p)
 
-    i, j: (E,) receivers and senders; x: (E, 4) the messages [q_j, p_j] as
-    UAV i knows them (m, m/s); q, p: (N, 2) the receivers' own positions (m)
-    and velocities (m/s); initial_table: (N * N,) bool, True at i * N + j
-    for the links of G_0; sigma_bands: (||r||_s, ||r_a||_s, ||r_c||_s,
-    ||R||_s); attract: phi_c on the initial links (the paper's controller;
-    False for flocking); align_all: the velocity sum over every message
-    (flocking) instead of those on initial links. Returns the potential
-    force on each receiver (N, 2) m/s^2 and sum (p_j - p_i) (N, 2) m/s.
-    """
-    fp = np.array([eps, *sigma_bands, alpha1, alpha2], float)
-    force, vel = _message_pass(
-        i, j, np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(q, dtype=float),
-        np.ascontiguousarray(p, dtype=float), initial_table, n, fp, attract, align_all,
-    )  # fmt: skip
-    return force, vel
+
+@_jit
+def _message_disagreement(i_: np.ndarray, x: np.ndarray, x_bar: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    d = x_bar.shape[1]
+    dis = np.zeros((n, d))
+    degree = np.zeros(n, np.int64)
+    for e in range(i_.size):  # (in entry order: the sums of the numpy path's bincount, to the bit)
+        i = i_[e]
+        degree[i] += 1
+        for c in range(d):
+            dis[i, c] += x[e, c] - x_bar[i, c]
+    return dis, degree
+
+
+def message_disagreement(i: np.ndarray, x: np.ndarray, x_bar: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The consensus sums of Eq. (3) over the estimate messages received
+    (:class:`.comms.Inbox`), one pass: sum over i's messages of (x_j - x_bar_i)
+    (N, d) and each receiver's message count (N,) int64. i: (E,) receivers;
+    x: (E, d) the messages (x_bar_j as received); x_bar: (N, d) the receivers'
+    own priors. What ``Inbox.sum`` of the differences and ``Inbox.degree`` give."""
+    out: tuple[np.ndarray, np.ndarray] = _message_disagreement(
+        i, np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(x_bar, dtype=float), n
+    )
+    return out
 
 
 @_jit
@@ -424,22 +480,78 @@ def potential_energy(
 
 
 @_jit
-def _max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray) -> np.ndarray:
     K = q.shape[0]
+    every = alive.size == 0
     out = np.zeros(K)
     for k in range(K):
         m2 = 0.0
         for e in range(a.size):
-            ex, ey = q[k, b[e], 0] - q[k, a[e], 0], q[k, b[e], 1] - q[k, a[e], 1]
-            m2 = max(m2, ex * ex + ey * ey)
+            if every or (alive[k, a[e]] and alive[k, b[e]]):
+                ex, ey = q[k, b[e], 0] - q[k, a[e], 0], q[k, b[e], 1] - q[k, a[e], 1]
+                m2 = max(m2, ex * ex + ey * ey)
         out[k] = math.sqrt(m2)
     return out
 
 
-def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     """max_e ||q_b - q_a|| over the links (a, b) at each of K instants:
-    q (K, N, 2) m -> (K,) m (0 without links)."""
-    out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b)
+    q (K, N, 2) m -> (K,) m (0 without links); alive: (K, N) bool, only the
+    links whose two agents are marked at that instant (None: every link)."""
+    live = np.empty((0, 0), np.bool_) if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
+    out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b, live)
+    return out
+
+
+@_jit
+def _link_outcomes(
+    delivered: np.ndarray, edge_age: np.ndarray, links: np.ndarray, per_link: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    K = links.size
+    ratio, age = np.empty(K), np.empty(K)
+    total = 0
+    for k in range(K):
+        total += links[k]
+    link_delivered = np.empty(total if per_link else 0, np.uint32)
+    link_age = np.empty(total if per_link else 0)
+    e0 = o = 0
+    for k in range(K):
+        L = links[k]
+        got, used, s = 0, 0, 0.0
+        for e in range(e0, e0 + 2 * L):
+            got += delivered[e]
+            v = edge_age[e]
+            if v == v:
+                used += 1
+                s += v
+        ratio[k] = got / (2.0 * L) if L else np.nan
+        age[k] = s / used if used else np.nan
+        if per_link:
+            for m in range(L):
+                link_delivered[o + m] = delivered[e0 + m] + delivered[e0 + L + m]
+                x, y = edge_age[e0 + m], edge_age[e0 + L + m]
+                link_age[o + m] = np.nan if (x != x or y != y) else max(x, y)
+        e0 += 2 * L
+        o += L
+    return ratio, age, link_delivered, link_age
+
+
+def link_outcomes(
+    delivered: np.ndarray, edge_age: np.ndarray, links: np.ndarray, per_link: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The network's records of K ticks in one pass: delivered (sum 2 L_k,)
+    bool and edge_age (sum 2 L_k,) ticks (NaN: no message used) are the
+    ticks' :class:`.comms.Exchange` fields one after the other, tick k's
+    2 L_k directed links its L_k links (a <- b) then the same reversed;
+    links: (K,) L_k. Returns per tick the delivery ratio (packets delivered /
+    2 L_k) and the mean age of the messages used (both NaN where none), and,
+    with ``per_link``, per link (sum L_k,) the packets delivered of its two
+    (uint32, 0-2) and the older of its two messages' ages (NaN where either
+    end used none)."""
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = _link_outcomes(
+        np.ascontiguousarray(delivered, dtype=np.bool_), np.ascontiguousarray(edge_age, dtype=float),
+        np.ascontiguousarray(links, dtype=np.int64), per_link,
+    )  # fmt: skip
     return out
 
 
@@ -883,14 +995,12 @@ def _carry(
     b: np.ndarray,
     n: int,
     prev: np.ndarray,
-    st_bad: np.ndarray,
-    st_drawn: np.ndarray,
-    st_last: np.ndarray,
+    st: np.ndarray,
     bad: np.ndarray,
     drawn: np.ndarray,
     last: np.ndarray,
     ge: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """This tick's links' keys a N + b and state (see :func:`link_exchange`):
     carried over from last tick's (both lists sorted by key), or read from the
     per-pair tables for a link back in range; a link gone out of range leaves
@@ -899,9 +1009,9 @@ def _carry(
     most of the exchange at N = 1024.)"""
     L, Lp = a.size, prev.size
     ukey = np.empty(L, np.int64)
-    s_bad = np.zeros(2 * L, np.bool_)
-    s_drawn = np.empty(2 * L, np.int64)
-    s_last = np.empty(2 * L, np.int64)
+    state = np.zeros((3, 2 * L), np.int64)  # (one array: each one returned costs a microsecond at N = 4)
+    s_bad, s_drawn, s_last = state[0], state[1], state[2]
+    st_bad, st_drawn, st_last = st[0], st[1], st[2]
     p = 0
     for l in range(L + 1):
         key = a[l] * n + b[l] if l < L else n * n  # (past every key: flushes the rest of last tick's)
@@ -910,7 +1020,8 @@ def _carry(
             kb = (ka % n) * n + ka // n
             last[ka], last[kb] = st_last[p], st_last[Lp + p]
             if ge:
-                bad[ka], bad[kb], drawn[ka], drawn[kb] = st_bad[p], st_bad[Lp + p], st_drawn[p], st_drawn[Lp + p]
+                bad[ka], bad[kb] = st_bad[p] != 0, st_bad[Lp + p] != 0
+                drawn[ka], drawn[kb] = st_drawn[p], st_drawn[Lp + p]
             p += 1
         if l == L:
             break
@@ -926,7 +1037,7 @@ def _carry(
             s_last[l], s_last[L + l] = last[key], last[kb]
             if ge:
                 s_bad[l], s_bad[L + l], s_drawn[l], s_drawn[L + l] = bad[key], bad[kb], drawn[key], drawn[kb]
-    return ukey, s_bad, s_drawn, s_last
+    return ukey, state
 
 
 @_jit
@@ -935,7 +1046,6 @@ def _draw(
     b: np.ndarray,
     dist: np.ndarray,
     u_loss: np.ndarray,
-    u_fade: np.ndarray,
     fail: np.ndarray,
     s_bad: np.ndarray,
     s_drawn: np.ndarray,
@@ -962,10 +1072,12 @@ def _draw(
         if ge:  # the chain advanced in closed form over the m ticks since it was last drawn
             m = k - s_drawn[e]
             decay = lam if m == 1 else lam ** float(m)  # (m = 1, a link that stayed: no pow, the same value)
-            lost = u_loss[e] < loss + ((1.0 * s_bad[e]) - loss) * decay
-            s_bad[e], s_drawn[e] = lost, k
-            if fade:
-                lost = lost | (u_fade[e] >= f_link[l])
+            p_bad = loss + ((1.0 * s_bad[e]) - loss) * decay
+            bad = u_loss[e] < p_bad
+            s_bad[e], s_drawn[e] = bad, k
+            # the fading from the same draw: given Good, (u - p_bad) / (1 - p_bad) is uniform on [0, 1)
+            # (p_bad < 1 there), and independent of the chain (comms.Network._lost, step for step)
+            lost = bad | (fade and (u_loss[e] - p_bad) / (1.0 - p_bad if p_bad < 1.0 else 1.0) >= f_link[l])
         else:
             lost = u_loss[e] >= (1.0 - loss) * f_link[l]
         delivered[e] = not lost
@@ -1022,7 +1134,7 @@ def _select(
     policy: np.ndarray,
     T: float,
     ip: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Per policy (0: drop, 1: hold) the messages used and their contents
     (see :func:`link_exchange`), compacted without branches: every entry is
     written at the next free column, which advances if the entry is used."""
@@ -1033,9 +1145,9 @@ def _select(
     ij = np.empty((2, 2, E), np.intp)
     rows = np.empty((2, E), np.int64)  # ring rows, slot N + sender
     x = np.empty((B, E, 4))  # (each block is on one policy)
-    age = np.empty((2, E))
     scatter = np.zeros((2, n, E) if dense else (2, 0, 0))
-    edge_age = np.empty(E)
+    ages = np.empty((3, E))  # edge_age, then age per policy (one array, as _carry's state)
+    edge_age, age = ages[0], ages[1:]
     c0 = c1 = 0  # (locals, not an array: the loop keeps them in registers)
     oldest, now_slot = k - max_age, k % H
     for e in range(E):
@@ -1057,7 +1169,7 @@ def _select(
             if dense:
                 scatter[1, i, c1] = 1.0 if use1 else 0.0
             c1 += use1
-    count = np.array([c0, c1], np.int64)
+    count = (c0, c1)
     for blk in range(B):  # the messages, block by block (a tight gather each)
         p = policy[blk]
         if p < 0:
@@ -1070,58 +1182,18 @@ def _select(
                 lead = age[p, c] * T
                 x[blk, c, 0] += lead * x[blk, c, 2]
                 x[blk, c, 1] += lead * x[blk, c, 3]
-    return edge_age, ij, x, age, scatter, count
+    return ages, ij, x, scatter, c0, c1
 
 
 @_jit
-def _link_exchange(
-    a: np.ndarray,
-    b: np.ndarray,
-    dist: np.ndarray,
-    u_loss: np.ndarray,
-    u_fade: np.ndarray,
-    fail: np.ndarray,
-    prev: np.ndarray,
-    st_bad: np.ndarray,
-    st_drawn: np.ndarray,
-    st_last: np.ndarray,
-    bad: np.ndarray,
-    drawn: np.ndarray,
-    last: np.ndarray,
-    keys0: np.ndarray,
-    ok0: np.ndarray,
-    ring: np.ndarray,
-    payload: np.ndarray,
-    policy: np.ndarray,
-    fp: np.ndarray,
-    ip: np.ndarray,
-) -> tuple[np.ndarray, ...]:
-    # (scalars packed: the dispatcher type-checks every argument, and this runs every tick)
-    n, k, k0 = ip[0], ip[1], ip[2]
-    ge, fade, latency = ip[5] != 0, ip[6] != 0, ip[7] != 0
-    ukey, s_bad, s_drawn, s_last = _carry(a, b, n, prev, st_bad, st_drawn, st_last, bad, drawn, last, ge)
-    delivered = _draw(a, b, dist, u_loss, u_fade, fail, s_bad, s_drawn, fp, k, ge, fade)
-    _arrive(ukey, delivered, keys0, ok0, s_last, last, n, k, k0, latency)
-    slot = k % ip[3]  # this tick's payload, into the ring of the last ticks'
-    for blk in range(ring.shape[0]):
-        for u in range(n):
-            for col in range(4):
-                ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
-    edge_age, ij, x, age, scatter, count = _select(a, b, s_last, ring, policy, fp[4], ip)
-    return delivered, edge_age, ij, x, age, scatter, count, ukey, s_bad, s_drawn, s_last
-
-
 def link_exchange(
     a: np.ndarray,
     b: np.ndarray,
     dist: np.ndarray,
     u_loss: np.ndarray,
-    u_fade: np.ndarray,
     fail: np.ndarray,
     prev: np.ndarray,
-    st_bad: np.ndarray,
-    st_drawn: np.ndarray,
-    st_last: np.ndarray,
+    st: np.ndarray,
     bad: np.ndarray,
     drawn: np.ndarray,
     last: np.ndarray,
@@ -1132,39 +1204,50 @@ def link_exchange(
     policy: np.ndarray,
     fp: np.ndarray,
     ip: np.ndarray,
-) -> tuple[np.ndarray, ...]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """One tick of :meth:`.comms.Network.exchange`: what its numpy steps
     (``Network(..., compiled=False)``) compute, from the same uniform draws,
     in a few passes over the directed links (the links (a, b), then reversed).
+    (Called as compiled, with no Python wrapper: at N = 4 each argument and
+    each array returned costs a fraction of a microsecond, hence the packed
+    scalars and state.)
 
     a, b, dist: (L,) the links, in lexicographic order, and their lengths,
-    m; u_loss, u_fade: (2L,) the tick's uniform draws for the loss process
-    and for the range fading (u_fade: only with both Gilbert-Elliott and
-    fading); fail: (F, 4) int64 link failures (a, b, start, stop); prev:
-    (Lp,) int64 last tick's links as keys a N + b (sorted), and st_bad
-    (bool), st_drawn, st_last (int64): (2 Lp,) their state (Gilbert-Elliott
-    chain, tick it was drawn, send tick of the newest packet received);
-    bad, drawn, last: the same per directed pair (N * N, key receiver N +
-    sender), for the links out of range, updated in place; keys0, ok0:
-    (L0,) keys and (2 L0,) delivery of the packets that arrive now (sent
-    ``latency`` ticks ago); ring: (B, H N, 4) the payloads of the last H
-    ticks (row slot N + UAV), this tick's written in from payload (N, 4 B);
-    policy: (B,) int64 each block's policy (0 drop, 1 hold, -1 not faulted);
-    fp: (loss, lambda, fade_start, R, T); ip: (N, k, k0 (the send tick of
-    what arrives now), H, max_age, Gilbert-Elliott?, fading?, latency?,
-    policy of the records' age, drop used?, hold used?, N <= DENSE_MAX_N?).
+    m; u_loss: (2L,) the tick's uniform draws, one per packet; fail: (F, 4)
+    int64 link failures (a, b, start, stop); prev: (Lp,) int64 last tick's
+    links as keys a N + b (sorted), and st: (3, 2 Lp) int64 their state
+    (Gilbert-Elliott chain 0/1, tick it was drawn, send tick of the newest
+    packet received); bad (bool), drawn, last: the same
+    per directed pair (N * N, key receiver N + sender), for the links out of
+    range, updated in place; keys0, ok0: (L0,) keys and (2 L0,) delivery of
+    the packets that arrive now (sent ``latency`` ticks ago); ring: (B, H N,
+    4) the payloads of the last H ticks (row slot N + UAV), this tick's
+    written in from payload (N, 4 B); policy: (B,) int64 each block's policy
+    (0 drop, 1 hold, -1 not faulted); fp: (loss, lambda, fade_start, R, T);
+    ip: (N, k, k0 (the send tick of what arrives now), H, max_age,
+    Gilbert-Elliott?, fading?, latency?, policy of the records' age, drop
+    used?, hold used?, N <= DENSE_MAX_N?).
 
-    Returns delivered (2L,) bool; edge_age (2L,) ticks (NaN: none); for
-    policy p (0 drop: what arrives now; 1 hold: the newest within max_age)
-    its count[p] (count: (2,)) messages, in the first columns of ij (2, 2,
-    2L) intp (receivers, senders), x (B, 2L, 4) (block b's messages on its
-    policy, a held one brought to now), age (2, 2L) ticks and, for small teams, scatter
-    (2, N, 2L) (their incidence, as :func:`.comms.incidence`; (2, 0, 0)
-    beyond); then this tick's keys (L,) and state (2L,) bad, drawn, last, to
-    pass back as prev and st_* next tick.
+    Returns delivered (2L,) bool; ages (3, 2L) ticks: edge_age (NaN: none),
+    then per policy p (0 drop: what arrives now; 1 hold: the newest within
+    max_age) the age of its messages; ij (2, 2, 2L) intp, per policy its
+    messages' receivers and senders; x (B, 2L, 4) block b's messages on its
+    policy (a held one brought to now); scatter (2, N, 2L), for small teams,
+    their incidence (as :func:`.comms.incidence`; (2, 0, 0) beyond); this
+    tick's keys (L,) and state (3, 2L), to pass back as prev and st next
+    tick; and c0, c1: policy p's messages are the first c_p columns of ij,
+    x, ages[1 + p] and scatter.
     """
-    out: tuple[np.ndarray, ...] = _link_exchange(
-        a, b, dist, u_loss, u_fade, fail, prev, st_bad, st_drawn, st_last, bad, drawn, last, keys0, ok0,
-        ring, payload, policy, fp, ip,
-    )  # fmt: skip
-    return out
+    # (scalars packed: the dispatcher type-checks every argument, and this runs every tick)
+    n, k, k0 = ip[0], ip[1], ip[2]
+    ge, fade, latency = ip[5] != 0, ip[6] != 0, ip[7] != 0
+    ukey, state = _carry(a, b, n, prev, st, bad, drawn, last, ge)
+    delivered = _draw(a, b, dist, u_loss, fail, state[0], state[1], fp, k, ge, fade)
+    _arrive(ukey, delivered, keys0, ok0, state[2], last, n, k, k0, latency)
+    slot = k % ip[3]  # this tick's payload, into the ring of the last ticks'
+    for blk in range(ring.shape[0]):
+        for u in range(n):
+            for col in range(4):
+                ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
+    ages, ij, x, scatter, c0, c1 = _select(a, b, state[2], ring, policy, fp[4], ip)
+    return delivered, ages, ij, x, scatter, ukey, state, c0, c1

@@ -333,10 +333,10 @@ def team_series(
             pair[k] = ids[i], ids[j]
         else:
             dmin[k] = np.inf
-    if initial.a.size and initial.scatter is None and alive is None:  # a large team: one compiled pass
+    if initial.a.size and initial.scatter is None:  # a large team: one compiled pass
         from .kernels import max_link_distance
 
-        max_link = max_link_distance(q, initial.a, initial.b)
+        max_link = max_link_distance(q, initial.a, initial.b, alive)  # (a link to a failed UAV: see below)
     elif initial.a.size:
         d0 = q[:, initial.b] - q[:, initial.a]  # q_b - q_a over the links of G_0, kept or not
         lengths = np.hypot(d0[..., 0], d0[..., 1])

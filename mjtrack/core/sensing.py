@@ -79,10 +79,9 @@ class Detector:
     def __call__(self, q_uav: np.ndarray, x_target: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
         """(N,) bool; q_uav: (N, 2) m; x_target: (4,)."""
         n = q_uav.shape[0]
-        seen = np.asarray(self.rng.random(n) < self.p) if self.p < 1.0 else np.ones(n, bool)
+        seen: np.ndarray = np.less(self.rng.random(n), self.p) if self.p < 1.0 else np.ones(n, bool)
         if self.max_range is not None:
             seen &= np.hypot(q_uav[:, 0] - x_target[0], q_uav[:, 1] - x_target[1]) <= self.max_range
         if alive is not None:
             seen &= alive
-        out: np.ndarray = seen
-        return out
+        return seen

@@ -39,10 +39,12 @@ Prints, measured in one run on this machine:
    sample, warm-started against a cold solve; MCAP + Rerun at N = 1024 and
    on Example 1; ``scenarios/swarm1024.toml``; and the N = 4 loop against
    bare physics. Every goal of the issue is printed with its number, met or not.
-13. imperfect networks and sensors: the loop per tick (kinematic plant) with
-   every fault on (30 % bursty packet loss, 2 ticks of latency, range
-   fading, missed detections, a UAV failure) against the same run without
-   faults, at N = 4 and 1024, alternating, best of each;
+13. imperfect networks and sensors: the full loop per tick (MuJoCo plant,
+   with the summary) with every fault on (30 % bursty packet loss, 2 ticks
+   of latency, range fading, missed detections, a UAV failure) against the
+   same run without faults, at N = 4 and 1024, the two runs interleaved
+   batch by batch, best of each; and the loop's numerical work alone on the
+   same state, both ways;
 14. imperfect physics: the full loop per tick on the MuJoCo plant with an
    8 m/s wind, Dryden turbulence and the bank-to-turn airframe against
    still air and the servo airframe, at N = 4 and 1024 (whole runs,
@@ -981,11 +983,43 @@ def _fault_ticks(n: int) -> tuple[Callable[[], Any], Callable[[], Any]]:
     return off, on
 
 
+def _interleaved_loops(runs: dict[str, Any], plant: str, warmup: int, reps: int, batch: int) -> dict[str, float]:
+    """The full loop per tick (the plant, the numerical work and the summary
+    each run always has) of several runs side by side: each advanced in turn
+    by ``batch`` ticks (a whole chunk of the summary, so every batch pays one
+    of its flushes) after ``warmup`` ticks, best batch of ``reps`` each; the
+    runs' scenarios must last that long. Interleaving batches, not whole runs,
+    puts both sides of a ratio at the same moment of a noisy machine."""
+    from ..sim.summary import SummaryMetrics
+
+    loops = {}
+    for name, sc in runs.items():
+        sim = Simulation(sc, plant)
+        parts = sim.build()
+        summary = SummaryMetrics()
+        summary.start(parts.header)
+        steps = sim.steps(parts)
+        for _ in range(warmup):
+            summary(next(steps))
+        loops[name] = (steps, summary)
+    best = dict.fromkeys(runs, math.inf)
+    for _ in range(reps):
+        for name, (steps, summary) in loops.items():
+            t0 = time.perf_counter()
+            for _ in range(batch):
+                summary(next(steps))
+            best[name] = min(best[name], (time.perf_counter() - t0) / batch)
+    return best
+
+
 def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
-    """The loop's numerical work per tick with and without :data:`FAULTS`
-    (:func:`_fault_ticks`), alternating, best of ``reps`` batches; and the
-    whole run (kinematic plant, with its summary) both ways, whose teams fly
-    differently."""
+    """The full loop per tick (MuJoCo plant: the physics, the numerical work
+    and the summary, as in sections 2 and 14) with and without :data:`FAULTS`,
+    the two runs interleaved batch by batch (:func:`_interleaved_loops`), best
+    of each (the issue's goal); and, as what the faults add to the work they
+    touch, the loop's numerical work alone (:func:`_fault_ticks`: no plant,
+    from the same mid-run state, so the team's behaviour under faults does not
+    enter it)."""
     rows = []
     for n in sizes:
         off, on = _fault_ticks(n)
@@ -997,20 +1031,21 @@ def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
                 for _ in range(number):
                     fn()
                 t[name] = min(t[name], (time.perf_counter() - t0) / number)
-        base = load_scenario(EXAMPLE1).with_overrides({"run.duration_s": 20.0}) if n == 4 else team_scenario(n, 5.0)
-        runs = {"off": base, "on": base.with_overrides(FAULTS)}
-        whole = dict.fromkeys(runs, math.inf)
-        for _ in range(max(2, reps // 2)):
-            for name, s in runs.items():
-                whole[name] = min(whole[name], Simulation(s, "kinematic").run()["wall_time_s"] / s.n_ticks)
+        base = load_scenario(EXAMPLE1) if n == 4 else team_scenario(n)
+        chunk = max(1, min(256, 16384 // n))  # (the summary's: SummaryMetrics.start)
+        warmup, batches = 30, 3 * reps if n <= 64 else reps + 1
+        ticks = warmup + chunk * (batches + 1)
+        base = base.with_overrides({"run.duration_s": ticks * base.timing.sensor_period_s})
+        loop = _interleaved_loops({"off": base, "on": base.with_overrides(FAULTS)}, "mujoco", warmup, batches, chunk)
         rows.append(
             {
                 "n": n,
+                "loop_off_ms": loop["off"] * 1e3,
+                "loop_on_ms": loop["on"] * 1e3,
+                "loop_ratio": loop["on"] / loop["off"],
                 "off_ms": t["off"] * 1e3,
                 "on_ms": t["on"] * 1e3,
                 "ratio": t["on"] / t["off"],
-                "run_off_ms": whole["off"] * 1e3,
-                "run_on_ms": whole["on"] * 1e3,
             }
         )
     return rows
@@ -1203,13 +1238,14 @@ def main(argv=None) -> None:
 
     if want(13):
         rows = bench_faults((4, 256) if args.quick else (4, 1024), reps=3 if args.quick else 5)
-        print("\n13. Faults (every kind at once) against none: the loop's work per tick on the same state")
+        print("\n13. Faults (every kind at once) against none, per tick")
         for r in rows:
             goal = 1.3 if r["n"] <= 4 else 1.2
+            met = "met" if r["loop_ratio"] <= goal else "NOT met"
             print(
-                f"   N = {r['n']:>5}: no faults {r['off_ms']:.3f} ms, faults {r['on_ms']:.3f} ms = {r['ratio']:.2f}x "
-                f"(goal <= {goal}x); whole runs (kinematic, teams flying differently): "
-                f"{r['run_off_ms']:.3f} vs {r['run_on_ms']:.3f} ms a tick"
+                f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms = "
+                f"{r['loop_ratio']:.2f}x (goal <= {goal}x: {met}); the numerical work alone, same state: "
+                f"{r['off_ms']:.3f} -> {r['on_ms']:.3f} ms = {r['ratio']:.2f}x"
             )
 
     if want(14):

@@ -263,10 +263,11 @@ ESTIMATOR_MESSAGE = "EstimatorState"
 FAULT_TEAM = ("uavs_alive", "detections", "delivery_ratio", "message_age")
 
 
-def fault_columns(recs: Sequence[StepRecord], n: int) -> dict[str, np.ndarray]:
+def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> dict[str, np.ndarray]:
     """The fault fields of K records: the team's always (a perfect run: every
     UAV alive and measuring, every packet through at age 0), the per-UAV and
-    per-link ones only in a run with faults."""
+    per-link ones only in a run with faults (the per-link ones only with
+    ``per_link``: the summary needs the team's alone)."""
     links = np.array([r.graph.a.size for r in recs])
     no_links = np.where(links > 0, 0.0, np.nan)
     faults = [r.faults for r in recs]
@@ -282,34 +283,28 @@ def fault_columns(recs: Sequence[StepRecord], n: int) -> dict[str, np.ndarray]:
     ex = [f.exchange for f in faults if f is not None]
     if ex[0] is None:  # a perfect network
         ratio, age = no_links + 1.0, no_links
-        link_delivered = np.full(int(links.sum()), 2, np.uint32)
-        link_age = np.zeros(int(links.sum()))
-    else:
-        # Every tick's directed links (a <- b, then b <- a) at once: the first half of tick k's
-        # 2 L_k entries are its links' one direction, the second half the other.
-        delivered = np.concatenate([e.delivered for e in ex if e is not None])
-        edge_age = np.concatenate([e.edge_age for e in ex if e is not None])
-        start = np.repeat(2 * _offsets(links)[:-1], 2 * links)
-        first = np.arange(delivered.size) - start < np.repeat(links, 2 * links)
-        link_delivered = delivered[first].astype(np.uint32) + delivered[~first]
-        link_age = np.maximum(edge_age[first], edge_age[~first])  # NaN where either end has none
-        tick = np.repeat(np.arange(links.size), 2 * links)
-        used = ~np.isnan(edge_age)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.bincount(tick, weights=delivered, minlength=links.size) / (2.0 * links)
-            age = np.bincount(tick[used], weights=edge_age[used], minlength=links.size) / np.bincount(
-                tick[used], minlength=links.size
-            )
-    return {
+        link_delivered = np.full(int(links.sum()) if per_link else 0, 2, np.uint32)
+        link_age = np.zeros(link_delivered.size)
+    else:  # every tick's directed links at once, in one compiled pass (numba: loaded with the network's)
+        from ..core.kernels import link_outcomes
+
+        ratio, age, link_delivered, link_age = link_outcomes(
+            np.concatenate([e.delivered for e in ex if e is not None]),
+            np.concatenate([e.edge_age for e in ex if e is not None]),
+            links,
+            per_link,
+        )
+    cols = {
         "alive": alive,
         "detected": detected,
         "uavs_alive": alive.sum(axis=1),
         "detections": detected.sum(axis=1),
         "delivery_ratio": ratio,
         "message_age": age,
-        "link_delivered": link_delivered,
-        "link_age": link_age,
     }
+    if per_link:
+        cols["link_delivered"], cols["link_age"] = link_delivered, link_age
+    return cols
 
 
 def _offsets(sizes: Sequence[int] | np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..core.comms import LinkFailure, Network
-from ..core.control import PotentialController
+from ..core.control import ControlCommand, PotentialController
 from ..core.estimation import Estimator, make_estimator
 from ..core.metrics import TeamSeries
 from ..core.motion import TargetAccelSampler, cv_matrices
@@ -288,10 +288,14 @@ class Simulation:
         delay = self.scenario.control.command_delay_ticks
         zeros = np.zeros(truth.q.shape[0])
         queue: deque[tuple[np.ndarray, np.ndarray]] = deque([(zeros, zeros)] * delay)  # commands on their way
+        first_failure = int(fail_tick.min()) if fail_tick is not None else 0
+        sharing = [e for e in (kcf, *shadows.values()) if e.distributed]  # (their priors go into the packets)
+        live = None  # (None: every UAV alive)
         for k in range(self.n_ticks):
             if fail_tick is not None:  # a run with faults (a failed UAV is silent: its links are gone)
                 alive = k < fail_tick
-                graph = proximity_graph(truth.q, R, None if alive.all() else alive)
+                live = None if k < first_failure else alive
+                graph = proximity_graph(truth.q, R, live)
             else:
                 graph = proximity_graph(truth.q, R)
             z, rho = sensor.measure(truth.q, truth.target)
@@ -300,9 +304,7 @@ class Simulation:
                 detected = detector(truth.q, truth.target, alive)
                 z = np.where(detected[:, None], z, nan)  # no detection, no measurement
                 if network is not None:
-                    payload = np.concatenate(
-                        [truth.q, truth.p, *(e.x_bar for e in (kcf, *shadows.values()) if e.distributed)], axis=1
-                    )
+                    payload = np.concatenate([truth.q, truth.p, *[e.x_bar for e in sharing]], axis=1)
                     exchange = network.exchange(k, graph, payload, alive)
                     boxes = exchange.inboxes
                 faults = FaultTick(alive, detected, exchange)
@@ -314,13 +316,13 @@ class Simulation:
                 cmd, _ = safety(
                     truth.q, truth.p, truth.speed, truth.heading, cmd, graph, controller.initial_link_mask(graph)
                 )
-            live = None if alive is None or alive.all() else alive  # (None: every UAV alive)
             if live is not None:  # a failed UAV holds its speed and heading: no command, nothing clipped
-                cmd = cmd._replace(
-                    a=np.where(live, cmd.a, 0.0),
-                    w=np.where(live, cmd.w, 0.0),
-                    saturated=cmd.saturated & live,
-                    filtered=None if cmd.filtered is None else cmd.filtered & live,
+                cmd = ControlCommand(
+                    cmd.u,
+                    np.where(live, cmd.a, 0.0),
+                    np.where(live, cmd.w, 0.0),
+                    cmd.saturated & live,
+                    None if cmd.filtered is None else cmd.filtered & live,
                 )
             w_target = sampler()
             # (over the live UAVs only when some have failed: otherwise the warm-started solve)

@@ -352,7 +352,7 @@ class SummaryMetrics:
             ts = team_series(
                 q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive
             )
-            f = fault_columns(b, self.header.n)
+            f = fault_columns(b, self.header.n, per_link=False)
             self._faults.append(np.stack([f[k] for k in FAULT_TEAM], axis=1))
             none = np.empty((len(b), 0))  # O(ticks) kept, not O(ticks x N)
             self._parts.append(ts._replace(error=none, state_error=none, nees=none))
