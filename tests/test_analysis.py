@@ -240,6 +240,19 @@ def test_load_run_arrays_and_topic_subset(real):
         load_run(real["mujoco"] / "run.mcap", topics=["/nope"])
 
 
+def test_metrics_of_the_team_topic_alone_say_what_they_leave_out(real):
+    """run_metrics of /team/metrics alone gives the summary but the target-speed
+    conditions of the guarantee, and says so (it left them out silently)."""
+    summary = json.loads((real["mujoco"] / "summary.json").read_text())
+    full = run_metrics(load_run(real["mujoco"] / "run.mcap"))
+    assert full["guarantee_target_speed_max_mps"] == pytest.approx(summary["guarantee_target_speed_max_mps"])
+    assert full["guarantee_verdict"] == summary["guarantee_verdict"]
+    with pytest.warns(UserWarning, match="target-speed conditions need topic /target/state"):
+        team = run_metrics(load_run(real["mujoco"] / "run.mcap", topics=["/team/metrics"]))
+    assert "guarantee_target_speed_max_mps" not in team
+    assert team["mean_error_after_10s_m"] == full["mean_error_after_10s_m"]
+
+
 def test_analyze_cli_figures_and_report(real, tmp_path, capsys):
     out = tmp_path / "an"
     assert main(["analyze", str(real["mujoco"] / "run.mcap"), "--out", str(out)]) == 0
@@ -278,6 +291,14 @@ def test_export_tables(real, tmp_path):
         uavs = read(out / f"uavs.{fmt}")
         assert len(uavs) == 200 * 4 and {"t", "uav", "x", "est_x", "error"} <= set(uavs.columns)
         assert len(read(out / f"team.{fmt}")) == 200
+    # what made them (read back with pyarrow's own reader, and as plain JSON)
+    import pyarrow.parquet as pq
+
+    made = json.loads(pq.read_schema(tmp_path / "parquet" / "links.parquet").metadata[b"mjtrack"])
+    assert (made["seed"], made["plant"], made["scenario"]) == ("1", "kinematic", "paper_example2")
+    assert made["versions"]["mjtrack"] == mjtrack.__version__ and "[run]" in made["scenario_toml"]
+    assert json.loads((tmp_path / "csv" / "provenance.json").read_text()) == made
+    assert not (tmp_path / "parquet" / "provenance.json").exists()
 
 
 def test_truncated_and_corrupt_logs(real, tmp_path, capsys):

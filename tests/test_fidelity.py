@@ -104,6 +104,30 @@ def test_the_base_row_equals_a_plain_fidelity_run(study, tmp_path):
         assert same(row[m], plain[m]), m
 
 
+def test_the_open_loop_takes_the_seed_s_wind_spread_and_layout():
+    """A study's seed reaches the open loop's plants as it reaches the closed
+    loop: the turbulence, the mass spread and a random layout of seed s, so a
+    row (the scenario with ``seed=s``) equals its repeat command (the scenario
+    with ``run.seed = s``). They used the scenario file's seed, so every seed
+    of a study shared one wind field and one airframe draw."""
+    from mjtrack.experiments.fidelity import open_loop
+    from mjtrack.sim.scenario import load_scenario
+
+    windy = load_scenario(EXAMPLES[0].parent / "windy_example1.toml").with_overrides(
+        {"run.duration_s": 3.0, "mujoco.mass_spread": 0.2}
+    )
+    row, other = open_loop(windy, seed=22), open_loop(windy, seed=23)
+    repeat = open_loop(windy.with_overrides({"run.seed": 22}))
+    for m, v in row["metrics"].items():
+        assert same(v, repeat["metrics"][m]), m
+    assert row["metrics"]["speed_rms_error_mps"] != other["metrics"]["speed_rms_error_mps"]
+    spread = load_scenario(EXAMPLES[0].parent / "team_size_random.toml").without_sweep()
+    spread = spread.with_overrides({"run.duration_s": 1.0, "uavs.random.count": 4})
+    a, b = open_loop(spread, seed=7), open_loop(spread.with_overrides({"run.seed": 7}))
+    np.testing.assert_array_equal(a["runs"]["mujoco"]["q"][0], b["runs"]["mujoco"]["q"][0])
+    np.testing.assert_array_equal(a["runs"]["mujoco"]["q"][0], a["runs"]["kinematic"]["q"][0])
+
+
 def test_rerunning_skips_finished_runs(study, tmp_path, capsys):
     out = tmp_path / "again"
     shutil.copytree(study, out)

@@ -125,7 +125,10 @@ def test_cli_run_writes_summary_with_required_keys(tmp_path, capsys):
     assert ran.estimation.consensus_gain == 0.3 and ran.run.seed == 4
     assert not list(out.glob("*.partial"))
     assert "min pair distance" in capsys.readouterr().out
-    # The recorded scenario reproduces the run.
+    # The recorded scenario reproduces the run, with the plant its first line names.
+    assert (out / "scenario.toml").read_text().splitlines()[0] == (
+        "# ran on the kinematic plant: mjtrack run THIS_FILE --plant kinematic repeats it"
+    )
     rc = main(["run", str(out / "scenario.toml"), "--plant", "kinematic", "--out", str(tmp_path / "again")])
     again = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert again["mean_error_after_10s_m"] == summary["mean_error_after_10s_m"]
@@ -237,3 +240,39 @@ def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch,
     assert err and err[-1].startswith("progress: paper_example1 [kinematic]  100%  3.0/3.0 s simulated")
     same = {**quiet, "wall_time_s": shown["wall_time_s"], "real_time_factor": shown["real_time_factor"]}
     assert json.dumps(shown, sort_keys=True) == json.dumps(same, sort_keys=True)  # (NaN for "after 10 s" keys)
+
+
+@pytest.mark.parametrize(
+    "kw, key",
+    [
+        ({"seed": 1.7}, "run.seed"),
+        ({"seed": True}, "run.seed"),
+        ({"seed": "3"}, "run.seed"),
+        ({"seed": -1}, "run.seed"),
+        ({"seed": 2**64}, "run.seed"),
+        ({"duration_s": float("nan")}, "run.duration_s"),
+        ({"duration_s": 1e12}, "run.duration_s"),
+        ({"duration_s": 0.05}, "run.duration_s"),
+    ],
+)
+def test_the_api_s_seed_and_duration_are_checked_as_the_scenario_s_keys(kw, key):
+    """``seed=`` and ``duration_s=`` of Simulation / mjtrack.run get the
+    scenario's own checks (they ran as seed 1 for 1.7 or True, or started a
+    1e12 s run), in one line naming the key."""
+    from mjtrack.sim.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError) as e:
+        mjtrack.run(EXAMPLES[0], plant="kinematic", **kw)
+    assert key in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_logs_scenario_is_the_one_that_ran(tmp_path):
+    """The scenario text in the logs (and summary) carries the API's seed and
+    duration, so re-running ``load_run(...).scenario`` repeats the run."""
+    from mjtrack.record import Recorders
+
+    res = mjtrack.run(EXAMPLES[0], plant="kinematic", seed=7, duration_s=3.0, consumers=[Recorders(tmp_path)])
+    log = mjtrack.load_run(tmp_path / "run.mcap")
+    assert (log.scenario.run.seed, log.scenario.run.duration_s) == (7, 3.0)
+    again = mjtrack.run(log.scenario, plant="kinematic")
+    assert again.summary["final_mean_error_m"] == res.summary["final_mean_error_m"]

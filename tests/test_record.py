@@ -17,6 +17,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 import mjtrack
 from mjtrack.analysis.logs import iter_batches, iter_ticks, read_header
+from mjtrack.cli import main
 from mjtrack.record import Recorders, VideoOptions, VideoRecorder
 from mjtrack.record.events import ERROR, WARNING, EventDetector
 from mjtrack.record.frames import FrameRenderer, frame_states
@@ -181,6 +182,20 @@ def test_mjtrack_log_reader_round_trip(recorded):
     assert len(ticks) == traj.t.size
     np.testing.assert_array_equal(np.array([t.heading for t in ticks]), traj.heading)
     assert h.initial_i.size == 6  # example 1: complete graph on 4 UAVs
+
+
+def test_two_variants_of_a_run_are_two_rerun_recordings(tmp_path):
+    """Rerun merges files of one recording id: two --set variants of the same
+    scenario, seed and plant got the same id, and the viewer overlaid them."""
+    from rerun.chunk import RrdReader
+
+    ids = []
+    for name, extra in (("a", []), ("b", ["--set", "control.b=1.0"]), ("c", [])):
+        args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "1", "--no-mcap", "--no-progress"]
+        assert main([*args, *extra, "--out", str(tmp_path / name)]) == 0
+        ids.append([r.recording_id for r in RrdReader(tmp_path / name / "run.rrd").recordings()])
+    assert ids[0] != ids[1] and ids[0] == ids[2]  # (the same run twice: one recording)
+    assert ids[0][0].startswith("paper_example1-seed1-kinematic-")
 
 
 def test_rrd_loads_with_entities_and_time_range(recorded):

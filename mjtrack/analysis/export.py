@@ -1,10 +1,18 @@
-"""Tables of a run's time series: CSV or Parquet, one file per group."""
+"""Tables of a run's time series: CSV or Parquet, one file per group.
+
+Each table says what produced it, as the log does: Parquet files carry the
+run's metadata (scenario, seed, plant, versions, the scenario text that ran)
+under the key ``mjtrack`` of their schema's key/value metadata, and a CSV
+directory gets ``provenance.json`` with the same beside its tables.
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
-from ..files import atomic_output
+from ..files import atomic_output, atomic_write
 from ..sim.results import RunData
 
 __all__ = ["export_tables", "TABLES"]
@@ -12,11 +20,23 @@ __all__ = ["export_tables", "TABLES"]
 TABLES = ("uavs", "target", "team", "links")
 
 
+def provenance(run: RunData) -> dict[str, Any]:
+    """What produced the run: its log's metadata (scenario, seed, plant, versions,
+    ...), the scenario text that ran, and the log it was read from."""
+    md: dict[str, Any] = dict(run.header.metadata())
+    for key in ("versions", "initial_links", "shadows"):  # (JSON in the log's string metadata)
+        md[key] = json.loads(md[key])
+    md.pop("initial_links")
+    return {**md, "log": str(run.path) if run.path else None, "scenario_toml": run.header.scenario_toml}
+
+
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
-    """uavs, target, team and links tables as CSV or Parquet."""
+    """uavs, target, team and links tables as CSV or Parquet (see the module doc
+    for their provenance)."""
     if fmt not in ("csv", "parquet"):
         raise ValueError(f"--format: {fmt!r}: choose csv or parquet")
     out.mkdir(parents=True, exist_ok=True)
+    made = json.dumps(provenance(run), indent=2)
     paths = []
     for table in TABLES:
         df = run.frame(table)
@@ -25,6 +45,14 @@ def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
             if fmt == "csv":
                 df.to_csv(tmp, index=False)
             else:
-                df.to_parquet(tmp, index=False)
+                import pyarrow as pa
+                import pyarrow.parquet as pq
+
+                t = pa.Table.from_pandas(df, preserve_index=False)
+                pq.write_table(t.replace_schema_metadata({**(t.schema.metadata or {}), b"mjtrack": made.encode()}), tmp)
+        paths.append(p)
+    if fmt == "csv":
+        p = out / "provenance.json"
+        atomic_write(p, made + "\n")
         paths.append(p)
     return paths

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from types import SimpleNamespace
 from typing import Any
 
@@ -61,7 +62,9 @@ def run_metrics(run: RunData) -> dict[str, Any]:
     claims). JSON-safe: non-finite numbers are None.
 
     Needs the topic /team/metrics (the summary); /uavs/state and
-    /target/state add the per-UAV error and the NEES.
+    /target/state add the per-UAV error and the NEES, and /target/state the
+    guarantee's target-speed conditions (``guarantee_target_*``, and their
+    reasons in the verdict: without it they are left out, with a warning).
     """
     h = run.header
     s = run.scenario
@@ -88,6 +91,12 @@ def run_metrics(run: RunData) -> dict[str, Any]:
         )
     shadows = {m: run.ticks.estimator(m) for m in run.ticks.methods}
     speed = np.hypot(run.target[:, 2], run.target[:, 3]) if "target" in run.fields else None
+    if speed is None:
+        warnings.warn(
+            "the guarantee's target-speed conditions need topic /target/state, which was not read: "
+            "guarantee_target_* and their part of the verdict are left out",
+            stacklevel=2,
+        )
     filtered = int(run.safety_active_count.sum()) if "safety_active_count" in run.fields else 0  # (0.2)
     out = summarize(h, run.end, run.t, team, int(run.saturated_count.sum()), shadows, speed, s, filtered)
     sigma0 = s.sensing.sigma0_m

@@ -90,7 +90,8 @@ def run(
     recording = out is not None and (mcap or rerun or video)
     check_budget(s, plant, recording, out, allow_large)
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
-        atomic_write(out / "scenario.toml", s.text)
+        repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"
+        atomic_write(out / "scenario.toml", repeat + s.text)
     # The bar shows from here: composing the scene and starting the recorders take a moment.
     bar = RunProgress(f"{s.run.name} [{plant}]", s.run.duration_s, opts.fps if opts else None, progress_mode(progress))
     try:

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..files import atomic_output, atomic_write, to_json
-from ..sim.loop import Simulation
+from ..sim.loop import Simulation, spawn_streams
 from ..sim.plants import make_plant
 from ..sim.plants.kinematic import IdealPlantWarning
 from ..sim.records import RunEnd, RunHeader, StepRecord
@@ -72,8 +72,8 @@ class _CommandLog:
         self.a, self.w, self.wt = np.asarray(self._a), np.asarray(self._w), np.asarray(self._wt)
 
 
-def _replay(plant, a, w, wt) -> dict[str, np.ndarray]:
-    st = plant.reset()
+def _replay(plant, a, w, wt, streams) -> dict[str, np.ndarray]:
+    st = plant.reset(streams)  # (the run's: its wind field and airframe spread, as in the closed loop)
     q, speed, heading, target = [st.q], [st.speed], [st.heading], [st.target]
     for k in range(a.shape[0]):
         st = plant.step(a[k], w[k], wt[k])
@@ -134,10 +134,11 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     sim = Simulation(scenario, "kinematic", seed=seed)
     sim.run([log])
     _done(progress, 0)
+    scenario = sim.scenario  # (with the seed: a random layout follows it)
     T = scenario.timing.sensor_period_s
     runs = {}
     for j, name in enumerate(("kinematic", "mujoco")):
-        runs[name] = _replay(make_plant(name, scenario), log.a, log.w, log.wt)
+        runs[name] = _replay(make_plant(name, scenario), log.a, log.w, log.wt, spawn_streams(sim.seed))
         _done(progress, 1 + j)
     ref, mj = runs["kinematic"], runs["mujoco"]
     t = np.arange(log.a.shape[0] + 1) * T

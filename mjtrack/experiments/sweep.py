@@ -175,7 +175,7 @@ def _run_metrics(s: Scenario, spec: RunSpec) -> dict:
 
     sim = Simulation(s, spec.plant, seed=spec.seed, duration_s=spec.duration_s)
     summary = sim.run()
-    row = {k: v for k, v in summary.items() if not k.startswith("version_") and k not in ("scenario_file", "min_pair")}
+    row = dict(summary)  # (with the versions of what ran it: provenance for each run)
     row.update({f"claim.{k}": v for k, v in claims(summary, s.sensing.sigma0_m, s.network.comm_range_m).items()})
     row["curve_mean_error_m"] = sim.team_series.mean_error.tolist()
     return row

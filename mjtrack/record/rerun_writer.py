@@ -31,6 +31,7 @@ lambda_2, link-count and centre-target distance plots. Units: m, s.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import select
 import threading
@@ -108,6 +109,16 @@ def blueprint():
     )
 
 
+def recording_id(header: RunHeader) -> str:
+    """The run's Rerun recording id: scenario, seed and plant, and a digest of
+    the scenario text that ran (with its overrides). The viewer shows files
+    of the same id as one recording: so two ``--set`` variants of a scenario
+    stay two recordings side by side, and only the same run repeated merges."""
+    md = header.metadata()
+    digest = hashlib.sha256(header.scenario_toml.encode()).hexdigest()[:8]
+    return f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}-{digest}"
+
+
 class RerunSink:
     """Writes ``run.rrd`` from a header and ticks (see the module doc)."""
 
@@ -118,10 +129,7 @@ class RerunSink:
         self.rr = rr
         self.path = Path(path)
         self.h = header
-        md = header.metadata()
-        self.rec = rr.RecordingStream(
-            "mjtrack", recording_id=f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}"
-        )
+        self.rec = rr.RecordingStream("mjtrack", recording_id=recording_id(header))
         layout = blueprint()  # (before the file is opened: nothing to clean up if it fails)
         self._file: _FilePump | None = None
         if os.path.isdir("/dev/fd"):  # (Linux, macOS: see _FilePump)
@@ -141,7 +149,9 @@ class RerunSink:
         log = self.rec.log
         log(
             "run",
-            rr.TextDocument("\n".join(f"{k}: {v}" for k, v in md.items()) + "\n\nscenario:\n" + header.scenario_toml),
+            rr.TextDocument(
+                "\n".join(f"{k}: {v}" for k, v in header.metadata().items()) + "\n\nscenario:\n" + header.scenario_toml
+            ),
             static=True,
         )
         # Styles are static; per-tick data are only positions and strips.

@@ -132,12 +132,15 @@ class Simulation:
         duration_s: float | None = None,
         lambda2_every: int | None = None,
     ):
-        self.seed = int(scenario.run.seed if seed is None else seed)
-        if self.seed != scenario.run.seed and scenario.uavs.random is not None and scenario.uavs.random.seed is None:
-            scenario = scenario.with_overrides({"run.seed": self.seed})  # the layout follows the run's seed
+        # Applied to the scenario, so they are checked as its keys are (one line naming the key) and the
+        # scenario text in the logs is the one that ran; a random layout without its own seed follows the run's.
+        given = {"run.seed": seed, "run.duration_s": duration_s}
+        if any(v is not None for v in given.values()):
+            scenario = scenario.with_overrides({k: v for k, v in given.items() if v is not None})
+        self.seed = scenario.run.seed
         self.scenario = scenario
         T = scenario.timing.sensor_period_s
-        dur = scenario.run.duration_s if duration_s is None else float(duration_s)
+        dur = scenario.run.duration_s
         self.n_ticks = round(dur / T)
         if self.n_ticks < 1 or abs(self.n_ticks * T - dur) > 1e-6 * max(1.0, dur):
             raise ValueError(f"duration {dur} s is not a positive multiple of the sensor period {T} s")
