@@ -1,5 +1,7 @@
 """Imperfect physics on the MuJoCo plant: wind, the bank-to-turn airframe, mass spread."""
 
+import itertools
+
 import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT
@@ -134,8 +136,8 @@ def test_a_steady_bank_to_turn_turn_is_coordinated(example1):
 
 def test_the_roll_response_has_its_time_constant_and_keeps_its_limits(example1):
     """A small bank step follows phi_c (1 - e^{-t / tau}) exactly; full reversals
-    never exceed the bank limit or the roll-rate limit (the rate (c - phi) / tau
-    is largest at a tick's start: checked there), and reach both."""
+    never exceed the bank limit or the roll-rate limit, and reach both (a
+    reversal rolls at p_max)."""
     tau, phi_max, p_max = 0.4, 0.6, 0.8
     s = _pair(
         example1,
@@ -158,20 +160,51 @@ def test_the_roll_response_has_its_time_constant_and_keeps_its_limits(example1):
         np.testing.assert_allclose(plant.bank(), step * (1.0 - np.exp(-k * T / tau)), rtol=1e-9)
     assert st.heading[0] > s.uav_headings()[0]  # the turn followed the bank
 
-    phis, start_rates = [plant.bank()], []
+    phis = [plant.bank()]
     for k in range(100):
         w_cmd = np.full(2, 0.5 if (k // 25) % 2 == 0 else -0.5)  # atan(w V / g) > phi_max
-        before = plant.bank()
         plant.step(np.zeros(2), w_cmd, np.zeros(2))
-        after = plant.bank()
-        # the held command c from phi's exact solution, and the rate at the tick's start
-        c = (after - before * np.exp(-T / tau)) / (1.0 - np.exp(-T / tau))
-        start_rates.append((c - before) / tau)
-        phis.append(after)
-    phis, start_rates = np.array(phis), np.array(start_rates)
+        phis.append(plant.bank())
+    phis = np.array(phis)
     assert 0.99 * phi_max < np.abs(phis).max() <= phi_max + 1e-12
-    assert 0.99 * p_max < np.abs(start_rates).max() <= p_max * (1 + 1e-9)
-    assert np.abs(np.diff(phis, axis=0)).max() <= p_max * T
+    rates = np.abs(np.diff(phis, axis=0)) / T
+    assert rates.max() == pytest.approx(p_max, rel=1e-9) and rates.max() <= p_max * (1 + 1e-12)
+
+
+def _bank_step(example1, tau, p_max, w, ticks):
+    """The bank angles of a turn-rate step w from wings level, ticks + 1 of them (rad)."""
+    s = _pair(example1, **{"mujoco.airframe": "bank_to_turn", "mujoco.roll_tau_s": tau,
+                           "mujoco.roll_rate_limit_rps": p_max})  # fmt: skip
+    plant = MujocoPlant(s)
+    plant.reset()
+    phis = [plant.bank()[0]]
+    for _ in range(ticks):
+        plant.step(np.zeros(2), np.full(2, w), np.zeros(2))
+        phis.append(plant.bank()[0])
+    return np.array(phis), s.timing.sensor_period_s
+
+
+def test_a_rate_limited_roll_rolls_at_the_limit_then_settles_with_tau(example1):
+    """dphi/dt = clip((c - phi) / tau, -p_max, p_max), against its solution by
+    hand: a large step rolls at p_max until |c - phi| = tau p_max, then
+    settles exponentially; and a faster roll (smaller tau) is never slower.
+    (The limit was a cap on the held command, phi0 +- tau p_max, which made
+    the roll slower the smaller tau: 5 s to 90 % of the bank at tau = 0.01 s.)"""
+    tau, p_max = 0.3, 1.047
+    phis, T = _bank_step(example1, tau, p_max, 0.3, 12)
+    v = 21.0  # (Example 1's airspeed; the command's bank is atan(w V / g) at the airspeed of each tick)
+    c = np.arctan(0.3 * v / G)
+    t1 = (c - tau * p_max) / p_max  # 0.25 s
+    t = T * np.arange(13)
+    want = np.where(t <= t1, p_max * t, c - tau * p_max * np.exp(-(t - t1) / tau))
+    np.testing.assert_allclose(phis, want, atol=0.01)  # (the airspeed moves a little: c with it)
+    np.testing.assert_allclose(phis[:3], p_max * t[:3], rtol=1e-12)  # the rolling phase: exactly p_max
+    t90 = []
+    for tau in (0.3, 0.1, 0.05, 0.02, 0.01):
+        phis, _ = _bank_step(example1, tau, p_max, 0.3, 40)
+        t90.append(T * np.argmax(phis >= 0.9 * phis[-1]))
+    assert all(a >= b for a, b in itertools.pairwise(t90)), t90
+    assert t90[-1] <= 0.9 * c / p_max + T, t90
 
 
 def test_the_bank_to_turn_airframe_turns_later_than_the_servo(example1):

@@ -31,13 +31,15 @@ ground), so the controller commands airspeed and air heading.
 
 Bank-to-turn airframe (``mujoco.airframe = "bank_to_turn"``). The controller's
 w_i becomes a bank command phi_cmd = atan(w_i V / g), clipped to the bank
-limit; first-order roll dynamics with time constant roll_tau_s make it the
-bank angle phi, solved exactly over the tick (the command is held:
-phi(t) = c + (phi_0 - c) e^{-t / tau}), with the roll-rate limit bounding the
-held command to phi_0 +- tau p_max (the rate (c - phi) / tau is largest at
-the start of the tick and decays); and the yaw servo gets the coordinated
-turn's rate w = g tan(phi) / V_air, averaged over the tick along that
-exponential (midpoint rule). The paper's |w| <= w_max stays the
+limit; first-order roll dynamics with time constant roll_tau_s, their rate
+bounded by the roll-rate limit p_max, make it the bank angle phi:
+dphi/dt = clip((c - phi) / tau, -p_max, p_max), solved exactly over the
+tick with the command c held: phi rolls at p_max towards c while
+|c - phi| > tau p_max, then follows c + (phi_1 - c) e^{-(t - t_1) / tau}
+(so a smaller tau never rolls slower, and the limit is the rate, not a cap
+on the command); and the yaw servo gets the coordinated turn's rate
+w = g tan(phi) / V_air, averaged over the tick along that path (midpoint
+rule). The paper's |w| <= w_max stays the
 controller's limit. The roll is not a MuJoCo joint: a roll hinge, which
 would only follow phi, made every ``mj_step`` 1.4x dearer (N = 512,
 measured), so videos bank the airframe by turning its geoms instead, with phi
@@ -116,9 +118,8 @@ class MujocoPlant:
         if self.bank_to_turn:
             self._phi = np.zeros(ix.uav_body.shape[0])  # bank angles phi, rad (wings level at the start)
             self._bank_limit = mj.bank_limit_rad
-            self._roll_step = mj.roll_tau_s * mj.roll_rate_limit_rps  # |c - phi| <= tau p_max
-            self._decay_mid = math.exp(-0.5 * self.T / mj.roll_tau_s)
-            self._decay_T = math.exp(-self.T / mj.roll_tau_s)
+            self._tau, self._p_max = mj.roll_tau_s, mj.roll_rate_limit_rps
+            self._band = mj.roll_tau_s * mj.roll_rate_limit_rps  # |c - phi| beyond which the rate is p_max
         self._t_q = [int(k) for k in ix.target_qpos]  # x, y, yaw (scalars: the target is one body)
         self._t_v = [int(k) for k in ix.target_dof[:2]]
         self._t_c = [int(k) for k in ix.target_ctrl]
@@ -220,17 +221,26 @@ class MujocoPlant:
         """Roll over one tick for the turn-rate command w (N,) rad/s at airspeed
         v_air (N,) m/s: advances phi to the tick's end and returns the
         coordinated turn's mean rate over the tick, (N,) rad/s (see the module doc)."""
-        phi0, lim, step = self._phi, self._bank_limit, self._roll_step
-        # the bank limit, and the roll-rate limit |c - phi0| <= tau p_max (phi0 is within the bank limit)
-        lo, hi = np.maximum(phi0 - step, -lim), np.minimum(phi0 + step, lim)
-        c = np.minimum(np.maximum(np.arctan(w * v_air / G), lo), hi)
-        d = phi0 - c
-        # phi(t) = c + (phi0 - c) e^{-t / tau}: the mean turn rate over the tick by the
-        # midpoint rule (second order: within 1.7e-3 rad/s of the exact mean for tau = 0.3 s,
-        # T = 0.1 s, V >= 20 m/s, over every bank and rate-limited roll)
-        turn: np.ndarray = G / v_air * np.tan(c + d * self._decay_mid)
-        self._phi = c + d * self._decay_T
+        phi0, lim = self._phi, self._bank_limit
+        c = np.clip(np.arctan(w * v_air / G), -lim, lim)  # the bank command, within the bank limit
+        err = c - phi0
+        towards, gap = np.sign(err), np.abs(err)
+        t1 = np.maximum(gap - self._band, 0.0) / self._p_max  # (s) rolling at p_max until |c - phi| = tau p_max
+        # the mean turn rate over the tick by the midpoint rule (second order: within 1.7e-3 rad/s of
+        # the exact mean for tau = 0.3 s, T = 0.1 s, V >= 20 m/s, over every bank and roll)
+        turn: np.ndarray = G / v_air * np.tan(self._roll(phi0, c, towards, gap, t1, 0.5 * self.T))
+        self._phi = self._roll(phi0, c, towards, gap, t1, self.T)
         return turn
+
+    def _roll(
+        self, phi0: np.ndarray, c: np.ndarray, towards: np.ndarray, gap: np.ndarray, t1: np.ndarray, t: float
+    ) -> np.ndarray:
+        """phi(t) of dphi/dt = clip((c - phi) / tau, -p_max, p_max) from phi0 (N,) rad,
+        towards c: at p_max until t1 (N,) s, then exponentially (see the module doc)."""
+        linear = phi0 + towards * self._p_max * np.minimum(t, t1)
+        settling = c - towards * np.minimum(gap, self._band) * np.exp(-np.maximum(t - t1, 0.0) / self._tau)
+        out: np.ndarray = np.where(t <= t1, linear, settling)
+        return out
 
     def bank(self) -> np.ndarray | None:
         """(N,) the bank angles phi, rad (None: the servo airframe does not bank)."""
