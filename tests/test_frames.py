@@ -240,3 +240,26 @@ def test_lost_links_are_dashed_and_failed_uavs_crossed_out():
     colours = _decor_colours(fr, list(frame_states(list(perfect.ticks), 10))[-1])
     assert orange not in colours and grey not in colours
     assert legend_rows > fr._legend.shape[0]
+
+
+def _labels(fr: FrameRenderer, f) -> list[str]:
+    """The text labels of the scene the renderer holds for frame ``f``."""
+    fr.frame(f, text=False)
+    scn = fr.renderer.scene
+    return [scn.geoms[k].label for k in range(scn.ngeom) if scn.geoms[k].label]
+
+
+def test_large_teams_get_no_numbers_over_them():
+    """Up to 64 UAVs each is numbered; beyond, the numbers (a solid block of text
+    over a 1024-UAV team, hiding its links and the target) are left out, the
+    target keeps its name and the legend stops promising numbers."""
+    from mjtrack.experiments.bench import team_scenario
+    from mjtrack.record.frames import NUMBERS_MAX_N
+
+    for n in (NUMBERS_MAX_N, NUMBERS_MAX_N + 1):
+        run = mjtrack.run(team_scenario(n, 0.3), plant="kinematic", covariances=True)
+        fr = FrameRenderer(run.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+        labels = _labels(fr, list(frame_states(list(run.ticks), 10))[-1])
+        numbers = [x for x in labels if x.isdigit()]
+        assert "target" in labels
+        assert numbers == ([str(i) for i in range(n)] if n <= NUMBERS_MAX_N else []), n

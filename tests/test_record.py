@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -84,7 +85,7 @@ def test_mcap_topics_schemas_counts_and_times(recorded):
         assert md["mjtrack.end"]["completed"] == "true" and md["mjtrack.end"]["ticks"] == str(K)
         assert md["mjtrack.end"]["mujoco_warnings"] == "0" and float(md["mjtrack.end"]["wall_time_s"]) > 0
         att = {a.name: a.data for a in r.iter_attachments()}
-        assert att["scenario.toml"].decode() == s.text
+        assert att["scenario.toml"].decode() == s.with_overrides({"run.duration_s": DURATION}).text  # (what ran)
         assert att["model.xml"].startswith(b"<mujoco")
 
 
@@ -177,7 +178,7 @@ def test_mcap_read_by_rerun_independent_decoder(recorded):
 def test_mjtrack_log_reader_round_trip(recorded):
     out, s, traj, *_ = recorded
     h = read_header(out / "run.mcap")
-    assert h.n == 4 and h.plant == "mujoco" and h.scenario_toml == s.text
+    assert h.n == 4 and h.plant == "mujoco" and h.scenario_toml == s.with_overrides({"run.duration_s": DURATION}).text
     ticks = list(iter_ticks(out / "run.mcap"))
     assert len(ticks) == traj.t.size
     np.testing.assert_array_equal(np.array([t.heading for t in ticks]), traj.heading)
@@ -410,6 +411,56 @@ def test_ctrl_c_leaves_a_finalised_mcap(tmp_path):
         assert min(n.values()) > 10
     ticks = list(iter_ticks(tmp_path / "run.mcap"))
     assert len(ticks) == int(md["mjtrack.end"]["ticks"])
+
+
+@pytest.mark.slow
+@pytest.mark.video
+@pytest.mark.parametrize("after_s", [1.0, 2.5, 4.0])
+def test_two_quick_ctrl_cs_during_a_video_run_exit_promptly(after_s, tmp_path):
+    """Two SIGINTs 0.1 s apart, while the run steps or while its video drains:
+    the command exits 130 within seconds, leaving no process behind (it could
+    hang: a signal halfway through a message to a worker garbled that
+    worker's stream, and one during the logs' closing left their workers to
+    an exit handler that waited for them)."""
+    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "60", "--out", str(tmp_path),
+           "--video", "--resolution", "160x120", "--no-progress"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "run.mcap.partial").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(after_s)
+    for _ in range(2):
+        os.killpg(p.pid, signal.SIGINT)  # (to the group, as a terminal's Ctrl-C)
+        time.sleep(0.1)
+    try:
+        _, err = p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        raise AssertionError("the run did not exit within 30 s of two Ctrl-Cs") from None
+    assert p.returncode in (0, 130), err  # (0: it had finished before the signals)
+    assert "Traceback" not in err
+    left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert not left, left
+
+
+def test_an_interrupted_close_stops_the_recorder_workers_at_once(tmp_path, monkeypatch):
+    """A Ctrl-C while the recorders close their logs stops their workers then and
+    there (they ignore SIGTERM, so left to multiprocessing's exit handler they
+    could keep it waiting); they close their logs as abandoned first, within
+    a short grace."""
+    import multiprocessing
+
+    def interrupted(self, end):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Recorders, "_close_workers", interrupted)
+    rec = Recorders(tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=1.0).run([rec])
+    assert not [p for p in multiprocessing.active_children() if p.is_alive()]
+    assert not rec._workers
+    end = mjtrack.load_run(tmp_path / "run.mcap").end
+    assert not end.completed and "stopped before the run ended" in end.reason
 
 
 def test_large_team_scene_every_few_ticks_whatever_the_batches(tmp_path):

@@ -124,6 +124,24 @@ def test_a_directory_or_a_missing_file_as_input(tmp_path, capsys):
         assert what in err or "directory" in err, err
 
 
+def test_a_video_that_cannot_be_written_fails_at_once(tmp_path, capsys):
+    """render into a place where its file cannot be made: one line naming the
+    file and the reason before any worker renders (it took 95 s, the workers
+    blocked on an encoder that had stopped, and blamed "a render worker")."""
+    import time
+
+    import mjtrack
+    from mjtrack.record import Recorders
+
+    mjtrack.run(EX1, plant="kinematic", duration_s=2.0, consumers=[Recorders(tmp_path, ("mcap",))])
+    (tmp_path / "v.mp4.partial").mkdir()  # a directory where the video's file goes
+    t0 = time.perf_counter()
+    rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", tmp_path / "v.mp4", "--no-progress"], capsys)
+    assert_one_line_error(rc, err)
+    assert "v.mp4.partial" in err and "directory" in err.lower() and "render worker" not in err, err
+    assert time.perf_counter() - t0 < 10
+
+
 def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
     rc, _, err = run_cli(["run", EX1, "--duration", "1e8", "--plant", "kinematic"], capsys)
     assert_one_line_error(rc, err)

@@ -193,6 +193,13 @@ def test_render_counts_frames(tmp_path, monkeypatch, capsys):
     last = cap.err.split("\r")[-1]
     assert "100%" in last and "30/30 frames, done" in last, cap.err
     assert "30 frames at 10 fps" in cap.out and "frames/s over the whole command" in cap.out
+    # by default beside the log, not over the run's own run.mp4 and run.png; a .partial log's too
+    assert (tmp_path / "run_render.mp4").stat().st_size > 0 and (tmp_path / "run_render.png").exists()
+    (tmp_path / "k").mkdir()
+    shutil.copy(tmp_path / "run.mcap", tmp_path / "k" / "run.mcap.partial")
+    assert main(["render", str(tmp_path / "k" / "run.mcap.partial"), *args[2:], "--no-progress"]) == 0
+    names = sorted(p.name for p in (tmp_path / "k").iterdir())
+    assert names == ["run.mcap.partial", "run_render.mp4", "run_render.png"]
 
 
 def test_sweep_counts_runs_finished_and_failed(tmp_path, monkeypatch, capsys):
@@ -346,6 +353,21 @@ def test_a_recorder_into_a_missing_directory_says_so(tmp_path):
     assert e.value.filename == str(tmp_path / "out" / "r")
     with pytest.raises(FileNotFoundError, match="the video's directory does not exist"):
         VideoRecorder(tmp_path / "nope" / "run.mp4")
+    (tmp_path / "s1.py").write_text("")
+    with pytest.raises(NotADirectoryError, match="the output directory is a file"):
+        Recorders(tmp_path / "s1.py")
+
+
+def test_small_api_mistakes_get_a_message_that_points_the_right_way():
+    """A single override string is one override (it was split into its
+    characters); a covariance a run in memory did not keep says how to keep it."""
+    import mjtrack
+
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    assert s.with_overrides("estimation.consensus_gain=0").estimation.consensus_gain == 0
+    run = mjtrack.run(s, plant="kinematic", duration_s=0.5)
+    with pytest.raises(AttributeError, match="covariances=True"):
+        run.M
 
 
 # -- set-up says what it installs --------------------------------------------------------------

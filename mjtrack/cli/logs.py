@@ -56,7 +56,7 @@ def render(
         typer.Option(
             parser=out_path,
             metavar="FILE.mp4",
-            help="Video file (default: next to the log, .mp4; a .png still beside it).",
+            help="Video file (default: next to the log, RUN_render.mp4; a .png still beside it).",
             show_default=False,
         ),
     ] = None,
@@ -67,7 +67,8 @@ def render(
 ) -> None:
     """Re-render a video from a recorded run, without re-simulating.
 
-    Writes the video (default: RUN.mp4 beside the log) and its last frame as a PNG beside it.
+    Writes the video (default: RUN_render.mp4 beside the log, so the run's own run.mp4 and
+    run.png stay) and its last frame as a PNG beside it.
     """
     from ..analysis.logs import LogError, iter_batches, read_end, read_header
     from ..progress import Progress
@@ -88,7 +89,9 @@ def render(
         warn(str(w.message))
     if first is None:
         fail(f"{log}: no complete tick in the log: nothing to render")
-    out = out or log.with_suffix(".mp4")  # (a readable log has a file name)
+    if out is None:  # beside the log, named for it (run.mcap and run.mcap.partial: run_render.mp4)
+        base = log.name.removesuffix(".partial").removesuffix(".mcap") or log.stem
+        out = log.with_name(f"{base}_render.mp4")
     prepare_out(out.parent, "--out")
     still = out.with_suffix(".png")
     with warnings.catch_warnings():  # (said above)

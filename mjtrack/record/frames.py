@@ -79,6 +79,9 @@ SCALE_BAR_AT = 0.94  # the scale bar's row, as a fraction of the frame's height
 #: The camera frames at least twice this across, m (a chase view comes closer).
 _MIN_HALF_EXTENT_M = {"overview": 150.0, "topdown": 150.0, "group": 80.0}
 LABELS_MIN_WIDTH = 320  # frames narrower than this, px, get no text labels in the scene
+#: Teams larger than this get no UAV numbers in the scene: at 1024 UAVs they were a solid block of text
+#: over the team, its links and the target.
+NUMBERS_MAX_N = 64
 
 _ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()  # placeholders mjv_connector overwrites
 
@@ -449,7 +452,7 @@ class Overlays:
             if view.project(ground[None])[0, 0] > 0.6 * view.width:
                 side = -1.0 - _LABEL_CHAR_PX * 6 / (ring_r * ppm)
             self._label(scn, ground + right * ring_r * 1.1 * side, "target")
-            for i in range(self.h.n):  # UAV numbers beside the airframes
+            for i in range(self.h.n if self.h.n <= NUMBERS_MAX_N else 0):  # UAV numbers beside the airframes
                 self._label(scn, np.array([*f.q[i], z]) + off, str(i))
         if scale_bar:
             self._scale_bar(scn, view)
@@ -507,7 +510,7 @@ def legend_entries(n: int, faults: bool = False) -> list[tuple[str, str, Any]]:
         ("initial link (G_0)", "line3", [INITIAL_LINK_RGBA]),
         ("later link", "line1", [OTHER_LINK_RGBA]),
         ("target: ring, true path", "ring", [TARGET_RGBA]),
-        ("UAV, its number and trail", "dots", list(cols)),
+        ("UAV, its number and trail" if n <= NUMBERS_MAX_N else "UAV and its trail", "dots", list(cols)),
         ("its estimate, 2-sigma", "ellipses", list(cols)),
     ]
     if faults:

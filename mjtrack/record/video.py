@@ -29,7 +29,7 @@ import numpy as np
 from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
-from ..sim.loop import ignore_stop_signals
+from ..sim.loop import ignore_stop_signals, stop_signals_held
 from ..sim.records import RunEnd, RunHeader
 from .consumer import TickConsumer
 
@@ -120,6 +120,10 @@ class VideoPipeline:
         self.on_frame = on_frame
         self.opts, self.path, self.still = opts, Path(path), (Path(still) if still else None)
         self.tmp = partial_path(self.path)
+        # The file first: one that cannot be made (no such directory, no permission, a directory in the
+        # way) fails here with its name and reason, not as an encoder that stops once the workers render.
+        with open(self.tmp, "wb"):
+            pass
         # One more worker than cores keeps both cores busy while one worker
         # waits for the encoder to take its frame (2 cores: 3 workers measured
         # 25.1 ms/frame against 26.6 with 2).
@@ -204,11 +208,12 @@ class VideoPipeline:
         if ticks is None or not len(ticks):
             return
         data = ForkingPickler.dumps(("ticks", ticks))  # pickled once for every worker
-        for c in self.tick_conns:
-            try:
-                c.send_bytes(data)
-            except (BrokenPipeError, OSError):
-                pass  # the worker's own message says why
+        with stop_signals_held():  # (a signal halfway through a message would leave a worker waiting for the rest)
+            for c in self.tick_conns:
+                try:
+                    c.send_bytes(data)
+                except (BrokenPipeError, OSError):
+                    pass  # the worker's own message says why
 
     def close(self) -> int:
         """Finish the video; raises VideoError naming what went wrong."""
@@ -218,8 +223,14 @@ class VideoPipeline:
             with contextlib.suppress(BrokenPipeError, OSError):
                 c.send(("end", None))
         assert self.enc_thread is not None  # (feed starts it)
-        self.enc_thread.join()
+        try:
+            self.enc_thread.join()
+        except BaseException:  # interrupted while the last frames render (a second Ctrl-C): stop now
+            self.abort()
+            raise
         for p in self.procs:
+            if self.error is not None:  # the encoder stopped: the workers would wait to hand it frames
+                p.kill()
             try:
                 p.wait(timeout=30)
             except subprocess.TimeoutExpired:
@@ -236,6 +247,16 @@ class VideoPipeline:
                 Image.fromarray(self.last).save(stmp, format="PNG")
         return self.frames
 
+    def abort(self) -> None:
+        """Stop at once: kill the render workers and close their pipes (the
+        encoder thread then stops too); the video stays ``.partial``."""
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
+        for c in self.tick_conns + self.frame_conns:
+            c.close()
+
 
 def render_ticks(
     batches: Iterable[TickBatch],
@@ -250,8 +271,12 @@ def render_ticks(
     log). Returns the number of frames written; ``on_frame`` as for
     :class:`VideoPipeline`."""
     pipe = VideoPipeline(header, opts, path, still, workers, on_frame)
-    for b in batches:
-        pipe.feed(b)
+    try:
+        for b in batches:
+            pipe.feed(b)
+    except BaseException:  # (a log that fails to read, Ctrl-C): no workers left behind
+        pipe.abort()
+        raise
     return pipe.close()
 
 

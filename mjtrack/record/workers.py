@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ..files import partial_path
-from ..sim.loop import ignore_stop_signals
+from ..sim.loop import ignore_stop_signals, stop_signals_held
 from ..sim.records import RunEnd, RunHeader
 from .consumer import TickConsumer
 
@@ -268,7 +268,9 @@ class Recorders(TickConsumer):
         workers: int | None = None,
     ):
         self.out_dir = Path(out_dir)
-        if not self.out_dir.is_dir():  # say so now, not as a worker that stopped
+        if self.out_dir.exists() and not self.out_dir.is_dir():  # say so now, not as a worker that stopped
+            raise NotADirectoryError(errno.ENOTDIR, "the output directory is a file", str(self.out_dir))
+        if not self.out_dir.is_dir():
             raise FileNotFoundError(errno.ENOENT, _NO_DIR, str(self.out_dir))
         for s in sinks:
             if s not in SINKS:
@@ -317,6 +319,10 @@ class Recorders(TickConsumer):
         # one piece (protocol 4, the default, went through a bytes copy: 2.4x the
         # time, about 12 ms a batch at N = 1024). recv() reads any protocol.
         data = ForkingPickler.dumps(("ticks", ticks), protocol=5)
+        with stop_signals_held():  # (a signal halfway through a message would garble the stream for good)
+            self._send(data)
+
+    def _send(self, data: bytes) -> None:
         for name, (conn, proc) in self._workers.items():
             # At most one batch in flight per worker: wait for the last one to be
             # written (its "ack") before sending this one, so a hard kill loses at
@@ -343,7 +349,15 @@ class Recorders(TickConsumer):
             if errors:
                 raise RecorderError("; ".join(errors), self._incomplete())
             return
+        try:
+            self._close_workers(end)
+        except BaseException as e:
+            if not isinstance(e, Exception):  # interrupted while they finish (a second Ctrl-C): stop them now
+                self._terminate(grace_s=2.0)
+            raise
         _OPEN.discard(self)
+
+    def _close_workers(self, end: RunEnd) -> None:
         for conn, _ in self._workers.values():
             try:
                 conn.send(("close", end))
@@ -392,14 +406,17 @@ class Recorders(TickConsumer):
         self._terminate()
         raise RecorderError(f"recorder failed: {msg}", self._incomplete())
 
-    def _terminate(self) -> None:
-        """Stop every worker still running (after one failed, the run ends)."""
-        _OPEN.discard(self)
+    def _terminate(self, grace_s: float = 10.0) -> None:
+        """Stop every worker still running (after one failed, the run ends; or it
+        was interrupted): each is asked to close its files as abandoned, and
+        killed if it has not within ``grace_s``."""
         for conn, _proc in getattr(self, "_workers", {}).values():
             with contextlib.suppress(OSError, ValueError):
                 conn.send(("close", _abandoned("the recording was stopped before the run ended")))
         for _conn, proc in getattr(self, "_workers", {}).values():
-            proc.join(timeout=10)
+            proc.join(timeout=grace_s)
             if proc.is_alive():
                 proc.kill()
+                proc.join()
+        _OPEN.discard(self)  # (last: an interruption above leaves them to the exit handler)
         self._workers = {}

@@ -336,10 +336,11 @@ class TickBatch:
     def __getattr__(self, name: str) -> Any:  # only called for what is not set
         f = FIELD.get(name)
         if f is not None:
-            raise AttributeError(
-                f"{name!r} is not in this run's data (read or kept: {', '.join(self.fields)}); "
-                f"it comes from topic {TOPICS[f.group][0]}"
-            )
+            where = f"it comes from topic {TOPICS[f.group][0]}"
+            if name == "M":  # (the one field a run in memory leaves out unless asked)
+                where += " (a log), or from a run kept with covariances=True (mjtrack.run, TickCollector)"
+            kept = ", ".join(self.fields)
+            raise AttributeError(f"{name!r} is not in this run's data (read or kept: {kept}); {where}")
         raise AttributeError(name)
 
     def __len__(self) -> int:

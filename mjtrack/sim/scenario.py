@@ -550,9 +550,9 @@ class Scenario(_Section):
         n = self.n_uav
         return np.full(n, float(h)) if not isinstance(h, list) else np.asarray(h, dtype=float)
 
-    def with_overrides(self, overrides: dict[str, Any] | list[str]) -> Scenario:
-        """A new scenario with dotted keys replaced, e.g. ``{"run.seed": 3}``
-        or ``["run.seed=3"]``. Unknown keys are errors."""
+    def with_overrides(self, overrides: dict[str, Any] | list[str] | str) -> Scenario:
+        """A new scenario with dotted keys replaced, e.g. ``{"run.seed": 3}``,
+        ``["run.seed=3"]`` or ``"run.seed=3"``. Unknown keys are errors."""
         raw = apply_overrides(self._raw or self.model_dump(mode="json", exclude_none=True), overrides, self.source)
         return parse_scenario(raw, source=self.source)
 
@@ -800,7 +800,7 @@ def _parse_value(text: str) -> Any:
         return text  # a bare string
 
 
-def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str], source: str = "<overrides>") -> dict:
+def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, source: str = "<overrides>") -> dict:
     """Return a deep copy of ``raw`` with dotted keys set.
 
     ``overrides`` is a mapping ``{"a.b": value}`` or a list of ``"a.b=value"``
@@ -811,6 +811,8 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str], source: st
 
     out = copy.deepcopy(raw)
     items: list[tuple[str, Any]]
+    if isinstance(overrides, str):  # (one "KEY=VALUE": not a list of its characters)
+        overrides = [overrides]
     if isinstance(overrides, dict):
         items = list(overrides.items())
     else:
