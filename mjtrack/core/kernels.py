@@ -1074,10 +1074,15 @@ def _draw(
             decay = lam if m == 1 else lam ** float(m)  # (m = 1, a link that stayed: no pow, the same value)
             p_bad = loss + ((1.0 * s_bad[e]) - loss) * decay
             bad = u_loss[e] < p_bad
-            s_bad[e], s_drawn[e] = bad, k
+            s_bad[e] = 1 if bad else 0
+            s_drawn[e] = k
             # the fading from the same draw: given Good, (u - p_bad) / (1 - p_bad) is uniform on [0, 1)
-            # (p_bad < 1 there), and independent of the chain (comms.Network._lost, step for step)
-            lost = bad | (fade and (u_loss[e] - p_bad) / (1.0 - p_bad if p_bad < 1.0 else 1.0) >= f_link[l])
+            # (p_bad < 1 there), and independent of the chain (comms.Network._lost, step for step). Computed
+            # for every packet, fading or not (f = 1 never loses one): written so, the loop has no branch on
+            # a coin flip (with one, mispredictions made it 4x slower)
+            den = 1.0 - p_bad
+            den = den if den > 0.0 else 1.0
+            lost = bad or (u_loss[e] - p_bad) / den >= f_link[l]
         else:
             lost = u_loss[e] >= (1.0 - loss) * f_link[l]
         delivered[e] = not lost
