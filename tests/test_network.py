@@ -11,6 +11,7 @@ from mjtrack.core.network import (
     closest_pair,
     link_sum,
     proximity_graph,
+    restricted,
 )
 
 SIZES = [1, 2, 5, DENSE_MAX_N, DENSE_MAX_N + 1, 200]
@@ -142,6 +143,31 @@ def test_warm_started_lambda2_equals_dense_solves_over_a_moving_team(rng):
         seen_positive += ref > 1e-3
     assert seen_zero and seen_positive  # both cases were met
     assert conn.cold_starts <= 3  # the warm start did the work
+
+
+def test_warm_started_lambda2_over_the_live_uavs(rng):
+    """With failed UAVs, lambda_2 over the live ones: warm-started tick after
+    tick too (it was a cold solve every sample, 11 ms at N = 1024), equal to
+    a dense solve of the live team's Laplacian; a new failure starts cold once."""
+    from mjtrack.core.network import DENSE_LAMBDA2_MAX_N, Connectivity
+
+    n = 150
+    assert n > DENSE_LAMBDA2_MAX_N
+    q = rng.uniform(0, 1400, (n, 2))
+    v = rng.normal(0, 6, (n, 2))
+    conn = Connectivity()
+    alive = np.ones(n, bool)
+    for k in range(40):
+        q = q + v
+        if k in (5, 25):
+            alive[rng.choice(np.flatnonzero(alive), 3, replace=False)] = False
+        g = proximity_graph(q, 350.0, alive)
+        lam = conn(g, alive)
+        ref = _dense_lambda2(restricted(g, alive))
+        assert lam == pytest.approx(ref, rel=1e-9, abs=1e-9), k
+        assert lam == pytest.approx(algebraic_connectivity(g, alive), rel=1e-9, abs=1e-9), k
+    assert conn.cold_starts <= 3  # the first solve and one after each new failure
+    assert conn._X is not None and conn._X.shape[0] == alive.sum()  # (warm: vectors of the live team kept)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -29,6 +29,7 @@ __all__ = [
     "closest_pair",
     "link_sum",
     "laplacian",
+    "restricted",
     "algebraic_connectivity",
     "Connectivity",
     "link_diff",
@@ -293,6 +294,19 @@ def laplacian(graph: Graph) -> sparse.csr_matrix:
     return sparse.diags(graph.degree.astype(float)) - A
 
 
+def restricted(graph: Graph, nodes: np.ndarray) -> Graph:
+    """``graph`` over the agents marked in ``nodes`` (N,) bool alone, renumbered
+    in order (every link must join two of them): its Laplacian is the one of
+    those agents."""
+    if nodes.all():
+        return graph
+    new = np.cumsum(nodes) - 1  # old index -> index among the kept agents
+    a, b = new[graph.a], new[graph.b]
+    m = int(nodes.sum())
+    degree = np.bincount(a, minlength=m) + np.bincount(b, minlength=m)
+    return Graph(m, a, b, graph.dq, graph.dist, degree)
+
+
 def algebraic_connectivity(graph: Graph, nodes: np.ndarray | None = None) -> float:
     """lambda_2(L), the second-smallest Laplacian eigenvalue; 0 iff disconnected.
 
@@ -301,12 +315,8 @@ def algebraic_connectivity(graph: Graph, nodes: np.ndarray | None = None) -> flo
     agents; beyond, the graph is checked for connectivity first (0 if not)
     and lambda_2 comes from shift-invert Lanczos on the sparse Laplacian.
     """
-    if nodes is not None and not nodes.all():
-        new = np.cumsum(nodes) - 1  # old index -> index among the kept agents
-        a, b = new[graph.a], new[graph.b]
-        m = int(nodes.sum())
-        degree = np.bincount(a, minlength=m) + np.bincount(b, minlength=m)
-        graph = Graph(m, a, b, graph.dq, graph.dist, degree)
+    if nodes is not None:
+        graph = restricted(graph, nodes)
     n = graph.n
     if n < 2:
         return 0.0
@@ -372,9 +382,9 @@ class Connectivity:
         """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`)."""
         key = (graph.n, graph.a.tobytes(), graph.b.tobytes(), None if nodes is None else nodes.tobytes())
         if key != self._key:
-            if nodes is not None:  # a team with failed UAVs: over the live ones (rare; solved cold)
-                value = algebraic_connectivity(graph, nodes)
-            elif graph.n <= max(DENSE_LAMBDA2_MAX_N, self.block + 2):
+            if nodes is not None:  # a team with failed UAVs: over the live ones (warm again from the next sample)
+                graph = restricted(graph, nodes)
+            if graph.n <= max(DENSE_LAMBDA2_MAX_N, self.block + 2):
                 value = algebraic_connectivity(graph)
             else:
                 value = self._warm(graph)

@@ -983,13 +983,20 @@ def _fault_ticks(n: int) -> tuple[Callable[[], Any], Callable[[], Any]]:
     return off, on
 
 
-def _interleaved_loops(runs: dict[str, Any], plant: str, warmup: int, reps: int, batch: int) -> dict[str, float]:
+def _interleaved_loops(
+    runs: dict[str, Any], plant: str, warmup: int, reps: int, batch: int
+) -> tuple[dict[str, float], dict[str, float]]:
     """The full loop per tick (the plant, the numerical work and the summary
     each run always has) of several runs side by side: each advanced in turn
     by ``batch`` ticks (a whole chunk of the summary, so every batch pays one
-    of its flushes) after ``warmup`` ticks, best batch of ``reps`` each; the
-    runs' scenarios must last that long. Interleaving batches, not whole runs,
-    puts both sides of a ratio at the same moment of a noisy machine."""
+    of its flushes) after ``warmup`` ticks, ``reps`` rounds; the runs'
+    scenarios must last that long. Returns each run's best batch, s a tick,
+    and the median over the rounds of its batch's time over the first run's
+    in the same round: interleaving batches, not whole runs, puts both sides
+    of a ratio at the same moment of a noisy machine, and the median of those
+    paired ratios ignores the rounds that a burst of other work slowed (on
+    this shared machine the same batches' times varied by 1.5x within a
+    minute, so the ratio of two best times was as noisy)."""
     from ..sim.summary import SummaryMetrics
 
     loops = {}
@@ -1002,21 +1009,25 @@ def _interleaved_loops(runs: dict[str, Any], plant: str, warmup: int, reps: int,
         for _ in range(warmup):
             summary(next(steps))
         loops[name] = (steps, summary)
-    best = dict.fromkeys(runs, math.inf)
+    times: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(reps):
         for name, (steps, summary) in loops.items():
             t0 = time.perf_counter()
             for _ in range(batch):
                 summary(next(steps))
-            best[name] = min(best[name], (time.perf_counter() - t0) / batch)
-    return best
+            times[name].append((time.perf_counter() - t0) / batch)
+    first = times[next(iter(runs))]
+    best = {name: min(t) for name, t in times.items()}
+    ratio = {name: float(np.median(np.divide(t, first))) for name, t in times.items()}
+    return best, ratio
 
 
 def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
     """The full loop per tick (MuJoCo plant: the physics, the numerical work
     and the summary, as in sections 2 and 14) with and without :data:`FAULTS`,
-    the two runs interleaved batch by batch (:func:`_interleaved_loops`), best
-    of each (the issue's goal); and, as what the faults add to the work they
+    the two runs interleaved batch by batch (:func:`_interleaved_loops`): the
+    best batch of each, and the median of the paired ratios (the issue's
+    goal); and, as what the faults add to the work they
     touch, the loop's numerical work alone (:func:`_fault_ticks`: no plant,
     from the same mid-run state, so the team's behaviour under faults does not
     enter it)."""
@@ -1033,16 +1044,18 @@ def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
                 t[name] = min(t[name], (time.perf_counter() - t0) / number)
         base = load_scenario(EXAMPLE1) if n == 4 else team_scenario(n)
         chunk = max(1, min(256, 16384 // n))  # (the summary's: SummaryMetrics.start)
-        warmup, batches = 30, 3 * reps if n <= 64 else reps + 1
+        warmup, batches = 30, 4 * reps if n <= 64 else 3 * reps
         ticks = warmup + chunk * (batches + 1)
         base = base.with_overrides({"run.duration_s": ticks * base.timing.sensor_period_s})
-        loop = _interleaved_loops({"off": base, "on": base.with_overrides(FAULTS)}, "mujoco", warmup, batches, chunk)
+        loop, ratio = _interleaved_loops(
+            {"off": base, "on": base.with_overrides(FAULTS)}, "mujoco", warmup, batches, chunk
+        )
         rows.append(
             {
                 "n": n,
                 "loop_off_ms": loop["off"] * 1e3,
                 "loop_on_ms": loop["on"] * 1e3,
-                "loop_ratio": loop["on"] / loop["off"],
+                "loop_ratio": ratio["on"],
                 "off_ms": t["off"] * 1e3,
                 "on_ms": t["on"] * 1e3,
                 "ratio": t["on"] / t["off"],
@@ -1243,8 +1256,10 @@ def main(argv=None) -> None:
             goal = 1.3 if r["n"] <= 4 else 1.2
             met = "met" if r["loop_ratio"] <= goal else "NOT met"
             print(
-                f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms = "
-                f"{r['loop_ratio']:.2f}x (goal <= {goal}x: {met}); the numerical work alone, same state: "
+                f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms "
+                "(best batches), "
+                f"{r['loop_ratio']:.2f}x (median of paired batches; goal <= {goal}x: {met}); the numerical work alone, "
+                "same state: "
                 f"{r['off_ms']:.3f} -> {r['on_ms']:.3f} ms = {r['ratio']:.2f}x"
             )
 
