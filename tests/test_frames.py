@@ -234,6 +234,9 @@ def test_lost_links_are_dashed_and_failed_uavs_crossed_out():
     grey = tuple(np.round(np.float32(FAILED_UAV_RGBA), 3))
     assert colours.count(orange) >= 2 * lost
     assert colours.count(grey) == 2  # one cross: two strokes
+    from mjtrack.record.frames import status_lines
+
+    assert status_lines(last.t, last.tick, 16)[-1].endswith("UAVs 16 (15 alive)")  # (the status box counts them)
     legend_rows = fr._legend.shape[0]  # (the legend has two more rows: lost link, failed UAV)
     perfect = mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=2.0, covariances=True)
     fr = FrameRenderer(perfect.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))

@@ -200,6 +200,17 @@ def test_render_counts_frames(tmp_path, monkeypatch, capsys):
     assert main(["render", str(tmp_path / "k" / "run.mcap.partial"), *args[2:], "--no-progress"]) == 0
     names = sorted(p.name for p in (tmp_path / "k").iterdir())
     assert names == ["run.mcap.partial", "run_render.mp4", "run_render.png"]
+    # a log cut short: the bar ends at 100 % where the log does (its total was the run as planned)
+    (tmp_path / "long").mkdir()
+    mjtrack.Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=20.0).run(
+        [Recorders(tmp_path / "long", ("mcap",))]
+    )
+    data = (tmp_path / "long" / "run.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    capsys.readouterr()
+    assert main(["render", str(tmp_path / "cut.mcap"), *args[2:]]) == 0
+    last = capsys.readouterr().err.split("\r")[-1]
+    assert "100%" in last and "done" in last, last
 
 
 def test_sweep_counts_runs_finished_and_failed(tmp_path, monkeypatch, capsys):

@@ -124,6 +124,9 @@ def render(
     except BaseException:
         bar.close("stopped")
         raise
+    if end is None:  # a log cut short: the total was the run as planned, so the bar ends where the log did
+        bar.total = max(float(n), 1.0)
+        bar.update(n)
     bar.close("done")
     secs = command_seconds()
     typer.echo(

@@ -492,13 +492,15 @@ class Overlays:
 
 # -- text boxes ----------------------------------------------------------------------
 def status_lines(t: float, tk: Tick, n: int) -> list[str]:
-    """The status box: time, mean estimation error, lambda_2 and links."""
+    """The status box: time, mean estimation error, lambda_2, links and UAVs
+    (alive of all, once one has failed)."""
     lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
+    live = int(tk.alive.sum()) if tk.has("alive") else n
     return [
         f"t = {t:6.1f} s",
         f"mean error {tk.mean_error:6.2f} m",
         f"lambda_2 {lam}",
-        f"links {tk.n_links}   UAVs {n}",
+        f"links {tk.n_links}   UAVs {n}" + ("" if live == n else f" ({live} alive)"),
     ]
 
 
@@ -709,9 +711,10 @@ class FrameRenderer:
         base = Layout.of(self.o.width, self.o.height)
         self._font = ImageFont.load_default(size=base.font)
         if base.column:
-            entries = legend_entries(self.h.n, self.h.scenario().imperfect)
+            faults = self.h.scenario().imperfect
+            entries = legend_entries(self.h.n, faults)
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
-            widest = status_lines(1e4, _WIDEST_TICK, self.h.n)
+            widest = status_lines(1e4, _WIDEST_FAULTED_TICK if faults else _WIDEST_TICK, self.h.n)
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
         return base
@@ -797,14 +800,22 @@ class FrameRenderer:
 
 
 class _Widest:
-    """Stand-in tick with the widest values a status box shows (to size the column)."""
+    """Stand-in tick with the widest values a status box shows (to size the column);
+    ``faults``: a run with faults, whose last line counts the UAVs alive."""
 
     lambda2 = 9999.999
     mean_error = 9999.99
     n_links = 99999
 
+    def __init__(self, faults: bool = False):
+        self.faults, self.alive = faults, np.zeros(1, bool)
+
+    def has(self, name: str) -> bool:
+        return self.faults and name == "alive"
+
 
 _WIDEST_TICK: Any = _Widest()
+_WIDEST_FAULTED_TICK: Any = _Widest(faults=True)
 
 
 def frame_states(ticks, fps: int):
