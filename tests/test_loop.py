@@ -266,6 +266,14 @@ def test_the_api_s_seed_and_duration_are_checked_as_the_scenario_s_keys(kw, key)
     assert key in str(e.value) and "\n" not in str(e.value)
 
 
+def test_a_lone_uav_has_no_closest_pair():
+    """One UAV: no pair, so no closest pair nor a time of it (it said [0, 0] at t = 0)."""
+    s = load_scenario(EXAMPLES[0]).with_overrides({"uavs.positions_m": [[0.0, 0.0]]})
+    summary = mjtrack.run(s, plant="kinematic", duration_s=2.0).summary
+    assert summary["min_pair"] is None and summary["min_pair_distance_time_s"] != summary["min_pair_distance_time_s"]
+    assert summary["min_pair_distance_m"] == float("inf")
+
+
 def test_the_logs_scenario_is_the_one_that_ran(tmp_path):
     """The scenario text in the logs (and summary) carries the API's seed and
     duration, so re-running ``load_run(...).scenario`` repeats the run."""

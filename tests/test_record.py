@@ -218,6 +218,10 @@ def test_rrd_loads_with_entities_and_time_range(recorded):
     assert times.size == K
     assert times.min() == 0 and times.max() == round(recorded[2].t[-1] * 1e9)
     assert len(rd.blueprints()) == 1
+    # how the run ended, as the MCAP's mjtrack.end says it (it held only completed and ticks)
+    end = next(c for c in chunks if c.entity_path == "/run/end").to_record_batch()
+    text = end.column("TextDocument:text").to_pylist()[0][0]
+    assert f"completed: true\nticks: {K}\nwall_time_s: " in text and "reason: " in text
 
 
 def _rrd_rows(path, entity, column):

@@ -140,6 +140,15 @@ def test_a_video_that_cannot_be_written_fails_at_once(tmp_path, capsys):
     assert_one_line_error(rc, err)
     assert "v.mp4.partial" in err and "directory" in err.lower() and "render worker" not in err, err
     assert time.perf_counter() - t0 < 10
+    for name in ("d.mp4", "e.png"):  # the video, or its still, where a directory is: said before rendering
+        (tmp_path / name).mkdir()
+    for out in ("d.mp4", "e.mp4"):
+        rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", tmp_path / out, "--no-progress"], capsys)
+        assert_one_line_error(rc, err)
+        assert "is a directory" in err and not (tmp_path / f"{out}.partial").exists(), err
+    rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", ""], capsys)
+    assert_one_line_error(rc, err)
+    assert "give a video file" in err
 
 
 def test_long_runs_need_an_explicit_flag(tmp_path, capsys):

@@ -109,6 +109,14 @@ BAD = [
         "uavs.random.min_spacing_m",
         "safety_distance_m",
     ),
+    (  # (a fixed-length list too short: the list's key, not ".3", and what was given)
+        "short_list",
+        GOOD.replace(
+            "initial_covariance_diag = [500.0, 500.0, 50.0, 50.0]", "initial_covariance_diag = [500.0, 500.0, 50.0]"
+        ),
+        "estimation.initial_covariance_diag: too few values",
+        "got 3: [500.0, 500.0, 50.0]",
+    ),
 ]
 
 

@@ -95,6 +95,13 @@ def out_path(value: str | Path) -> Path:
     return Path(value)
 
 
+def video_path(value: str | Path) -> Path:
+    """``render --out``'s value: a video file's path (an empty one refused)."""
+    if not str(value).strip():
+        raise typer.BadParameter("an empty path; give a video file, e.g. --out out/top.mp4")
+    return Path(value)
+
+
 def load(
     scenario: Path, overrides: list[str] | None, duration: float | None = None, seed: int | None = None
 ) -> Scenario:

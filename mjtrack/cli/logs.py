@@ -19,6 +19,7 @@ from .common import (
     prepare_out,
     progress_mode,
     video_options,
+    video_path,
     warn,
 )
 from .progress import command_seconds, video_frames
@@ -54,7 +55,7 @@ def render(
     out: Annotated[
         Path | None,
         typer.Option(
-            parser=out_path,
+            parser=video_path,
             metavar="FILE.mp4",
             help="Video file (default: next to the log, RUN_render.mp4; a .png still beside it).",
             show_default=False,
@@ -94,6 +95,9 @@ def render(
         out = log.with_name(f"{base}_render.mp4")
     prepare_out(out.parent, "--out")
     still = out.with_suffix(".png")
+    for p in (out, still):  # (said now, not after the whole render)
+        if p.is_dir():
+            fail(f"--out: {p} is a directory: give the video a file name, e.g. --out {out.parent / 'top.mp4'}")
     with warnings.catch_warnings():  # (said above)
         warnings.simplefilter("ignore")
         try:

@@ -321,11 +321,10 @@ class RerunSink:
             self._file.check()
 
     def close(self, end: RunEnd) -> None:
-        completed = end.completed
         self._flush()
-        self.rec.log(
-            "run/end", self.rr.TextDocument(f"completed: {str(completed).lower()}\nticks: {self.ticks}"), static=True
-        )
+        # how the run ended, as the MCAP's ``mjtrack.end`` metadata says it (wall time, warnings, the reason)
+        text = "\n".join(f"{k}: {v}" for k, v in {**end.metadata(), "ticks": str(self.ticks)}.items())
+        self.rec.log("run/end", self.rr.TextDocument(text), static=True)
         self.rec.flush()
         self.rec.disconnect()
         if self._file is not None:

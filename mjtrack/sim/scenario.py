@@ -733,6 +733,13 @@ def _format_validation_error(err: ValidationError, source: str) -> ScenarioError
     msg = e["msg"]
     if e["type"] == "missing" and key == "uavs":
         msg = "missing: a scenario needs a team, [uavs] with positions_m or grid"
+    elif e["type"] == "missing" and e["loc"] and isinstance(e["loc"][-1], int):  # a fixed-length list, too short
+        key = ".".join(str(p) for p in e["loc"][:-1])  # (the list's key, not its 0-based item's)
+        given = e.get("input")
+        count = f"{len(given)}: {given!r}" if isinstance(given, list) else repr(given)
+        return ScenarioError(
+            source, key, f"too few values, got {count} (item {e['loc'][-1]}, counting from 0, is missing)"
+        )
     elif e["type"] == "extra_forbidden":
         msg = "unknown key"
     elif e["type"] == "value_error":

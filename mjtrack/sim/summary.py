@@ -273,8 +273,9 @@ def summarize(
             t, header.n, err, getattr(team, "mean_state_error", None), getattr(team, "mean_nees", None)
         ),
         "min_pair_distance_m": float(min_d[k_min]),
-        "min_pair_distance_time_s": float(t[k_min]),
-        "min_pair": [int(x) for x in np.asarray(team.min_pair)[k_min]],
+        # (no pair at all, one UAV alive or none: no closest pair, nor a time of it)
+        "min_pair_distance_time_s": float(t[k_min]) if np.isfinite(min_d[k_min]) else float("nan"),
+        "min_pair": [int(x) for x in np.asarray(team.min_pair)[k_min]] if np.isfinite(min_d[k_min]) else None,
         "max_initial_link_distance_m": max_link,
         "initial_links": int(header.initial_i.size),
         "initial_links_kept": bool(max_link <= header.R),
