@@ -132,6 +132,12 @@ def test_cli_run_writes_summary_with_required_keys(tmp_path, capsys):
     rc = main(["run", str(out / "scenario.toml"), "--plant", "kinematic", "--out", str(tmp_path / "again")])
     again = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert again["mean_error_after_10s_m"] == summary["mean_error_after_10s_m"]
+    # ... and writes the same scenario.toml (its first line not piled up), the same Rerun recording id
+    assert (tmp_path / "again" / "scenario.toml").read_text() == (out / "scenario.toml").read_text()
+    from rerun.chunk import RrdReader
+
+    ids = [RrdReader(d / "run.rrd").recordings()[0].recording_id for d in (out, tmp_path / "again")]
+    assert ids[0] == ids[1], ids
 
 
 class _Counter:
@@ -264,6 +270,14 @@ def test_the_api_s_seed_and_duration_are_checked_as_the_scenario_s_keys(kw, key)
     with pytest.raises(ScenarioError) as e:
         mjtrack.run(EXAMPLES[0], plant="kinematic", **kw)
     assert key in str(e.value) and "\n" not in str(e.value)
+
+
+def test_numpy_integers_are_seeds():
+    """A seed from numpy (a loop over np.arange) is an integer seed, as before."""
+    a = mjtrack.run(EXAMPLES[0], plant="kinematic", seed=np.int64(3), duration_s=np.float64(1.0)).summary
+    b = mjtrack.run(EXAMPLES[0], plant="kinematic", seed=3, duration_s=1.0).summary
+    assert a["seed"] == 3 and type(a["seed"]) is int
+    assert a["final_mean_error_m"] == b["final_mean_error_m"] and a["min_pair_distance_m"] == b["min_pair_distance_m"]
 
 
 def test_a_lone_uav_has_no_closest_pair():

@@ -91,7 +91,9 @@ def run(
     check_budget(s, plant, recording, out, allow_large)
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
         repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"
-        atomic_write(out / "scenario.toml", repeat + s.text)
+        text = s.text  # (a scenario.toml run again: its own first line replaced, not piled up)
+        text = text.split("\n", 1)[1] if text.startswith("# ran on the ") else text
+        atomic_write(out / "scenario.toml", repeat + text)
     # The bar shows from here: composing the scene and starting the recorders take a moment.
     bar = RunProgress(f"{s.run.name} [{plant}]", s.run.duration_s, opts.fps if opts else None, progress_mode(progress))
     try:

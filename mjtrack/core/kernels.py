@@ -1078,11 +1078,12 @@ def _draw(
             s_drawn[e] = k
             # the fading from the same draw: given Good, (u - p_bad) / (1 - p_bad) is uniform on [0, 1)
             # (p_bad < 1 there), and independent of the chain (comms.Network._lost, step for step). Computed
-            # for every packet, fading or not (f = 1 never loses one): written so, the loop has no branch on
-            # a coin flip (with one, mispredictions made it 4x slower)
+            # for every packet, fading or not (against 2 without fading: no rounding of the quotient up to 1
+            # loses a packet the numpy steps, which skip the test, deliver): written so, the loop has no
+            # branch on a coin flip (with one, mispredictions made it 4x slower)
             den = 1.0 - p_bad
             den = den if den > 0.0 else 1.0
-            lost = bad or (u_loss[e] - p_bad) / den >= f_link[l]
+            lost = bad or (u_loss[e] - p_bad) / den >= (f_link[l] if fade else 2.0)
         else:
             lost = u_loss[e] >= (1.0 - loss) * f_link[l]
         delivered[e] = not lost

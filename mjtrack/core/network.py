@@ -68,6 +68,25 @@ def _all_pairs(n: int) -> tuple[np.ndarray, ...]:
 _SUBSETS: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
 
 
+_LIVE_PAIRS: dict[bytes, np.ndarray] = {}
+
+
+def _live_pairs(alive: np.ndarray) -> np.ndarray:
+    """(P,) which pairs of :func:`_all_pairs` join two agents marked in
+    ``alive`` (N,) bool. Cached by the live set, which changes only when a UAV
+    fails (two index gathers and an ``&`` every tick, otherwise)."""
+    key = alive.tobytes()
+    mask = _LIVE_PAIRS.get(key)
+    if mask is None:
+        a, b, *_ = _all_pairs(alive.size)
+        mask = alive[a] & alive[b]
+        mask.flags.writeable = False
+        if len(_LIVE_PAIRS) >= 64:  # (bounded)
+            _LIVE_PAIRS.clear()
+        _LIVE_PAIRS[key] = mask
+    return mask
+
+
 def _link_operators(n: int, keep: np.ndarray) -> tuple[np.ndarray, ...]:
     """(a, b, scatter, diff, degree) of the graph of n agents whose links are
     the pairs ``keep`` (indices into :func:`_all_pairs`). Cached: the link set
@@ -208,7 +227,7 @@ def proximity_graph(q: np.ndarray, R: float, alive: np.ndarray | None = None) ->
         d = np.hypot(dq[:, 0], dq[:, 1])
         within = d <= R
         if alive is not None:
-            within &= alive[a] & alive[b]
+            within &= _live_pairs(alive)
         keep = within.nonzero()[0]
         if keep.size < a.size:  # (a complete graph, common in small teams, keeps the cached arrays)
             a, b, scatter, diff, degree = _link_operators(n, keep)

@@ -1010,8 +1010,9 @@ def _interleaved_loops(
             summary(next(steps))
         loops[name] = (steps, summary)
     times: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(reps):
-        for name, (steps, summary) in loops.items():
+    for rnd in range(reps):
+        order = list(loops.items())
+        for name, (steps, summary) in order if rnd % 2 == 0 else order[::-1]:  # (no side always first)
             t0 = time.perf_counter()
             for _ in range(batch):
                 summary(next(steps))
@@ -1024,13 +1025,13 @@ def _interleaved_loops(
 
 def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
     """The full loop per tick (MuJoCo plant: the physics, the numerical work
-    and the summary, as in sections 2 and 14) with and without :data:`FAULTS`,
-    the two runs interleaved batch by batch (:func:`_interleaved_loops`): the
-    best batch of each, and the median of the paired ratios (the issue's
-    goal); and, as what the faults add to the work they
-    touch, the loop's numerical work alone (:func:`_fault_ticks`: no plant,
-    from the same mid-run state, so the team's behaviour under faults does not
-    enter it)."""
+    and the summary, as in sections 2 and 14) with and without :data:`FAULTS`
+    (and with every fault but the UAV failure), the runs interleaved batch by
+    batch (:func:`_interleaved_loops`): the best batch of each, and the median
+    of the paired ratios, the dearer of the two faulted runs (the issue's
+    goal); and, as what the faults add to the work they touch, the loop's
+    numerical work alone (:func:`_fault_ticks`: no plant, from the same mid-run
+    state, so the team's behaviour under faults does not enter it)."""
     rows = []
     for n in sizes:
         off, on = _fault_ticks(n)
@@ -1047,15 +1048,20 @@ def bench_faults(sizes=(4, 1024), reps: int = 5) -> list[dict]:
         warmup, batches = 30, 4 * reps if n <= 64 else 3 * reps
         ticks = warmup + chunk * (batches + 1)
         base = base.with_overrides({"run.duration_s": ticks * base.timing.sensor_period_s})
-        loop, ratio = _interleaved_loops(
-            {"off": base, "on": base.with_overrides(FAULTS)}, "mujoco", warmup, batches, chunk
-        )
+        # (and every fault but the UAV failure: a team one UAV short has fewer links to work on, which at
+        # N = 4, half the links gone, would flatter the faults; the goal takes the dearer of the two)
+        whole = {k: v for k, v in FAULTS.items() if k != "faults.uav_failures"}
+        runs = {"off": base, "on": base.with_overrides(FAULTS), "no failure": base.with_overrides(whole)}
+        loop, ratio = _interleaved_loops(runs, "mujoco", warmup, batches, chunk)
+        worst = max(("on", "no failure"), key=lambda k: ratio[k])
         rows.append(
             {
                 "n": n,
                 "loop_off_ms": loop["off"] * 1e3,
-                "loop_on_ms": loop["on"] * 1e3,
-                "loop_ratio": ratio["on"],
+                "loop_on_ms": loop[worst] * 1e3,
+                "loop_ratio": ratio[worst],
+                "loop_ratio_failure": ratio["on"],
+                "loop_ratio_no_failure": ratio["no failure"],
                 "off_ms": t["off"] * 1e3,
                 "on_ms": t["on"] * 1e3,
                 "ratio": t["on"] / t["off"],
@@ -1258,8 +1264,9 @@ def main(argv=None) -> None:
             print(
                 f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms "
                 "(best batches), "
-                f"{r['loop_ratio']:.2f}x (median of paired batches; goal <= {goal}x: {met}); the numerical work alone, "
-                "same state: "
+                f"{r['loop_ratio']:.2f}x (median of paired batches, the dearer of with and without the UAV failure: "
+                f"{r['loop_ratio_failure']:.2f}x, {r['loop_ratio_no_failure']:.2f}x; goal <= {goal}x: {met}); the "
+                "numerical work alone, same state: "
                 f"{r['off_ms']:.3f} -> {r['on_ms']:.3f} ms = {r['ratio']:.2f}x"
             )
 

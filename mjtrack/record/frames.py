@@ -714,7 +714,7 @@ class FrameRenderer:
             faults = self.h.scenario().imperfect
             entries = legend_entries(self.h.n, faults)
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
-            widest = status_lines(1e4, _WIDEST_FAULTED_TICK if faults else _WIDEST_TICK, self.h.n)
+            widest = status_lines(1e4, _Widest(self.h.n, faults=True) if faults else _WIDEST_TICK, self.h.n)  # type: ignore[arg-type]
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
         return base
@@ -807,15 +807,15 @@ class _Widest:
     mean_error = 9999.99
     n_links = 99999
 
-    def __init__(self, faults: bool = False):
-        self.faults, self.alive = faults, np.zeros(1, bool)
+    def __init__(self, n: int = 1, faults: bool = False):
+        self.faults = faults
+        self.alive = np.arange(n) > 0  # (n - 1 alive: the widest count there is)
 
     def has(self, name: str) -> bool:
         return self.faults and name == "alive"
 
 
 _WIDEST_TICK: Any = _Widest()
-_WIDEST_FAULTED_TICK: Any = _Widest(faults=True)
 
 
 def frame_states(ticks, fps: int):

@@ -111,11 +111,12 @@ def blueprint():
 
 def recording_id(header: RunHeader) -> str:
     """The run's Rerun recording id: scenario, seed and plant, and a digest of
-    the scenario text that ran (with its overrides). The viewer shows files
-    of the same id as one recording: so two ``--set`` variants of a scenario
-    stay two recordings side by side, and only the same run repeated merges."""
+    the scenario that ran (with its overrides; canonical TOML, so comments and
+    layout do not count). The viewer shows files of the same id as one
+    recording: so two ``--set`` variants of a scenario stay two recordings
+    side by side, and only the same run repeated merges."""
     md = header.metadata()
-    digest = hashlib.sha256(header.scenario_toml.encode()).hexdigest()[:8]
+    digest = hashlib.sha256(header.scenario().to_toml().encode()).hexdigest()[:8]
     return f"{md.get('scenario', 'run')}-seed{md.get('seed', '0')}-{md.get('plant', '')}-{digest}"
 
 

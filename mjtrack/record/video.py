@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -29,7 +30,7 @@ import numpy as np
 from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
-from ..sim.loop import ignore_stop_signals, stop_signals_held
+from ..sim.loop import STOP_SIGNALS, ignore_stop_signals, stop_signals_held
 from ..sim.records import RunEnd, RunHeader
 from .consumer import TickConsumer
 
@@ -170,6 +171,8 @@ class VideoPipeline:
     def _encode_loop(self) -> None:
         import av
 
+        if hasattr(signal, "pthread_sigmask"):  # Ctrl-C and SIGTERM go to the main thread, which handles them
+            signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))  # (one here would not wake it from a wait)
         o = self.opts
         try:
             c = av.open(str(self.tmp), mode="w", format="mp4")
@@ -208,12 +211,12 @@ class VideoPipeline:
         if ticks is None or not len(ticks):
             return
         data = ForkingPickler.dumps(("ticks", ticks))  # pickled once for every worker
-        with stop_signals_held():  # (a signal halfway through a message would leave a worker waiting for the rest)
-            for c in self.tick_conns:
-                try:
+        for c in self.tick_conns:
+            try:
+                with stop_signals_held():  # (a signal halfway through a message would leave a worker waiting)
                     c.send_bytes(data)
-                except (BrokenPipeError, OSError):
-                    pass  # the worker's own message says why
+            except (BrokenPipeError, OSError):
+                pass  # the worker's own message says why
 
     def close(self) -> int:
         """Finish the video; raises VideoError naming what went wrong."""
@@ -224,7 +227,8 @@ class VideoPipeline:
                 c.send(("end", None))
         assert self.enc_thread is not None  # (feed starts it)
         try:
-            self.enc_thread.join()
+            while self.enc_thread.is_alive():  # (in steps: a signal is handled between them, as soon as it comes)
+                self.enc_thread.join(timeout=0.2)
         except BaseException:  # interrupted while the last frames render (a second Ctrl-C): stop now
             self.abort()
             raise

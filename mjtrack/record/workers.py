@@ -300,6 +300,7 @@ class Recorders(TickConsumer):
         w = max(1, min(len(names), w))
         groups = [names[k::w] for k in range(w)]
         self._in_flight = {"+".join(g): 0 for g in groups}  # batches sent and not yet written
+        self._interrupted = False  # a reply was cut short by a signal (see ship)
         for g in groups:
             name = "+".join(g)
             conn, child = ctx.Pipe()
@@ -319,10 +320,8 @@ class Recorders(TickConsumer):
         # one piece (protocol 4, the default, went through a bytes copy: 2.4x the
         # time, about 12 ms a batch at N = 1024). recv() reads any protocol.
         data = ForkingPickler.dumps(("ticks", ticks), protocol=5)
-        with stop_signals_held():  # (a signal halfway through a message would garble the stream for good)
-            self._send(data)
-
-    def _send(self, data: bytes) -> None:
+        if self._interrupted:  # (the replies can no longer be read: close() stops the workers)
+            return
         for name, (conn, proc) in self._workers.items():
             # At most one batch in flight per worker: wait for the last one to be
             # written (its "ack") before sending this one, so a hard kill loses at
@@ -333,12 +332,16 @@ class Recorders(TickConsumer):
                     kind, msg = conn.recv()
                 except (EOFError, OSError):
                     self._fail(self._worker_error(name, conn, proc))
+                except BaseException:  # a signal in the middle of a reply: what follows on the pipe is unreadable
+                    self._interrupted = True
+                    raise
                 if kind == "ack":
                     self._in_flight[name] -= 1
                 else:
                     self._fail(str(msg))
             try:
-                conn.send_bytes(data)
+                with stop_signals_held():  # (a signal halfway through a message would garble the worker's input)
+                    conn.send_bytes(data)
             except (BrokenPipeError, OSError):
                 self._fail(self._worker_error(name, conn, proc))
             self._in_flight[name] += 1
@@ -348,6 +351,9 @@ class Recorders(TickConsumer):
             errors = self._sinks.close(end)
             if errors:
                 raise RecorderError("; ".join(errors), self._incomplete())
+            return
+        if self._interrupted:  # a reply was cut short by a signal: no more talk, the workers close as abandoned
+            self._terminate(grace_s=2.0)
             return
         try:
             self._close_workers(end)

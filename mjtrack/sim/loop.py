@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 import signal
 import threading
 import time
@@ -134,6 +135,8 @@ class Simulation:
     ):
         # Applied to the scenario, so they are checked as its keys are (one line naming the key) and the
         # scenario text in the logs is the one that ran; a random layout without its own seed follows the run's.
+        if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):  # (numpy's integers too: np.arange)
+            seed = int(seed)
         given = {"run.seed": seed, "run.duration_s": duration_s}
         if any(v is not None for v in given.values()):
             scenario = scenario.with_overrides({k: v for k, v in given.items() if v is not None})
