@@ -447,6 +447,32 @@ def test_two_quick_ctrl_cs_during_a_video_run_exit_promptly(after_s, tmp_path):
     assert not left, left
 
 
+@pytest.mark.slow
+@pytest.mark.video
+def test_a_second_ctrl_c_stops_a_draining_video_at_once(tmp_path):
+    """The first Ctrl-C stops the run and lets the video render its backlog; a
+    second one stops that at once: the logs finalised, the video left .partial
+    and named so. (The main thread waited in a send the signals were held for,
+    or in a join a signal delivered to the encoder thread did not wake: the
+    second Ctrl-C did nothing, for 4 s here and 42 s at 1024 UAVs.)"""
+    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "60", "--out", str(tmp_path),
+           "--video", "--resolution", "320x240", "--no-progress"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "run.mcap.partial").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(3.0)
+    os.killpg(p.pid, signal.SIGINT)
+    time.sleep(0.5)
+    os.killpg(p.pid, signal.SIGINT)
+    t2 = time.time()
+    _, err = p.communicate(timeout=60)
+    assert time.time() - t2 < 2.0, err
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert (tmp_path / "run.mcap").exists() and (tmp_path / "run.rrd").exists()
+    assert (tmp_path / "run.mp4.partial").exists() and "incomplete" in err and "run.mp4.partial" in err, err
+
+
 def test_an_interrupted_close_stops_the_recorder_workers_at_once(tmp_path, monkeypatch):
     """A Ctrl-C while the recorders close their logs stops their workers then and
     there (they ignore SIGTERM, so left to multiprocessing's exit handler they

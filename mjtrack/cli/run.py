@@ -130,8 +130,13 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     files = [f for c in consumers[1:] for f in c.files]
 
     def finalised() -> str:
+        from ..files import partial_path
+
         done = [str(f) for f in files if f.exists()]
-        return f"finalised (completed = false): {', '.join(done)}; " if done else ""
+        left = [str(partial_path(f)) for f in files if not f.exists() and partial_path(f).exists()]
+        return (f"finalised (completed = false): {', '.join(done)}; " if done else "") + (
+            f"incomplete (stopped by a second signal): {', '.join(left)}; " if left else ""
+        )
 
     try:
         summary = sim.run(consumers)

@@ -30,7 +30,7 @@ import numpy as np
 from .. import RENDER_GL
 from ..files import atomic_output, partial_path
 from ..sim.fields import TickBatch
-from ..sim.loop import STOP_SIGNALS, ignore_stop_signals, stop_signals_held
+from ..sim.loop import STOP_SIGNALS, ignore_stop_signals
 from ..sim.records import RunEnd, RunHeader
 from .consumer import TickConsumer
 
@@ -164,6 +164,7 @@ class VideoPipeline:
             self.frame_conns.append(Connection(f_parent.detach()))
             self.procs.append(p)
         self.frames = 0
+        self.aborted = False
         self.error: str | None = None
         self.last: np.ndarray | None = None
         self.enc_thread: threading.Thread | None = None
@@ -213,13 +214,17 @@ class VideoPipeline:
         data = ForkingPickler.dumps(("ticks", ticks))  # pickled once for every worker
         for c in self.tick_conns:
             try:
-                with stop_signals_held():  # (a signal halfway through a message would leave a worker waiting)
-                    c.send_bytes(data)
+                c.send_bytes(data)  # (blocks while a worker is behind: the simulation waits for the video)
             except (BrokenPipeError, OSError):
                 pass  # the worker's own message says why
+            except BaseException:  # a signal halfway through a message (a second Ctrl-C): that worker would
+                self.abort()  # wait for the rest of it for ever, so the video stops here, left .partial
+                raise
 
     def close(self) -> int:
         """Finish the video; raises VideoError naming what went wrong."""
+        if self.aborted:
+            raise VideoError("stopped before the video was complete")
         if self.enc_thread is None:
             self.feed(None)
         for c in self.tick_conns:
@@ -254,6 +259,9 @@ class VideoPipeline:
     def abort(self) -> None:
         """Stop at once: kill the render workers and close their pipes (the
         encoder thread then stops too); the video stays ``.partial``."""
+        if self.aborted:
+            return
+        self.aborted = True
         for p in self.procs:
             p.kill()
         for p in self.procs:
