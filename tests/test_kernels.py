@@ -136,11 +136,11 @@ def test_fused_pair_terms_equal_the_numpy_path(rng, n, method):
         align = mask if method == "paper" else np.ones(sg.n_links, bool)
         ref = ref + ctl.b * np.sign(link_sum(sg, align[:, None] * link_diff(sg, p)))
         np.testing.assert_allclose(ctl._pair_terms(sg, p), ref, rtol=1e-12, atol=1e-11, err_msg=name)
-        force, vel, kmask = kernels.potential_pass(
-            sg.a, sg.b, sg.dq, sg.dist, p, ctl.initial_links.table, n, eps=0.1, bands=(50.0, 120.0, 250.0, R),
-            sigma_bands=(ctl._sr, ctl._sra, ctl._src, ctl._sR), alpha1=20.0, alpha2=20.0,
+        terms = kernels.PairTerms(
+            0.1, (50.0, 120.0, 250.0, R), (ctl._sr, ctl._sra, ctl._src, ctl._sR), 20.0, 20.0,
             attract=method == "paper", align_all=method != "paper",
         )  # fmt: skip
+        force, vel, kmask = kernels.potential_pass(sg.a, sg.b, sg.dq, sg.dist, p, ctl.initial_links.table, n, terms)
         np.testing.assert_array_equal(kmask, ctl.initial_link_mask(sg))
         # the whole command from either graph form (dense operators or not) agrees
         g = proximity_graph(q, R)

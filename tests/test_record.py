@@ -417,6 +417,18 @@ def test_ctrl_c_leaves_a_finalised_mcap(tmp_path):
     assert len(ticks) == int(md["mjtrack.end"]["ticks"])
 
 
+def _video_run(out, resolution: str) -> subprocess.Popen:
+    """``mjtrack run`` of Example 1 with a video, in its own process group, once
+    its log exists (so its loop runs)."""
+    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "60", "--out", str(out),
+           "--video", "--resolution", resolution, "--no-progress"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while not (out / "run.mcap.partial").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    return p
+
+
 @pytest.mark.slow
 @pytest.mark.video
 @pytest.mark.parametrize("after_s", [1.0, 2.5, 4.0])
@@ -426,12 +438,7 @@ def test_two_quick_ctrl_cs_during_a_video_run_exit_promptly(after_s, tmp_path):
     hang: a signal halfway through a message to a worker garbled that
     worker's stream, and one during the logs' closing left their workers to
     an exit handler that waited for them)."""
-    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "60", "--out", str(tmp_path),
-           "--video", "--resolution", "160x120", "--no-progress"]  # fmt: skip
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.time() + 60
-    while not (tmp_path / "run.mcap.partial").exists() and time.time() < deadline:
-        time.sleep(0.05)
+    p = _video_run(tmp_path, "160x120")
     time.sleep(after_s)
     for _ in range(2):
         os.killpg(p.pid, signal.SIGINT)  # (to the group, as a terminal's Ctrl-C)
@@ -455,12 +462,7 @@ def test_a_second_ctrl_c_stops_a_draining_video_at_once(tmp_path):
     and named so. (The main thread waited in a send the signals were held for,
     or in a join a signal delivered to the encoder thread did not wake: the
     second Ctrl-C did nothing, for 4 s here and 42 s at 1024 UAVs.)"""
-    cmd = [sys.executable, "-m", "mjtrack", "run", str(EXAMPLES[0]), "--duration", "60", "--out", str(tmp_path),
-           "--video", "--resolution", "320x240", "--no-progress"]  # fmt: skip
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.time() + 60
-    while not (tmp_path / "run.mcap.partial").exists() and time.time() < deadline:
-        time.sleep(0.05)
+    p = _video_run(tmp_path, "320x240")
     time.sleep(3.0)
     os.killpg(p.pid, signal.SIGINT)
     time.sleep(0.5)

@@ -223,17 +223,20 @@ class PotentialController:
         if self._messages is None:  # (numba: loaded by runs with an imperfect network, or large teams)
             from . import kernels
 
-            paper = self.method == "paper"
-            self._messages = kernels.MessagePass(
-                self.initial_links.table, self.n, eps=self.eps, bands=(self.r, self.r_a, self.r_c, self.R),
-                sigma_bands=(self._sr, self._sra, self._src, self._sR),
-                alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
-            )  # fmt: skip
+            self._messages = kernels.MessagePass(self.initial_links.table, self.n, self._pair_params(kernels))
         force: np.ndarray
         force, vel = self._messages(inbox.i, inbox.j, inbox.x, q, p)
         if self.b:
             force += self.b * np.sign(vel)
         return force
+
+    def _pair_params(self, kernels: Any) -> Any:
+        """This controller's :class:`.kernels.PairTerms` (the compiled passes' parameters)."""
+        paper = self.method == "paper"
+        return kernels.PairTerms(
+            self.eps, (self.r, self.r_a, self.r_c, self.R), (self._sr, self._sra, self._src, self._sR),
+            self.alpha1, self.alpha2, attract=paper, align_all=not paper,
+        )  # fmt: skip
 
     def _pair_terms(self, graph: Graph, p: np.ndarray) -> np.ndarray:
         """The potential force and the sgn velocity term of Eq. (15), (N, 2),
@@ -241,13 +244,9 @@ class PotentialController:
         the ``link_sum`` of the velocities give, in one pass)."""
         from . import kernels  # (numba: loaded by large teams only)
 
-        paper = self.method == "paper"
         force, vel, _mask = kernels.potential_pass(
-            graph.a, graph.b, graph.dq, graph.dist, p, self.initial_links.table, self.n,
-            eps=self.eps, bands=(self.r, self.r_a, self.r_c, self.R),
-            sigma_bands=(self._sr, self._sra, self._src, self._sR),
-            alpha1=self.alpha1, alpha2=self.alpha2, attract=paper, align_all=not paper,
-        )  # fmt: skip
+            graph.a, graph.b, graph.dq, graph.dist, p, self.initial_links.table, self.n, self._pair_params(kernels)
+        )
         if self.b:
             force += self.b * np.sign(vel)
         return force

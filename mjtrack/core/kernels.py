@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numba
 import numpy as np
@@ -41,6 +41,7 @@ import numpy as np
 __all__ = [
     "pairs_within",
     "weighted_disagreement",
+    "PairTerms",
     "potential_pass",
     "potential_energy",
     "max_link_distance",
@@ -257,6 +258,26 @@ def _potential_pass(
     return force, vel, mask
 
 
+class PairTerms(NamedTuple):
+    """The parameters of the controller's pair terms of Eq. (15), as the
+    compiled passes take them (:func:`potential_pass`, :class:`MessagePass`).
+
+    eps: the sigma-norm's epsilon; bands: (r, r_a, r_c, R), m; sigma_bands:
+    (||r||_s, ||r_a||_s, ||r_c||_s, ||R||_s); alpha1, alpha2: the gains of
+    phi_a and phi_c; attract: phi_c on the initial links (the paper's
+    controller; False for flocking); align_all: the velocity sum over every
+    link or message (flocking) instead of the initial ones.
+    """
+
+    eps: float
+    bands: tuple[float, float, float, float]
+    sigma_bands: tuple[float, float, float, float]
+    alpha1: float
+    alpha2: float
+    attract: bool
+    align_all: bool
+
+
 def potential_pass(
     a: np.ndarray,
     b: np.ndarray,
@@ -265,28 +286,17 @@ def potential_pass(
     p: np.ndarray,
     initial_table: np.ndarray,
     n: int,
-    *,
-    eps: float,
-    bands: tuple[float, float, float, float],
-    sigma_bands: tuple[float, float, float, float],
-    alpha1: float,
-    alpha2: float,
-    attract: bool,
-    align_all: bool,
+    terms: PairTerms,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The controller's pair terms of Eq. (15) in one pass over the links (a, b).
 
     dq (L, 2), dist (L,): q_b - q_a and its length, m; p (N, 2): velocities,
     m/s; initial_table: (N * N,) bool, True at a * N + b for the links of G_0;
-    bands: (r, r_a, r_c, R), m; sigma_bands: (||r||_s, ||r_a||_s, ||r_c||_s,
-    ||R||_s); attract: phi_c on
-    the initial links (the paper's controller; False for flocking);
-    align_all: the velocity sum over every link (flocking) instead of the
-    initial ones. Returns the potential force on each agent (N, 2) m/s^2,
-    sum (p_j - p_i) over its aligning links (N, 2) m/s, and the initial-link
-    mask (L,) bool.
+    terms: :class:`PairTerms`. Returns the potential force on each agent (N,
+    2) m/s^2, sum (p_j - p_i) over its aligning links (N, 2) m/s, and the
+    initial-link mask (L,) bool.
     """
-    sr, sra, src, sR = sigma_bands
+    eps, bands, (sr, sra, src, sR), alpha1, alpha2, attract, align_all = terms
     force, vel, mask = _potential_pass(
         a, b, dq, dist, np.ascontiguousarray(p, dtype=float), initial_table, n,
         eps, sr, sra, src, sR, np.array(bands, float), alpha1, alpha2, attract, align_all,
@@ -348,27 +358,12 @@ class MessagePass:
     N = 4 packing them would cost as much as the pass).
 
     initial_table: (N * N,) bool, True at i * N + j for the links of G_0;
-    n: N; bands: (r, r_a, r_c, R), m; sigma_bands: (||r||_s, ||r_a||_s,
-    ||r_c||_s, ||R||_s); attract: phi_c on the initial links (the paper's
-    controller; False for flocking); align_all: the velocity sum over every
-    message (flocking) instead of those on initial links.
+    n: N; terms: :class:`PairTerms`.
     """
 
-    def __init__(
-        self,
-        initial_table: np.ndarray,
-        n: int,
-        *,
-        eps: float,
-        bands: tuple[float, float, float, float],
-        sigma_bands: tuple[float, float, float, float],
-        alpha1: float,
-        alpha2: float,
-        attract: bool,
-        align_all: bool,
-    ):
-        fp = np.array([eps, *sigma_bands, alpha1, alpha2, *bands], float)
-        self._args = (initial_table, n, fp, attract, align_all)
+    def __init__(self, initial_table: np.ndarray, n: int, terms: PairTerms):
+        fp = np.array([terms.eps, *terms.sigma_bands, terms.alpha1, terms.alpha2, *terms.bands], float)
+        self._args = (initial_table, n, fp, terms.attract, terms.align_all)
 
     def __call__(
         self, i: np.ndarray, j: np.ndarray, x: np.ndarray, q: np.ndarray, p: np.ndarray
@@ -392,10 +387,10 @@ def message_pass(
     p: np.ndarray,
     initial_table: np.ndarray,
     n: int,
-    **params: Any,
+    terms: PairTerms,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:class:`MessagePass` once: ``MessagePass(initial_table, n, **params)(i, j, x, q, p)``."""
-    return MessagePass(initial_table, n, **params)(i, j, x, q, p)
+    """:class:`MessagePass` once: ``MessagePass(initial_table, n, terms)(i, j, x, q, p)``."""
+    return MessagePass(initial_table, n, terms)(i, j, x, q, p)
 
 
 @_jit
