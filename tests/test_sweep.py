@@ -233,6 +233,9 @@ def test_cli_sweep(tmp_path, capsys):
     assert rc == 0 and "4 runs" in out and "0 failed" in out
     key = json.loads((tmp_path / "sweep.json").read_text())
     assert key["grid"] == [["control.b", [0, 1]]] and key["seeds"] == 2
+    assert key["versions"]["mjtrack"] == mjtrack.__version__  # what started it; and each run's row:
+    rows = pd.read_parquet(tmp_path / "results.parquet")
+    assert (rows["version_mjtrack"] == mjtrack.__version__).all() and "version_numpy" in rows
 
 
 RECIPE = """

@@ -469,6 +469,7 @@ def run_sweep(
     key = sweep.key()
     if key_path.exists():
         old = json.loads(key_path.read_text())
+        old.pop("versions", None)  # (what the sweep was started with: a resume under other versions is allowed)
         if old != json.loads(json.dumps(key)):
             raise ScenarioError(
                 str(key_path),
@@ -476,8 +477,10 @@ def run_sweep(
                 "this directory holds a different sweep (scenario, grid, "
                 "plants, seeds or duration differ): use another --out",
             )
-    else:
-        atomic_write(key_path, json.dumps(key, indent=2) + "\n")
+    else:  # with what started it (each run's row has the versions that ran it)
+        from ..sim.provenance import versions
+
+        atomic_write(key_path, json.dumps({**key, "versions": versions()}, indent=2) + "\n")
     specs = sweep.specs()
     todo = [s for s in specs if not _finished(runs_dir / f"{s.run_id}.json")]
     workers = workers or os.cpu_count() or 1
