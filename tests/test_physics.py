@@ -328,3 +328,29 @@ def test_videos_bank_the_airframes_of_a_bank_to_turn_run():
             for geom in ("wing", "marker_wing"):
                 left_wing = d.geom_xmat[m.geom(f"uav{i}/{geom}").id].reshape(3, 3)[:, 1]
                 assert left_wing[2] == pytest.approx(-np.sin(phi[i]), abs=1e-9)  # a left turn dips the left wing
+
+
+def test_settings_that_cannot_work_or_do_nothing_are_warned_of(example1):
+    """A wind the UAVs cannot fly against, and airframe or turbulence values that
+    the chosen airframe or air ignore, are warned of once, naming the key; the
+    shipped windy scenario and a run's own scenario.toml (every default
+    written out) are not."""
+    import warnings
+
+    from mjtrack.sim.plants.mujoco_plant import SettingWarning
+
+    s = example1.with_overrides({"wind.speed_mps": 35.0, "mujoco.roll_tau_s": 0.1, "wind.scale_length_m": 100.0})
+    with pytest.warns(SettingWarning) as got:
+        MujocoPlant(s)
+    text = " | ".join(str(w.message) for w in got)
+    assert "wind.speed_mps: 35 m/s is not below the UAVs' top airspeed" in text
+    assert 'mujoco.roll_tau_s: has no effect with mujoco.airframe = "servo"' in text
+    assert 'wind.scale_length_m: has no effect with wind.turbulence = "none"' in text
+    import tomllib
+
+    from mjtrack.sim.scenario import load_scenario, parse_scenario
+
+    for quiet in (load_scenario(WINDY), example1, parse_scenario(tomllib.loads(load_scenario(WINDY).to_toml()))):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", SettingWarning)
+            MujocoPlant(quiet)

@@ -74,7 +74,9 @@ the viewer and ``model.xml`` use, is :meth:`description`.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -83,7 +85,40 @@ from ...core.wind import WindField
 from . import PlantState
 from .scene import KEYFRAME, G, build_scene
 
-__all__ = ["MujocoPlant"]
+__all__ = ["MujocoPlant", "SettingWarning", "warn_of_settings"]
+
+
+class SettingWarning(UserWarning):
+    """A scenario setting of the plant that has no effect, or cannot do what it
+    asks (see :func:`warn_of_settings`); valid, but surely not what was meant."""
+
+
+def warn_of_settings(scenario: Any) -> None:
+    """Warn (:class:`SettingWarning`; once per message, so once in a sweep) of a
+    wind the UAVs cannot fly against, and of airframe and turbulence values
+    changed from their defaults where they have no effect."""
+    from ..scenario import MujocoSection, WindSection  # (the plants package is imported by the scenario's)
+
+    src, wind, mj = scenario.source, scenario.wind, scenario.mujoco
+    v_max = scenario.control.speed_limits_mps[1]
+    if wind.speed_mps >= v_max:
+        warnings.warn(
+            f"{src}: wind.speed_mps: {wind.speed_mps:g} m/s is not below the UAVs' top airspeed "
+            f"(control.speed_limits_mps: {v_max:g} m/s): flying against it, they are blown back",
+            SettingWarning,
+            stacklevel=3,
+        )
+    unused = []
+    if wind.turbulence == "none":
+        unused += [f"wind.{k}" for k in ("turbulence_intensity_mps", "scale_length_m")
+                   if getattr(wind, k) != WindSection.model_fields[k].default]  # fmt: skip
+    if mj.airframe == "servo":
+        unused += [f"mujoco.{k}" for k in ("bank_limit_rad", "roll_rate_limit_rps", "roll_tau_s")
+                   if getattr(mj, k) != MujocoSection.model_fields[k].default]  # fmt: skip
+    if unused:
+        why = {"wind": 'wind.turbulence = "none"', "mujoco": 'mujoco.airframe = "servo"'}
+        for key in unused:
+            warnings.warn(f"{src}: {key}: has no effect with {why[key.split('.')[0]]}", SettingWarning, stacklevel=3)
 
 
 class MujocoPlant:
@@ -93,6 +128,7 @@ class MujocoPlant:
 
     def __init__(self, scenario):
         self.scenario = scenario
+        warn_of_settings(scenario)
         self.scene = build_scene(scenario, visuals=False)  # simulated only: renderers load to_xml()
         self._xml: str | None = None
         self.model = self.scene.model
