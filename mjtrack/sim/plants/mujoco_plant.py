@@ -156,6 +156,9 @@ class MujocoPlant:
             self._bank_limit = mj.bank_limit_rad
             self._tau, self._p_max = mj.roll_tau_s, mj.roll_rate_limit_rps
             self._band = mj.roll_tau_s * mj.roll_rate_limit_rps  # |c - phi| beyond which the rate is p_max
+            self._decay_mid = math.exp(-0.5 * self.T / mj.roll_tau_s)  # (the exponential alone, at T/2 and T)
+            self._decay_T = math.exp(-self.T / mj.roll_tau_s)
+            self._roll_t = np.array([[0.5 * self.T], [self.T]])  # the midpoint and the end, (2, 1) s
         self._t_q = [int(k) for k in ix.target_qpos]  # x, y, yaw (scalars: the target is one body)
         self._t_v = [int(k) for k in ix.target_dof[:2]]
         self._t_c = [int(k) for k in ix.target_ctrl]
@@ -258,21 +261,23 @@ class MujocoPlant:
         v_air (N,) m/s: advances phi to the tick's end and returns the
         coordinated turn's mean rate over the tick, (N,) rad/s (see the module doc)."""
         phi0, lim = self._phi, self._bank_limit
-        c = np.clip(np.arctan(w * v_air / G), -lim, lim)  # the bank command, within the bank limit
-        err = c - phi0
-        towards, gap = np.sign(err), np.abs(err)
-        t1 = np.maximum(gap - self._band, 0.0) / self._p_max  # (s) rolling at p_max until |c - phi| = tau p_max
+        c = np.minimum(np.maximum(np.arctan(w * v_air / G), -lim), lim)  # the bank command, within the bank limit
+        d = phi0 - c
         # the mean turn rate over the tick by the midpoint rule (second order: within 1.7e-3 rad/s of
         # the exact mean for tau = 0.3 s, T = 0.1 s, V >= 20 m/s, over every bank and roll)
-        turn: np.ndarray = G / v_air * np.tan(self._roll(phi0, c, towards, gap, t1, 0.5 * self.T))
-        self._phi = self._roll(phi0, c, towards, gap, t1, self.T)
+        if np.abs(d).max() <= self._band:  # no UAV at the roll-rate limit (most ticks): the exponential alone
+            mid, self._phi = c + d * self._decay_mid, c + d * self._decay_T
+        else:
+            mid, self._phi = self._roll(phi0, c, d)
+        turn: np.ndarray = G / v_air * np.tan(mid)
         return turn
 
-    def _roll(
-        self, phi0: np.ndarray, c: np.ndarray, towards: np.ndarray, gap: np.ndarray, t1: np.ndarray, t: float
-    ) -> np.ndarray:
-        """phi(t) of dphi/dt = clip((c - phi) / tau, -p_max, p_max) from phi0 (N,) rad,
-        towards c: at p_max until t1 (N,) s, then exponentially (see the module doc)."""
+    def _roll(self, phi0: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """phi at the tick's midpoint and end, (2, N) rad, of dphi/dt = clip((c - phi)
+        / tau, -p_max, p_max) from phi0 (N,), d = phi0 - c: towards c at p_max
+        until t1, where |c - phi| = tau p_max, then exponentially (see the module doc)."""
+        towards, gap, t = -np.sign(d), np.abs(d), self._roll_t
+        t1 = np.maximum(gap - self._band, 0.0) / self._p_max  # (N,) s
         linear = phi0 + towards * self._p_max * np.minimum(t, t1)
         settling = c - towards * np.minimum(gap, self._band) * np.exp(-np.maximum(t - t1, 0.0) / self._tau)
         out: np.ndarray = np.where(t <= t1, linear, settling)
