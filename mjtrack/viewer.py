@@ -48,6 +48,7 @@ from .record.frames import (
     legend_entries,
     panel_image,
     render_model,
+    uavs_text,
 )
 from .sim.records import RunHeader
 
@@ -318,13 +319,12 @@ def view_ticks(
             f = player.state()
             tk = f.tick
             lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
-            live = int(tk.alive.sum()) if tk.has("alive") else header.n
             state = "paused" if paused else "ended" if player.ended else f"{_speed(speed)} real time"
             status = [
                 ("t", f"{f.t:.1f} s of {(header.n_ticks - 1) * header.T:.1f} s"),  # (the last tick's time)
                 ("mean error", f"{tk.mean_error:.2f} m"),
                 ("lambda_2", lam),
-                ("links", f"{tk.n_links}, UAVs {header.n}" + ("" if live == header.n else f" ({live} alive)")),
+                ("links", f"{tk.n_links}, {uavs_text(tk, header.n)}"),
                 ("speed", state),
             ]
             win.draw(f, status, "Space pause   Right step   - = speed   F follow")

@@ -7,7 +7,7 @@ from typing import Annotated, Any, TypeGuard
 
 import typer
 
-from ..files import atomic_write, to_json
+from ..files import atomic_write, partial_path, to_json
 from .common import (
     AllowLargeOpt,
     CamOpt,
@@ -130,8 +130,6 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     files = [f for c in consumers[1:] for f in c.files]
 
     def finalised() -> str:
-        from ..files import partial_path
-
         done = [str(f) for f in files if f.exists()]
         left = [str(partial_path(f)) for f in files if not f.exists() and partial_path(f).exists()]
         return (f"finalised (completed = false): {', '.join(done)}; " if done else "") + (

@@ -50,7 +50,6 @@ __all__ = [
     "nees",
     "lookahead_filter",
     "link_exchange",
-    "message_pass",
     "message_disagreement",
     "MessagePass",
 ]
@@ -377,20 +376,6 @@ class MessagePass:
             np.ascontiguousarray(p, dtype=float), *self._args,
         )  # fmt: skip
         return force, vel
-
-
-def message_pass(
-    i: np.ndarray,
-    j: np.ndarray,
-    x: np.ndarray,
-    q: np.ndarray,
-    p: np.ndarray,
-    initial_table: np.ndarray,
-    n: int,
-    terms: PairTerms,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:class:`MessagePass` once: ``MessagePass(initial_table, n, terms)(i, j, x, q, p)``."""
-    return MessagePass(initial_table, n, terms)(i, j, x, q, p)
 
 
 @_jit

@@ -66,6 +66,7 @@ __all__ = [
     "render_model",
     "legend_entries",
     "status_lines",
+    "uavs_text",
     "panel_image",
 ]
 
@@ -495,13 +496,18 @@ def status_lines(t: float, tk: Tick, n: int) -> list[str]:
     """The status box: time, mean estimation error, lambda_2, links and UAVs
     (alive of all, once one has failed)."""
     lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
-    live = int(tk.alive.sum()) if tk.has("alive") else n
     return [
         f"t = {t:6.1f} s",
         f"mean error {tk.mean_error:6.2f} m",
         f"lambda_2 {lam}",
-        f"links {tk.n_links}   UAVs {n}" + ("" if live == n else f" ({live} alive)"),
+        f"links {tk.n_links}   {uavs_text(tk, n)}",
     ]
+
+
+def uavs_text(tk: Tick, n: int) -> str:
+    """ "UAVs n", and how many are alive once one has failed (the video's and the viewer's status)."""
+    live = int(tk.alive.sum()) if tk.has("alive") else n
+    return f"UAVs {n}" + ("" if live == n else f" ({live} alive)")
 
 
 def legend_entries(n: int, faults: bool = False) -> list[tuple[str, str, Any]]:

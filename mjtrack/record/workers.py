@@ -319,9 +319,9 @@ class Recorders(TickConsumer):
         # Pickled once for every worker; protocol 5 writes each array's buffer in
         # one piece (protocol 4, the default, went through a bytes copy: 2.4x the
         # time, about 12 ms a batch at N = 1024). recv() reads any protocol.
-        data = ForkingPickler.dumps(("ticks", ticks), protocol=5)
         if self._interrupted:  # (the replies can no longer be read: close() stops the workers)
             return
+        data = ForkingPickler.dumps(("ticks", ticks), protocol=5)
         for name, (conn, proc) in self._workers.items():
             # At most one batch in flight per worker: wait for the last one to be
             # written (its "ack") before sending this one, so a hard kill loses at

@@ -108,17 +108,16 @@ def warn_of_settings(scenario: Any) -> None:
             SettingWarning,
             stacklevel=3,
         )
-    unused = []
+    idle: list[tuple[Any, Any, str, str, str]] = []  # (values, model, section, key ignored, the setting)
     if wind.turbulence == "none":
-        unused += [f"wind.{k}" for k in ("turbulence_intensity_mps", "scale_length_m")
-                   if getattr(wind, k) != WindSection.model_fields[k].default]  # fmt: skip
+        idle += [(wind, WindSection, "wind", k, 'wind.turbulence = "none"')
+                 for k in ("turbulence_intensity_mps", "scale_length_m")]  # fmt: skip
     if mj.airframe == "servo":
-        unused += [f"mujoco.{k}" for k in ("bank_limit_rad", "roll_rate_limit_rps", "roll_tau_s")
-                   if getattr(mj, k) != MujocoSection.model_fields[k].default]  # fmt: skip
-    if unused:
-        why = {"wind": 'wind.turbulence = "none"', "mujoco": 'mujoco.airframe = "servo"'}
-        for key in unused:
-            warnings.warn(f"{src}: {key}: has no effect with {why[key.split('.')[0]]}", SettingWarning, stacklevel=3)
+        idle += [(mj, MujocoSection, "mujoco", k, 'mujoco.airframe = "servo"')
+                 for k in ("bank_limit_rad", "roll_rate_limit_rps", "roll_tau_s")]  # fmt: skip
+    for values, section, name, key, setting in idle:
+        if getattr(values, key) != section.model_fields[key].default:  # (a default written out stays quiet)
+            warnings.warn(f"{src}: {name}.{key}: has no effect with {setting}", SettingWarning, stacklevel=3)
 
 
 class MujocoPlant:
