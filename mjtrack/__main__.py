@@ -19,6 +19,9 @@ def main() -> int:
     gc.disable()
     try:
         from .cli import main as cli_main
+    except KeyboardInterrupt:  # Ctrl-C while the command starts: as one between ticks
+        sys.stderr.write("error: interrupted\n")
+        return 130
     finally:
         gc.freeze()
         if collecting:

@@ -453,6 +453,43 @@ def test_sigterm_finalises_and_exits_143(tmp_path, to):
     assert sum(1 for _ in iter_ticks(tmp_path / "run.mcap")) == end.ticks
 
 
+def test_a_ctrl_c_that_a_library_turned_into_its_own_error_is_an_interrupt(monkeypatch, capsys):
+    """Ctrl-C during a C extension's import (``import mujoco`` at a command's
+    start) surfaces as an ImportError raised from the KeyboardInterrupt: it is
+    an interrupt (130), not an internal error."""
+
+    def cut_import(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as e:
+            raise ImportError("initialization of _functions raised unreported exception") from e
+
+    monkeypatch.setattr("mjtrack.cli.app", cut_import)
+    rc, _, err = run_cli(["scenario", EX1], capsys)
+    assert_one_line_error(rc, err, code=130)
+    assert err.strip() == "error: interrupted"
+
+
+def test_a_ctrl_c_while_the_command_starts_exits_130(tmp_path):
+    """SIGINT while the console script is still importing the CLI (here: as it
+    imports typer): one line, status 130, no traceback."""
+    script = tmp_path / "start.py"
+    script.write_text(
+        "import sys, builtins\n"
+        "real = builtins.__import__\n"
+        "def imp(name, *a, **k):\n"
+        "    if name == 'typer':\n"
+        "        import signal; signal.raise_signal(signal.SIGINT)\n"
+        "    return real(name, *a, **k)\n"
+        "builtins.__import__ = imp\n"
+        "from mjtrack.__main__ import main\n"
+        "sys.exit(main())\n"
+    )
+    p = subprocess.run([sys.executable, str(script), "scenario", str(EX1)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 130, p.stderr
+    assert p.stderr.strip() == "error: interrupted", p.stderr
+
+
 RECORD_SCRIPT = textwrap.dedent("""
     import os, sys, mjtrack
     from mjtrack.record import Recorders

@@ -66,6 +66,19 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise RunInterrupted(signum)
 
 
+def _caused_by_interrupt(e: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``e``'s chain of causes (a C extension's
+    import cut short by Ctrl-C raises ImportError from it)."""
+    seen: set[int] = set()
+    cur: BaseException | None = e
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
 def _usage_line(e: TyperException) -> str:
     ctx = getattr(e, "ctx", None)
     where = f" (see {ctx.command_path} --help)" if ctx is not None else ""
@@ -115,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {what}{e.strerror or e}", err=True)
         return 2
     except Exception as e:
+        if _caused_by_interrupt(e):  # a Ctrl-C that a library turned into its own error (an import cut short)
+            typer.echo("error: interrupted", err=True)
+            return 130
         if os.environ.get("MJTRACK_DEBUG"):
             raise
         typer.echo(f"error: internal: {type(e).__name__}: {e} (set MJTRACK_DEBUG=1 for a traceback)", err=True)
