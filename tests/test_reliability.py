@@ -603,6 +603,51 @@ def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap"]
 
 
+def _damaged_copy(log: Path, dst: Path, chunk: int) -> None:
+    """``log`` with one bit flipped in the middle of its ``chunk``-th chunk (bit rot)."""
+    from mcap.reader import make_reader
+
+    with open(log, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = bytearray(log.read_bytes())
+    c = chunks[chunk]
+    data[c.chunk_start_offset + c.chunk_length // 2] ^= 0x10
+    dst.write_bytes(bytes(data))
+
+
+def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
+    """A bit flipped inside a chunk (where zstd alone often decodes it to other
+    numbers): ``recover`` keeps the ticks before the damaged chunk, copies none
+    of it, warns and keeps the .partial; ``analyze`` of a complete log with the
+    same damage fails in one line. Read back with the ``mcap`` package's reader."""
+    from mcap.reader import make_reader
+
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EX1).with_overrides({"run.duration_s": 10.0})
+    (tmp_path / "run").mkdir()
+    mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path / "run", ("mcap",))])
+    log = tmp_path / "run" / "run.mcap"
+
+    def messages(path):
+        with open(path, "rb") as f:
+            return {(c.topic, m.log_time, m.sequence): m.data for _, c, m in make_reader(f).iter_messages()}
+
+    whole = messages(log)
+    part = tmp_path / "run.mcap.partial"
+    _damaged_copy(log, part, chunk=2)
+    rc, out, err = run_cli(["recover", part], capsys)
+    assert rc == 0 and "recovered 50 ticks" in out, (out, err)
+    assert err.startswith(f"warning: {part}: damaged before its end (") and "run.mcap.partial is kept" in err
+    assert part.exists()  # (the rest of the file is after the damage)
+    got = messages(tmp_path / "run.mcap")
+    assert got and all(whole[k] == v for k, v in got.items())  # nothing changed slipped through
+    _damaged_copy(log, tmp_path / "bad.mcap", chunk=2)
+    rc, _, err = run_cli(["analyze", tmp_path / "bad.mcap", "--out", tmp_path / "an"], capsys)
+    assert_one_line_error(rc, err)
+    assert "bad.mcap: unreadable after t =" in err and "crc" in err.lower()
+
+
 # -- numerical divergence ------------------------------------------------------------------------------------
 def _nan_after(monkeypatch, k_bad: int):
     """Make the sensors return NaN from tick k_bad on (a stand-in for a diverging run)."""

@@ -16,7 +16,7 @@ import os
 import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
@@ -63,7 +63,8 @@ def _reader(f: IO[bytes]) -> tuple[Any, bool]:
     from mcap_protobuf.decoder import DecoderFactory
 
     try:
-        r = SeekingReader(f, decoder_factories=[DecoderFactory()])
+        # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
+        r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         if r.get_summary() is not None:
             return r, True
     except Exception:  # mcap raises assorted errors on a truncated footer
@@ -83,7 +84,7 @@ def _stream_messages(f: IO[bytes], topics: set[str]) -> Iterator[tuple[Any, Any,
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     decoders: dict[int, Any] = {}
-    for rec in StreamReader(f).records:
+    for rec in StreamReader(f, validate_crcs=True).records:
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
@@ -304,17 +305,32 @@ def iter_ticks(path: str | Path) -> Iterator[Any]:
         yield from b
 
 
-def recover_log(src: str | Path, dst: str | Path) -> int:
+class Recovered(NamedTuple):
+    """What :func:`recover_log` rebuilt: the ticks, and why it stopped before
+    the end of the file if the file is damaged there (None: it was only cut
+    short, as a killed run leaves it)."""
+
+    ticks: int
+    damage: str | None
+
+
+def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     """Rebuild an indexed MCAP ``dst`` from a log cut short (``run.mcap.partial``):
-    every record up to the damage, the numeric topics trimmed to the ticks
-    every one of them holds, and an ``mjtrack.end`` record saying the run did
-    not complete (unless the log has one). Returns the ticks recovered.
+    every record up to the end that reached the disk, or up to the first
+    damaged chunk (its CRC checked: a changed byte is not copied as data),
+    the numeric topics trimmed to the ticks every one of them holds, and an
+    ``mjtrack.end`` record saying the run did not complete (unless the log
+    has one).
 
     ``src`` is left as it is until ``dst`` is complete: ``dst`` is written
     through ``DST.recovering``, not ``DST.partial``, which for the default
     ``dst`` is ``src`` itself (a recovery that failed, on a full disk say,
     would have destroyed the only copy). Then ``src``, if it is ``dst``'s
-    ``.partial``, is removed: ``dst`` supersedes it."""
+    ``.partial`` and was only cut short, is removed: ``dst`` supersedes it.
+    A damaged ``src`` is kept (it holds the records after the damage)."""
+    import struct
+
+    from mcap.exceptions import EndOfFile
     from mcap.records import Attachment, Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
@@ -328,9 +344,10 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
     messages: list[Any] = []
     meta: list[Any] = []
     atts: list[Any] = []
+    damage: str | None = None
     with f:
         try:
-            for rec in StreamReader(f, skip_magic=False).records:
+            for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
@@ -341,8 +358,10 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
                     meta.append(rec)
                 elif isinstance(rec, Attachment):
                     atts.append(rec)
-        except Exception:  # the damaged end of the file
+        except (EndOfFile, struct.error):  # the end a killed run did not write
             pass
+        except Exception as e:  # damage before the end: a chunk's CRC, its compressed bytes, a record's framing
+            damage = f"{type(e).__name__}: {e}".rstrip(": ")
     if not any(m.name == "mjtrack" for m in meta):
         raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
     times: dict[int, list[int]] = {cid: [] for cid, ch in channels.items() if ch.topic in NUMERIC_TOPICS}
@@ -377,6 +396,6 @@ def recover_log(src: str | Path, dst: str | Path) -> int:
         w.finish()
         out.flush()
         os.fsync(out.fileno())  # (on the disk before the rename and before its source is removed)
-    if src.resolve() == partial_path(dst).resolve():
+    if damage is None and src.resolve() == partial_path(dst).resolve():
         src.unlink()
-    return ticks
+    return Recovered(ticks, damage)

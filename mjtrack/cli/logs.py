@@ -276,8 +276,13 @@ def recover(
         fail(f"--out: {out}: would overwrite the log being recovered")
     prepare_out(out.parent, "--out")
     try:
-        ticks = recover_log(log, out)
+        ticks, damage = recover_log(log, out)
     except LogError as e:
         fail(str(e))
+    if damage is not None:
+        typer.echo(
+            f"warning: {log}: damaged before its end ({damage}): the ticks from there on are lost; {log.name} is kept",
+            err=True,
+        )
     gone = "" if log.exists() else f" (it replaces {log.name}, now removed)"
     typer.echo(f"{log}: recovered {ticks} ticks\n  wrote {out}{gone}")
