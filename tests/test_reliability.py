@@ -175,6 +175,28 @@ def test_bad_output_directories(tmp_path, capsys):
         assert why in err and "--allow-large" not in err, err
 
 
+def test_a_run_into_an_earlier_runs_directory_leaves_nothing_of_it(tmp_path, capsys):
+    """A MuJoCo run with its logs, then a kinematic run without them into the
+    same DIR: the earlier log, Rerun file and model.xml are gone (they would
+    sit beside the new summary looking like its own), and the warning says so."""
+    import json
+
+    out = tmp_path / "o"
+    rc, _, err = run_cli(["run", EX1, "--duration", "1", "--seed", "7", "--out", out], capsys)
+    assert rc == 0, err
+    assert {"run.mcap", "run.rrd", "model.xml", "summary.json"} <= {p.name for p in out.iterdir()}
+    (out / "run.mp4.partial").write_bytes(b"left by a video cut short")
+    (out / "notes.txt").write_text("the user's own")
+    args = ["run", EX1, "--plant", "kinematic", "--duration", "1", "--seed", "8", "--no-mcap", "--no-rerun"]
+    rc, _, err = run_cli([*args, "--out", out], capsys)
+    assert rc == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "scenario.toml", "summary.json"]
+    assert err.startswith(f"warning: {out}: removed an earlier run's ")
+    for name in ("summary.json", "model.xml", "run.mcap", "run.rrd", "run.mp4.partial"):
+        assert name in err
+    assert json.loads((out / "summary.json").read_text())["seed"] == 8
+
+
 def test_a_refused_run_leaves_no_directory_of_its_own(tmp_path, capsys):
     out = tmp_path / "a" / "b"
     rc, _, err = run_cli(["run", EX1, "--duration", "1e8", "--plant", "kinematic", "--out", out], capsys)

@@ -136,10 +136,15 @@ def test_bad_grid_is_one_line_before_running(tmp_path, capsys):
 
 
 def test_a_grid_point_or_plant_given_twice_is_refused(tmp_path, capsys):
-    """Two alike would share run ids: one file, counted twice in the tables."""
+    """Two alike would share run ids: one file, counted twice in the tables. And
+    what the sweep sets itself (no plant, each run's seed and, with --duration,
+    its duration) is refused: grid values that never ran would sit in the tables."""
     base = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--duration", "2", "--out", str(tmp_path / "s")]
     for extra, words in (
-        (["--plant", "kinematic,kinematic"], "--plant: plant: kinematic is given twice"),
+        (["--plant", "kinematic,kinematic"], "--plant: kinematic is given twice"),
+        (["--plant", ","], "--plant: no plant given"),
+        (["--grid", "run.seed=1,2"], "grid: run.seed: each run's seed comes from --seeds"),
+        (["--grid", "run.duration_s=3,4"], "grid: run.duration_s: --duration (sweep.duration_s) sets every run's"),
         (["--grid", "comms.packet_loss=0.5,0.5"], "--grid: comms.packet_loss: the value 0.5 is given twice"),
         (["--grid", "comms.packet_loss=0,1.5"], "(at the grid point comms.packet_loss=1.5)"),
     ):

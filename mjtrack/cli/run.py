@@ -90,6 +90,7 @@ def run(
     recording = out is not None and (mcap or rerun or video)
     check_budget(s, plant, recording, out, allow_large)
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
+        _clear_earlier_run(out)
         repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"
         text = s.text  # (a scenario.toml run again: its own first line replaced, not piled up)
         text = text.split("\n", 1)[1] if text.startswith("# ran on the ") else text
@@ -108,6 +109,27 @@ def run(
         raise
     bar.close()
     print_summary(summary, s.network.comm_range_m, s.network.safety_distance_m, out, files, command_seconds())
+
+
+#: What ``mjtrack run --out DIR`` may write into DIR (and the ``.partial`` of each).
+RUN_OUTPUTS = ("summary.json", "scenario.toml", "model.xml", "run.mcap", "run.rrd", "run.mp4", "run.png")
+
+
+def _clear_earlier_run(out: Path) -> None:
+    """Remove an earlier run's outputs from ``out`` before this run writes its
+    own: a file this run does not write (a log it was told not to record, a
+    video, the kinematic plant's missing model.xml) would otherwise stay beside
+    this run's summary, and a run that fails would leave the earlier summary
+    beside its scenario.toml."""
+    gone = []
+    for name in RUN_OUTPUTS:
+        for f in (out / name, partial_path(out / name)):
+            if f.is_file():
+                f.unlink()
+                if name != "scenario.toml":  # (written again at once: not worth a word)
+                    gone.append(f.name)
+    if gone:
+        warn(f"{out}: removed an earlier run's {', '.join(gone)}")
 
 
 def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: Any, bar: RunProgress) -> Any:

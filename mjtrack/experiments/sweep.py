@@ -98,7 +98,7 @@ def _refuse_repeats(values: list[Any], source: str, key: str) -> None:
     """A plant or grid value given twice: the same runs twice (one file, two rows in the tables)."""
     twice = [v for i, v in enumerate(values) if v in values[:i]]
     if twice:
-        what = f"{twice[0]}" if key == "plant" else f"the value {twice[0]!r}"
+        what = f"{twice[0]}" if not key else f"the value {twice[0]!r}"  # (no key: the plants)
         raise ScenarioError(source, key, f"{what} is given twice")
 
 
@@ -228,11 +228,13 @@ class Sweep:
         if kind == "fidelity":
             plants = ("mujoco",)
         if seeds < 1:
-            raise ScenarioError("--seeds", "seeds", f"must be >= 1, got {seeds}")
+            raise ScenarioError("--seeds", "", f"must be >= 1, got {seeds}")
+        if not plants:
+            raise ScenarioError("--plant", "", f"no plant given, choose from {', '.join(PLANTS)}")
         for p in plants:
             if p not in PLANTS:
-                raise ScenarioError("--plant", "plant", f"unknown plant {p!r}, choose from {', '.join(PLANTS)}")
-        _refuse_repeats(list(plants), "--plant", "plant")
+                raise ScenarioError("--plant", "", f"unknown plant {p!r}, choose from {', '.join(PLANTS)}")
+        _refuse_repeats(list(plants), "--plant", "")
         self.scenario, self.seeds, self.grid, self.plants = scenario, int(seeds), list(grid), list(plants)
         for key, vals in self.grid:  # (a recipe's grid: the command line's is checked as it is parsed)
             _refuse_repeats(vals, scenario.source, f"sweep.grid.{key}")
@@ -242,6 +244,17 @@ class Sweep:
         if len(set(names)) != len(names):
             raise ScenarioError(scenario.source, "sweep.variants", f"names a variant twice: {names}")
         keys = [k for k, _ in self.grid]
+        # Keys the sweep sets itself would be overridden in every run: refused, not recorded as if they ran.
+        swept = [("grid", k) for k in keys] + [(f"variant {n}", k) for n, o in self.variants for k in o]
+        for where, k in swept:
+            if k == "run.seed":
+                raise ScenarioError(
+                    scenario.source, f"{where}: run.seed", "each run's seed comes from --seeds (sweep.seeds)"
+                )
+            if k == "run.duration_s" and duration_s is not None:
+                raise ScenarioError(
+                    scenario.source, f"{where}: run.duration_s", "--duration (sweep.duration_s) sets every run's"
+                )
         combos = [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in self.grid))]
         #: (variant name, grid values) of each grid point, variant-major
         self.points = [(n, p) for n, _ in (self.variants or [("", {})]) for p in combos]
@@ -443,7 +456,7 @@ def _executor(engine: str, workers: int, address: str | None):
                 pass
 
         return _Ray()
-    raise ScenarioError("--engine", "engine", f"unknown engine {engine!r}, choose from {', '.join(ENGINES)}")
+    raise ScenarioError("--engine", "", f"unknown engine {engine!r}, choose from {', '.join(ENGINES)}")
 
 
 def run_sweep(
