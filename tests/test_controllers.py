@@ -194,6 +194,28 @@ def test_the_filter_turns_two_head_on_uavs_apart():
     assert active.all() and np.abs(out.w).min() > 0.1  # both turn
 
 
+def test_the_filter_predicts_ground_paths_in_a_wind():
+    """Speed and heading are air-relative in a wind, the neighbours' p over the
+    ground: each UAV's own path drifts with the air. Two UAVs in trail 80 m
+    apart at the same airspeed and heading in a 10 m/s tailwind keep their
+    distance (silent, as in still air); the one behind at 30 m/s against 20
+    m/s closes to 40 m in 4 s (inside r + margin = 60 m): it acts."""
+    wind = np.array([10.0, 0.0])
+    q = np.array([[0.0, 0.0], [80.0, 0.0]])
+    theta = np.zeros(2)
+    ctl = _controller(q, b=0.0)
+    g = proximity_graph(q, 350.0)
+    x_hat = np.tile([2000.0, 0.0, 25.0, 0.0], (2, 1))
+    for speed, acts in ((np.array([25.0, 25.0]), [False, False]), (np.array([30.0, 20.0]), [True, True])):
+        p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1) + wind
+        cmd = ctl(q, p, speed, theta, x_hat, g)
+        cmd = cmd._replace(a=np.zeros(2), w=np.zeros(2))  # (hold speed and heading: the barrier alone decides)
+        out, active = _filter()(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
+        assert active.tolist() == acts, speed
+        if acts[0]:
+            assert out.a[0] < 0.0 or abs(out.w[0]) > 0.0  # the one behind slows or turns away
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
 def test_the_safety_layer_keeps_r_on_the_16_uav_grid(plant):

@@ -310,8 +310,9 @@ def _safety_filter():
 def test_compiled_safety_filter_equals_numpy(rng, n):
     """The look-ahead filter's kernel against its numpy path, bit for bit: random
     teams (some UAVs filtered), none linked (silent), all within 100 m (every
-    barrier at risk, few commands that clear), neighbours exactly R apart; and
-    nominal commands that are candidates (exact ties)."""
+    barrier at risk, few commands that clear), neighbours exactly R apart; in
+    a wind (ground and air velocities differ); and nominal commands that are
+    candidates (exact ties)."""
     saf = _safety_filter()
     seen = set()
     for name, q in _layouts(rng, n):
@@ -322,6 +323,8 @@ def test_compiled_safety_filter_equals_numpy(rng, n):
             theta = rng.uniform(-np.pi, np.pi, n)
             speed = rng.uniform(20.0, 30.0, n)
             p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+            if rep == 1:  # in a wind: air-relative speed and heading, ground velocity p (a drift in each path)
+                p = p + rng.normal(0, 5, 2) + rng.normal(0, 0.5, (n, 2))
             cmd = ctl(q, p, speed, theta, np.tile([600.0, 300.0, 20.0, 0.0], (n, 1)), g)
             if rep == 2:  # nominal commands among the candidates': ties in the distance from nominal
                 cmd = cmd._replace(a=rng.choice([-5.0, 0.0, 5.0], n), w=rng.choice([-0.3, 0.0, 0.15, 0.3], n))

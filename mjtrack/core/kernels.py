@@ -676,12 +676,12 @@ def _sqrt_exceeds(x2: float, bound: float) -> bool:
 @_jit_inline
 def _own_path(
     x: float, y: float, v: float, ct: float, st: float, a: float, ch: float, sh: float, dt: float, v_lo: float,
-    v_hi: float, zx: np.ndarray, zy: np.ndarray,
+    v_hi: float, dx: float, dy: float, zx: np.ndarray, zy: np.ndarray,
 ) -> None:  # fmt: skip
     """One UAV's predicted positions under a constant (a, w) into zx, zy (S,), m:
     :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding).
     (x, y, v): its position and speed now; (ct, st): cos and sin of its
-    heading; (ch, sh): of half a step's turn, w dt / 2."""
+    heading; (ch, sh): of half a step's turn, w dt / 2; (dx, dy): its drift."""
     h = 0.5 * dt
     tc, ts = ch * ch - sh * sh, 2.0 * sh * ch
     hx, hy = ct * ch - st * sh, ct * sh + st * ch
@@ -690,7 +690,8 @@ def _own_path(
         step = h * (v + v_next)
         x = x + step * hx
         y = y + step * hy
-        zx[s], zy[s] = x, y
+        t = dt * (s + 1.0)
+        zx[s], zy[s] = x + t * dx, y + t * dy
         v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
 
 
@@ -724,7 +725,8 @@ def _shortfall(
 
 @_jit
 def _lookahead(
-    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
+    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, drift: np.ndarray, cmd_a: np.ndarray,
+    cmd_w: np.ndarray,
     ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
     a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
     r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
@@ -812,7 +814,8 @@ def _lookahead(
             continue
         ct, st = math.cos(theta[i]), math.sin(theta[i])
         ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
-        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, zx, zy)
+        dx, dy = drift[i, 0], drift[i, 1]
+        _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, dx, dy, zx, zy)
         bad = 0.0
         for k in range(m):
             e = side_link[lo + k]
@@ -866,7 +869,8 @@ def _lookahead(
             for s in range(steps):
                 x = x + a_step[ia, s] * w_hx[iw, s]
                 y = y + a_step[ia, s] * w_hy[iw, s]
-                cx_[c, s], cy_[c, s] = x, y
+                t = dt * (s + 1.0)
+                cx_[c, s], cy_[c, s] = x + t * dx, y + t * dy
             n_tried = o + 1
             part[c], done[c] = 0.0, m
             for t in range(m):
@@ -919,6 +923,7 @@ def lookahead_filter(
     p: np.ndarray,
     speed: np.ndarray,
     theta: np.ndarray,
+    drift: np.ndarray,
     cmd_a: np.ndarray,
     cmd_w: np.ndarray,
     a: np.ndarray,
@@ -947,7 +952,8 @@ def lookahead_filter(
     candidates, every a of a_set with every w of w_set (in that order, a
     major), by branch and bound.
 
-    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad; cmd_a, cmd_w: (N,) the
+    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad (air-relative);
+    drift: (N, 2) ground minus air velocity, m/s; cmd_a, cmd_w: (N,) the
     nominal command, m/s^2, rad/s; dq (L, 2), dist (L,): q_b - q_a and its
     length, m; initial: (L,) bool, the links of G_0; scale: the spans of a and
     w that weigh the distance from nominal; r_safe, R_safe: r + margin and R -
@@ -961,7 +967,7 @@ def lookahead_filter(
     out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
         np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
         np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
-        np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
+        np.ascontiguousarray(drift, dtype=float), np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
         np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
         r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,

@@ -8,9 +8,11 @@ radius 70-100 m. This filter is a sampled-data, look-ahead barrier, local
 and vectorised over UAVs:
 
 1. Each UAV i predicts its own motion over ``horizon_s`` under a command held
-   constant (the unicycle of Eq. (10), speed clipped to its limits) and each
-   neighbour j's as a straight line at its current velocity p_j (what j
-   broadcasts; j's own filter reacts too). The barrier for a pair is its
+   constant (the unicycle of Eq. (10), speed clipped to its limits, flown
+   through the air and carried by it: plus its drift p_i - p_v,i (cos theta_i,
+   sin theta_i), the wind as its ground and air velocities give it) and each
+   neighbour j's as a straight line at its current ground velocity p_j (what
+   j broadcasts; j's own filter reacts too). The barrier for a pair is its
    predicted distance staying above ``r + margin_m`` at every sample, and for
    a link of G_0 below ``R - margin_m``.
 2. If the nominal command (the controller's, within the input limits) keeps
@@ -89,11 +91,17 @@ class SafetyFilter:
         self.stretch = self.R_safe - 0.5 * self.u_max * self.H_link**2
 
     def _own_paths(
-        self, q: np.ndarray, speed: np.ndarray, theta: np.ndarray, a: np.ndarray, w: np.ndarray
+        self, q: np.ndarray, speed: np.ndarray, theta: np.ndarray, a: np.ndarray, w: np.ndarray, drift: np.ndarray
     ) -> np.ndarray:
         """Predicted positions (2, S, ...), x then y in m, at the samples t =
         dt, 2 dt, ... under constant a, w (arrays broadcastable with speed and
-        theta; q is (U, 2) and broadcasts along their first axis).
+        theta; q and drift are (U, 2) and broadcast along their first axis).
+
+        The unicycle flies through the air (speed and theta are air-relative
+        in a wind) and the air carries it: the path is the air path plus
+        ``drift`` t, the ground velocity minus the air velocity now (the wind,
+        and any side-slip), held over the horizon as the neighbours' ground
+        velocities are.
 
         Midpoint steps of the unicycle (Eq. (10), speed clipped): the heading
         at the step's midpoint is a unit vector that a constant turn rate
@@ -114,14 +122,27 @@ class SafetyFilter:
         hy = np.broadcast_to(ct * sh + st * ch, shape)
         col = q.shape[:1] + (1,) * (len(shape) - 1)
         x, y = q[:, 0].reshape(col), q[:, 1].reshape(col)
+        dx, dy = drift[:, 0].reshape(col), drift[:, 1].reshape(col)
         out = np.empty((2, self.steps, *shape))
         lo, hi = self.v_lim
         for s in range(self.steps):
             v_next = np.minimum(np.maximum(v + a * self.dt, lo), hi)
             step = h * (v + v_next)
-            x = out[0, s] = x + step * hx
-            y = out[1, s] = y + step * hy
+            x = x + step * hx
+            y = y + step * hy
+            t = self.dt * (s + 1.0)
+            out[0, s] = x + t * dx  # (a zero drift adds exactly nothing)
+            out[1, s] = y + t * dy
             v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
+        return out
+
+    @staticmethod
+    def drift(p: np.ndarray, speed: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """(N, 2) ground velocity p minus air velocity speed (cos theta, sin
+        theta), m/s: the wind at each UAV as its own air data and ground track
+        give it (zero to the bit on the kinematic plant, whose p is computed
+        the same way)."""
+        out: np.ndarray = p - speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1)
         return out
 
     def _violation(
@@ -213,7 +234,8 @@ class SafetyFilter:
         from . import kernels  # (numba: loaded by large teams only)
 
         a, w, active, changed = kernels.lookahead_filter(
-            q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist, initial_mask,
+            q, p, speed, theta, self.drift(p, speed, theta), cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist,
+            initial_mask,
             a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
             r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,
             link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=self.close2, stretch=self.stretch,
@@ -251,7 +273,8 @@ class SafetyFilter:
         uavs = np.bincount(side, minlength=n).nonzero()[0]
         rows = np.empty(n, np.intp)  # each UAV's row in ``uavs`` (a gather: no sort)
         rows[uavs] = np.arange(uavs.size)
-        nominal = self._own_paths(q[uavs], speed[uavs], theta[uavs], cmd.a[uavs], cmd.w[uavs])  # (2, S, U)
+        drift = self.drift(p, speed, theta)
+        nominal = self._own_paths(q[uavs], speed[uavs], theta[uavs], cmd.a[uavs], cmd.w[uavs], drift[uavs])  # (2, S, U)
         row = rows[side]
         viol = self._violation(nominal[..., None], row, straight[:, :, other], d0, init)[:, 0]  # (E,)
         bad = np.bincount(side, weights=viol, minlength=n)
@@ -262,7 +285,9 @@ class SafetyFilter:
         sel = (bad[side] > 0).nonzero()[0]
         rows[who] = np.arange(who.size)
         row = rows[side[sel]]  # each selected link's UAV, as a row of ``who``
-        own = self._own_paths(q[who], speed[who][:, None], theta[who][:, None], self.cand_a[None], self.cand_w[None])
+        own = self._own_paths(
+            q[who], speed[who][:, None], theta[who][:, None], self.cand_a[None], self.cand_w[None], drift[who]
+        )
         cand_viol = self._violation(own, row, straight[:, :, other[sel]], d0[sel], init[sel])  # (E, C)
         n_c = self.cand_a.size
         total = np.bincount((row[:, None] * n_c + np.arange(n_c)).ravel(), cand_viol.ravel(), who.size * n_c)
@@ -271,7 +296,7 @@ class SafetyFilter:
             np.abs(self.cand_a[None] - cmd.a[who, None]) / self._scale[0]
             + np.abs(self.cand_w[None] - cmd.w[who, None]) / self._scale[1]
         )
-        best = np.argmin(total * 100.0 + dist, axis=1)  # 1 cm of shortfall outweighs any distance from nominal
+        best = np.argmin(total * 100.0 + dist, axis=1)  # 2 cm of shortfall outweigh any distance from nominal (<= 2)
         improve = total[np.arange(who.size), best] < bad[who]
         a, w = cmd.a.copy(), cmd.w.copy()
         chosen = who[improve]
