@@ -967,7 +967,8 @@ def lookahead_filter(
     out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
         np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
         np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
-        np.ascontiguousarray(drift, dtype=float), np.ascontiguousarray(cmd_a, dtype=float), np.ascontiguousarray(cmd_w, dtype=float),
+        np.ascontiguousarray(drift, dtype=float), np.ascontiguousarray(cmd_a, dtype=float),
+        np.ascontiguousarray(cmd_w, dtype=float),
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
         np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
         r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
