@@ -81,6 +81,18 @@ BAD = {
         "target.initial_position_m",
     ),
     "tiny physics step": (GOOD + "\n[timing]\nphysics_timestep_s = 1e-300\n", "timing"),
+    "safety margin that crosses the barriers": (
+        GOOD.replace("[control]\n", '[control]\nsafety = "lookahead"\nsafety_margin_m = 150.0\n'),
+        "control.safety_margin_m: must be below (R - r) / 2 = 150 m",
+    ),
+    "safety horizon between samples": (
+        GOOD.replace("[control]\n", '[control]\nsafety = "lookahead"\nsafety_horizon_s = 0.74\n'),
+        "control.safety_horizon_s: must be a multiple of the filter's 0.5 s sample step",
+    ),
+    "long duration off the tick grid": (
+        GOOD.replace("duration_s = 60.0", "duration_s = 100000.05"),
+        "run.duration_s: must be a positive integer multiple",
+    ),
     "huge grid": (
         GOOD[: GOOD.index("[uavs]")] + "[uavs]\ngrid = { count = 1000000000, spacing_m = 150.0 }\n",
         "uavs.grid.count",

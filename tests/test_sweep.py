@@ -126,6 +126,18 @@ def test_resume_skips_finished_runs(tmp_path):
         run_sweep(small_sweep(3), tmp_path, engine="serial", progress=False)
 
 
+def test_grid_values_may_be_lists():
+    """--grid splits at the commas outside brackets and quotes: list values sweep too."""
+    grid = parse_grid(["control.accel_limits_mps2=[-5,5],[-3, 3]", 'estimation.shadow=["local","icf"],[]', "a.b=1,2"])
+    assert grid == [
+        ("control.accel_limits_mps2", [[-5, 5], [-3, 3]]),
+        ("estimation.shadow", [["local", "icf"], []]),
+        ("a.b", [1, 2]),
+    ]
+    sw = Sweep(mjtrack.load_scenario(EXAMPLES[0]), 1, grid[:1], ["kinematic"])
+    assert [s.control.accel_limits_mps2 for s in sw.point_scenarios] == [(-5.0, 5.0), (-3.0, 3.0)]
+
+
 def test_bad_grid_is_one_line_before_running(tmp_path, capsys):
     with pytest.raises(ScenarioError, match="estimation.consensus_gain"):
         Sweep(mjtrack.load_scenario(EXAMPLES[0]), 2, parse_grid(["estimation.consensus_gain=0,-1"]))

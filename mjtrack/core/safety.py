@@ -39,7 +39,10 @@ import numpy as np
 from .control import ControlCommand
 from .network import DENSE_MAX_N, Graph
 
-__all__ = ["SafetyFilter"]
+__all__ = ["SafetyFilter", "SAMPLE_STEP_S"]
+
+#: The filter's sampling step along its horizon, s (the horizon is a whole number of them).
+SAMPLE_STEP_S = 0.5
 
 
 class SafetyFilter:
@@ -63,7 +66,7 @@ class SafetyFilter:
         turn_rate_limits: tuple[float, float],
         speed_limits: tuple[float, float],
         horizon_s: float = 4.0,
-        dt_s: float = 0.5,
+        dt_s: float = SAMPLE_STEP_S,
         margin_m: float = 10.0,
         link_horizon_s: float = 1.0,
     ):

@@ -72,8 +72,29 @@ def run_seed(base_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(index)]).generate_state(1, np.uint32)[0])
 
 
+def _split_values(text: str) -> list[str]:
+    """``V1,V2,...`` split at the commas outside brackets and quotes, so a value
+    may be a TOML list: ``[-5,5],[-3,3]`` -> ``["[-5,5]", "[-3,3]"]``."""
+    out, depth, quote, start = [], 0, "", 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(text[start:i])
+            start = i + 1
+    out.append(text[start:])
+    return out
+
+
 def parse_grid(items: Iterable[str], source: str = "--grid") -> list[tuple[str, list[Any]]]:
-    """``["a.b=1,2", "c.d=x,y"]`` -> ``[("a.b", [1, 2]), ("c.d", ["x", "y"])]`` (values as TOML)."""
+    """``["a.b=1,2", "c.d=x,y"]`` -> ``[("a.b", [1, 2]), ("c.d", ["x", "y"])]`` (values as
+    TOML; a list value in brackets: ``"e.f=[1,2],[3,4]"``)."""
     out: list[tuple[str, list[Any]]] = []
     for item in items:
         key, sep, vals = item.partition("=")
@@ -81,7 +102,7 @@ def parse_grid(items: Iterable[str], source: str = "--grid") -> list[tuple[str, 
         if not sep or not key or not vals.strip():
             raise ScenarioError(source, key or item, "expected KEY=V1,V2,...")
         parsed = []
-        for v in vals.split(","):
+        for v in _split_values(vals):
             v = v.strip()
             try:
                 parsed.append(tomllib.loads(f"v = {v}")["v"])

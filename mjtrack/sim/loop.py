@@ -50,7 +50,7 @@ from ..core.sensing import Detector, PositionSensor
 from .plants import Plant, PlantState, make_plant
 from .provenance import versions
 from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
-from .scenario import Scenario
+from .scenario import Scenario, is_whole_ticks
 from .summary import SummaryMetrics
 
 __all__ = [
@@ -145,7 +145,7 @@ class Simulation:
         T = scenario.timing.sensor_period_s
         dur = scenario.run.duration_s
         self.n_ticks = round(dur / T)
-        if self.n_ticks < 1 or abs(self.n_ticks * T - dur) > 1e-6 * max(1.0, dur):
+        if not is_whole_ticks(dur, T):
             raise ValueError(f"duration {dur} s is not a positive multiple of the sensor period {T} s")
         self.T = T
         warn_of_faults_beyond(scenario, self.n_ticks)

@@ -570,6 +570,14 @@ class Scenario(_Section):
 
 
 # ---------------------------------------------------------------------- checks
+def is_whole_ticks(duration_s: float, T: float) -> bool:
+    """Whether a duration is a whole, positive number of periods T: to a
+    millionth of a tick (plus the division's rounding at a billion ticks), not
+    to a fraction of the duration (that let 100000.05 s run as 100000.0 s)."""
+    d = duration_s / T
+    return round(d) >= 1 and abs(d - round(d)) <= 1e-6 + 1e-12 * d
+
+
 def _check(s: Scenario) -> None:
     src = s.source
     net, tim, ctl, est, uav = s.network, s.timing, s.control, s.estimation, s.uavs
@@ -595,6 +603,18 @@ def _check(s: Scenario) -> None:
         )
     if not r < R:
         fail("network.comm_range_m", f"must be larger than network.safety_distance_m (R > r), got R={R} <= r={r}")
+    if ctl.safety == "lookahead":
+        from ..core.safety import SAMPLE_STEP_S
+
+        m = ctl.safety_margin_m
+        if not 2.0 * m < R - r:  # the barriers d > r + margin and d < R - margin must leave room between them
+            fail("control.safety_margin_m", f"must be below (R - r) / 2 = {(R - r) / 2:g} m, got {m:g}")
+        steps = ctl.safety_horizon_s / SAMPLE_STEP_S
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            fail(
+                "control.safety_horizon_s",
+                f"must be a multiple of the filter's {SAMPLE_STEP_S:g} s sample step, got {ctl.safety_horizon_s:g}",
+            )
 
     T, dt = tim.sensor_period_s, tim.physics_timestep_s
     ratio = T / dt
@@ -603,8 +623,7 @@ def _check(s: Scenario) -> None:
             "timing.sensor_period_s",
             f"must be an integer multiple of timing.physics_timestep_s, got {T} / {dt} = {ratio:.6g}",
         )
-    d = s.run.duration_s / T
-    if abs(d - round(d)) > 1e-6 * max(1.0, d) or round(d) < 1:
+    if not is_whole_ticks(s.run.duration_s, T):
         fail(
             "run.duration_s",
             f"must be a positive integer multiple of timing.sensor_period_s ({T}), got {s.run.duration_s}",
