@@ -247,9 +247,13 @@ def test_metrics_of_the_team_topic_alone_say_what_they_leave_out(real):
     full = run_metrics(load_run(real["mujoco"] / "run.mcap"))
     assert full["guarantee_target_speed_max_mps"] == pytest.approx(summary["guarantee_target_speed_max_mps"])
     assert full["guarantee_verdict"] == summary["guarantee_verdict"]
-    with pytest.warns(UserWarning, match="target-speed conditions need topic /target/state"):
+    assert full["guarantee_speed_limited_fraction"] == summary["guarantee_speed_limited_fraction"]
+    with (
+        pytest.warns(UserWarning, match="target-speed conditions need topic /target/state"),
+        pytest.warns(UserWarning, match="speed-limit condition needs topic /uavs/state"),
+    ):
         team = run_metrics(load_run(real["mujoco"] / "run.mcap", topics=["/team/metrics"]))
-    assert "guarantee_target_speed_max_mps" not in team
+    assert "guarantee_target_speed_max_mps" not in team and "guarantee_speed_limited_fraction" not in team
     assert team["mean_error_after_10s_m"] == full["mean_error_after_10s_m"]
 
 

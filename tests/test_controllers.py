@@ -55,13 +55,19 @@ def test_energy_of_two_uavs_by_hand(d):
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=["example1", "example2"])
 def test_guarantee_verdicts_on_the_paper_examples(path):
-    m = mjtrack.run(mjtrack.load_scenario(path), plant="kinematic").summary
+    run = mjtrack.run(mjtrack.load_scenario(path), plant="kinematic")
+    m = run.summary
     assert m["guarantee_energy_bound"] == pytest.approx(2816.09, abs=0.01)
     assert m["guarantee_applies"] is False and m["guarantee_verdict"].startswith(
         "the paper's Proposition 3 does not apply to this run because"
     )
     assert not m["guarantee_b_ok"] and m["guarantee_b"] == 0.5 and m["guarantee_b_prime_after_10s"] > 2.5
     assert 0.5 < m["saturated_fraction"] < 0.7 and not m["guarantee_unsaturated"]
+    # the speed limits: the kinematic plant clips p_v + a T to [20, 30] m/s, which Eq. (13) does not (counted here)
+    v_next = run.speed + run.a_cmd * 0.1
+    by_hand = np.mean((v_next < 20.0) | (v_next > 30.0))
+    assert m["guarantee_speed_limited_fraction"] == pytest.approx(by_hand, abs=1e-12) and 0.7 < by_hand < 0.85
+    assert "the speed limits [20, 30] m/s cut the commanded acceleration short" in m["guarantee_verdict"]
     assert not m["guarantee_bounded_noise"]
     if path.stem.endswith("1"):
         assert m["guarantee_energy_initial"] == pytest.approx(3559.5, abs=0.1) and not m["guarantee_energy_ok"]

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.guarantees import energy_series, feedback_error
+from ..core.guarantees import energy_series, feedback_error, speed_limited
 from ..core.metrics import CLAIMS, ERROR_SETTLE_TIME_S, STATE_DIM, claims
 from ..core.network import LinkSet, proximity_graph
 from ..files import json_safe
@@ -98,7 +98,16 @@ def run_metrics(run: RunData) -> dict[str, Any]:
             stacklevel=2,
         )
     filtered = int(run.safety_active_count.sum()) if "safety_active_count" in run.fields else 0  # (0.2)
-    out = summarize(h, run.end, run.t, team, int(run.saturated_count.sum()), shadows, speed, s, filtered)
+    limited = None
+    if {"speed", "a_cmd"} <= set(run.fields):
+        limited = int(np.count_nonzero(speed_limited(run.speed, run.a_cmd, h.T, s.control.speed_limits_mps)))
+    else:
+        warnings.warn(
+            "the guarantee's speed-limit condition needs topic /uavs/state, which was not read: "
+            "guarantee_speed_limited_fraction and its part of the verdict are left out",
+            stacklevel=2,
+        )
+    out = summarize(h, run.end, run.t, team, int(run.saturated_count.sum()), shadows, speed, s, filtered, limited)
     sigma0 = s.sensing.sigma0_m
     thr = CONVERGENCE_THRESHOLD_SIGMA0 * sigma0
     tc = convergence_time(run.t, run.mean_error, thr)

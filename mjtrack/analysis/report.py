@@ -145,6 +145,11 @@ _CONDITIONS: list[tuple[str, str, Any]] = [
     ),
     ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{100 * m['saturated_fraction']:.0f} %"),
     (
+        "speed limits never cut a short (Eq. 13)",
+        "guarantee_speed_limited_fraction",
+        lambda m: f"{100 * m['guarantee_speed_limited_fraction']:.0f} %",
+    ),
+    (
         "the paper's controller, unfiltered, on time",
         "guarantee_paper_controller",
         lambda m: f"{m['controller']}, safety {m['safety']}",
@@ -176,6 +181,8 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
             ok = m.get(key)
             if key == "guarantee_target_slower_fraction":
                 ok = ok == 0 and m.get("guarantee_target_faster_fraction") == 0
+            elif key == "guarantee_speed_limited_fraction":
+                ok = ok == 0
             try:
                 value = shown(m)
             except (KeyError, TypeError, ValueError):

@@ -184,6 +184,14 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     return summary, sim, files
 
 
+def _method_note(m: dict[str, Any]) -> str:
+    """What departs from the paper's controller: the method, the safety layer, the delay."""
+    parts = [f"controller {m.get('controller')}"] if m.get("controller") != "paper" else []
+    if m.get("safety_active_fraction"):
+        parts.append(f"safety {m.get('safety')} acted")
+    return ", ".join(parts) or "commands applied late"
+
+
 def _yes(b: object) -> str:
     return "yes" if b else "NO"
 
@@ -237,10 +245,12 @@ def _guarantee_short(m: dict[str, Any]) -> str:
         failing.append(f"b = {_fmt(m.get('guarantee_b'), '.3g')} <= 2 b' = {_fmt(2 * bp if _num(bp) else None, '.3g')}")
     if m.get("guarantee_unsaturated") is False:
         failing.append(f"inputs saturated {_fmt(m.get('saturated_fraction'), '.0%')}")
+    if m.get("guarantee_speed_limited_fraction"):
+        failing.append(f"speed limits cut a short {_fmt(m.get('guarantee_speed_limited_fraction'), '.0%')}")
     if m.get("guarantee_target_slower_fraction") or m.get("guarantee_target_faster_fraction"):
         failing.append("target outside the UAVs' speed range")
     if m.get("guarantee_paper_controller") is False:
-        failing.append(f"controller {m.get('controller')}, safety {m.get('safety')}, or late commands")
+        failing.append(f"not the paper's controller as the analysis has it ({_method_note(m)})")
     if m.get("guarantee_perfect_network") is False:
         failing.append("imperfect network or sensors")
     if m.get("guarantee_ideal_airframe") is False:

@@ -35,7 +35,7 @@ import numpy as np
 from .control import sigma_of_distance, varphi_a, varphi_c
 from .network import Graph, LinkSet
 
-__all__ = ["PotentialParams", "energy", "energy_bound", "energy_series", "feedback_error"]
+__all__ = ["PotentialParams", "energy", "energy_bound", "energy_series", "feedback_error", "speed_limited"]
 
 
 class PotentialParams(NamedTuple):
@@ -134,4 +134,14 @@ def feedback_error(x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float) 
     eta = target[..., None, :] - x_hat
     d = c1 * eta[..., :2] + c2 * eta[..., 2:]
     out: np.ndarray = np.hypot(d[..., 0], d[..., 1])
+    return out
+
+
+def speed_limited(speed: np.ndarray, a: np.ndarray, T: float, limits: tuple[float, float]) -> np.ndarray:
+    """Where the speed limits cut the commanded acceleration short: p_v + a T
+    outside [p_v,min, p_v,max], so the plant clips the speed and the UAV does
+    not accelerate as the double integrator of Eq. (13) would. speed, a: (...)
+    m/s, m/s^2 (a after the input limits); T: the period, s. Returns (...) bool."""
+    v_next = speed + a * T
+    out: np.ndarray = (v_next < limits[0]) | (v_next > limits[1])
     return out

@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..core.guarantees import energy_bound, energy_series, feedback_error
+from ..core.guarantees import energy_bound, energy_series, feedback_error, speed_limited
 from ..core.metrics import (
     ERROR_SETTLE_TIME_S,
     TeamSeries,
@@ -112,6 +112,7 @@ def summarize_guarantees(
     saturated_fraction: float,
     target_speed: np.ndarray | None,
     safety_active_fraction: float = 0.0,
+    speed_limited_fraction: float | None = None,
 ) -> dict[str, Any]:
     """The ``guarantee_*`` keys: each condition of Proposition 3 with its
     numbers (see :mod:`mjtrack.core.guarantees`), whether the proposition
@@ -164,6 +165,14 @@ def summarize_guarantees(
             f"the inputs are saturated in {100 * saturated_fraction:.0f} % of UAV-ticks, where the "
             "analysis assumes the unconstrained double integrator of Eq. (13)"
         )
+    if speed_limited_fraction is not None:
+        out["guarantee_speed_limited_fraction"] = speed_limited_fraction
+        if speed_limited_fraction:
+            v_lo, v_hi = c.speed_limits_mps
+            reasons.append(
+                f"the speed limits [{v_lo:g}, {v_hi:g}] m/s cut the commanded acceleration short in "
+                f"{100 * speed_limited_fraction:.0f} % of UAV-ticks, which Eq. (13) does not have"
+            )
     if target_speed is not None and len(target_speed):
         v_lo, v_hi = c.speed_limits_mps
         fast, slow = float(np.mean(target_speed > v_hi)), float(np.mean(target_speed < v_lo))
@@ -239,6 +248,7 @@ def summarize(
     target_speed: np.ndarray | None = None,
     scenario: Scenario | None = None,
     safety_active_count: int = 0,
+    speed_limited_count: int | None = None,
 ) -> dict[str, Any]:
     """The ``summary.json`` dict of a run from its per-tick team series (and
     the shadow estimators' per-tick team means, by method: objects with
@@ -301,6 +311,7 @@ def summarize(
         out["saturated_fraction"],
         target_speed,
         out["safety_active_fraction"],
+        None if speed_limited_count is None else speed_limited_count / live_ticks,
     )
     if end.plant_warnings is not None:
         out["mujoco_warnings"] = end.warning_count
@@ -332,7 +343,8 @@ class SummaryMetrics:
         self._parts: list[TeamSeries] = []
         self._shadows: dict[str, list[np.ndarray]] = {m: [] for m in header.shadows}  # (K, 3) per chunk
         self._faults: list[np.ndarray] = []  # (K, 4) per chunk: FAULT_TEAM
-        self.saturated = self.safety_active = 0
+        self.saturated = self.safety_active = self.speed_limited = 0
+        self._T, self._speed_limits = header.T, self.scenario.control.speed_limits_mps
         self.end: RunEnd | None = None
 
     def __call__(self, rec: StepRecord) -> None:
@@ -358,6 +370,8 @@ class SummaryMetrics:
             none = np.empty((len(b), 0))  # O(ticks) kept, not O(ticks x N)
             self._parts.append(ts._replace(error=none, state_error=none, nees=none))
             vel = np.stack([r.truth.p for r in b])
+            speed, a = np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b])
+            self.speed_limited += int(np.count_nonzero(speed_limited(speed, a, self._T, self._speed_limits)))
             prm = self._params
             fe = feedback_error(x_hat, target, prm.c1, prm.c2)  # (K, N)
             self._guard.append(
@@ -433,4 +447,5 @@ class SummaryMetrics:
             g[:, 2],
             self.scenario,
             self.safety_active,
+            self.speed_limited,
         )
