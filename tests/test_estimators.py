@@ -85,6 +85,39 @@ def test_centralized_equals_the_information_filter_on_stacked_measurements(rng):
         np.testing.assert_allclose(M, np.broadcast_to(Mr, (n, 4, 4)), rtol=1e-9, atol=1e-9)
 
 
+def test_centralized_prior_of_one_shared_initial_estimate_is_p0(rng):
+    """With initial_estimate = "fixed" (or "truth") every UAV holds one and the
+    same estimate: the centralised filter starts from it with P0, not P0 / N
+    as it fuses N independent draws (which made it overconfident)."""
+    n = 5
+    x0 = np.tile([640.0, 570.0, 10.0, 15.0], (n, 1))
+    zs, rhos = _measurements(rng, n, 20)
+    g = proximity_graph(rng.uniform(0, 300, (n, 2)), 350.0)
+    got = _run(make_estimator("centralized", A, B, Q, x0, P0, independent_priors=False), zs, rhos, g)
+    ref = textbook_information_filter(x0[0], P0, zs, rhos)
+    for (x, M), (xr, Mr) in zip(got, ref):
+        np.testing.assert_allclose(x, np.broadcast_to(xr, (n, 4)), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(M, np.broadcast_to(Mr, (n, 4, 4)), rtol=1e-9, atol=1e-9)
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"estimation.method": "centralized", "estimation.initial_estimate": "fixed",
+         "estimation.initial_estimate_value": [640.0, 570.0, 10.0, 15.0], "run.duration_s": 1.0}
+    )  # fmt: skip
+    parts = mjtrack.Simulation(s, "kinematic").build()
+    np.testing.assert_array_equal(parts.estimator.P, P0)
+
+
+def test_a_shadow_that_diverges_is_said_once_and_the_run_goes_on():
+    from mjtrack.sim.loop import ShadowDivergedWarning
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"estimation.initial_covariance_diag": [1e-320] * 4, "estimation.shadow": ["icf"], "run.duration_s": 2.0}
+    )
+    with pytest.warns(ShadowDivergedWarning, match="the shadow estimator icf diverged at t = 0.0 s") as rec:
+        m = mjtrack.Simulation(s, "kinematic").run()
+    assert sum(isinstance(w.message, ShadowDivergedWarning) for w in rec) == 1
+    assert m["completed"] and np.isfinite(m["final_mean_error_m"])
+
+
 def test_icf_with_one_uav_is_its_local_filter(rng):
     x0 = _priors(rng, 1)
     zs, rhos = _measurements(rng, 1, 40)

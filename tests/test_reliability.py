@@ -93,6 +93,18 @@ BAD = {
         GOOD.replace("duration_s = 60.0", "duration_s = 100000.05"),
         "run.duration_s: must be a positive integer multiple",
     ),
+    "truncation far inside the noise": (
+        GOOD.replace("[sensing]\n", '[sensing]\nnoise = "truncated_gaussian"\nnoise_bound_sigma = 1e-7\n'),
+        "sensing.noise_bound_sigma: must be at least 0.5",
+    ),
+    "target truncation far inside its spread": (
+        GOOD.replace('accel_noise = "gaussian"', 'accel_noise = "truncated_gaussian"\naccel_bound_mps2 = 0.01'),
+        "target.accel_bound_mps2: must be at least 0.5 x target.accel_std_mps2",
+    ),
+    "measurement noise that underflows": (
+        GOOD.replace("sigma0_m = 10.0", "sigma0_m = 1e-200").replace("alpha = 0.003", "alpha = 0.0"),
+        "sensing.sigma0_m: must be at least 0.001 m",
+    ),
     "huge grid": (
         GOOD[: GOOD.index("[uavs]")] + "[uavs]\ngrid = { count = 1000000000, spacing_m = 150.0 }\n",
         "uavs.grid.count",

@@ -184,6 +184,11 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     return summary, sim, files
 
 
+def _metres(x: float) -> str:
+    """A distance for the printout: 8.2f, or 8.3g beyond a million (a diverged filter's 1e180 m)."""
+    return f"{x:8.2f}" if abs(x) < 1e6 or x != x else f"{x:8.3g}"
+
+
 def _method_note(m: dict[str, Any]) -> str:
     """What departs from the paper's controller: the method, the safety layer, the delay."""
     parts = [f"controller {m.get('controller')}"] if m.get("controller") != "paper" else []
@@ -212,7 +217,11 @@ def print_summary(
         f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, {m['sim_time_s']:.1f} s simulated",
         f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
         "  mean estimation error after 10 s  "
-        + (f"{e10:8.2f} m   (final {final:.2f} m)" if _num(e10) else f"n/a (no tick after 10 s; final {final:.2f} m)"),
+        + (
+            f"{_metres(e10)} m   (final {_metres(final).strip()} m)"
+            if _num(e10)
+            else f"n/a (no tick after 10 s; final {_metres(final).strip()} m)"
+        ),
         f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
         f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})",
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "

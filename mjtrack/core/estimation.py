@@ -436,13 +436,16 @@ def make_estimator(
     eps: float = 0.5,
     degree_normalised: bool = True,
     iterations: int = 5,
+    independent_priors: bool = True,
 ) -> Estimator:
     """The estimator called ``method`` (one of :data:`ESTIMATORS`) for N UAVs.
 
     A (4, 4), B (4, 2): the target model; Q (2, 2): its process noise;
     x0 (N, 4), P0 (4, 4): the UAVs' initial estimates and covariance;
     eps, degree_normalised: the KCF's consensus gain; iterations: the ICF's
-    consensus rounds per tick.
+    consensus rounds per tick; independent_priors: whether the N initial
+    estimates are independent draws (the centralised filter then fuses them,
+    P(0) = P0 / N), or one estimate that every UAV holds (P(0) = P0).
     """
     if method == "kcf":
         return KalmanConsensusFilter.create(A, B, Q, eps, degree_normalised, x0, P0)
@@ -451,7 +454,7 @@ def make_estimator(
         f.method = "local"
         return f
     if method == "centralized":
-        return CentralizedKalmanFilter.create(A, B, Q, x0, P0)
+        return CentralizedKalmanFilter.create(A, B, Q, x0, P0, fuse_priors=independent_priors)
     if method == "icf":
         return InformationConsensusFilter.create(A, B, Q, x0, P0, iterations)
     raise ValueError(f"unknown estimator {method!r}; choose one of {', '.join(ESTIMATORS)}")

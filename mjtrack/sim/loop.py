@@ -190,6 +190,7 @@ class Simulation:
                 est.consensus_gain,
                 est.consensus_normalization == "degree",
                 est.consensus_iterations,
+                independent_priors=est.initial_estimate == "sampled",  # (truth, fixed: one estimate, N copies)
             )
 
         kcf = estimator(est.method)
@@ -288,6 +289,7 @@ class Simulation:
         network, detector, fail_tick = p.network, p.detector, p.fail_tick
         R = self.scenario.network.comm_range_m
         connectivity, nan = Connectivity(), float("nan")
+        diverged: set[str] = set()  # the shadow estimators that have turned non-finite
         isfinite = math.isfinite
         faults = alive = detected = exchange = None
         boxes: dict[str, Any] = {}
@@ -336,6 +338,16 @@ class Simulation:
             out = (
                 {m: sh.update(z, rho, graph, boxes.get(m), detected) for m, sh in shadows.items()} if shadows else None
             )
+            if out is not None and len(diverged) < len(out):  # a shadow does not fly the team: said, not stopped
+                for m, (xs, _) in out.items():
+                    if m not in diverged and not isfinite(xs.sum()):
+                        diverged.add(m)
+                        warnings.warn(
+                            f"the shadow estimator {m} diverged at t = {k * self.T:.1f} s (its estimate is not "
+                            f"finite): its shadow_{m}_* numbers are NaN from there on",
+                            ShadowDivergedWarning,
+                            stacklevel=2,
+                        )
             yield StepRecord(k, k * self.T, truth, graph, z, rho, x_hat, M, cmd, w_target, lam2, g0, out, faults)
             kcf.predict()
             for sh in shadows.values():
@@ -475,6 +487,10 @@ def _where_nonfinite(t: float, truth: PlantState, x_hat: np.ndarray, M: np.ndarr
             )
             return f"t = {t:.1f} s: the {name} of {who} is not finite (NaN or infinite)"
     return f"t = {t:.1f} s: a non-finite number reached the estimates"
+
+
+class ShadowDivergedWarning(UserWarning):
+    """A shadow estimator's estimate turned non-finite (the run goes on: it does not fly the team)."""
 
 
 class RunInterrupted(KeyboardInterrupt):

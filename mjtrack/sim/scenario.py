@@ -49,6 +49,10 @@ class ScenarioError(ValueError):
 #: Largest magnitude of any number in a scenario: a coordinate of 1e6 m is 1000 km,
 #: far beyond any team's range, and keeps products and squares well inside float64.
 MAX_MAGNITUDE = 1e6
+#: Smallest measurement noise sigma_0, m (below it the variance underflows or the gain's denominator is singular).
+SIGMA0_MIN_M = 1e-3
+#: Smallest bound of a truncated Gaussian, in standard deviations (its rejection sampler then accepts >= 11 %).
+TRUNCATION_MIN_SIGMA = 0.5
 #: Most UAVs a scenario may have (a 100 000-UAV team needs tens of GB for its MuJoCo scene).
 MAX_UAVS = 100_000
 
@@ -677,11 +681,26 @@ def _check(s: Scenario) -> None:
         far = max(abs(corner[0]), abs(corner[1])) + g.spacing_m * max(g.shape)
         if far > MAX_MAGNITUDE:
             fail("uavs.grid", f"reaches {far:.3g} m from the origin, beyond the {MAX_MAGNITUDE:g} m of a scenario")
-    if s.sensing.sigma0_m == 0:
+    if s.sensing.sigma0_m < SIGMA0_MIN_M:
         fail(
             "sensing.sigma0_m",
-            "must be > 0: with no measurement noise the Kalman gain's denominator "
-            "H P H^T + R_i becomes singular once P converges",
+            f"must be at least {SIGMA0_MIN_M:g} m, got {s.sensing.sigma0_m:g}: with (almost) no measurement noise "
+            "the Kalman gain's denominator H P H^T + R_i becomes singular once P converges",
+        )
+    # The truncated samplers redraw until a draw falls inside the bound: a bound far inside the spread
+    # would take millions of draws a tick (1e-7 sigma never finished one).
+    if s.sensing.noise == "truncated_gaussian" and s.sensing.noise_bound_sigma < TRUNCATION_MIN_SIGMA:
+        fail(
+            "sensing.noise_bound_sigma",
+            f"must be at least {TRUNCATION_MIN_SIGMA:g} (standard deviations) for truncated_gaussian noise, "
+            f"got {s.sensing.noise_bound_sigma:g}",
+        )
+    tgt = s.target
+    if tgt.accel_noise == "truncated_gaussian" and tgt.accel_bound_mps2 < TRUNCATION_MIN_SIGMA * tgt.accel_std_mps2:
+        fail(
+            "target.accel_bound_mps2",
+            f"must be at least {TRUNCATION_MIN_SIGMA:g} x target.accel_std_mps2 = "
+            f"{TRUNCATION_MIN_SIGMA * tgt.accel_std_mps2:g} for truncated_gaussian, got {tgt.accel_bound_mps2:g}",
         )
     q = s.uav_positions()
     if isinstance(uav.initial_heading_rad, list) and len(uav.initial_heading_rad) != len(q):
