@@ -305,6 +305,24 @@ def test_analyze_and_export_on_a_full_disk(tmp_path, capsys):
             assert not list(disk.rglob("*.partial"))
 
 
+@pytest.mark.slow
+def test_a_video_on_a_full_disk_says_so(tmp_path, capsys):
+    """The encoder's write error is the disk's, not "a render worker stopped"."""
+    from mjtrack.record import Recorders
+    from mjtrack.sim.loop import Simulation
+    from mjtrack.sim.scenario import load_scenario
+
+    Simulation(load_scenario(EX1), "kinematic", duration_s=4.0).run([Recorders(tmp_path, ("mcap",))])
+    with small_disk(tmp_path / "disk", "40k") as disk:
+        if disk is None:
+            pytest.skip("needs a tmpfs mount (root)")
+        out = disk / "x.mp4"
+        rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", out, "--fps", "10"], capsys)
+        assert_one_line_error(rc, err)
+        assert err.startswith(f"error: {out}.partial: No space left on device"), err
+        assert "render worker" not in err and not out.exists()
+
+
 def test_a_read_only_directory(tmp_path, capsys):
     with small_disk(tmp_path / "ro", ro=True) as disk:
         if disk is None:
@@ -534,6 +552,35 @@ def test_a_ctrl_c_while_the_command_starts_exits_130(tmp_path):
     p = subprocess.run([sys.executable, str(script), "scenario", str(EX1)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 130, p.stderr
     assert p.stderr.strip() == "error: interrupted", p.stderr
+
+
+@pytest.mark.slow
+def test_sigterm_to_render_and_analyze_exits_143_naming_what_is_left(tmp_path):
+    """Typer turns any KeyboardInterrupt (SIGTERM's RunInterrupted is one) into a
+    bare 130 "interrupted": the command now says SIGTERM, exits 143, and render
+    names the video it leaves incomplete."""
+    from mjtrack.record import Recorders
+
+    mjtrack.Simulation(mjtrack.load_scenario(EX1), "kinematic").run([Recorders(tmp_path, ("mcap",))])
+    out = tmp_path / "v.mp4"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mjtrack", "render", str(tmp_path / "run.mcap"), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    _wait_for(tmp_path / "v.mp4.partial")
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert err.strip().splitlines()[-1] == f"error: {out}: stopped by SIGTERM; incomplete: {out}.partial", err
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mjtrack", "analyze", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "an")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(3.0)  # (inside the analysis, which takes 6-10 s here: past the imports)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143 and err.strip().endswith("stopped by SIGTERM"), err
 
 
 RECORD_SCRIPT = textwrap.dedent("""

@@ -60,9 +60,13 @@ def _show_warning(message: Any, category: Any, filename: str, lineno: int, file:
     print_line(f"warning: {message}")
 
 
+_signalled: list[int] = []  # the stop signals delivered (typer turns any KeyboardInterrupt into a bare 130)
+
+
 def _on_sigterm(signum: int, frame: Any) -> None:
     from ..sim.loop import RunInterrupted
 
+    _signalled.append(signum)
     raise RunInterrupted(signum)
 
 
@@ -99,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=args, standalone_mode=False, prog_name="mjtrack")
         if isinstance(rv, int) and rv:  # typer turns a Ctrl-C that escapes a command into a return of 130
+            if rv == 130 and _signalled:  # (SIGTERM's RunInterrupted is a KeyboardInterrupt to typer)
+                typer.echo(f"error: stopped by {signal.Signals(_signalled[-1]).name}", err=True)
+                return 128 + _signalled[-1]
             if rv == 130:
                 typer.echo("error: interrupted", err=True)
             return rv

@@ -1,6 +1,7 @@
 """Commands on recorded runs: ``render``, ``analyze``, ``export`` and ``recover``."""
 
 import itertools
+import signal
 import warnings
 from pathlib import Path
 from typing import Annotated, Any
@@ -124,7 +125,19 @@ def render(
     except (LogError, VideoError) as e:
         bar.close("failed")
         part = partial_path(out)
-        fail(f"{out}: {e}" + (f"; incomplete: {part}" if part.exists() else ""))
+        msg = str(e) if str(e).startswith(str(part)) else f"{out}: {e}"  # (a write error names the file it hit)
+        fail(msg + (f"; incomplete: {part}" if part.exists() else ""))
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (RunInterrupted): stop, and name what is left
+        from ..sim.loop import RunInterrupted
+
+        bar.close("stopped")
+        part = partial_path(out)
+        why, code = (
+            (f"stopped by {signal.Signals(e.signum).name}", 128 + e.signum)
+            if isinstance(e, RunInterrupted)
+            else ("interrupted", 130)
+        )
+        fail(f"{out}: {why}" + (f"; incomplete: {part}" if part.exists() else ""), code)
     except BaseException:
         bar.close("stopped")
         raise

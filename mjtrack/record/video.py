@@ -183,7 +183,11 @@ class VideoPipeline:
             s.width, s.height, s.pix_fmt = o.width, o.height, "yuv420p"
             f = 0
             while True:
-                buf = self.frame_conns[f % self.k].recv_bytes()
+                try:
+                    buf = self.frame_conns[f % self.k].recv_bytes()
+                except (EOFError, OSError) as e:  # (the worker's end of the pipe closed: it died)
+                    self.error = self.error or f"a render worker stopped ({type(e).__name__})"
+                    return
                 if not buf:
                     break
                 if buf.startswith(b"ERROR "):
@@ -200,8 +204,8 @@ class VideoPipeline:
                 c.mux(pkt)
             c.close()
             self.frames = f
-        except (EOFError, OSError) as e:
-            self.error = self.error or f"a render worker stopped ({type(e).__name__})"
+        except OSError as e:  # writing the video: a full disk, a vanished directory (PyAV's errors are OSErrors)
+            self.error = self.error or f"{self.tmp}: {e.strerror or e}"
         except Exception as e:
             self.error = f"{type(e).__name__}: {e}"
 
