@@ -194,6 +194,43 @@ def test_a_log_replays_in_the_viewer(display, tmp_path):
     assert [e["event"] for e in ev] == ["end"] and ev[0]["k"] == 29
 
 
+def test_a_stopped_or_cut_log_replays_as_far_as_it_goes_and_says_so(display, tmp_path):
+    """A log stopped at 1.4 s of a planned 6 s is measured against its own end
+    (as render does); one cut short warns, as analyze and render do."""
+    import signal as sig
+
+    from mjtrack.record import Recorders
+    from mjtrack.sim.loop import RunInterrupted
+
+    class Stop:
+        def start(self, header):
+            pass
+
+        def __call__(self, rec):
+            if rec.k == 14:
+                raise RunInterrupted(sig.SIGTERM)
+
+        def finish(self, end):
+            pass
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 6.0})
+    (tmp_path / "st").mkdir()
+    with pytest.raises(RunInterrupted):
+        mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path / "st", ("mcap",)), Stop()])
+    p, _, err = _start([tmp_path / "st" / "run.mcap", "--speed", "8", "--close-at-end"], tmp_path, display)
+    out, _ = p.communicate(timeout=90)
+    assert p.returncode == 0, err.read_text()
+    assert "shown up to t = 1.4 s of 1.4 s" in out, out
+    mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path, ("mcap",))])
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((tmp_path / "run.mcap").read_bytes()[:40_000])
+    p, _, err = _start([cut, "--speed", "8", "--close-at-end"], tmp_path, display)
+    out, _ = p.communicate(timeout=90)
+    assert p.returncode == 0, err.read_text()
+    text = err.read_text()
+    assert "no index (the run was cut short?)" in text and "stopped after t =" in text, text
+
+
 @pytest.mark.slow
 def test_ctrl_c_closes_the_view_in_one_line(display, tmp_path):
     p, _, err = _start([EX1, "--speed", "2"], tmp_path, display)

@@ -198,7 +198,10 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
         except Exception as e:  # a truncated stream ends in a decode error
             if indexed:
                 raise LogError(f"{path}: unreadable after t = {t:.2f} s: {type(e).__name__}: {e}") from None
-            warnings.warn(f"{path}: stopped after t = {t:.2f} s: {type(e).__name__}: {e}", stacklevel=3)
+            why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            if type(e).__name__ == "EndOfFile":
+                why = "the file ends inside a record (cut short)"
+            warnings.warn(f"{path}: stopped after t = {t:.2f} s: {why}", stacklevel=3)
 
 
 # -- decoding by the field table ------------------------------------------------------

@@ -110,7 +110,9 @@ def _live(source: Path, set_: list[str] | None, duration: float | None, seed: in
 def _log(source: Path) -> Any:
     import warnings
 
-    from ..analysis.logs import LogError, iter_ticks, read_header
+    import dataclasses
+
+    from ..analysis.logs import LogError, iter_ticks, read_end, read_header
     from .common import warn
 
     with warnings.catch_warnings(record=True) as caught:
@@ -119,15 +121,17 @@ def _log(source: Path) -> Any:
             header = read_header(source)
         except LogError as e:
             fail(str(e))
+        try:
+            end = read_end(source)
+        except LogError:  # (a log cut short has no end record: the run as planned, and the reader warns below)
+            end = None
     for w in caught:
         warn(str(w.message))
+    if end is not None and 0 < end.ticks < header.n_ticks:  # a run stopped early: its own length, as render does
+        header = dataclasses.replace(header, n_ticks=end.ticks)
 
-    def ticks() -> Any:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # (a log cut short was said above)
-            yield from iter_ticks(source)
-
-    return header, ticks(), f"{header.scenario_name} [{header.plant}, seed {header.seed}, {source.name}]"
+    # (the reader's own warnings, "no index" and "stopped after t = ...", reach the user as the replay meets them)
+    return header, iter_ticks(source), f"{header.scenario_name} [{header.plant}, seed {header.seed}, {source.name}]"
 
 
 def _fail_run(e: BaseException, source: Path) -> None:
