@@ -108,9 +108,8 @@ def _live(source: Path, set_: list[str] | None, duration: float | None, seed: in
 
 
 def _log(source: Path) -> Any:
-    import warnings
-
     import dataclasses
+    import warnings
 
     from ..analysis.logs import LogError, iter_ticks, read_end, read_header
     from .common import warn
