@@ -45,6 +45,7 @@ from .record.frames import (
     Overlays,
     Poser,
     View,
+    lambda2_text,
     legend_entries,
     panel_image,
     render_model,
@@ -114,15 +115,16 @@ def live_ticks(sim: Any, parts: Any = None) -> Iterator[Any]:
         yield b[0]
 
 
-def _lerp(a: Any, b: Any, t: float) -> FrameState:
+def _lerp(a: Any, b: Any, t: float, held: tuple[float, float] = (math.nan, math.nan)) -> FrameState:
     """The state at time t from tick a towards tick b (None: a itself):
-    positions interpolated, estimates, links and metrics from a."""
+    positions interpolated, estimates, links and metrics from a; ``held`` the
+    latest lambda_2 sample (value, time) up to a."""
     if b is None or b.t <= a.t:
-        return FrameState(a.t, a.q, a.heading, a.target, a)
+        return FrameState(a.t, a.q, a.heading, a.target, a, held)
     x = min(max((t - a.t) / (b.t - a.t), 0.0), 1.0)
     dth = (b.heading - a.heading + np.pi) % (2 * np.pi) - np.pi
     return FrameState(
-        a.t + x * (b.t - a.t), a.q + x * (b.q - a.q), a.heading + x * dth, a.target + x * (b.target - a.target), a
+        a.t + x * (b.t - a.t), a.q + x * (b.q - a.q), a.heading + x * dth, a.target + x * (b.target - a.target), a, held
     )
 
 
@@ -139,6 +141,12 @@ class _Player:
         self.prev: Any = first
         self.cur: Any = next(ticks, None)
         self.t = self.prev.t
+        self.held = (math.nan, math.nan)  # the latest lambda_2 sample (value, time) up to prev
+        self._hold(first)
+
+    def _hold(self, tk: Any) -> None:
+        if not math.isnan(tk.lambda2):
+            self.held = (float(tk.lambda2), float(tk.t))
 
     @property
     def ended(self) -> bool:
@@ -148,6 +156,7 @@ class _Player:
         """Move the display time to t, pulling the ticks it passes (it stops at the last)."""
         while self.cur is not None and self.cur.t <= t + 1e-9:
             self.prev, self.cur = self.cur, next(self.ticks, None)
+            self._hold(self.prev)
         self.t = self.prev.t if self.cur is None else max(t, self.prev.t)
 
     def next_tick_time(self) -> float:
@@ -155,7 +164,7 @@ class _Player:
         return self.prev.t if self.cur is None else self.cur.t
 
     def state(self) -> FrameState:
-        return _lerp(self.prev, self.cur, self.t)
+        return _lerp(self.prev, self.cur, self.t, self.held)
 
 
 class _Window:
@@ -236,7 +245,7 @@ class _Window:
         if self._legend is None or self._legend[0] != (w, h):
             font = ImageFont.load_default(size=max(12, h // 40))
             rgba = panel_image(
-                [(t, k, c) for t, k, c in legend_entries(self.h.n, self.h.scenario().imperfect)], font
+                [(t, k, c) for t, k, c in legend_entries(self.h.n, self.h.scenario().network_faulty)], font
             ).astype(np.float32)
             a = rgba[..., 3:4] / 255.0
             rgb = (rgba[..., :3] * a + 40 * (1 - a)).astype(np.uint8)  # on the viewer's dark grey
@@ -318,7 +327,7 @@ def view_ticks(
         def frame(note: str) -> None:
             f = player.state()
             tk = f.tick
-            lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
+            lam = lambda2_text(tk, f.lambda2)
             state = "paused" if paused else "ended" if player.ended else f"{_speed(speed)} real time"
             status = [
                 ("t", f"{f.t:.1f} s of {(header.n_ticks - 1) * header.T:.1f} s"),  # (the last tick's time)

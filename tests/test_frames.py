@@ -158,6 +158,28 @@ def test_frames_show_each_uav_numbered_on_a_metric_scale(example1, camera, width
         assert _white(box).sum() > 50 and np.median(box) < 80
 
 
+def test_the_scale_bar_measures_the_distances_between_uavs(example1):
+    """Top-down, the team flies 100 m above the ground, 17-21 % nearer the
+    camera: the bar is in the team's plane, so its pixels per metre are the
+    UAVs' (two UAVs' pixel distance over their distance in metres)."""
+    from mjtrack.record.frames import _nice
+
+    header, ticks = example1
+    width, height = 640, 480
+    fr = FrameRenderer(header, VideoOptions(width=width, height=height, fps=10, camera="topdown"))
+    for f in frame_states(ticks[:80], 10):
+        fr.advance(f)
+    img = fr.frame(f)
+    z = header.altitude_m
+    uv = fr.view.project(np.column_stack([f.q, np.full(header.n, z)]))
+    i, j = 0, 1 + int(np.argmax(np.linalg.norm(f.q[1:] - f.q[0], axis=1)))
+    ppm = np.linalg.norm(uv[i] - uv[j]) / np.linalg.norm(f.q[i] - f.q[j])  # the team plane's scale
+    length = _nice(0.2 * width / ppm)
+    strip = img[int(0.8 * height) :, int(0.55 * width) :]
+    bar = max(_longest_run(row) for row in _white(strip))
+    assert bar == pytest.approx(length * ppm, rel=0.04), (bar, length, ppm)
+
+
 def _longest_run(row: np.ndarray) -> int:
     best = cur = 0
     for x in row:
@@ -266,3 +288,26 @@ def test_large_teams_get_no_numbers_over_them():
         numbers = [x for x in labels if x.isdigit()]
         assert "target" in labels
         assert numbers == ([str(i) for i in range(n)] if n <= NUMBERS_MAX_N else []), n
+
+
+def test_lambda2_between_samples_is_the_latest_sample_with_its_time():
+    """Beyond 64 UAVs lambda_2 is sampled every 20 ticks: the status shows the
+    latest sample and when it was taken, not "n/a" in most frames."""
+    import math
+
+    from mjtrack.record.frames import frame_states, status_lines
+    from mjtrack.viewer import live_ticks
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"uavs.positions_m": None, "uavs.grid": {"count": 65, "spacing_m": 150.0, "centre_m": [600.0, 600.0]},
+         "run.duration_s": 3.0}
+    )  # fmt: skip
+    sim = mjtrack.Simulation(s, "kinematic")
+    states = list(frame_states(live_ticks(sim), 10))
+    sampled = {round(f.t, 6): f.tick.lambda2 for f in states if not math.isnan(f.tick.lambda2)}
+    assert sorted(sampled) == [0.0, 2.0]  # (every 20 ticks of 0.1 s)
+    f = next(f for f in states if abs(f.t - 1.5) < 1e-9)
+    assert math.isnan(f.tick.lambda2) and f.lambda2 == (sampled[0.0], 0.0)
+    assert status_lines(f.t, f.tick, 65, f.lambda2)[2] == f"lambda_2 {sampled[0.0]:.3f} (at 0.0 s)"
+    g = next(f for f in states if abs(f.t - 2.5) < 1e-9)
+    assert g.lambda2 == (sampled[2.0], 2.0)

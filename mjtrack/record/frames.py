@@ -15,7 +15,7 @@ same drawing goes into the live viewer's scene, :mod:`mjtrack.viewer`):
   2-sigma ellipse (a flat translucent disc in its colour);
 * each UAV's number beside its airframe; the target ringed in red, with a
   line up to the team's altitude and its name;
-* a scale bar on the ground, labelled in metres.
+* a scale bar in the team's plane (its altitude), labelled in metres.
 
 The video adds two text boxes in a column on the left (time, mean error,
 lambda_2 and links; a legend whose swatches are drawn as the scene draws
@@ -96,6 +96,9 @@ class FrameState:
     heading: np.ndarray  # (N,) rad
     target: np.ndarray  # (4,)
     tick: Tick  # the latest tick at or before t: estimates, links, metrics
+    # (value, time s) of the latest lambda_2 sample at or before that tick (large teams sample it every
+    # few ticks: the status shows it held, with its time, not "n/a" between samples)
+    lambda2: tuple[float, float] = (math.nan, math.nan)
 
 
 def render_model(h: RunHeader) -> mujoco.MjModel:
@@ -459,9 +462,11 @@ class Overlays:
             self._scale_bar(scn, view)
 
     def _scale_bar(self, scn: Any, view: View) -> None:
-        """A bar on the ground near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled."""
+        """A bar near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled, in the team's
+        plane (its altitude: on the ground, 100 m further from a top-down camera, it read the
+        distances between UAVs 17-21 % short)."""
         pad = 0.04 * view.width
-        end = view.ground_point(view.width - pad, SCALE_BAR_AT * view.height)
+        end = view.ground_point(view.width - pad, SCALE_BAR_AT * view.height, self.h.altitude_m)
         if end is None:
             return
         _, _, right = view.axes()
@@ -492,10 +497,18 @@ class Overlays:
 
 
 # -- text boxes ----------------------------------------------------------------------
-def status_lines(t: float, tk: Tick, n: int) -> list[str]:
-    """The status box: time, mean estimation error, lambda_2, links and UAVs
-    (alive of all, once one has failed)."""
-    lam = "n/a" if math.isnan(tk.lambda2) else f"{tk.lambda2:.3f}"
+def lambda2_text(tk: Tick, held: tuple[float, float] = (math.nan, math.nan)) -> str:
+    """lambda_2 of the tick, or the latest sample (``held``: value, time) with its time
+    where the tick has none (sampled every few ticks), or "n/a"."""
+    if not math.isnan(tk.lambda2):
+        return f"{tk.lambda2:.3f}"
+    return "n/a" if math.isnan(held[0]) else f"{held[0]:.3f} (at {held[1]:.1f} s)"
+
+
+def status_lines(t: float, tk: Tick, n: int, held: tuple[float, float] = (math.nan, math.nan)) -> list[str]:
+    """The status box: time, mean estimation error, lambda_2 (or its latest
+    sample, ``held``), links and UAVs (alive of all, once one has failed)."""
+    lam = lambda2_text(tk, held)
     return [
         f"t = {t:6.1f} s",
         f"mean error {tk.mean_error:6.2f} m",
@@ -717,10 +730,10 @@ class FrameRenderer:
         base = Layout.of(self.o.width, self.o.height)
         self._font = ImageFont.load_default(size=base.font)
         if base.column:
-            faults = self.h.scenario().imperfect
+            faults = self.h.scenario().network_faulty
             entries = legend_entries(self.h.n, faults)
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
-            widest = status_lines(1e4, _Widest(self.h.n, faults=True) if faults else _WIDEST_TICK, self.h.n)  # type: ignore[arg-type]
+            widest = status_lines(1e4, _Widest(self.h.n, faults=faults), self.h.n, (9999.999, 1e4))  # type: ignore[arg-type]
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
         return base
@@ -753,7 +766,7 @@ class FrameRenderer:
         keeps the team out of); frames under 400 px wide get one status line."""
         tk = f.tick
         if self.layout.column:
-            lines = tuple(status_lines(f.t, tk, self.h.n))
+            lines = tuple(status_lines(f.t, tk, self.h.n, f.lambda2))
         else:
             lines = (f"t = {f.t:5.1f} s  err {tk.mean_error:.1f} m",)
         if self._status_key != lines:  # text changes every few frames only
@@ -809,7 +822,7 @@ class _Widest:
     """Stand-in tick with the widest values a status box shows (to size the column);
     ``faults``: a run with faults, whose last line counts the UAVs alive."""
 
-    lambda2 = 9999.999
+    lambda2 = math.nan  # (between samples: the held sample and its time, the widest text)
     mean_error = 9999.99
     n_links = 99999
 
@@ -821,18 +834,17 @@ class _Widest:
         return self.faults and name == "alive"
 
 
-_WIDEST_TICK: Any = _Widest()
-
-
 def frame_states(ticks, fps: int):
     """Frames at t = f / fps from a stream of ticks: positions interpolated
     linearly between ticks (heading along the shorter arc), everything else
     from the latest tick. Yields FrameState."""
     prev = None
     f = 0
+    held = (math.nan, math.nan)  # the latest lambda_2 sample (value, time) up to prev
     for tk in ticks:
         if prev is None:
             prev = tk
+            held = held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
             continue
         t0, t1 = prev.t, tk.t
         while f / fps < t1 - 1e-9:
@@ -846,8 +858,10 @@ def frame_states(ticks, fps: int):
                     prev.heading + a * dth,
                     prev.target + a * (tk.target - prev.target),
                     prev,
+                    held,
                 )
             f += 1
         prev = tk
+        held = held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
     if prev is not None and abs(f / fps - prev.t) < 1e-9:
-        yield FrameState(prev.t, prev.q, prev.heading, prev.target, prev)
+        yield FrameState(prev.t, prev.q, prev.heading, prev.target, prev, held)

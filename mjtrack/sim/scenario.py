@@ -505,15 +505,15 @@ class Scenario(_Section):
         return bool(c.packet_loss > 0 or c.fade_start_m is not None or c.latency_ticks or self.faults.link_failures)
 
     @property
+    def network_faulty(self) -> bool:
+        """Whether links can be lost or UAVs fail (what a video's legend and status show), sensing aside."""
+        return bool(self.comms_faulty or self.faults.uav_failures)
+
+    @property
     def imperfect(self) -> bool:
         """Whether the run has any network, sensing or UAV fault."""
         sen = self.sensing
-        return bool(
-            self.comms_faulty
-            or self.faults.uav_failures
-            or sen.detection_probability < 1
-            or sen.max_range_m is not None
-        )
+        return bool(self.network_faulty or sen.detection_probability < 1 or sen.max_range_m is not None)
 
     @property
     def bounded_noise(self) -> bool:
