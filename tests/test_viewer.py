@@ -65,6 +65,7 @@ class _T:
     def __init__(self, k):
         self.k, self.t = k, k * 0.1
         self.q, self.heading, self.target = np.full((1, 2), float(k)), np.zeros(1), np.zeros(4)
+        self.lambda2 = 0.5 if k == 0 else float("nan")  # (sampled at tick 0 only)
 
 
 def test_the_player_steps_tick_by_tick_and_stops_at_the_last():
@@ -74,6 +75,7 @@ def test_the_player_steps_tick_by_tick_and_stops_at_the_last():
     assert p.prev.k == 1 and p.state().q[0, 0] == pytest.approx(1.5)
     p.advance_to(p.next_tick_time())
     assert (p.prev.k, p.t) == (2, pytest.approx(0.2)) and p.state().q[0, 0] == pytest.approx(2.0)
+    assert p.state().lambda2 == (0.5, 0.0)  # the latest sample, held
     p.advance_to(5.0)
     assert p.ended and p.prev.k == 3 and p.t == pytest.approx(0.3) and p.next_tick_time() == pytest.approx(0.3)
 
