@@ -179,6 +179,11 @@ def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
     rc, _, err = run_cli(["run", EX1, "--duration", "1e8", "--plant", "kinematic"], capsys)
     assert_one_line_error(rc, err)
     assert "--allow-large" in err and "h on this machine" in err
+    # a video's rendering counts: 3000 s of Example 1 is seconds of loop, but 90 000 frames
+    args = ["run", EX1, "--duration", "3000", "--plant", "kinematic", "--no-mcap", "--no-rerun"]
+    rc, _, err = run_cli([*args, "--out", tmp_path / "v", "--video"], capsys)
+    assert_one_line_error(rc, err)
+    assert "--allow-large" in err and "min on this machine" in err and not (tmp_path / "v").exists()
 
 
 def test_options_that_do_nothing_say_so(capsys):

@@ -131,7 +131,14 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
 
 
 def check_budget(
-    s: Scenario, plant: str, recorders: bool, out: Path | None, allow_large: bool, runs: int = 1, workers: int = 1
+    s: Scenario,
+    plant: str,
+    recorders: bool,
+    out: Path | None,
+    allow_large: bool,
+    runs: int = 1,
+    workers: int = 1,
+    video: tuple[int, int, int] | None = None,
 ) -> None:
     """Refuse a run that cannot fit, and a huge one without ``--allow-large``.
 
@@ -148,7 +155,7 @@ def check_budget(
             created.append(missing)
             missing = missing.parent
         prepare_out(out)
-    b = estimate(s, plant, recorders)
+    b = estimate(s, plant, recorders, video=video)
     if runs > 1:  # a sweep: runs share the workers, each holds its own memory
         b = Budget(b.memory_bytes * min(runs, workers), b.wall_s * runs / max(1, workers), b.log_bytes * runs)
     issues = problems(b, out, allow_large)

@@ -88,7 +88,9 @@ def run(
     opts = video_options(fps, resolution, camera) if video else None
     s = load(scenario, set_, duration, seed)
     recording = out is not None and (mcap or rerun or video)
-    check_budget(s, plant, recording, out, allow_large)
+    check_budget(
+        s, plant, recording, out, allow_large, video=(opts.fps, opts.width, opts.height) if opts is not None else None
+    )
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
         _clear_earlier_run(out)
         repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"

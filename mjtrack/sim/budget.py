@@ -13,7 +13,10 @@ benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
 * tables over every pair of UAVs: 1 byte (G_0's membership), and 8 more
   with an imperfect network (17 with Gilbert-Elliott loss);
 * recordings: about 1 kB per UAV and tick for run.mcap and run.rrd together
-  (Example 1: 0.8 kB; a 256-UAV grid: 0.6 kB for the MCAP alone).
+  (Example 1: 0.8 kB; a 256-UAV grid: 0.6 kB for the MCAP alone);
+* a video: 60 ms a 640 x 480 frame plus 50 us per UAV (Mesa's software
+  renderer; 17-54 ms measured), in proportion to its pixels, and 10 kB a
+  frame on the disk (Example 1: 1 kB).
 """
 
 from __future__ import annotations
@@ -36,22 +39,31 @@ _BASE_MEMORY = 400e6  # the interpreter, numpy, scipy, MuJoCo and the recorders'
 _PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
 _PER_TICK_S = {"mujoco": (0.2e-3, 12e-6), "kinematic": (0.15e-3, 3e-6)}
 _LOG_BYTES_PER_UAV_TICK = 1000.0
+_FRAME_S, _FRAME_PER_UAV_S, _FRAME_BYTES, _FRAME_PIXELS = 60e-3, 50e-6, 10e3, 640 * 480
 
 
 @dataclass(frozen=True)
 class Budget:
-    """Estimated needs of one run: memory_bytes (peak), wall_s (the loop) and
-    log_bytes (its recordings, 0 without)."""
+    """Estimated needs of one run: memory_bytes (peak), wall_s (the loop, and
+    its video) and log_bytes (its recordings and video, 0 without)."""
 
     memory_bytes: float
     wall_s: float
     log_bytes: float
 
 
-def estimate(scenario: Scenario, plant: str, recorders: bool, duration_s: float | None = None) -> Budget:
-    """The :class:`Budget` of running ``scenario`` on ``plant`` (with or without recorders)."""
+def estimate(
+    scenario: Scenario,
+    plant: str,
+    recorders: bool,
+    duration_s: float | None = None,
+    video: tuple[int, int, int] | None = None,
+) -> Budget:
+    """The :class:`Budget` of running ``scenario`` on ``plant`` (with or without
+    recorders; with a video of (fps, width, height), its rendering and file too)."""
     n = scenario.n_uav
-    ticks = (duration_s if duration_s is not None else scenario.run.duration_s) / scenario.timing.sensor_period_s
+    duration = duration_s if duration_s is not None else scenario.run.duration_s
+    ticks = duration / scenario.timing.sensor_period_s
     kind = plant if plant in _PER_UAV_MEMORY else "mujoco"
     links = n * min(n - 1, 64)
     per_pair = 1.0 + (
@@ -59,7 +71,13 @@ def estimate(scenario: Scenario, plant: str, recorders: bool, duration_s: float 
     )
     memory = _BASE_MEMORY + n * _PER_UAV_MEMORY[kind] + links * 100.0 + per_pair * n * n
     base, per_uav = _PER_TICK_S[kind]
-    return Budget(memory, ticks * (base + per_uav * n), ticks * n * _LOG_BYTES_PER_UAV_TICK if recorders else 0.0)
+    wall, log = ticks * (base + per_uav * n), ticks * n * _LOG_BYTES_PER_UAV_TICK if recorders else 0.0
+    if video is not None:  # (the loop waits for the render workers: their time adds to its own)
+        fps, width, height = video
+        frames, scale = duration * fps, max(1.0, width * height / _FRAME_PIXELS)
+        wall += frames * (_FRAME_S * scale + _FRAME_PER_UAV_S * n)
+        log += frames * _FRAME_BYTES * scale
+    return Budget(memory, wall, log)
 
 
 def available_memory_bytes() -> float | None:
