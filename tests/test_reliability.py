@@ -51,6 +51,8 @@ def assert_one_line_error(rc, err, code=2):
         ["sweep", EX1],
         ["analyze"],
         ["render", EX1, "--out", "x.avi"],
+        ["view", EX1, "--pause-at", "-1"],
+        ["scenario", EX1, "--set", "=1"],
     ],
     ids=lambda a: " ".join(map(str, a)) or "bare",
 )
@@ -699,6 +701,10 @@ def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys
     rc, out, _ = run_cli(["recover", part], capsys)
     assert rc == 0 and "it replaces run.mcap.partial, now removed" in out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap"]
+    rc, _, err = run_cli(["recover", tmp_path / "run" / "run.mcap"], capsys)  # a complete log: said, nothing written
+    assert_one_line_error(rc, err)
+    assert "a complete log (it has its index and summary): nothing to recover" in err
+    assert not list((tmp_path / "run").glob("*.recovered.mcap"))
 
 
 def _damaged_copy(log: Path, dst: Path, chunk: int) -> None:

@@ -342,6 +342,10 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
 
     src, dst = Path(src), Path(dst)
     _, f = _open(src)
+    if not src.name.endswith(".partial") and _reader(f)[1]:  # (a .partial is rebuilt even with an index: checked)
+        f.close()
+        raise LogError(f"{src}: a complete log (it has its index and summary): nothing to recover")
+    f.seek(0)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     messages: list[Any] = []

@@ -8,9 +8,12 @@
     mjtrack export RUN.mcap --format csv|parquet [--out DIR]
     mjtrack recover RUN.mcap.partial [--out RUN.mcap]
     mjtrack fidelity SCENARIO [--grid KEY=V1,V2 ...] [--seeds S] [--engine local|ray|serial] [--out DIR]
-    mjtrack sweep SCENARIO --seeds N [--grid KEY=V1,V2 ...] [--plant P1,P2] [--workers K]
+    mjtrack sweep SCENARIO [--seeds N] [--grid KEY=V1,V2 ...] [--plant P1,P2] [--workers K]
                   [--engine local|ray|serial] [--address RAY_ADDRESS] --out DIR
     mjtrack scenario SCENARIO [--set KEY=VALUE ...]     # print the resolved scenario
+
+(run, fidelity and sweep also take --allow-large, past the up-front estimate's
+refusal; the long-running commands --no-progress; each command's --help has all.)
 
 One error path (:func:`main`): every expected failure (a usage error, a bad
 scenario, an unreadable input, an output that cannot be written, a full disk,

@@ -18,6 +18,7 @@ from .common import (
     load,
     out_path,
     progress_mode,
+    warn,
 )
 from .progress import command_seconds
 
@@ -101,6 +102,8 @@ def fidelity(
     from ..experiments.fidelity import FIDELITY_GOAL, fidelity_report, plot_fidelity
     from ..progress import Progress
 
+    if engine != "local" or workers is not None:  # (one comparison runs in this process)
+        warn("--engine and --workers have no effect without --grid or --seeds above 1 (a study)")
     s = load(scenario, set_, duration, seed)
     check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
     n_runs = len(FIDELITY_RUNS)

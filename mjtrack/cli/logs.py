@@ -157,7 +157,7 @@ def render(
 def analyze(
     logs: Annotated[
         list[Path],
-        typer.Argument(help="run.mcap files written by mjtrack run.", show_default=False, metavar="RUN.mcap..."),
+        typer.Argument(help="run.mcap files written by mjtrack run.", show_default=False, metavar="RUN.mcap"),
     ],
     out: Annotated[
         Path,

@@ -216,7 +216,8 @@ def print_summary(
     the files written."""
     e10, final = m["mean_error_after_10s_m"], m["final_mean_error_m"]
     lines = [
-        f"{m['scenario']}: {m['n_uav']} UAVs, plant {m['plant']}, seed {m['seed']}, {m['sim_time_s']:.1f} s simulated",
+        f"{m['scenario']}: {m['n_uav']} UAV{'s' * (m['n_uav'] != 1)}, plant {m['plant']}, seed {m['seed']}, "
+        f"{m['sim_time_s']:.1f} s simulated",
         f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
         "  mean estimation error after 10 s  "
         + (
@@ -321,7 +322,7 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
     if faulty and "message_delivery_ratio" in m:
         lines.append(
             f"  network: {_fmt(delivery, '.1%')} of messages delivered, mean age {_fmt(age, '.2f')} ticks, "
-            f"{failed} UAVs failed, {_fmt(det, '.1%')} detections"
+            f"{failed} UAV{'' if failed == 1 else 's'} failed, {_fmt(det, '.1%')} detections"
         )
     if "guarantee_applies" in m:  # (wrapped between conditions, never inside one)
         line = "  Proposition 3 "

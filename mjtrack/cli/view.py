@@ -1,11 +1,12 @@
 """``mjtrack view``: watch a run live in MuJoCo's viewer, or replay a log in it."""
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from .common import ProgressOpt, SetOpt, app, fail, load, progress_mode
+from .common import ProgressOpt, SetOpt, app, fail, load, progress_mode, warn
 
 __all__ = ["view"]
 
@@ -71,7 +72,9 @@ def view(
         fail(f"--camera: unknown camera {camera!r}, choose one of: {', '.join(CAMERAS)}")
     if not 1 / 64 <= speed <= 64:
         fail(f"--speed: {speed:g} must be within 1/64..64")
-    is_log = source.name.endswith((".mcap", ".mcap.partial"))
+    if pause_at is not None and not (pause_at >= 0 and math.isfinite(pause_at)):
+        fail(f"--pause-at: must be a time >= 0 s, got {pause_at:g}")
+    is_log = source.name.lower().endswith((".mcap", ".mcap.partial"))
     if is_log and (set_ or duration is not None or seed is not None or plant != "mujoco"):
         fail("--set, --duration, --seed and --plant: only with a scenario (a log replays what ran)")
     if plant not in PLANTS:
@@ -82,13 +85,15 @@ def view(
     except ViewerError as e:
         fail(f"view: {e}")
     last = (header.n_ticks - 1) * header.T  # the last tick's time, s
+    if pause_at is not None and pause_at > last + 1e-9:
+        warn(f"--pause-at {pause_at:g} s is past the run's last tick ({last:.1f} s): it will not pause")
     bar = Progress(f"view {what}", last, counts=lambda d, t: f"t = {d:.1f}/{t:.1f} s", mode=progress_mode(progress))
     opts = ViewOptions(speed=speed, camera=camera, pause_at=pause_at, close_at_end=close_at_end)
     try:
         shown = view_ticks(header, ticks, opts, say=bar.write, on_time=lambda t, note: bar.update(t, note))
-    except ViewerError as e:
+    except ViewerError as e:  # (e.g. a log with no complete tick)
         bar.close("failed")
-        fail(f"view: {e}")
+        fail(f"{source}: {e}")
     except BaseException as e:
         bar.close("stopped")
         _fail_run(e, source)
@@ -112,7 +117,6 @@ def _log(source: Path) -> Any:
     import warnings
 
     from ..analysis.logs import LogError, iter_ticks, read_end, read_header
-    from .common import warn
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

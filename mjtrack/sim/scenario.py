@@ -8,8 +8,8 @@ leaves open have documented defaults here, in one place.
 Errors are :class:`ScenarioError`: one line naming the file, the dotted key
 and the reason, e.g.::
 
-    scenarios/bad.toml: network.safety_distance_m: must be smaller than
-    network.repulsion_distance_m (r < r_a), got 120.0 >= 100.0
+    scenarios/bad.toml: network.repulsion_distance_m: must be larger than
+    network.safety_distance_m (r < r_a), got r_a=100.0 <= r=120.0
 """
 
 from __future__ import annotations
@@ -770,7 +770,7 @@ def _format_validation_error(err: ValidationError, source: str) -> ScenarioError
     key = ".".join(str(p) for p in e["loc"])
     msg = e["msg"]
     if e["type"] == "missing" and key == "uavs":
-        msg = "missing: a scenario needs a team, [uavs] with positions_m or grid"
+        msg = "missing: a scenario needs a team, [uavs] with positions_m, grid or random"
     elif e["type"] == "missing" and e["loc"] and isinstance(e["loc"][-1], int):  # a fixed-length list, too short
         key = ".".join(str(p) for p in e["loc"][:-1])  # (the list's key, not its 0-based item's)
         given = e.get("input")
@@ -870,7 +870,7 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, sour
     for key, value in items:
         parts = key.split(".")
         if not all(parts):
-            raise ScenarioError(source, key, "not a dotted key")
+            raise ScenarioError(source, key or "--set", f"{key!r} is not a dotted key (KEY=VALUE, e.g. control.b=1.0)")
         node = out
         for p in parts[:-1]:
             nxt = node.setdefault(p, {})
