@@ -152,6 +152,27 @@ def test_flocking_is_permutation_equivariant(seed, n):
     np.testing.assert_allclose(pc.w, cmd.w[perm], atol=1e-9)
 
 
+def test_keys_the_chosen_methods_do_not_use_are_warned_of():
+    """flocking has no attraction; without the safety layer its horizon and margin do
+    nothing. Changed from their defaults they warn (once each); defaults stay quiet."""
+    import warnings
+
+    from mjtrack.sim.scenario import SettingWarning
+
+    base = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 1.0})
+    s = base.with_overrides(
+        {"control.method": "flocking", "control.attraction_gain_mps2": 99.0, "control.safety_horizon_s": 2.0}
+    )
+    with pytest.warns(SettingWarning) as got:
+        mjtrack.Simulation(s, "kinematic")
+    said = sorted(str(w.message).split(": ")[1] for w in got if isinstance(w.message, SettingWarning))
+    assert said == ["control.attraction_gain_mps2", "control.safety_horizon_s"], said
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SettingWarning)
+        mjtrack.Simulation(base.with_overrides({"control.method": "flocking"}), "kinematic")
+        mjtrack.Simulation(base.with_overrides({"control.safety": "lookahead", "control.safety_margin_m": 5.0}), "kinematic")
+
+
 # -- the safety layer -------------------------------------------------------------------------------------
 def _filter():
     return SafetyFilter(

@@ -50,7 +50,7 @@ from ..core.sensing import Detector, PositionSensor
 from .plants import Plant, PlantState, make_plant
 from .provenance import versions
 from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
-from .scenario import Scenario, is_whole_ticks
+from .scenario import Scenario, is_whole_ticks, warn_of_idle_controls
 from .summary import SummaryMetrics
 
 __all__ = [
@@ -149,6 +149,7 @@ class Simulation:
             raise ValueError(f"duration {dur} s is not a positive multiple of the sensor period {T} s")
         self.T = T
         warn_of_faults_beyond(scenario, self.n_ticks)
+        warn_of_idle_controls(scenario)
         self.plant = make_plant(plant, scenario) if isinstance(plant, str) else plant
         n = scenario.n_uav
         self.lambda2_every = int(lambda2_every or (1 if n <= 64 else 20 if n <= 256 else 50))

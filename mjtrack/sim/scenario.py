@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import tomllib
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -571,6 +572,33 @@ class Scenario(_Section):
     def to_toml(self) -> str:
         """The scenario as TOML text, every default made explicit."""
         return toml_text(self.model_dump(mode="json", exclude_none=True))
+
+
+# ------------------------------------------------------------ settings that do nothing
+class SettingWarning(UserWarning):
+    """A scenario setting that has no effect, or cannot do what it asks; valid,
+    but surely not what was meant (one line per key, once per message: once in
+    a sweep)."""
+
+
+def warn_idle(source: str, idle: list[tuple[Any, Any, str, str, str]]) -> None:
+    """A :class:`SettingWarning` for each (values, section model, section name,
+    key, the setting that makes it idle) whose value differs from its default
+    (a default written out, as a run's scenario.toml writes every one, stays quiet)."""
+    for values, section, name, key, setting in idle:
+        if getattr(values, key) != section.model_fields[key].default:
+            warnings.warn(f"{source}: {name}.{key}: has no effect with {setting}", SettingWarning, stacklevel=4)
+
+
+def warn_of_idle_controls(s: Scenario) -> None:
+    """The controller's and the safety layer's keys that the chosen methods do not use."""
+    idle: list[tuple[Any, Any, str, str, str]] = []
+    if s.control.method == "flocking":  # (no attraction: Olfati-Saber's flocking keeps no link)
+        idle.append((s.control, ControlSection, "control", "attraction_gain_mps2", 'control.method = "flocking"'))
+    if s.control.safety == "none":
+        idle += [(s.control, ControlSection, "control", k, 'control.safety = "none"')
+                 for k in ("safety_horizon_s", "safety_margin_m")]  # fmt: skip
+    warn_idle(s.source, idle)
 
 
 # ---------------------------------------------------------------------- checks

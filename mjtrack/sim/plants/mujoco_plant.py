@@ -83,14 +83,10 @@ import numpy as np
 
 from ...core.wind import WindField
 from . import PlantState
+from ..scenario import SettingWarning, warn_idle
 from .scene import KEYFRAME, G, build_scene
 
 __all__ = ["MujocoPlant", "SettingWarning", "warn_of_settings"]
-
-
-class SettingWarning(UserWarning):
-    """A scenario setting of the plant that has no effect, or cannot do what it
-    asks (see :func:`warn_of_settings`); valid, but surely not what was meant."""
 
 
 def warn_of_settings(scenario: Any) -> None:
@@ -115,9 +111,7 @@ def warn_of_settings(scenario: Any) -> None:
     if mj.airframe == "servo":
         idle += [(mj, MujocoSection, "mujoco", k, 'mujoco.airframe = "servo"')
                  for k in ("bank_limit_rad", "roll_rate_limit_rps", "roll_tau_s")]  # fmt: skip
-    for values, section, name, key, setting in idle:
-        if getattr(values, key) != section.model_fields[key].default:  # (a default written out stays quiet)
-            warnings.warn(f"{src}: {name}.{key}: has no effect with {setting}", SettingWarning, stacklevel=3)
+    warn_idle(src, idle)
 
 
 class MujocoPlant:
