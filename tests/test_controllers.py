@@ -170,7 +170,9 @@ def test_keys_the_chosen_methods_do_not_use_are_warned_of():
     with warnings.catch_warnings():
         warnings.simplefilter("error", SettingWarning)
         mjtrack.Simulation(base.with_overrides({"control.method": "flocking"}), "kinematic")
-        mjtrack.Simulation(base.with_overrides({"control.safety": "lookahead", "control.safety_margin_m": 5.0}), "kinematic")
+        mjtrack.Simulation(
+            base.with_overrides({"control.safety": "lookahead", "control.safety_margin_m": 5.0}), "kinematic"
+        )
 
 
 # -- the safety layer -------------------------------------------------------------------------------------

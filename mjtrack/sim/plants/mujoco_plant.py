@@ -82,8 +82,8 @@ import mujoco
 import numpy as np
 
 from ...core.wind import WindField
-from . import PlantState
 from ..scenario import SettingWarning, warn_idle
+from . import PlantState
 from .scene import KEYFRAME, G, build_scene
 
 __all__ = ["MujocoPlant", "SettingWarning", "warn_of_settings"]
