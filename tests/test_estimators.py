@@ -281,3 +281,20 @@ def test_the_nees_band_is_the_chi_square_quantiles():
             assert chi2_quantile(p, k) == pytest.approx(chi2.ppf(p, k), rel=1e-12), (p, k)
     with pytest.raises(ValueError, match="0 < p < 1"):
         chi2_quantile(1.0, 4)
+
+
+def test_the_nees_band_follows_the_uavs_alive():
+    """Two of four UAVs fail at 1 s: the team mean NEES averages the two left,
+    so each tick is judged against the band of two UAVs (chi^2(8) / 2), not four."""
+    from mjtrack.core.metrics import nees_band
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"run.duration_s": 20.0, "faults.uav_failures": [{"uav": 1, "t_s": 1.0}, {"uav": 2, "t_s": 1.0}]}
+    )
+    run = mjtrack.run(s, plant="kinematic")
+    m = run.summary
+    lo, hi = nees_band(2)
+    assert m["nees_band"] == pytest.approx([lo, hi]) and lo == pytest.approx(1.09, abs=0.01)
+    late = run.t >= 10.0
+    a = np.array([tk.mean_nees for tk in run.ticks])[late]
+    assert m["nees_inside_band_fraction"] == pytest.approx(np.mean((a >= lo) & (a <= hi)))

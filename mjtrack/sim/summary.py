@@ -69,10 +69,14 @@ def summarize_estimate(
     mean_state_error: np.ndarray | None,
     mean_nees: np.ndarray | None,
     prefix: str = "",
+    alive: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The summary keys of one estimator's per-tick team means (K,): position
     and full-state error after 10 s, the final one, and the NEES after 10 s
-    with the chi-square 95 % band for the team's size and a verdict."""
+    with the chi-square 95 % band for the team's size and a verdict. ``alive``
+    (K,): the UAVs alive at each tick, whose NEES the team mean averages (None:
+    all n_uav): each tick is judged against the band of its own team, and
+    ``nees_band`` is that of the team at the end."""
     t = np.asarray(t, float)
     late = t >= ERROR_SETTLE_TIME_S
     err = np.asarray(mean_error, float)
@@ -90,9 +94,13 @@ def summarize_estimate(
         }
     if mean_nees is not None:
         a = np.asarray(mean_nees, float)[late]
-        band = nees_band(n_uav)
+        live = np.full(t.size, n_uav) if alive is None else np.maximum(np.asarray(alive, int), 1)
+        bands = {m: nees_band(int(m)) for m in np.unique(live[late])}  # (a few team sizes at most)
+        lo = np.array([bands[m][0] for m in live[late]])
+        hi = np.array([bands[m][1] for m in live[late]])
+        band = nees_band(int(live[-1])) if live.size else nees_band(n_uav)
         nees, se = mean_and_stderr(a)
-        inside = float(np.mean((a >= band[0]) & (a <= band[1]))) if a.size else float("nan")
+        inside = float(np.mean((a >= lo) & (a <= hi))) if a.size else float("nan")
         out |= {
             f"{prefix}nees_mean": nees,
             f"{prefix}nees_stderr": se,
@@ -280,7 +288,7 @@ def summarize(
         "controller": header.controller,
         "safety": header.safety,
         **summarize_estimate(
-            t, header.n, err, getattr(team, "mean_state_error", None), getattr(team, "mean_nees", None)
+            t, header.n, err, getattr(team, "mean_state_error", None), getattr(team, "mean_nees", None), "", alive
         ),
         "min_pair_distance_m": float(min_d[k_min]),
         # (no pair at all, one UAV alive or none: no closest pair, nor a time of it)
@@ -301,7 +309,8 @@ def summarize(
         **summarize_faults(header.n, team),
     }
     for method, s in (shadows or {}).items():
-        out |= summarize_estimate(t, header.n, s.mean_error, s.mean_state_error, s.mean_nees, f"shadow_{method}_")
+        pre = f"shadow_{method}_"
+        out |= summarize_estimate(t, header.n, s.mean_error, s.mean_state_error, s.mean_nees, pre, alive)
     out |= summarize_guarantees(
         scenario or header.scenario(),
         header,
