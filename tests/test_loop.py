@@ -233,6 +233,21 @@ def test_team_series_equals_per_tick_reference(rng):
     assert graphs[3].n_links == 0  # the tree found the closest pair
 
 
+def test_a_steps_records_team_is_over_the_live_uavs(example1):
+    """``rec.team`` from ``Simulation.steps()`` gives what the summary, the log and
+    RunData give once a UAV has failed: the metrics over the live UAVs."""
+    s = example1.with_overrides({"faults.uav_failures": [{"uav": 2, "t_s": 3.0}], "run.duration_s": 6.0})
+    run = mjtrack.run(s, plant="kinematic")
+    recs = list(mjtrack.Simulation(s, "kinematic").steps())
+    fields = ("mean_error", "mean_state_error", "mean_nees", "max_initial_link_distance", "centre_target_distance")
+    for name in fields:
+        a = np.array([getattr(r.team, name) for r in recs])
+        b = np.array([getattr(tk, name) for tk in run.ticks])
+        np.testing.assert_allclose(a, b, rtol=1e-12, err_msg=name)
+    all_uavs = np.mean([np.hypot(*(r.truth.q.mean(axis=0) - r.truth.target[:2])) for r in recs[40:]])
+    assert not np.isclose(all_uavs, np.mean([r.team.centre_target_distance for r in recs[40:]]))  # (it differs)
+
+
 def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch, capsys):
     """``Simulation.run(progress=True)`` draws the command line's display (plain
     lines off a terminal) in simulated seconds, and the run's numbers are the same."""

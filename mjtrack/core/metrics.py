@@ -365,11 +365,20 @@ def team_series(
 
 
 def team_tick(
-    q: FloatArray, target: FloatArray, x_hat: FloatArray, M: FloatArray, graph: Graph, initial: Graph, lambda2: float
+    q: FloatArray,
+    target: FloatArray,
+    x_hat: FloatArray,
+    M: FloatArray,
+    graph: Graph,
+    initial: Graph,
+    lambda2: float,
+    alive: np.ndarray | None = None,
 ) -> TeamTick:
     """One tick's :class:`TeamTick`: :func:`team_series` of that tick alone.
-    q: (N, 2) m; target: (4,); x_hat: (N, 4); M: (N, 4, 4)."""
-    return team_series(q[None], target[None], x_hat[None], M[None], [graph], initial, [lambda2]).at(0)
+    q: (N, 2) m; target: (4,); x_hat: (N, 4); M: (N, 4, 4); alive: (N,) the
+    UAVs not failed, the team the metrics are over (None: all)."""
+    live = None if alive is None else np.asarray(alive, bool)[None]
+    return team_series(q[None], target[None], x_hat[None], M[None], [graph], initial, [lambda2], live).at(0)
 
 
 #: The paper's claims, as tests on one run's summary (and its scenario).

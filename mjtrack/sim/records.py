@@ -76,8 +76,11 @@ class StepRecord(NamedTuple):
 
     @property
     def team(self) -> TeamTick:
-        """Team-level metrics at t, computed on access."""
-        return team_tick(self.truth.q, self.truth.target, self.x_hat, self.M, self.graph, self.initial, self.lambda2)
+        """Team-level metrics at t over the live UAVs (as the summary and the log have them), computed on access."""
+        alive = self.faults.alive if self.faults is not None else None
+        return team_tick(
+            self.truth.q, self.truth.target, self.x_hat, self.M, self.graph, self.initial, self.lambda2, alive
+        )
 
 
 @dataclass(frozen=True)
