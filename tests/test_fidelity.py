@@ -128,6 +128,36 @@ def test_the_open_loop_takes_the_seed_s_wind_spread_and_layout():
     np.testing.assert_array_equal(a["runs"]["mujoco"]["q"][0], a["runs"]["kinematic"]["q"][0])
 
 
+def test_the_open_loop_replays_the_commands_as_applied_late():
+    """With control.command_delay_ticks the closed loop applies each command d
+    ticks late (a = w = 0 before the first): the open loop replays them so, and
+    its kinematic run is the closed-loop kinematic run to the bit. (It replayed
+    them on time: the delay was invisible to the open-loop metrics.)"""
+    import mjtrack
+    from mjtrack.experiments.fidelity import open_loop
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"control.command_delay_ticks": 5, "run.duration_s": 6.0})
+    ol = open_loop(s)
+    closed = mjtrack.run(s, plant="kinematic")
+    np.testing.assert_array_equal(ol["runs"]["kinematic"]["q"][:-1], np.array([tk.q for tk in closed.ticks]))
+    assert not ol["commands"]["a"][:5].any() and not ol["commands"]["w"][:5].any()
+
+
+def test_turbulence_is_not_judged_as_the_airframe_breaking_its_acceleration_limit():
+    """A gust changes the airspeed with no thrust: in turbulence the realised rate
+    of airspeed exceeds a_max for the servo airframe, which obeys its limit, so the
+    acceleration limit is left out of meets_goal there (and said), not failed."""
+    import mjtrack
+    from mjtrack.experiments.fidelity import fidelity_report
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 6.0, "wind.turbulence": "dryden"})
+    out, _ = fidelity_report(s)
+    assert out["accel_limit_judged"] is False and out["accel_limit_ratio"] > 1.02  # (the gusts)
+    assert out["meets_goal"] is True and out["turn_rate_limit_ratio"] <= 1.02
+    still, _ = fidelity_report(s.with_overrides({"wind.turbulence": "none"}))
+    assert still["accel_limit_judged"] is True and still["meets_goal"] is True
+
+
 def test_rerunning_skips_finished_runs(study, tmp_path, capsys):
     out = tmp_path / "again"
     shutil.copytree(study, out)

@@ -138,8 +138,9 @@ def fidelity(
                 f"track RMS error {r['track_rms_error_rad']:.5f} rad",
                 f"  divergence 10 s / 60 s   {r['position_divergence_10s_m']:.2f} / "
                 f"{r['position_divergence_60s_m']:.2f} m",
-                f"  max |a| {r['max_accel_mps2']:.3f} of {r['accel_limit_mps2']:g} m/s^2, "
-                f"max |w| {r['max_turn_rate_rps']:.4f} of {r['turn_rate_limit_rps']:g} rad/s",
+                f"  max |a| {r['max_accel_mps2']:.3f} of {r['accel_limit_mps2']:g} m/s^2"
+                + ("" if r["accel_limit_judged"] else " (gusts included: not judged in turbulence)")
+                + f", max |w| {r['max_turn_rate_rps']:.4f} of {r['turn_rate_limit_rps']:g} rad/s",
                 "  closed loop mean error after 10 s: kinematic "
                 f"{r['closed_loop_kinematic_mean_error_after_10s_m']:.2f} m, "
                 f"MuJoCo {r['closed_loop_mujoco_mean_error_after_10s_m']:.2f} m",

@@ -136,9 +136,14 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     _done(progress, 0)
     scenario = sim.scenario  # (with the seed: a random layout follows it)
     T = scenario.timing.sensor_period_s
+    a_cmd, w_cmd = log.a, log.w
+    d = min(scenario.control.command_delay_ticks, a_cmd.shape[0])
+    if d:  # the commands as the closed loop applied them: d ticks late, holding (a = w = 0) until the first
+        a_cmd = np.concatenate([np.zeros((d, a_cmd.shape[1])), a_cmd[: a_cmd.shape[0] - d]])
+        w_cmd = np.concatenate([np.zeros((d, w_cmd.shape[1])), w_cmd[: w_cmd.shape[0] - d]])
     runs = {}
     for j, name in enumerate(("kinematic", "mujoco")):
-        runs[name] = _replay(make_plant(name, scenario), log.a, log.w, log.wt, spawn_streams(sim.seed))
+        runs[name] = _replay(make_plant(name, scenario), a_cmd, w_cmd, log.wt, spawn_streams(sim.seed))
         _done(progress, 1 + j)
     ref, mj = runs["kinematic"], runs["mujoco"]
     t = np.arange(log.a.shape[0] + 1) * T
@@ -176,7 +181,7 @@ def open_loop(scenario, seed: int | None = None, progress: Callable[[str], None]
     }
     metrics["accel_limit_ratio"] = metrics["max_accel_mps2"] / a_max
     metrics["turn_rate_limit_ratio"] = metrics["max_turn_rate_rps"] / w_max
-    return {"t": t, "runs": runs, "metrics": metrics, "commands": {"a": log.a, "w": log.w}}
+    return {"t": t, "runs": runs, "metrics": metrics, "commands": {"a": a_cmd, "w": w_cmd}}
 
 
 @_as_reference
@@ -199,16 +204,20 @@ def fidelity_report(
         "mean_centre_target_distance_m",
         "real_time_factor",
     )
+    # In turbulence a gust changes the airspeed with no thrust at all (a held command: up to 2.9 m/s^2 at
+    # sigma_u = 2.1 m/s), so the realised rate of airspeed is not the airframe's acceleration: not judged.
+    gusts = scenario.wind.turbulence == "dryden" and scenario.wind.turbulence_intensity_mps > 0
     out = {
         "scenario": scenario.run.name,
         "scenario_file": scenario.source,
         "seed": closed["mujoco"]["seed"],
         **m,
         "goal": FIDELITY_GOAL,
+        "accel_limit_judged": not gusts,
         "meets_goal": bool(
             m["speed_rms_error_mps"] < FIDELITY_GOAL["speed_rms_error_mps"]
             and m["heading_rms_error_rad"] < FIDELITY_GOAL["heading_rms_error_rad"]
-            and m["accel_limit_ratio"] <= 1 + FIDELITY_GOAL["limit_overshoot"]
+            and (gusts or m["accel_limit_ratio"] <= 1 + FIDELITY_GOAL["limit_overshoot"])
             and m["turn_rate_limit_ratio"] <= 1 + FIDELITY_GOAL["limit_overshoot"]
         ),
     }
