@@ -107,6 +107,10 @@ BAD = {
         GOOD.replace("sigma0_m = 10.0", "sigma0_m = 1e-200").replace("alpha = 0.003", "alpha = 0.0"),
         "sensing.sigma0_m: must be at least 0.001 m",
     ),
+    "turbulence scale below a metre": (
+        GOOD + '\n[wind]\nturbulence = "dryden"\nscale_length_m = 1e-300\n',
+        "wind.scale_length_m: Input should be greater than or equal to 1",
+    ),
     "huge grid": (
         GOOD[: GOOD.index("[uavs]")] + "[uavs]\ngrid = { count = 1000000000, spacing_m = 150.0 }\n",
         "uavs.grid.count",

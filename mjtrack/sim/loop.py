@@ -460,6 +460,14 @@ def warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
                     FaultWarning,
                     stacklevel=3,
                 )
+    for k, f in enumerate(s.faults.link_failures):  # (the link is down over the ticks in [t_s, t_s + duration))
+        if _tick_of(f.t_s + f.duration_s, T) <= _tick_of(f.t_s, T) < n_ticks:
+            warnings.warn(
+                f"{s.source}: faults.link_failures.{k}.duration_s: {f.duration_s:g} s from {f.t_s:g} s covers no "
+                f"tick (one every {T:g} s): that failure does not happen",
+                FaultWarning,
+                stacklevel=3,
+            )
 
 
 def _tick_of(t_s: float, T: float) -> int:

@@ -431,7 +431,7 @@ class WindSection(_Section):
     direction_rad: FiniteFloat = 0.0
     turbulence: Literal["none", "dryden"] = "none"
     turbulence_intensity_mps: Annotated[float, Field(strict=True, ge=0, le=50, allow_inf_nan=False)] = 2.1
-    scale_length_m: PositiveFloat = 262.0
+    scale_length_m: Annotated[float, Field(strict=True, ge=1.0, le=MAX_MAGNITUDE, allow_inf_nan=False)] = 262.0
 
     @property
     def active(self) -> bool:
