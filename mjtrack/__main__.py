@@ -14,12 +14,28 @@ import gc
 import sys
 
 
+def caused_by_interrupt(e: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``e``'s chain of causes (a C extension's
+    import cut short by Ctrl-C raises ImportError from it). Here, not in the CLI:
+    the CLI's own imports need it."""
+    seen: set[int] = set()
+    cur: BaseException | None = e
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
 def main() -> int:
     collecting = gc.isenabled()
     gc.disable()
     try:
         from .cli import main as cli_main
-    except KeyboardInterrupt:  # Ctrl-C while the command starts: as one between ticks
+    except BaseException as e:  # Ctrl-C while the command starts: as one between ticks
+        if not caused_by_interrupt(e):
+            raise
         sys.stderr.write("error: interrupted\n")
         return 130
     finally:

@@ -64,8 +64,8 @@ def test_guarantee_verdicts_on_the_paper_examples(path):
     assert not m["guarantee_b_ok"] and m["guarantee_b"] == 0.5 and m["guarantee_b_prime_after_10s"] > 2.5
     assert 0.5 < m["saturated_fraction"] < 0.7 and not m["guarantee_unsaturated"]
     # the speed limits: the kinematic plant clips p_v + a T to [20, 30] m/s, which Eq. (13) does not (counted here)
-    v_next = run.speed + run.a_cmd * 0.1
-    by_hand = np.mean((v_next < 20.0) | (v_next > 30.0))
+    v_next, a = run.speed + run.a_cmd * 0.1, run.a_cmd
+    by_hand = np.mean(((v_next < 20.0) & (a < 0)) | ((v_next > 30.0) & (a > 0)))
     assert m["guarantee_speed_limited_fraction"] == pytest.approx(by_hand, abs=1e-12) and 0.7 < by_hand < 0.85
     assert "the speed limits [20, 30] m/s cut the commanded acceleration short" in m["guarantee_verdict"]
     assert not m["guarantee_bounded_noise"]

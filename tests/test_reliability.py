@@ -230,6 +230,15 @@ def test_a_run_into_an_earlier_runs_directory_leaves_nothing_of_it(tmp_path, cap
     for name in ("summary.json", "model.xml", "run.mcap", "run.rrd", "run.mp4.partial"):
         assert name in err
     assert json.loads((out / "summary.json").read_text())["seed"] == 8
+    own = tmp_path / "mine"  # a directory no run wrote: the user's files stay
+    own.mkdir()
+    (own / "model.xml").write_text("<mujoco/>")
+    rc, _, err = run_cli([*args, "--out", own], capsys)
+    assert rc == 0 and (own / "model.xml").read_text() == "<mujoco/>" and "removed" not in err
+    (out / "run.mcap.partial").write_bytes(b"a killed run's log")  # the only copy of a run: refused, kept
+    rc, _, err = run_cli([*args, "--out", out], capsys)
+    assert_one_line_error(rc, err)
+    assert "an earlier run's log, cut short: recover it first" in err and (out / "run.mcap.partial").exists()
 
 
 def test_a_refused_run_leaves_no_directory_of_its_own(tmp_path, capsys):
@@ -545,20 +554,31 @@ def test_a_ctrl_c_that_a_library_turned_into_its_own_error_is_an_interrupt(monke
     assert err.strip() == "error: interrupted"
 
 
-def test_a_ctrl_c_while_the_command_starts_exits_130(tmp_path):
+@pytest.mark.parametrize("how", ["signal", "import error"])
+def test_a_ctrl_c_while_the_command_starts_exits_130(tmp_path, how):
     """SIGINT while the console script is still importing the CLI (here: as it
-    imports typer): one line, status 130, no traceback."""
+    imports typer), as itself or as the ImportError a C extension's import makes
+    of it: one line, status 130, no traceback."""
     script = tmp_path / "start.py"
     script.write_text(
-        "import sys, builtins\n"
-        "real = builtins.__import__\n"
-        "def imp(name, *a, **k):\n"
-        "    if name == 'typer':\n"
-        "        import signal; signal.raise_signal(signal.SIGINT)\n"
-        "    return real(name, *a, **k)\n"
-        "builtins.__import__ = imp\n"
-        "from mjtrack.__main__ import main\n"
-        "sys.exit(main())\n"
+        textwrap.dedent(f"""
+            import builtins, signal, sys
+            real = builtins.__import__
+            def cut():
+                if {how == "signal"}:
+                    signal.raise_signal(signal.SIGINT)
+                try:
+                    raise KeyboardInterrupt
+                except KeyboardInterrupt as e:
+                    raise ImportError("initialization of a module cut short") from e
+            def imp(name, *a, **k):
+                if name == "typer":
+                    cut()
+                return real(name, *a, **k)
+            builtins.__import__ = imp
+            from mjtrack.__main__ import main
+            sys.exit(main())
+        """)
     )
     p = subprocess.run([sys.executable, str(script), "scenario", str(EX1)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 130, p.stderr
@@ -579,7 +599,7 @@ def test_sigterm_to_render_and_analyze_exits_143_naming_what_is_left(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     _wait_for(tmp_path / "v.mp4.partial")
-    time.sleep(1.0)
+    time.sleep(1.0)  # (into the rendering, which takes 10-30 s here for this 60 s log)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 143, err
@@ -588,7 +608,7 @@ def test_sigterm_to_render_and_analyze_exits_143_naming_what_is_left(tmp_path):
         [sys.executable, "-m", "mjtrack", "analyze", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "an")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    time.sleep(3.0)  # (inside the analysis, which takes 6-10 s here: past the imports)
+    _wait_for(tmp_path / "an")  # (made as the analysis starts: past the imports, the handlers in place)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 143 and err.strip().endswith("stopped by SIGTERM"), err
@@ -707,7 +727,7 @@ def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap"]
     rc, _, err = run_cli(["recover", tmp_path / "run" / "run.mcap"], capsys)  # a complete log: said, nothing written
     assert_one_line_error(rc, err)
-    assert "a complete log (it has its index and summary): nothing to recover" in err
+    assert "a complete, undamaged log (every chunk's CRC checked): nothing to recover" in err
     assert not list((tmp_path / "run").glob("*.recovered.mcap"))
 
 
@@ -753,7 +773,10 @@ def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
     _damaged_copy(log, tmp_path / "bad.mcap", chunk=2)
     rc, _, err = run_cli(["analyze", tmp_path / "bad.mcap", "--out", tmp_path / "an"], capsys)
     assert_one_line_error(rc, err)
-    assert "bad.mcap: unreadable after t =" in err and "crc" in err.lower()
+    assert "bad.mcap: unreadable after t =" in err and "crc" in err.lower() and "mjtrack recover" in err
+    rc, out, err = run_cli(["recover", tmp_path / "bad.mcap"], capsys)  # (complete but damaged: what is readable)
+    assert rc == 0 and "recovered 50 ticks" in out and "bad.mcap is kept" in err
+    assert messages(tmp_path / "bad.recovered.mcap") == got
 
 
 # -- numerical divergence ------------------------------------------------------------------------------------

@@ -136,6 +136,26 @@ def test_grid_values_may_be_lists():
     ]
     sw = Sweep(mjtrack.load_scenario(EXAMPLES[0]), 1, grid[:1], ["kinematic"])
     assert [s.control.accel_limits_mps2 for s in sw.point_scenarios] == [(-5.0, 5.0), (-3.0, 3.0)]
+    for bad, why in (("a.b=1],2", "a closing bracket without its opening one"), ("a.b=[1,2", "is not closed")):
+        with pytest.raises(ScenarioError, match=why):
+            parse_grid([bad])
+
+
+def test_a_variants_unquoted_dotted_keys_set_one_key_each(tmp_path):
+    """``set = { control.safety = "lookahead" }`` (TOML: a nested table) sets that
+    key alone; it replaced the whole [control] (control.b back to its default),
+    and ``{ run.seed = 3 }`` got past the refusal of run.seed."""
+    text = EXAMPLES[0].read_text().replace("[control]\n", "[control]\nb = 1.5\n")
+    assert "b = 1.5" in text
+    text += '\n[sweep]\nseeds = 1\n[[sweep.variants]]\nname = "safe"\nset = { control.safety = "lookahead" }\n'
+    f = tmp_path / "recipe.toml"
+    f.write_text(text)
+    sw = Sweep.from_recipe(mjtrack.load_scenario(f))
+    (point,) = sw.point_scenarios
+    assert point.control.safety == "lookahead" and point.control.b == 1.5
+    f.write_text(text.replace('control.safety = "lookahead"', "run.seed = 3"))
+    with pytest.raises(ScenarioError, match="variant safe: run.seed: each run's seed comes from --seeds"):
+        Sweep.from_recipe(mjtrack.load_scenario(f))
 
 
 def test_bad_grid_is_one_line_before_running(tmp_path, capsys):

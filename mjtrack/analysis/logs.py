@@ -197,7 +197,10 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
                 yield channel.topic, t, dec
         except Exception as e:  # a truncated stream ends in a decode error
             if indexed:
-                raise LogError(f"{path}: unreadable after t = {t:.2f} s: {type(e).__name__}: {e}") from None
+                raise LogError(
+                    f"{path}: unreadable after t = {t:.2f} s: {type(e).__name__}: {e} "
+                    f"(mjtrack recover {path} rebuilds what is readable)"
+                ) from None
             why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
             if type(e).__name__ == "EndOfFile":
                 why = "the file ends inside a record (cut short)"
@@ -334,7 +337,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     import struct
 
     from mcap.exceptions import EndOfFile
-    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+    from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
 
@@ -342,19 +345,17 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
 
     src, dst = Path(src), Path(dst)
     _, f = _open(src)
-    if not src.name.endswith(".partial") and _reader(f)[1]:  # (a .partial is rebuilt even with an index: checked)
-        f.close()
-        raise LogError(f"{src}: a complete log (it has its index and summary): nothing to recover")
-    f.seek(0)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     messages: list[Any] = []
     meta: list[Any] = []
     atts: list[Any] = []
     damage: str | None = None
+    complete = False  # (the footer read: the whole file is sound)
     with f:
         try:
             for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                complete = complete or isinstance(rec, Footer)
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
@@ -369,6 +370,8 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
             pass
         except Exception as e:  # damage before the end: a chunk's CRC, its compressed bytes, a record's framing
             damage = f"{type(e).__name__}: {e}".rstrip(": ")
+    if complete and damage is None and not src.name.endswith(".partial"):
+        raise LogError(f"{src}: a complete, undamaged log (every chunk's CRC checked): nothing to recover")
     if not any(m.name == "mjtrack" for m in meta):
         raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
     times: dict[int, list[int]] = {cid: [] for cid, ch in channels.items() if ch.topic in NUMERIC_TOPICS}

@@ -100,7 +100,8 @@ def run_metrics(run: RunData) -> dict[str, Any]:
     filtered = int(run.safety_active_count.sum()) if "safety_active_count" in run.fields else 0  # (0.2)
     limited = None
     if {"speed", "a_cmd"} <= set(run.fields):
-        limited = int(np.count_nonzero(speed_limited(run.speed, run.a_cmd, h.T, s.control.speed_limits_mps)))
+        alive = run.alive if "alive" in run.fields else None
+        limited = int(np.count_nonzero(speed_limited(run.speed, run.a_cmd, h.T, s.control.speed_limits_mps, alive)))
     else:
         warnings.warn(
             "the guarantee's speed-limit condition needs topic /uavs/state, which was not read: "

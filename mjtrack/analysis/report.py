@@ -178,6 +178,9 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
             continue
         cells = []
         for m in metrics:
+            if key not in m:  # (this run's log or summary lacks the condition: not judged)
+                cells.append("<td>n/a</td>")
+                continue
             ok = m.get(key)
             if key == "guarantee_target_slower_fraction":
                 ok = ok == 0 and m.get("guarantee_target_faster_fraction") == 0

@@ -42,6 +42,7 @@ import typer
 from typer.exceptions import Abort, Exit, TyperException
 
 from .. import no_gl_in_process
+from ..__main__ import caused_by_interrupt
 from ..sim.scenario import ScenarioError
 from .common import CliError, app
 
@@ -73,19 +74,6 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise RunInterrupted(signum)
 
 
-def _caused_by_interrupt(e: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is in ``e``'s chain of causes (a C extension's
-    import cut short by Ctrl-C raises ImportError from it)."""
-    seen: set[int] = set()
-    cur: BaseException | None = e
-    while cur is not None and id(cur) not in seen:
-        if isinstance(cur, KeyboardInterrupt):
-            return True
-        seen.add(id(cur))
-        cur = cur.__cause__ or cur.__context__
-    return False
-
-
 def _usage_line(e: TyperException) -> str:
     ctx = getattr(e, "ctx", None)
     where = f" (see {ctx.command_path} --help)" if ctx is not None else ""
@@ -95,6 +83,7 @@ def _usage_line(e: TyperException) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: runs the app and turns every failure into one line."""
     args = sys.argv[1:] if argv is None else argv
+    _signalled.clear()  # (a process may run several commands: tests, scripts)
     if next((a for a in args if not a.startswith("-")), None) != "view":
         # Only the live viewer draws in this process (videos render in worker processes).
         no_gl_in_process()
@@ -138,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {what}{e.strerror or e}", err=True)
         return 2
     except Exception as e:
-        if _caused_by_interrupt(e):  # a Ctrl-C that a library turned into its own error (an import cut short)
+        if caused_by_interrupt(e):  # a Ctrl-C that a library turned into its own error (an import cut short)
             typer.echo("error: interrupted", err=True)
             return 130
         if os.environ.get("MJTRACK_DEBUG"):

@@ -122,7 +122,22 @@ def _clear_earlier_run(out: Path) -> None:
     own: a file this run does not write (a log it was told not to record, a
     video, the kinematic plant's missing model.xml) would otherwise stay beside
     this run's summary, and a run that fails would leave the earlier summary
-    beside its scenario.toml."""
+    beside its scenario.toml. Only a directory an mjtrack run wrote (its
+    summary.json, or a scenario.toml that says which plant ran it) is cleared;
+    one whose log was cut short (run.mcap.partial: the only copy of that run)
+    is refused until it is recovered or removed."""
+    toml = out / "scenario.toml"
+    try:
+        ours = (out / "summary.json").is_file() or (
+            toml.is_file() and toml.read_bytes()[:64].startswith(b"# ran on the ")
+        )
+    except OSError:  # (unreadable: not known to be a run's, so left alone)
+        ours = False
+    if not ours:
+        return
+    cut = partial_path(out / "run.mcap")
+    if cut.is_file():
+        fail(f"{cut}: an earlier run's log, cut short: recover it first (mjtrack recover {cut}) or remove it")
     gone = []
     for name in RUN_OUTPUTS:
         for f in (out / name, partial_path(out / name)):
@@ -196,7 +211,9 @@ def _method_note(m: dict[str, Any]) -> str:
     parts = [f"controller {m.get('controller')}"] if m.get("controller") != "paper" else []
     if m.get("safety_active_fraction"):
         parts.append(f"safety {m.get('safety')} acted")
-    return ", ".join(parts) or "commands applied late"
+    if m.get("guarantee_command_delay_ticks"):
+        parts.append(f"commands {m['guarantee_command_delay_ticks']} ticks late")
+    return ", ".join(parts)
 
 
 def _yes(b: object) -> str:

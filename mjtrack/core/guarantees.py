@@ -137,11 +137,18 @@ def feedback_error(x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float) 
     return out
 
 
-def speed_limited(speed: np.ndarray, a: np.ndarray, T: float, limits: tuple[float, float]) -> np.ndarray:
-    """Where the speed limits cut the commanded acceleration short: p_v + a T
-    outside [p_v,min, p_v,max], so the plant clips the speed and the UAV does
-    not accelerate as the double integrator of Eq. (13) would. speed, a: (...)
-    m/s, m/s^2 (a after the input limits); T: the period, s. Returns (...) bool."""
+def speed_limited(
+    speed: np.ndarray, a: np.ndarray, T: float, limits: tuple[float, float], alive: np.ndarray | None = None
+) -> np.ndarray:
+    """Where the speed limits cut the commanded acceleration short: a pushing
+    p_v + a T past p_v,min (a < 0) or p_v,max (a > 0), so the plant clips the
+    speed and the UAV does not accelerate as the double integrator of Eq. (13)
+    would. speed, a: (...) m/s, m/s^2 (a as commanded this tick, after the
+    input limits; with command_delay_ticks the plant applies it later); T: the
+    period, s; alive: (...) the UAVs not failed (None: all; a failed UAV
+    commands nothing). Returns (...) bool."""
     v_next = speed + a * T
-    out: np.ndarray = (v_next < limits[0]) | (v_next > limits[1])
+    out: np.ndarray = ((v_next < limits[0]) & (a < 0)) | ((v_next > limits[1]) & (a > 0))
+    if alive is not None:
+        out &= alive
     return out

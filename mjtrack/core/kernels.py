@@ -690,8 +690,8 @@ def _own_path(
         step = h * (v + v_next)
         x = x + step * hx
         y = y + step * hy
-        t = dt * (s + 1.0)
-        zx[s], zy[s] = x + t * dx, y + t * dy
+        ts_ = dt * (s + 1.0)  # (the sample's time, s)
+        zx[s], zy[s] = x + ts_ * dx, y + ts_ * dy
         v, hx, hy = v_next, hx * tc - hy * ts, hx * ts + hy * tc
 
 
@@ -786,9 +786,9 @@ def _lookahead(
     for j in range(n):
         if deg[j + 1] > deg[j]:
             for s in range(steps):
-                t = dt * (s + 1.0)
-                ox[j, s] = q[j, 0] + t * p[j, 0]
-                oy[j, s] = q[j, 1] + t * p[j, 1]
+                ts_ = dt * (s + 1.0)
+                ox[j, s] = q[j, 0] + ts_ * p[j, 0]
+                oy[j, s] = q[j, 1] + ts_ * p[j, 1]
     zx, zy = np.empty(steps), np.empty(steps)
     h = 0.5 * dt
     # The candidates share their parts: the speed's steps h (v_s + v_s+1) depend on a only, the
@@ -869,8 +869,8 @@ def _lookahead(
             for s in range(steps):
                 x = x + a_step[ia, s] * w_hx[iw, s]
                 y = y + a_step[ia, s] * w_hy[iw, s]
-                t = dt * (s + 1.0)
-                cx_[c, s], cy_[c, s] = x + t * dx, y + t * dy
+                ts_ = dt * (s + 1.0)  # (the sample's time, s)
+                cx_[c, s], cy_[c, s] = x + ts_ * dx, y + ts_ * dy
             n_tried = o + 1
             part[c], done[c] = 0.0, m
             for t in range(m):

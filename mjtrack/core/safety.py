@@ -299,7 +299,7 @@ class SafetyFilter:
             np.abs(self.cand_a[None] - cmd.a[who, None]) / self._scale[0]
             + np.abs(self.cand_w[None] - cmd.w[who, None]) / self._scale[1]
         )
-        best = np.argmin(total * 100.0 + dist, axis=1)  # 2 cm of shortfall outweigh any distance from nominal (<= 2)
+        best = np.argmin(total * 100.0 + dist, axis=1)  # > 2 cm of shortfall outweighs any distance from nominal (<= 2)
         improve = total[np.arange(who.size), best] < bad[who]
         a, w = cmd.a.copy(), cmd.w.copy()
         chosen = who[improve]

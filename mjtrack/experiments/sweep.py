@@ -85,9 +85,13 @@ def _split_values(text: str) -> list[str]:
             depth += 1
         elif ch in "]}":
             depth -= 1
+            if depth < 0:
+                raise ScenarioError("--grid", text, "a closing bracket without its opening one")
         elif ch == "," and depth == 0:
             out.append(text[start:i])
             start = i + 1
+    if depth or quote:
+        raise ScenarioError("--grid", text, "a bracket or a quote is not closed")
     out.append(text[start:])
     return out
 

@@ -733,7 +733,8 @@ class FrameRenderer:
             faults = self.h.scenario().network_faulty
             entries = legend_entries(self.h.n, faults)
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
-            widest = status_lines(1e4, _Widest(self.h.n, faults=faults), self.h.n, (9999.999, 1e4))  # type: ignore[arg-type]
+            sparse = self.h.n > 64  # (lambda_2 sampled every few ticks: the widest status shows a held sample)
+            widest = status_lines(1e4, _Widest(self.h.n, faults, sparse), self.h.n, (9999.999, 1e4))  # type: ignore[arg-type]
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
         return base
@@ -820,13 +821,14 @@ class FrameRenderer:
 
 class _Widest:
     """Stand-in tick with the widest values a status box shows (to size the column);
-    ``faults``: a run with faults, whose last line counts the UAVs alive."""
+    ``faults``: a run with faults, whose last line counts the UAVs alive; ``held``: a
+    team whose lambda_2 is sampled every few ticks (shown held between samples)."""
 
-    lambda2 = math.nan  # (between samples: the held sample and its time, the widest text)
     mean_error = 9999.99
     n_links = 99999
 
-    def __init__(self, n: int = 1, faults: bool = False):
+    def __init__(self, n: int = 1, faults: bool = False, held: bool = False):
+        self.lambda2 = math.nan if held else 9999.999  # (held: between samples, the latest one and its time)
         self.faults = faults
         self.alive = np.arange(n) > 0  # (n - 1 alive: the widest count there is)
 

@@ -65,6 +65,7 @@ __all__ = [
     "deferred_stop_signals",
     "stop_signals_held",
     "FaultWarning",
+    "ShadowDivergedWarning",
     "warn_of_faults_beyond",
 ]
 

@@ -22,7 +22,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, ValidationInfo, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from ..core.network import closest_pair
 from .tomltext import toml_text
@@ -355,6 +364,24 @@ class SweepVariant(_Section):
 
     name: Annotated[str, Field(strict=True, min_length=1, max_length=80)]
     set: dict[str, Any] = {}
+
+    @field_validator("set")
+    @classmethod
+    def _dotted(cls, v: dict[str, Any]) -> dict[str, Any]:
+        """TOML's unquoted ``set = { control.safety = "lookahead" }`` is a nested
+        table, ``{"control": {"safety": ...}}``: flattened to dotted keys, each
+        set alone (as a nested table it replaced the whole [control] of the
+        scenario, every other key back to its default). A quoted key's table,
+        ``{ "uavs.grid" = {...} }``, stays one value."""
+
+        def flat(prefix: str, d: dict[str, Any]) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            for k, x in d.items():
+                key = f"{prefix}{k}"
+                out |= flat(key + ".", x) if isinstance(x, dict) and "." not in k else {key: x}
+            return out
+
+        return flat("", v)
 
 
 class SweepSection(_Section):

@@ -95,9 +95,8 @@ def summarize_estimate(
     if mean_nees is not None:
         a = np.asarray(mean_nees, float)[late]
         live = np.full(t.size, n_uav) if alive is None else np.maximum(np.asarray(alive, int), 1)
-        bands = {m: nees_band(int(m)) for m in np.unique(live[late])}  # (a few team sizes at most)
-        lo = np.array([bands[m][0] for m in live[late]])
-        hi = np.array([bands[m][1] for m in live[late]])
+        sizes, which = np.unique(live[late], return_inverse=True)  # (a few team sizes at most)
+        lo, hi = np.array([nees_band(int(m)) for m in sizes]).reshape(-1, 2)[which].T
         band = nees_band(int(live[-1])) if live.size else nees_band(n_uav)
         nees, se = mean_and_stderr(a)
         inside = float(np.mean((a >= lo) & (a <= hi))) if a.size else float("nan")
@@ -200,6 +199,7 @@ def summarize_guarantees(
     # network or failing UAVs, and an airframe or air the Eq. (10) plant does not have.
     method_ok = header.controller == "paper" and safety_active_fraction == 0 and not c.command_delay_ticks
     out["guarantee_paper_controller"] = bool(method_ok)
+    out["guarantee_command_delay_ticks"] = int(c.command_delay_ticks)
     if header.controller != "paper":
         reasons.append(f"the team flies the {header.controller} controller, not the paper's Eq. (15)")
     if safety_active_fraction:
@@ -380,7 +380,7 @@ class SummaryMetrics:
             self._parts.append(ts._replace(error=none, state_error=none, nees=none))
             vel = np.stack([r.truth.p for r in b])
             speed, a = np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b])
-            self.speed_limited += int(np.count_nonzero(speed_limited(speed, a, self._T, self._speed_limits)))
+            self.speed_limited += int(np.count_nonzero(speed_limited(speed, a, self._T, self._speed_limits, alive)))
             prm = self._params
             fe = feedback_error(x_hat, target, prm.c1, prm.c2)  # (K, N)
             self._guard.append(
