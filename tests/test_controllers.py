@@ -71,6 +71,8 @@ def test_guarantee_verdicts_on_the_paper_examples(path):
     assert not m["guarantee_bounded_noise"]
     if path.stem.endswith("1"):
         assert m["guarantee_energy_initial"] == pytest.approx(3559.5, abs=0.1) and not m["guarantee_energy_ok"]
+        # (0.998 of the run: said so, not rounded to "100 %")
+        assert "slower than the UAVs' minimum 20 m/s in 99.8 % of the run" in m["guarantee_verdict"]
         assert m["guarantee_initial_graph_complete"]
     else:
         assert not m["guarantee_initial_graph_complete"] and "not complete (3 of 6 links)" in m["guarantee_verdict"]

@@ -17,6 +17,7 @@ from typing import Any
 from ..core.metrics import claim_word
 from ..files import atomic_write
 from ..sim.results import RunData
+from ..sim.summary import percent
 from .figures import label
 
 __all__ = ["write_report", "RECORDINGS", "metric_notes"]
@@ -143,11 +144,11 @@ _CONDITIONS: list[tuple[str, str, Any]] = [
         "guarantee_b_ok",
         lambda m: f"b = {m['guarantee_b']:.3g}, b' = {m.get('guarantee_b_prime', float('nan')):.3g}",
     ),
-    ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{100 * m['saturated_fraction']:.0f} %"),
+    ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{percent(m['saturated_fraction'])} %"),
     (
         "speed limits never cut a short (Eq. 13)",
         "guarantee_speed_limited_fraction",
-        lambda m: f"{100 * m['guarantee_speed_limited_fraction']:.0f} %",
+        lambda m: f"{percent(m['guarantee_speed_limited_fraction'])} %",
     ),
     (
         "the paper's controller, unfiltered, on time",
@@ -160,8 +161,8 @@ _CONDITIONS: list[tuple[str, str, Any]] = [
         "target within the UAVs' speed range",
         "guarantee_target_slower_fraction",
         lambda m: (
-            f"slower {100 * m['guarantee_target_slower_fraction']:.0f} %, "
-            f"faster {100 * m['guarantee_target_faster_fraction']:.0f} % of the run"
+            f"slower {percent(m['guarantee_target_slower_fraction'])} %, "
+            f"faster {percent(m['guarantee_target_faster_fraction'])} % of the run"
         ),
     ),
 ]

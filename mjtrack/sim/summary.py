@@ -62,6 +62,16 @@ def _late_max(a: np.ndarray, late: np.ndarray | slice = slice(None)) -> float:
     return float(np.nanmax(a)) if a.size and np.isfinite(a).any() else float("nan")
 
 
+def percent(x: float) -> str:
+    """A fraction as whole per cents ("61"), except that a fraction strictly
+    between 0 and 1 is never shown as 0 or 100 ("99.8", "< 0.1"): a verdict
+    must not read "100 % of the run" for 99.8 % of it."""
+    p = 100.0 * x
+    if 0.0 < x < 1.0 and f"{p:.0f}" in ("0", "100"):
+        return "< 0.1" if p < 0.05 else "> 99.9" if p > 99.95 else f"{p:.1f}"
+    return f"{p:.0f}"
+
+
 def summarize_estimate(
     t: np.ndarray,
     n_uav: int,
@@ -169,7 +179,7 @@ def summarize_guarantees(
     out["guarantee_unsaturated"] = bool(saturated_fraction == 0)
     if saturated_fraction:
         reasons.append(
-            f"the inputs are saturated in {100 * saturated_fraction:.0f} % of UAV-ticks, where the "
+            f"the inputs are saturated in {percent(saturated_fraction)} % of UAV-ticks, where the "
             "analysis assumes the unconstrained double integrator of Eq. (13)"
         )
     if speed_limited_fraction is not None:
@@ -178,7 +188,7 @@ def summarize_guarantees(
             v_lo, v_hi = c.speed_limits_mps
             reasons.append(
                 f"the speed limits [{v_lo:g}, {v_hi:g}] m/s cut the commanded acceleration short in "
-                f"{100 * speed_limited_fraction:.0f} % of UAV-ticks, which Eq. (13) does not have"
+                f"{percent(speed_limited_fraction)} % of UAV-ticks, which Eq. (13) does not have"
             )
     if target_speed is not None and len(target_speed):
         v_lo, v_hi = c.speed_limits_mps
@@ -189,10 +199,10 @@ def summarize_guarantees(
             "guarantee_target_slower_fraction": slow,
         }
         if fast:
-            reasons.append(f"the target is faster than the UAVs' {v_hi:g} m/s in {100 * fast:.0f} % of the run")
+            reasons.append(f"the target is faster than the UAVs' {v_hi:g} m/s in {percent(fast)} % of the run")
         if slow:
             reasons.append(
-                f"the target is slower than the UAVs' minimum {v_lo:g} m/s in {100 * slow:.0f} % of the "
+                f"the target is slower than the UAVs' minimum {v_lo:g} m/s in {percent(slow)} % of the "
                 "run (a fixed-wing UAV cannot match it)"
             )
     # What the analysis does not model at all: another controller, rewritten or late commands, a lossy
