@@ -540,3 +540,22 @@ def test_the_order_of_the_channels_changes_nothing():
     for name in ("q", "x_hat", "link_age", "message_age"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.summary["mean_message_age_ticks"] == b.summary["mean_message_age_ticks"]
+
+
+def test_a_team_whose_every_uav_fails_runs_and_says_n_a(tmp_path, capsys):
+    """Every UAV failed at t = 0: no numpy warning (the energy's max over no live
+    tick) and the closest pair is "n/a", not "inf m (> r: yes)"."""
+    import warnings
+
+    from mjtrack.cli import main
+
+    f = tmp_path / "allfail.toml"
+    f.write_text(
+        "[run]\nname = 'allfail'\nduration_s = 2.0\n[uavs]\npositions_m = [[0.0, 0.0], [200.0, 0.0]]\n"
+        "[faults]\nuav_failures = [{uav = 0, t_s = 0.0}, {uav = 1, t_s = 0.0}]\n"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        rc = main(["run", str(f), "--plant", "kinematic", "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "min pair distance                      n/a (never two live UAVs)" in out, out

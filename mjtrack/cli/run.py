@@ -1,5 +1,6 @@
 """``mjtrack run`` and ``mjtrack scenario``."""
 
+import math
 import signal
 from collections.abc import Sequence
 from pathlib import Path
@@ -242,8 +243,12 @@ def print_summary(
             if _num(e10)
             else f"n/a (no tick after 10 s; final {_metres(final).strip()} m)"
         ),
-        f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
-        f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})",
+        (
+            f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
+            f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})"
+            if _num(m["min_pair_distance_m"]) and math.isfinite(m["min_pair_distance_m"])
+            else "  min pair distance                      n/a (never two live UAVs)"
+        ),
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "
         f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])})",
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",

@@ -144,7 +144,7 @@ def summarize_guarantees(
         e0 = float(energy[0])
         out |= {
             "guarantee_energy_initial": e0,
-            "guarantee_energy_max": float(np.nanmax(energy)),
+            "guarantee_energy_max": _late_max(energy),  # (NaN once every UAV has failed)
             "guarantee_energy_ok": bool(e0 < cstar),
         }
         if not e0 < cstar:
