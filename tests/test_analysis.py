@@ -353,3 +353,31 @@ def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys):
     if "packet_loss" in sets[0]:
         assert "network: 0.0% of messages delivered, mean age n/a ticks" in said
     assert (tmp_path / "a" / "distances.png").stat().st_size > 1000 and (tmp_path / "a" / "report.html").is_file()
+
+
+def test_the_nees_figure_draws_the_band_of_the_team_alive(tmp_path, monkeypatch):
+    """Two of four UAVs fail at 1 s: the figure's band steps from chi^2(16)/4 to
+    chi^2(8)/2 there (the team mean averages the live UAVs), as the summary judges."""
+    from matplotlib.axes import Axes
+
+    from mjtrack.analysis.figures import run_figures
+    from mjtrack.core.metrics import nees_band
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"run.duration_s": 4.0, "faults.uav_failures": [{"uav": 1, "t_s": 1.0}, {"uav": 2, "t_s": 1.0}]}
+    )
+    run = mjtrack.run(s, plant="kinematic", covariances=True)
+    bands = []
+    real = Axes.fill_between
+
+    def spy(self, x, y1, y2=0, **kw):
+        bands.append((np.asarray(x), np.asarray(y1), np.asarray(y2)))
+        return real(self, x, y1, y2, **kw)
+
+    monkeypatch.setattr(Axes, "fill_between", spy)
+    made = run_figures(run, tmp_path)
+    assert "nees" in made and made["nees"].exists()
+    t, lo, hi = next(b for b in bands if b[0].size == run.t.size)
+    np.testing.assert_allclose([lo[0], hi[0]], nees_band(4))
+    np.testing.assert_allclose([lo[-1], hi[-1]], nees_band(2))
+    assert t[np.argmax(lo != lo[0])] == pytest.approx(1.0)

@@ -180,20 +180,29 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
 
     # Consistency: the team-average NEES against the chi-square band of a consistent filter.
     if "mean_nees" in run.fields and np.isfinite(run.mean_nees).any():
-        lo, hi = nees_band(run.n)
+        # (the band of the team alive at each tick: the team mean averages the live UAVs' NEES)
+        live = np.asarray(run.uavs_alive, int) if "uavs_alive" in run.fields else np.full(t.size, run.n)
+        sizes, which = np.unique(np.maximum(live, 1), return_inverse=True)
+        lo_t, hi_t = np.array([nees_band(int(m)) for m in sizes]).reshape(-1, 2)[which].T
+        lo, hi = float(lo_t[-1]), float(hi_t[-1])
         fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
-        ax.axhspan(
-            lo,
-            hi,
+        ax.fill_between(
+            t,
+            lo_t,
+            hi_t,
+            step="post",
             color="tab:green",
             alpha=0.15,
-            label=f"95 % band of a consistent filter ({lo:.2g}-{hi:.2g});\nbelow: pessimistic, above: optimistic",
+            lw=0,
+            label=f"95 % band of a consistent filter ({lo:.2g}-{hi:.2g}"
+            + ("" if sizes.size == 1 else f", {int(sizes[0])} UAVs left")
+            + ");\nbelow: pessimistic, above: optimistic",
         )
         ax.axhline(STATE_DIM, color="tab:green", lw=1.0, ls=":", label=f"{STATE_DIM}: consistent on average")
         ax.plot(t, run.mean_nees, color="k", lw=1.2, label=f"{h.estimator}")
         _shadow_curves(ax, t, shadows, "mean_nees", lw=1.0)
         top = max(float(np.nanpercentile(c, 99)) for c in [run.mean_nees, *(v.mean_nees for v in shadows.values())])
-        ax.set_ylim(0, max(hi, top) * 1.3)
+        ax.set_ylim(0, max(float(hi_t.max()), top) * 1.3)
         ax.set(
             xlabel="time (s)",
             ylabel="mean NEES over UAVs",
