@@ -264,17 +264,18 @@ class _Window:
             self.overlays.remember(f)
             self.overlays.draw(scn, f, view, s)
         label, value = zip(*status)
-        self.handle.set_texts(
-            [
-                (None, mj.mjtGridPos.mjGRID_TOPLEFT, "\n".join(label), "\n".join(value)),
-                (mj.mjtFontScale.mjFONTSCALE_100, mj.mjtGridPos.mjGRID_TOPRIGHT, keys_help, ""),
-            ]
-        )
         w, h = self._viewport()
-        if w >= 400:
+        wide = w >= 400  # (a narrower window has room for the status box alone: no key help, no legend)
+        texts = [(None, mj.mjtGridPos.mjGRID_TOPLEFT, "\n".join(label), "\n".join(value))]
+        if wide:
+            texts.append((mj.mjtFontScale.mjFONTSCALE_100, mj.mjtGridPos.mjGRID_TOPRIGHT, keys_help, ""))
+        self.handle.set_texts(texts)
+        if wide:
             img = self._legend_image(w, h)
             rect = mj.MjrRect(6, 6, img.shape[1], img.shape[0])
             self.handle.set_images((rect, img))
+        else:  # (one drawn while the window was wider stays up unless cleared)
+            self.handle.clear_images()
         self.handle.sync()
 
     def close(self) -> None:

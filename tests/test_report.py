@@ -201,8 +201,9 @@ def test_figures_say_what_they_show(recorded, captured, tmp_path):
     np.testing.assert_allclose(ax.lines[0].get_ydata(), run.mean_state_error)
     # NEES against the chi-square band of a consistent filter for 4 UAVs: chi2(16) / 4
     ax = captured["nees"].axes[0]
-    band = ax.patches[0]  # (axhspan: a rectangle in data units along y)
-    lo, hi = band.get_y(), band.get_y() + band.get_height()
+    band = ax.collections[0]  # (fill_between in data units: the band of the team alive at each tick)
+    y = band.get_paths()[0].vertices[:, 1]
+    lo, hi = y.min(), y.max()
     assert lo == pytest.approx(6.908 / 4, rel=1e-3) and hi == pytest.approx(28.845 / 4, rel=1e-3)
 
 
