@@ -46,6 +46,7 @@ from .record.frames import (
     Poser,
     View,
     lambda2_text,
+    latest_lambda2,
     legend_entries,
     panel_image,
     render_model,
@@ -141,12 +142,7 @@ class _Player:
         self.prev: Any = first
         self.cur: Any = next(ticks, None)
         self.t = self.prev.t
-        self.held = (math.nan, math.nan)  # the latest lambda_2 sample (value, time) up to prev
-        self._hold(first)
-
-    def _hold(self, tk: Any) -> None:
-        if not math.isnan(tk.lambda2):
-            self.held = (float(tk.lambda2), float(tk.t))
+        self.held = latest_lambda2((math.nan, math.nan), first)  # (value, time) up to prev
 
     @property
     def ended(self) -> bool:
@@ -156,7 +152,7 @@ class _Player:
         """Move the display time to t, pulling the ticks it passes (it stops at the last)."""
         while self.cur is not None and self.cur.t <= t + 1e-9:
             self.prev, self.cur = self.cur, next(self.ticks, None)
-            self._hold(self.prev)
+            self.held = latest_lambda2(self.held, self.prev)
         self.t = self.prev.t if self.cur is None else max(t, self.prev.t)
 
     def next_tick_time(self) -> float:

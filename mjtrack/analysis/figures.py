@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.metrics import STATE_DIM, nees_band
+from ..core.metrics import STATE_DIM, nees_bands
 from ..files import atomic_output
 from ..sim.results import RunData
 from ..style import uav_colours
@@ -182,9 +182,9 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     if "mean_nees" in run.fields and np.isfinite(run.mean_nees).any():
         # (the band of the team alive at each tick: the team mean averages the live UAVs' NEES)
         live = np.asarray(run.uavs_alive, int) if "uavs_alive" in run.fields else np.full(t.size, run.n)
-        sizes, which = np.unique(np.maximum(live, 1), return_inverse=True)
-        lo_t, hi_t = np.array([nees_band(int(m)) for m in sizes]).reshape(-1, 2)[which].T
+        lo_t, hi_t = nees_bands(live)
         lo, hi = float(lo_t[-1]), float(hi_t[-1])
+        smallest = int(max(live.min(), 1))
         fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
         ax.fill_between(
             t,
@@ -195,7 +195,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             alpha=0.15,
             lw=0,
             label=f"95 % band of a consistent filter ({lo:.2g}-{hi:.2g}"
-            + ("" if sizes.size == 1 else f", {int(sizes[0])} UAVs left")
+            + ("" if smallest == run.n else f", {smallest} UAVs left")
             + ");\nbelow: pessimistic, above: optimistic",
         )
         ax.axhline(STATE_DIM, color="tab:green", lw=1.0, ls=":", label=f"{STATE_DIM}: consistent on average")

@@ -11,8 +11,9 @@ from __future__ import annotations
 import html
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ..core.metrics import claim_word
 from ..files import atomic_write
@@ -130,40 +131,54 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
     }
 
 
-#: Proposition 3's conditions as the summary states them: (label, ok key, value shown).
-_CONDITIONS: list[tuple[str, str, Any]] = [
-    (
+class _Condition(NamedTuple):
+    """One of Proposition 3's conditions as the summary states it: its label,
+    the summary key that has it, the numbers shown, and whether it holds (None:
+    the key is the condition's flag)."""
+
+    label: str
+    key: str
+    shown: Callable[[dict], str]
+    holds: Callable[[dict], bool] | None = None
+
+
+_CONDITIONS: list[_Condition] = [
+    _Condition(
         "initial energy below the bound, H(x0, v0) < c*",
         "guarantee_energy_ok",
         lambda m: f"{m['guarantee_energy_initial']:.4g} vs {m['guarantee_energy_bound']:.4g}",
     ),
-    ("complete initial graph G_0", "guarantee_initial_graph_complete", lambda m: ""),
-    ("bounded noise (Assumption 1)", "guarantee_bounded_noise", lambda m: ""),
-    (
+    _Condition("complete initial graph G_0", "guarantee_initial_graph_complete", lambda m: ""),
+    _Condition("bounded noise (Assumption 1)", "guarantee_bounded_noise", lambda m: ""),
+    _Condition(
         "feedback gain b > 2 b' (b' the largest ||C eta_i||)",
         "guarantee_b_ok",
         lambda m: f"b = {m['guarantee_b']:.3g}, b' = {m.get('guarantee_b_prime', float('nan')):.3g}",
     ),
-    ("inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{percent(m['saturated_fraction'])} %"),
-    (
+    _Condition(
+        "inputs never saturated (Eq. 13)", "guarantee_unsaturated", lambda m: f"{percent(m['saturated_fraction'])} %"
+    ),
+    _Condition(
         "speed limits never cut a short (Eq. 13)",
         "guarantee_speed_limited_fraction",
         lambda m: f"{percent(m['guarantee_speed_limited_fraction'])} %",
+        lambda m: m["guarantee_speed_limited_fraction"] == 0,
     ),
-    (
+    _Condition(
         "the paper's controller, unfiltered, on time",
         "guarantee_paper_controller",
         lambda m: f"{m['controller']}, safety {m['safety']}",
     ),
-    ("a perfect network and sensors", "guarantee_perfect_network", lambda m: ""),
-    ("the ideal airframe of Eq. (10), no wind", "guarantee_ideal_airframe", lambda m: ""),
-    (
+    _Condition("a perfect network and sensors", "guarantee_perfect_network", lambda m: ""),
+    _Condition("the ideal airframe of Eq. (10), no wind", "guarantee_ideal_airframe", lambda m: ""),
+    _Condition(
         "target within the UAVs' speed range",
         "guarantee_target_slower_fraction",
         lambda m: (
             f"slower {percent(m['guarantee_target_slower_fraction'])} %, "
             f"faster {percent(m['guarantee_target_faster_fraction'])} % of the run"
         ),
+        lambda m: m["guarantee_target_slower_fraction"] == 0 and m.get("guarantee_target_faster_fraction") == 0,
     ),
 ]
 
@@ -174,7 +189,7 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
         return ""
     head = "<tr><th>condition</th>" + "".join(f"<th>{html.escape(label(r, runs))}</th>" for r in runs) + "</tr>"
     rows = []
-    for name, key, shown in _CONDITIONS:
+    for name, key, shown, holds in _CONDITIONS:
         if not any(key in m for m in metrics):  # (a log older than the condition)
             continue
         cells = []
@@ -182,11 +197,7 @@ def _guarantee_table(runs: list[RunData], metrics: list[dict]) -> str:
             if key not in m:  # (this run's log or summary lacks the condition: not judged)
                 cells.append("<td>n/a</td>")
                 continue
-            ok = m.get(key)
-            if key == "guarantee_target_slower_fraction":
-                ok = ok == 0 and m.get("guarantee_target_faster_fraction") == 0
-            elif key == "guarantee_speed_limited_fraction":
-                ok = ok == 0
+            ok = holds(m) if holds is not None else bool(m[key])
             try:
                 value = shown(m)
             except (KeyError, TypeError, ValueError):

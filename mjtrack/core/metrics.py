@@ -27,6 +27,7 @@ __all__ = [
     "team_tick",
     "estimate_series",
     "nees_band",
+    "nees_bands",
     "chi2_quantile",
     "nees_verdict",
     "live_mean",
@@ -89,6 +90,14 @@ def nees_band(n_uav: int, level: float = 0.95, dim: int = STATE_DIM) -> tuple[fl
     correlates them, so the band is a guide, not a test)."""
     k = dim * n_uav
     lo, hi = (chi2_quantile(p, k) / n_uav for p in ((1 - level) / 2, (1 + level) / 2))
+    return lo, hi
+
+
+def nees_bands(live: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nees_band` of each tick's team: live (K,) the UAVs alive (whose NEES
+    the team mean averages; at least 1 counted). Returns (lo, hi), (K,) each."""
+    sizes, which = np.unique(np.maximum(np.asarray(live, int), 1), return_inverse=True)  # (a few sizes at most)
+    lo, hi = np.array([nees_band(int(m), level) for m in sizes]).reshape(-1, 2)[which.ravel()].T
     return lo, hi
 
 

@@ -505,6 +505,12 @@ def lambda2_text(tk: Tick, held: tuple[float, float] = (math.nan, math.nan)) -> 
     return "n/a" if math.isnan(held[0]) else f"{held[0]:.3f} (at {held[1]:.1f} s)"
 
 
+def latest_lambda2(held: tuple[float, float], tk: Tick) -> tuple[float, float]:
+    """The latest lambda_2 sample (value, time s) once tick ``tk`` is seen: its own
+    if it has one, else ``held`` (large teams sample it every few ticks)."""
+    return held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
+
+
 def status_lines(t: float, tk: Tick, n: int, held: tuple[float, float] = (math.nan, math.nan)) -> list[str]:
     """The status box: time, mean estimation error, lambda_2 (or its latest
     sample, ``held``), links and UAVs (alive of all, once one has failed)."""
@@ -733,7 +739,7 @@ class FrameRenderer:
             faults = self.h.scenario().network_faulty
             entries = legend_entries(self.h.n, faults)
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
-            sparse = self.h.n > 64  # (lambda_2 sampled every few ticks: the widest status shows a held sample)
+            sparse = self.h.lambda2_every > 1  # (lambda_2 sampled every few ticks: the widest shows a held sample)
             widest = status_lines(1e4, _Widest(self.h.n, faults, sparse), self.h.n, (9999.999, 1e4))  # type: ignore[arg-type]
             status_w = panel_image([(x, None, None) for x in widest], self._font).shape[1]
             return Layout.of(self.o.width, self.o.height, max(self._legend.shape[1], status_w))
@@ -846,7 +852,7 @@ def frame_states(ticks, fps: int):
     for tk in ticks:
         if prev is None:
             prev = tk
-            held = held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
+            held = latest_lambda2(held, tk)
             continue
         t0, t1 = prev.t, tk.t
         while f / fps < t1 - 1e-9:
@@ -864,6 +870,6 @@ def frame_states(ticks, fps: int):
                 )
             f += 1
         prev = tk
-        held = held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
+        held = latest_lambda2(held, tk)
     if prev is not None and abs(f / fps - prev.t) < 1e-9:
         yield FrameState(prev.t, prev.q, prev.heading, prev.target, prev, held)

@@ -668,8 +668,7 @@ def _check(s: Scenario) -> None:
         m = ctl.safety_margin_m
         if not 2.0 * m < R - r:  # the barriers d > r + margin and d < R - margin must leave room between them
             fail("control.safety_margin_m", f"must be below (R - r) / 2 = {(R - r) / 2:g} m, got {m:g}")
-        steps = ctl.safety_horizon_s / SAMPLE_STEP_S
-        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        if not is_whole_ticks(ctl.safety_horizon_s, SAMPLE_STEP_S):
             fail(
                 "control.safety_horizon_s",
                 f"must be a multiple of the filter's {SAMPLE_STEP_S:g} s sample step, got {ctl.safety_horizon_s:g}",

@@ -20,6 +20,7 @@ from ..core.metrics import (
     live_mean,
     mean_and_stderr,
     nees_band,
+    nees_bands,
     nees_verdict,
     team_series,
 )
@@ -105,8 +106,7 @@ def summarize_estimate(
     if mean_nees is not None:
         a = np.asarray(mean_nees, float)[late]
         live = np.full(t.size, n_uav) if alive is None else np.maximum(np.asarray(alive, int), 1)
-        sizes, which = np.unique(live[late], return_inverse=True)  # (a few team sizes at most)
-        lo, hi = np.array([nees_band(int(m)) for m in sizes]).reshape(-1, 2)[which].T
+        lo, hi = nees_bands(live[late])
         band = nees_band(int(live[-1])) if live.size else nees_band(n_uav)
         nees, se = mean_and_stderr(a)
         inside = float(np.mean((a >= lo) & (a <= hi))) if a.size else float("nan")
