@@ -347,3 +347,82 @@ def test_shipped_recipes_are_valid_sweeps(name, runs):
     sw = Sweep.from_recipe(s)  # validates every grid point
     assert len(sw.specs()) == runs and set(sw.plants) == {"kinematic", "mujoco"}
     assert all(ps.sweep is None for ps in sw.point_scenarios)  # each run gets the scenario, not the recipe
+
+
+def test_the_sweeps_own_set_is_in_every_repeat_and_in_sweep_json(tmp_path, capsys):
+    """--set given to the sweep itself changes every run: each row's repeat
+    command carries it (before the grid's), sweep.json records it, and the
+    repeat, run alone, gives the row's numbers to the bit."""
+    import shlex
+
+    out = tmp_path / "sweep"
+    base = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--plant", "kinematic", "--duration", "11"]
+    args = [*base, "--set", "control.b=2.0", "--set", 'estimation.consensus_normalization="none"', "--set",
+            "estimation.consensus_gain=0.2", "--grid", "estimation.method=kcf,local", "--engine", "serial",
+            "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert json.loads((out / "sweep.json").read_text())["sets"] == {
+        "control.b": 2.0,
+        "estimation.consensus_normalization": "none",
+        "estimation.consensus_gain": 0.2,
+    }
+    df = pd.read_parquet(out / "results.parquet")
+    row = df[df["param.estimation.method"] == "local"].iloc[0]
+    assert row["repeat"].index("--set control.b=2.0") < row["repeat"].index("--set estimation.method=local")
+    capsys.readouterr()
+    again = tmp_path / "again"
+    assert main([*shlex.split(row["repeat"])[1:], "--out", str(again), "--no-mcap", "--no-rerun"]) == 0
+    alone = json.loads((again / "summary.json").read_text())
+    assert alone["min_pair_distance_m"] == row["min_pair_distance_m"]
+    assert alone["final_mean_error_m"] == row["final_mean_error_m"]
+    # the same directory with another --set is another sweep
+    capsys.readouterr()
+    assert main([a if a != "control.b=2.0" else "control.b=1.0" for a in args]) == 2
+    assert "different sweep" in capsys.readouterr().err
+
+
+def test_a_diverged_filter_still_gets_its_tables_and_figures(tmp_path):
+    """A grid point whose filter diverges (errors near 1e260 m, un-normalised
+    consensus) is a result, not a crash: a finite standard deviation (pandas'
+    overflows to inf for two finite values) and error bands drawn up to a
+    ceiling (matplotlib's log ticks failed beyond the largest float)."""
+    from PIL import Image
+
+    from mjtrack.experiments.sweep_figures import ERROR_CEILING_M
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"estimation.consensus_normalization": "none"})
+    sw = Sweep(s, 2, parse_grid(["estimation.consensus_gain=0.5,20"]), ["kinematic"], duration_s=15.0)
+    res = run_sweep(sw, tmp_path, engine="serial", progress=False)
+    assert res["failed"] == 0
+    e = res["rows"].sort_values("run_id")["mean_error_after_10s_m"].to_numpy()
+    assert e[:2].max() < 100 and e[2:].min() > 1e200  # (the second point diverged)
+    agg = pd.read_csv(tmp_path / "aggregate.csv")
+    a, b = e[2:]
+    std = agg["mean_error_after_10s_m.std"][1]
+    assert np.isfinite(std) and std == pytest.approx(abs(a - b) / np.sqrt(2), rel=1e-12)
+    assert agg["mean_error_after_10s_m.std"][0] == pytest.approx(np.std(e[:2], ddof=1), rel=1e-12)
+    assert ERROR_CEILING_M < 1e300
+    for f in ("error_bands.png", "boxplots.png"):
+        px = np.asarray(Image.open(tmp_path / f).convert("L"), float)
+        assert px.std() > 10, f
+
+
+@pytest.mark.parametrize("done", [0, 3])
+def test_a_stopped_sweeps_message_promises_only_the_tables_it_wrote(tmp_path, monkeypatch, capsys, done):
+    """Stopped before any run finished there are no tables (write_tables has no
+    rows): the message says so instead of pointing at them."""
+    import signal
+
+    import mjtrack.experiments.sweep as sweep_mod
+
+    def stopped(*a, **k):
+        raise sweep_mod.SweepStopped(signal.SIGTERM, done, 4)
+
+    monkeypatch.setattr(sweep_mod, "run_sweep", stopped)
+    args = ["sweep", str(EXAMPLES[0]), "--seeds", "2", "--plant", "kinematic", "--out", str(tmp_path), "--no-progress"]
+    assert main(args) == 128 + signal.SIGTERM
+    err = capsys.readouterr().err.strip()
+    if done:
+        assert err.startswith("error: SIGTERM: stopped with 3 of 4 runs done; the tables in") and "\n" not in err
+    else:
+        assert err == "error: SIGTERM: stopped before any of the 4 runs finished; the same command starts them"

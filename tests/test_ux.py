@@ -462,3 +462,20 @@ def test_a_fork_while_a_bar_draws_leaves_the_child_quiet_and_free():
     bar.update(1, note="parent")
     bar.close()
     assert got == b"1" and "parent" in out.getvalue() and bar.mode == "bar"
+
+
+def test_a_diverged_filters_numbers_stay_readable(tmp_path, capsys):
+    """Un-normalised consensus at eps = 20 diverges (errors near 1e260 m): the
+    run's and analyze's printouts give them in exponent form (analyze's line
+    held a 265-digit number), and neither prints numpy's overflow warnings."""
+    out = tmp_path / "run"
+    sets = ["--set", 'estimation.consensus_normalization="none"', "--set", "estimation.consensus_gain=20"]
+    args = ["run", EX1, *sets, "--plant", "kinematic", "--duration", "12", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    assert main(["analyze", str(out / "run.mcap"), "--out", str(tmp_path / "an"), "--no-progress"]) == 0
+    cap = capsys.readouterr()
+    text = cap.out + cap.err
+    assert re.search(r"mean error after 10 s \d\.\d\de\+2\d\d m", text), text  # analyze's line
+    assert re.search(r"mean estimation error after 10 s +\d\.\d\de\+2\d\d m", text), text  # the run's
+    assert not re.search(r"\d{20}", text), text
+    assert "overflow" not in text and "invalid value" not in text, text

@@ -201,7 +201,9 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
         ax.axhline(STATE_DIM, color="tab:green", lw=1.0, ls=":", label=f"{STATE_DIM}: consistent on average")
         ax.plot(t, run.mean_nees, color="k", lw=1.2, label=f"{h.estimator}")
         _shadow_curves(ax, t, shadows, "mean_nees", lw=1.0)
-        top = max(float(np.nanpercentile(c, 99)) for c in [run.mean_nees, *(v.mean_nees for v in shadows.values())])
+        # the scale from the finite values (a diverged filter's NEES overflows to inf)
+        curves = [c[np.isfinite(c)] for c in [run.mean_nees, *(v.mean_nees for v in shadows.values())]]
+        top = max((float(np.percentile(c, 99)) for c in curves if c.size), default=0.0)
         ax.set_ylim(0, max(float(hi_t.max()), top) * 1.3)
         ax.set(
             xlabel="time (s)",

@@ -170,7 +170,7 @@ def _fidelity_study(
     from ..experiments.sweep import Sweep, parse_grid, run_sweep
 
     s = load(scenario, set_, None, seed)
-    sw = Sweep(s, seeds, parse_grid(grid or []), duration_s=duration, kind="fidelity")
+    sw = Sweep(s, seeds, parse_grid(grid or []), duration_s=duration, kind="fidelity", sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     largest = max(sw.point_scenarios, key=lambda ps: ps.n_uav * ps.n_ticks)  # the budget of its costliest job
     check_budget(
@@ -206,8 +206,14 @@ def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dic
     try:
         res: dict = run_sweep(sw, out, *args, **kw)
     except SweepStopped as e:
+        name = signal.Signals(e.signum).name
+        if not e.done:  # (no tables: there is nothing to tabulate)
+            fail(
+                f"{name}: stopped before any of the {e.total} {what} finished; the same command starts them",
+                128 + e.signum,
+            )
         fail(
-            f"{signal.Signals(e.signum).name}: stopped with {e.done} of {e.total} {what} done; the tables in "
+            f"{name}: stopped with {e.done} of {e.total} {what} done; the tables in "
             f"{out} cover those, and the same command runs the rest",
             128 + e.signum,
         )
@@ -304,7 +310,7 @@ def sweep(
         fail("--address: only with --engine ray")
     s = load(scenario, set_)
     plants = [p.strip() for p in plant.split(",") if p.strip()] if plant is not None else None
-    sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration)
+    sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration, sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     largest = max(sw.point_scenarios, key=lambda ps: ps.n_uav * ps.n_ticks)  # the budget of its costliest run
     check_budget(largest, sw.plants[0], False, out, allow_large, runs=len(sw.specs()), workers=n_workers)

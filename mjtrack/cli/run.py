@@ -202,8 +202,8 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     return summary, sim, files
 
 
-def _metres(x: float) -> str:
-    """A distance for the printout: 8.2f, or 8.3g beyond a million (a diverged filter's 1e180 m)."""
+def readable(x: float) -> str:
+    """A number for the printout (a distance, a NEES): 8.2f, or 8.3g beyond a million (a diverged filter's 1e180 m)."""
     return f"{x:8.2f}" if abs(x) < 1e6 or x != x else f"{x:8.3g}"
 
 
@@ -239,9 +239,9 @@ def print_summary(
         f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
         "  mean estimation error after 10 s  "
         + (
-            f"{_metres(e10)} m   (final {_metres(final).strip()} m)"
+            f"{readable(e10)} m   (final {readable(final).strip()} m)"
             if _num(e10)
-            else f"n/a (no tick after 10 s; final {_metres(final).strip()} m)"
+            else f"n/a (no tick after 10 s; final {readable(final).strip()} m)"
         ),
         (
             f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
@@ -324,8 +324,8 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
         pre = f"shadow_{method}_"
         if _num(m.get(f"{pre}mean_error_after_10s_m")) and _num(m.get(f"{pre}nees_mean")):
             lines.append(
-                f"  shadow {method:<12} mean error {m[pre + 'mean_error_after_10s_m']:6.2f} m, "
-                f"NEES {m[pre + 'nees_mean']:.2f} ({m[pre + 'nees_verdict']})"
+                f"  shadow {method:<12} mean error {readable(m[pre + 'mean_error_after_10s_m']).strip():>6} m, "
+                f"NEES {readable(m[pre + 'nees_mean']).strip()} ({m[pre + 'nees_verdict']})"
             )
     if m.get("safety", "none") != "none":
         lines.append(

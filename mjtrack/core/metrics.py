@@ -80,7 +80,8 @@ def estimate_series(x_hat: FloatArray, M: FloatArray, target: FloatArray) -> Est
         nees = kernels.nees(eta, M)
     else:
         nees = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
-    return EstimateSeries(err, err.mean(axis=1), state, state.mean(axis=1), nees, nees.mean(axis=1))
+    with np.errstate(over="ignore"):  # (a diverged filter's NEES reaches the float range: its mean is inf, no warning)
+        return EstimateSeries(err, err.mean(axis=1), state, state.mean(axis=1), nees, nees.mean(axis=1))
 
 
 def nees_band(n_uav: int, level: float = 0.95, dim: int = STATE_DIM) -> tuple[float, float]:

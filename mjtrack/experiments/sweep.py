@@ -135,7 +135,7 @@ class RunSpec:
     point: int  # grid point index
     params: dict  # grid key -> value
     variant: str  # the variant's name ("" without variants)
-    overrides: dict  # every key this point sets: the variant's, then the grid's
+    overrides: dict  # every key this run sets: the sweep's --set, then the variant's, then the grid's
     plant: str
     seed_index: int
     seed: int
@@ -143,6 +143,16 @@ class RunSpec:
     scenario_file: str
     duration_s: float | None
     kind: str = "run"  # one of KINDS
+
+    def repeat_command(self) -> str:
+        """The ``mjtrack run`` (or ``fidelity``) command line that repeats this run alone."""
+        sets = " ".join(f"--set {k}={_toml_value(v)}" for k, v in self.overrides.items())
+        command = f"fidelity {self.scenario_file} {sets} --seed {self.seed}"
+        if self.kind == "run":
+            command = f"run {self.scenario_file} {sets} --seed {self.seed} --plant {self.plant}"
+        if self.duration_s:
+            command += f" --duration {self.duration_s:g}"
+        return f"mjtrack {command}".replace("  ", " ")
 
     def identity(self) -> dict:
         """The columns that say which run a row is (every row starts with them)."""
@@ -164,13 +174,7 @@ def run_one(spec: RunSpec) -> dict:
     (its summary metrics, ``claim.*`` and the mean-error curve), or
     ``fidelity``, :func:`mjtrack.experiments.fidelity.study_metrics` (both plants)."""
     row = spec.identity()
-    sets = " ".join(f"--set {k}={_toml_value(v)}" for k, v in spec.overrides.items())
-    command = f"fidelity {spec.scenario_file} {sets} --seed {spec.seed}"
-    if spec.kind == "run":
-        command = f"run {spec.scenario_file} {sets} --seed {spec.seed} --plant {spec.plant}"
-    if spec.duration_s:
-        command += f" --duration {spec.duration_s:g}"
-    row["repeat"] = f"mjtrack {command}".replace("  ", " ")
+    row["repeat"] = spec.repeat_command()
     t0 = time.perf_counter()
     try:
         s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
@@ -233,6 +237,9 @@ class Sweep:
             (variant-major); none: the grid alone.
         kind: what each job is (:data:`KINDS`); a ``fidelity`` job runs both
             plants itself, so ``plants`` is ignored (the plant under test, mujoco).
+        sets: the command line's ``--set`` overrides ("KEY=VALUE"), already
+            applied to ``scenario``: recorded in sweep.json and in each row's
+            ``repeat`` command (which starts from the scenario file).
     """
 
     def __init__(
@@ -244,12 +251,15 @@ class Sweep:
         duration_s=None,
         variants=(),
         kind: str = "run",
+        sets=(),
     ):
         from ..sim.plants import PLANTS
+        from ..sim.scenario import parse_override
 
         if kind not in KINDS:
             raise ValueError(f"unknown sweep kind {kind!r}, choose from {', '.join(KINDS)}")
         self.kind = kind
+        self.sets = dict(parse_override(o, "--set") for o in sets)
         if kind == "fidelity":
             plants = ("mujoco",)
         if seeds < 1:
@@ -312,6 +322,7 @@ class Sweep:
         grid: list[tuple[str, list[Any]]] | None = None,
         plants: list[str] | None = None,
         duration_s: float | None = None,
+        sets=(),
     ) -> Sweep:
         """A sweep of ``scenario`` with its ``[sweep]`` recipe filling in what
         is not given (None); without a recipe: 8 seeds, the MuJoCo plant, no grid."""
@@ -325,6 +336,7 @@ class Sweep:
             plants if plants is not None else (list(r.plants) if r and r.plants else ["mujoco"]),
             duration_s if duration_s is not None else (r.duration_s if r else None),
             [(v.name, v.set) for v in r.variants] if r else (),
+            sets=sets,
         )
 
     def key(self) -> dict:
@@ -334,6 +346,7 @@ class Sweep:
             "scenario_file": self.scenario_file,
             "grid": self.grid,
             **({"variants": self.variants} if self.variants else {}),
+            **({"sets": self.sets} if self.sets else {}),
             "plants": self.plants,
             "seeds": self.seeds,
             "base_seed": self.base_seed,
@@ -353,7 +366,7 @@ class Sweep:
                             j,
                             params,
                             variant,
-                            over,
+                            {**self.sets, **over},
                             plant,
                             i,
                             run_seed(self.base_seed, i),
@@ -512,7 +525,7 @@ def run_sweep(
             raise ScenarioError(
                 str(key_path),
                 "",
-                "this directory holds a different sweep (scenario, grid, "
+                "this directory holds a different sweep (scenario, --set, grid, "
                 "plants, seeds or duration differ): use another --out",
             )
     else:  # with what started it (each run's row has the versions that ran it)
@@ -666,6 +679,20 @@ KEY_METRICS = (
 )
 
 
+def _std(v) -> float:
+    """The sample standard deviation (ddof 1) of a column, NaN skipped; scaled
+    by its largest value first where the squares would overflow (a diverged
+    filter's errors, 1e260 m: pandas' std gives inf for two finite values)."""
+    x = v.to_numpy(float)
+    x = x[~np.isnan(x)]
+    if x.size < 2:
+        return float("nan")
+    s = float(np.abs(x).max())
+    if 1e150 < s < np.inf:
+        return s * float(np.std(x / s, ddof=1))
+    return float(v.std(ddof=1))
+
+
 def aggregate(rows, sweep: Sweep):
     """Per grid point and plant: count, failures, mean/std/quantiles of the
     key metrics and the fraction of runs in which each claim held."""
@@ -690,7 +717,7 @@ def aggregate(rows, sweep: Sweep):
             rec.update(
                 {
                     f"{m}.mean": v.mean(),
-                    f"{m}.std": v.std(ddof=1) if len(v) > 1 else float("nan"),
+                    f"{m}.std": _std(v),
                     f"{m}.q10": v.quantile(0.1),
                     f"{m}.median": v.median(),
                     f"{m}.q90": v.quantile(0.9),

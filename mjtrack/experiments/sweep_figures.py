@@ -15,6 +15,10 @@ if TYPE_CHECKING:
 
 __all__ = ["plot_sweep", "plot_claims"]
 
+#: The error bands' log axis stops here: a diverged filter's errors (1e180-1e260 m, see the README) are
+#: drawn at this ceiling, since beyond it matplotlib's log ticks run past the largest float and fail.
+ERROR_CEILING_M = 1e100
+
 
 def _label(row, params) -> str:
     """Short grid-point label: the last part of each key (``consensus_gain=0.5``)."""
@@ -46,7 +50,7 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
             continue
         n = min(len(c) for c in cs)
         arr = np.stack([c[:n] for c in cs])
-        lo, med, hi = np.quantile(arr, [0.1, 0.5, 0.9], axis=0)
+        lo, med, hi = np.minimum(np.quantile(arr, [0.1, 0.5, 0.9], axis=0), ERROR_CEILING_M)
         bands.append((f"{_label(g.iloc[0], params)} [{plant}]", len(cs), plant, lo, med, hi))
     same = coinciding([b[4] for b in bands])
     for (name, count, plant, lo, med, hi), c in zip(bands, same):
@@ -64,6 +68,9 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     ax.set_ylabel("mean estimation error (m)")
     ax.set_title(f"{sweep.scenario.run.name}: median and 10-90 % band over seeds")
     ax.set_yscale("log")
+    if any(b[5].max() >= ERROR_CEILING_M for b in bands):
+        ax.set_ylim(top=ERROR_CEILING_M * 10)
+        ax.axhline(ERROR_CEILING_M, color="r", ls=":", lw=1, label=f"diverged: drawn at {ERROR_CEILING_M:g} m")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     _save(fig, out / "error_bands.png")

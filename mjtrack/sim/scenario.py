@@ -45,6 +45,7 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
     "apply_overrides",
+    "parse_override",
 ]
 
 
@@ -899,6 +900,15 @@ def _parse_value(text: str) -> Any:
         return text  # a bare string
 
 
+def parse_override(text: str, source: str = "<overrides>") -> tuple[str, Any]:
+    """One ``--set`` override, ``"a.b=value"``, as (dotted key, value); the
+    value is parsed as TOML (anything unparsable is taken as a string)."""
+    if "=" not in text:
+        raise ScenarioError(source, text, "an override (--set) must look like KEY=VALUE")
+    k, v = text.split("=", 1)
+    return k.strip(), _parse_value(v.strip())
+
+
 def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, source: str = "<overrides>") -> dict:
     """Return a deep copy of ``raw`` with dotted keys set.
 
@@ -915,12 +925,7 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, sour
     if isinstance(overrides, dict):
         items = list(overrides.items())
     else:
-        items = []
-        for o in overrides:
-            if "=" not in o:
-                raise ScenarioError(source, o, "an override (--set) must look like KEY=VALUE")
-            k, v = o.split("=", 1)
-            items.append((k.strip(), _parse_value(v.strip())))
+        items = [parse_override(o, source) for o in overrides]
     for key, value in items:
         parts = key.split(".")
         if not all(parts):
