@@ -303,6 +303,24 @@ def test_export_tables(real, tmp_path):
     assert made["versions"]["mjtrack"] == mjtrack.__version__ and "[run]" in made["scenario_toml"]
     assert json.loads((tmp_path / "csv" / "provenance.json").read_text()) == made
     assert not (tmp_path / "parquet" / "provenance.json").exists()
+    assert (made["completed"], made["ticks"], made["end_reason"]) == (True, 200, None)
+    # a log cut short says so in its tables' provenance (they stop where it does)
+    data = (real["kinematic"] / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", str(cut), "--out", str(tmp_path / "cut")]) == 0
+    made = json.loads((tmp_path / "cut" / "provenance.json").read_text())
+    assert made["completed"] is False and "cut short" in made["end_reason"]
+    assert made["ticks"] == len(pd.read_csv(tmp_path / "cut" / "team.csv")) < 200
+    partial = tmp_path / "p" / "run.mcap.partial"  # a run cut short: its tables by default in run_tables/
+    partial.parent.mkdir()
+    partial.write_bytes(cut.read_bytes())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", str(partial)]) == 0
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["run.mcap.partial", "run_tables"]
 
 
 def test_truncated_and_corrupt_logs(real, tmp_path, capsys):

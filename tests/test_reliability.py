@@ -192,6 +192,33 @@ def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
     assert "--allow-large" in err and "min on this machine" in err and not (tmp_path / "v").exists()
 
 
+def test_the_time_estimate_counts_links_and_a_large_teams_frames(tmp_path, capsys):
+    """The loop's estimate grows with the links (a dense 1024-UAV grid at R =
+    700 m was estimated at 3.2 ms a tick and ran at 15-36), counted on the
+    initial layout independently here; and a 1024-UAV video costs about a
+    second a frame (it was estimated at 0.11 s), so swarm1024's default-length
+    video asks for --allow-large."""
+    from scipy.spatial.distance import pdist
+
+    from mjtrack.experiments.bench import team_scenario
+    from mjtrack.sim import budget
+
+    sparse = team_scenario(1024, 10.0)
+    wide = sparse.with_overrides({"uavs.grid.spacing_m": 60.0, "network.comm_range_m": 700.0})
+    for s in (sparse, wide):
+        q, R = s.uav_positions(), s.network.comm_range_m
+        degree = 2 * (pdist(q) <= R).sum() / s.n_uav
+        assert budget.expected_links(s) == pytest.approx(s.n_uav * min(1023, max(1.5 * degree, 32)) / 2)
+    extra = budget.estimate(wide, "kinematic", False).wall_s - budget.estimate(sparse, "kinematic", False).wall_s
+    links = budget.expected_links(wide) - budget.expected_links(sparse)
+    assert links > 2e5 and extra == pytest.approx(links * budget._PER_LINK_S * sparse.n_ticks)
+    video = budget.estimate(sparse, "kinematic", False, video=(30, 640, 480)).wall_s
+    assert video - budget.estimate(sparse, "kinematic", False).wall_s >= 300 * 1.0  # 300 frames, a second each
+    rc, _, err = run_cli(["run", ROOT / "scenarios" / "swarm1024.toml", "--video", "--out", tmp_path / "v"], capsys)
+    assert_one_line_error(rc, err)
+    assert "--allow-large" in err and not (tmp_path / "v").exists(), err
+
+
 def test_options_that_do_nothing_say_so(capsys):
     rc, out, err = run_cli(["run", EX1, "--plant", "kinematic", "--duration", "1", "--fps", "10"], capsys)
     assert rc == 0 and err.startswith("warning: --fps")

@@ -182,6 +182,15 @@ def test_figures_say_what_they_show(recorded, captured, tmp_path):
     assert ax_l.get_ylabel() == r"$\lambda_2$" and ax_n.get_ylabel() == "number of links"
     assert np.allclose(ax_l.lines[0].get_ydata()[:3], run.lambda2[:3]) and ax_n.lines[0].get_ydata()[0] == 6
     assert ax_l.get_ylim()[1] > np.nanmax(run.lambda2) and ax_n.get_ylim()[1] > np.max(run.n_links)
+    # a lambda_2 sampled every 20 ticks (large teams): its last sample holds to the end of the run
+    K = run.lambda2.size
+    sampled = np.where(np.arange(K) % 20 == 0, run.lambda2, np.nan)
+    last = (K - 1) // 20 * 20
+    assert last < K - 1
+    run.lambda2 = sampled
+    figmod.run_figures(run, tmp_path)
+    (line,) = [ln for ln in captured["connectivity"].axes[0].lines if ln.get_label() == r"$\lambda_2$"]
+    assert line.get_xdata()[-1] == pytest.approx(run.t[-1]) and line.get_ydata()[-1] == sampled[last]
     # distances: pairs named (Example 1 has 6, all initial), no "other pairs", legend off the lines
     fig = captured["distances"]
     ax = fig.axes[0]

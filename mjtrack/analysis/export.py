@@ -22,12 +22,24 @@ TABLES = ("uavs", "target", "team", "links")
 
 def provenance(run: RunData) -> dict[str, Any]:
     """What produced the run: its log's metadata (scenario, seed, plant, versions,
-    ...), the scenario text that ran, and the log it was read from."""
+    ...), the scenario text that ran, the log it was read from, and how the
+    run ended: ``completed``, the ``ticks`` the tables hold and, for a run
+    that did not complete, ``end_reason`` (a log cut short has no end record:
+    its tables stop where the log does)."""
     md: dict[str, Any] = dict(run.header.metadata())
     for key in ("versions", "initial_links", "shadows"):  # (JSON in the log's string metadata)
         md[key] = json.loads(md[key])
     md.pop("initial_links")
-    return {**md, "log": str(run.path) if run.path else None, "scenario_toml": run.header.scenario_toml}
+    end = run.end
+    reason = None if end.completed else end.reason or "no end record: the log was cut short (see mjtrack recover)"
+    return {
+        **md,
+        "log": str(run.path) if run.path else None,
+        "completed": end.completed,
+        "ticks": int(run.t.size),
+        "end_reason": reason,
+        "scenario_toml": run.header.scenario_toml,
+    }
 
 
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:

@@ -218,7 +218,9 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, constrained_layout=True)
     ok = ~np.isnan(run.lambda2)
     lam = run.lambda2[ok]
-    ax.step(t[ok], lam, where="post", color="tab:purple", lw=1.6, label=r"$\lambda_2$")
+    # each sample holds until the next, the last one to the end of the run (a step ends at its last point)
+    t_lam = np.append(t[ok], t[-1]) if lam.size else t[ok]
+    ax.step(t_lam, np.append(lam, lam[-1:]), where="post", color="tab:purple", lw=1.6, label=r"$\lambda_2$")
     ax.axhline(0, color="red", lw=1.0, ls=":", label=r"$\lambda_2 = 0$: the team splits")
     top = float(lam.max()) if lam.size else 1.0
     ax.set_ylim(-0.05 * top, top * 1.15 + 1e-9)

@@ -136,20 +136,27 @@ def fidelity(
                 f"(goal < {FIDELITY_GOAL['heading_rms_error_rad']})",
                 f"  from the positions: ground speed RMS error {r['ground_speed_rms_error_mps']:.4f} m/s, "
                 f"track RMS error {r['track_rms_error_rad']:.5f} rad",
-                f"  divergence 10 s / 60 s   {r['position_divergence_10s_m']:.2f} / "
-                f"{r['position_divergence_60s_m']:.2f} m",
+                f"  divergence 10 s / 60 s   {_m(r['position_divergence_10s_m'])} / "
+                f"{_m(r['position_divergence_60s_m'])}",
                 f"  max |a| {r['max_accel_mps2']:.3f} of {r['accel_limit_mps2']:g} m/s^2"
                 + ("" if r["accel_limit_judged"] else " (gusts included: not judged in turbulence)")
                 + f", max |w| {r['max_turn_rate_rps']:.4f} of {r['turn_rate_limit_rps']:g} rad/s",
                 "  closed loop mean error after 10 s: kinematic "
-                f"{r['closed_loop_kinematic_mean_error_after_10s_m']:.2f} m, "
-                f"MuJoCo {r['closed_loop_mujoco_mean_error_after_10s_m']:.2f} m",
+                f"{_m(r['closed_loop_kinematic_mean_error_after_10s_m'])}, "
+                f"MuJoCo {_m(r['closed_loop_mujoco_mean_error_after_10s_m'])}",
                 f"  meets goal: {'yes' if r['meets_goal'] else 'NO'}",
                 f"  {n_runs} runs of {r['duration_s']:.0f} s in {command_seconds():.1f} s (whole command)",
                 f"  wrote {out / 'fidelity.json'} and {out / 'fidelity.png'}",
             ]
         )
     )
+
+
+def _m(x: Any) -> str:
+    """A distance of the fidelity printout in metres, or n/a where the run is too short to have it (NaN, None)."""
+    from .run import readable
+
+    return "n/a (the run is shorter)" if x is None or x != x else f"{readable(x).strip()} m"
 
 
 def _fidelity_study(

@@ -248,7 +248,8 @@ def export(
     if format not in ("csv", "parquet"):
         fail(f"--format: {format!r}: choose csv or parquet")
     run = _load_logs([log])[0]
-    out = out or log.with_name(log.stem + "_tables")
+    name = log.name.removesuffix(".partial")  # (a cut-short run.mcap.partial: run_tables too)
+    out = out or log.with_name(name.rsplit(".", 1)[0] + "_tables")
     prepare_out(out)
     paths = export_tables(run, out, format)
     typer.echo(f"{log}: {len(run.t)} ticks, {run.n} UAVs\n  wrote " + ", ".join(str(p) for p in paths))

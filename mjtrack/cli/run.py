@@ -278,9 +278,9 @@ def _guarantee_short(m: dict[str, Any]) -> str:
         bp = m.get("guarantee_b_prime")
         failing.append(f"b = {_fmt(m.get('guarantee_b'), '.3g')} <= 2 b' = {_fmt(2 * bp if _num(bp) else None, '.3g')}")
     if m.get("guarantee_unsaturated") is False:
-        failing.append(f"inputs saturated {_fmt(m.get('saturated_fraction'), '.0%')}")
+        failing.append(f"inputs saturated {_pct(m.get('saturated_fraction'))}")
     if m.get("guarantee_speed_limited_fraction"):
-        failing.append(f"speed limits cut a short {_fmt(m.get('guarantee_speed_limited_fraction'), '.0%')}")
+        failing.append(f"speed limits cut a short {_pct(m.get('guarantee_speed_limited_fraction'))}")
     if m.get("guarantee_target_slower_fraction") or m.get("guarantee_target_faster_fraction"):
         failing.append("target outside the UAVs' speed range")
     if m.get("guarantee_paper_controller") is False:
@@ -291,6 +291,14 @@ def _guarantee_short(m: dict[str, Any]) -> str:
         failing.append("wind or bank-to-turn airframe")
     # (the conditions, and why each matters: summary.json's guarantee_verdict and the report)
     return "does not apply: " + "; ".join(failing) if failing else "does not apply"
+
+
+def _pct(v: object) -> str:
+    """A fraction as per cents (never 0 or 100 for one strictly between: see
+    :func:`~mjtrack.sim.summary.percent`), or ``n/a``."""
+    from ..sim.summary import percent
+
+    return f"{percent(float(v))}%" if _num(v) else "n/a"
 
 
 def _fmt(v: object, spec: str) -> str:

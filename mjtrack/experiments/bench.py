@@ -62,6 +62,7 @@ neighbours each at R = 350 m) with the target at its centre.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import time
@@ -92,6 +93,19 @@ def team_scenario(n: int, duration_s: float = 10.0):
     raw["run"]["duration_s"] = duration_s
     raw["run"]["name"] = f"grid{n}"
     return parse_scenario(raw, source=f"<bench grid{n}>")
+
+
+def _best_alternating(fns, reps: int) -> list[float]:
+    """Smallest time (s) of each of ``fns`` over ``reps`` rounds, each round
+    calling every one once in turn: a ratio of two of them is measured under
+    the same load (this machine is shared)."""
+    best = [math.inf] * len(fns)
+    for _ in range(reps):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best
 
 
 def _best(fn, reps: int, budget_s: float = 2.0) -> float:
@@ -498,7 +512,9 @@ def bench_memory(sim_minutes: float = 60.0, n: int = 64) -> dict:
 
 def bench_estimators(sizes=(4, 256), reps: int = 3) -> list[dict]:
     """Loop time per tick (kinematic plant, 20 s) for every estimation.method
-    and for the KCF with the three others as shadows; best of ``reps``."""
+    and for the KCF with the three others as shadows; best of ``reps``
+    rounds, each round running every variant once (alternating: one variant
+    after another, each best of its own, swung 1.1-3.1x between runs under load)."""
     rows = []
     for n in sizes:
         base = team_scenario(n, 20.0) if n > 4 else load_scenario(EXAMPLE1).with_overrides({"run.duration_s": 20.0})
@@ -509,10 +525,11 @@ def bench_estimators(sizes=(4, 256), reps: int = 3) -> list[dict]:
             ("icf", {"estimation.method": "icf"}),
             ("kcf + 3 shadows", {"estimation.shadow": ["centralized", "local", "icf"]}),
         ]
-        times = {}
-        for name, over in variants:
-            s = base.with_overrides(over) if over else base
-            times[name] = min(Simulation(s, "kinematic").run()["wall_time_s"] for _ in range(reps)) / s.n_ticks
+        scenarios = {name: base.with_overrides(over) if over else base for name, over in variants}
+        times = dict.fromkeys(scenarios, np.inf)
+        for _ in range(reps):
+            for name, s in scenarios.items():
+                times[name] = min(times[name], Simulation(s, "kinematic").run()["wall_time_s"] / s.n_ticks)
         rows.append({"n": n, **{k: v * 1e3 for k, v in times.items()}})
     return rows
 
@@ -532,8 +549,13 @@ def _safety_case(n: int, spacing_m: float, ticks: int, reps: int) -> dict:
     g = proximity_graph(st.q, s.network.comm_range_m)
     cmd = controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g)
     mask = controller.initial_link_mask(g)
-    t_ctl = _best(lambda: controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g), reps)
-    t_saf = _best(lambda: safety(st.q, st.p, st.speed, st.heading, cmd, g, mask), reps)
+    t_ctl, t_saf = _best_alternating(
+        [
+            lambda: controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g),
+            lambda: safety(st.q, st.p, st.speed, st.heading, cmd, g, mask),
+        ],
+        5 * reps,
+    )
     active = int(safety(st.q, st.p, st.speed, st.heading, cmd, g, mask)[1].sum())
     return {
         "n": n,
@@ -644,17 +666,21 @@ def _stage_costs(s) -> dict:
 def _lambda2_costs(s, ticks: int = 30) -> dict:
     """lambda_2 of every graph of ``ticks`` ticks of scenario s (kinematic):
     warm-started (Connectivity) against a cold shift-invert solve
-    (algebraic_connectivity), their largest relative difference."""
+    (algebraic_connectivity), their largest relative difference. The warm
+    times are of the graphs whose links changed since the tick before, the
+    solves: Connectivity returns its last value for the others (a grid's
+    first ticks), and timing those gave a median of 0.02 ms."""
     from ..core.network import Connectivity, algebraic_connectivity
 
     graphs = [r.graph for r in Simulation(s, "kinematic", duration_s=ticks * s.timing.sensor_period_s).steps()]
     conn = Connectivity()
     conn(graphs[0])  # the first sample starts cold
     warm, cold, diff = [], [], 0.0
-    for g in graphs[1:]:
+    for prev, g in itertools.pairwise(graphs):
         t0 = time.perf_counter()
         a = conn(g)
-        warm.append(time.perf_counter() - t0)
+        if not (np.array_equal(prev.a, g.a) and np.array_equal(prev.b, g.b)):
+            warm.append(time.perf_counter() - t0)
     for g in graphs[1::6]:
         t0 = time.perf_counter()
         b = algebraic_connectivity(g)
@@ -667,8 +693,9 @@ def _lambda2_costs(s, ticks: int = 30) -> dict:
             b = algebraic_connectivity(g)
             diff = max(diff, abs(a - b) / max(abs(b), 1e-12))
     return {
-        "warm_ms": float(np.median(warm)) * 1e3,
-        "warm_mean_ms": float(np.mean(warm)) * 1e3,
+        "solves": len(warm),
+        "warm_ms": float(np.median(warm)) * 1e3 if warm else math.nan,
+        "warm_mean_ms": float(np.mean(warm)) * 1e3 if warm else math.nan,
         "cold_ms": float(np.median(cold)) * 1e3,
         "max_rel_diff": diff,
         "cold_starts": conn.cold_starts - 1,
@@ -891,9 +918,10 @@ def bench_scale(quick: bool = False) -> None:
     for name, s in (("150 m grid", sparse), ("60 m grid", dense)):
         lam = _lambda2_costs(s, 30 if quick else 100)
         print(
-            f"   lambda_2 at N = 1024, {name}, every tick: warm-started {lam['warm_ms']:.2f} ms (median; mean "
-            f"{lam['warm_mean_ms']:.2f}), cold shift-invert {lam['cold_ms']:.1f} ms, largest relative difference "
-            f"{lam['max_rel_diff']:.1e}, {lam['cold_starts']} cold restarts"
+            f"   lambda_2 at N = 1024, {name}, every tick: warm-started {lam['warm_ms']:.2f} ms (median of the "
+            f"{lam['solves']} ticks whose links changed; mean {lam['warm_mean_ms']:.2f}), cold shift-invert "
+            f"{lam['cold_ms']:.1f} ms, largest relative difference {lam['max_rel_diff']:.1e}, "
+            f"{lam['cold_starts']} cold restarts"
         )
     rec = _recorder_ratio(team_scenario(1024, 5.0 if quick else 20.0), "mujoco", 1 if quick else 2)
     print(
@@ -1134,6 +1162,9 @@ def main(argv=None) -> None:
         help="run only these sections (numbers as printed)",
     )
     args = ap.parse_args(argv)
+    if not args.only or not args.only <= set(range(1, 15)):
+        ap.error(f"--only: no section {', '.join(map(str, sorted(args.only - set(range(1, 15))))) or 'given'}; "
+                 "the sections are 1 to 14")  # fmt: skip
     if len(args.only) > 1:
         # One fresh process per section: an earlier section's heap (a 1024-UAV
         # model alone leaves ~0.6 GB) would make every later fork slower, and
@@ -1161,12 +1192,24 @@ def main(argv=None) -> None:
     if want(2):
         print("\n2. MuJoCo plant per sensor tick (T = 0.1 s, 20 physics steps)")
         print(f"{'N':>6} {'mj_step us':>11} {'bare ms':>9} {'full loop ms':>13} {'full/bare':>10} {'x real time':>12}")
+        by_n = {}
         for r in bench_mujoco(sizes):
+            by_n[r["n"]] = r
             print(
                 f"{r['n']:>6} {r['bare_step_us']:>11.1f} {r['bare_tick_ms']:>9.3f} {r['full_tick_ms']:>13.3f} "
                 f"{r['ratio']:>9.2f}x {r['real_time_factor']:>11.1f}x"
             )
-        print("   goals: full/bare <= 3x at N = 4 and <= 1.5x at N = 1024; N = 1024 >= 8x real time")
+        big = by_n.get(1024)
+        print(
+            f"   goals: full/bare <= 3x at N = 4 ({_goal(by_n[4]['ratio'] <= 3.0)}); at N = 1024 full/bare <= 1.5x "
+            "and >= 8x real time ("
+            + (
+                "not run: --quick"
+                if big is None
+                else f"{_goal(big['ratio'] <= 1.5)}, {_goal(big['real_time_factor'] >= 8)}"
+            )
+            + ")"
+        )
 
     if want(3):
         s = load_scenario(EXAMPLE1)
@@ -1178,7 +1221,8 @@ def main(argv=None) -> None:
         print("\n4. Recorders on paper Example 1 (60 s, MuJoCo plant), medians of alternating runs")
         print(
             f"   no recorders {r['bare_s']:.3f} s, MCAP + Rerun {r['recorded_s']:.3f} s: they add "
-            f"{r['added_ratio']:.2f}x the recorder-free loop (goal <= 1x); "
+            f"{r['added_ratio']:.2f}x the recorder-free loop (goal <= 0.4x, as in section 12: "
+            f"{_goal(r['added_ratio'] <= 0.4)}); "
             f"run.mcap {r['mcap_bytes'] / 1e6:.2f} MB, run.rrd {r['rrd_bytes'] / 1e6:.2f} MB"
         )
 
@@ -1191,7 +1235,7 @@ def main(argv=None) -> None:
         print(f"   bare mujoco.Renderer render + read   {v['bare_ms']:7.2f} ms/frame")
         print(
             f"   video recorder, whole run            {v['full_ms']:7.2f} ms/frame  = {v['ratio']:.2f}x bare "
-            f"(goal <= 1.3x), {v['full_wall_s']:.1f} s wall"
+            f"(goal <= 1.3x: {_goal(v['ratio'] <= 1.3)}), {v['full_wall_s']:.1f} s wall"
         )
         print(
             f"   serial render + overlays + encode    {v['serial_ms']:7.2f} ms/frame  = {v['serial_ratio']:.2f}x bare, "
@@ -1204,8 +1248,9 @@ def main(argv=None) -> None:
         for eng in ("serial", "local", "ray"):
             r = sw[eng]
             extra = f" (+ {sw['ray_start_s']:.1f} s to start the local Ray cluster)" if eng == "ray" else ""
+            judged = "(the baseline)" if eng == "serial" else f"(goal >= 1.8x: {_goal(r['speedup'] >= 1.8)})"
             print(
-                f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x (goal >= 1.8x)  "
+                f"   {eng:<7} {r['wall_s']:7.2f} s wall  speed-up {r['speedup']:.2f}x {judged}  "
                 f"overhead {r['overhead_per_run_s'] * 1e3:6.1f} ms/run{extra}"
             )
 
@@ -1224,7 +1269,7 @@ def main(argv=None) -> None:
         print(f"   import floor (numpy, scipy.spatial, mujoco)   {cs['floor_s']:.3f} s")
         print(
             f"   mjtrack run paper_example1 --no-mcap --no-rerun {cs['cli_s']:.3f} s  = floor + "
-            f"{cs['extra_s']:.3f} s (goal <= floor + 0.3 s)"
+            f"{cs['extra_s']:.3f} s (goal <= floor + 0.3 s: {_goal(cs['extra_s'] <= 0.3)})"
         )
 
     if want(9):
@@ -1260,7 +1305,7 @@ def main(argv=None) -> None:
         print("\n13. Faults (every kind at once) against none, per tick")
         for r in rows:
             goal = 1.3 if r["n"] <= 4 else 1.2
-            met = "met" if r["loop_ratio"] <= goal else "NOT met"
+            met = _goal(r["loop_ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goal is at N = 1024"
             print(
                 f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms "
                 "(best batches), "
@@ -1275,7 +1320,7 @@ def main(argv=None) -> None:
         print("\n14. Physics (8 m/s wind, Dryden turbulence, bank-to-turn) against still air and the servo airframe")
         for r in rows:
             goal = 1.2 if r["n"] <= 4 else 1.1
-            met = "met" if r["ratio"] <= goal else "NOT met"
+            met = _goal(r["ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goal is at N = 1024"
             print(
                 f"   N = {r['n']:>5}: full loop {r['today_ms']:.3f} -> {r['physics_ms']:.3f} ms a tick = "
                 f"{r['ratio']:.2f}x (goal <= {goal}x: {met}); plant step alone {r['step_today_ms']:.3f} -> "
@@ -1288,7 +1333,9 @@ def main(argv=None) -> None:
         for r in rows:
             print(
                 f"   {r['case']:<27} {r['links']:>6} links, {r['active']:>4} UAVs filtered: controller "
-                f"{r['ctl_ms']:.3f} ms, filter {r['filter_ms']:.3f} ms = {r['ratio']:.2f}x (goal <= 1.3x)"
+                f"{r['ctl_ms']:.3f} ms, filter {r['filter_ms']:.3f} ms = {r['ratio']:.2f}x (goal <= 1.3x"
+                + (": " + _goal(r["ratio"] <= 1.3) if r["n"] == 1024 else ", at N = 1024: not judged")
+                + ")"
             )
 
     if want(12):

@@ -9,14 +9,21 @@ benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
 * MuJoCo plant: the composed scene holds about 1 MB per UAV; a tick costs
   about 0.2 ms plus 12 us per UAV (N = 1024: 11 ms measured);
 * kinematic plant: about 50 kB per UAV; 0.15 ms plus 3 us per UAV a tick;
+* either plant, 0.1 us a tick per link (the neighbour search, the filter's
+  and the controller's pair terms: 62-75 ns measured on dense 1024-UAV
+  grids), for the initial graph's links with its mean degree grown 1.5x (a
+  team tracking one target pulls together: 92 -> 131 and 304 -> 463
+  measured on dense grids) and to at least 32 (a sparse team closing in:
+  15 -> 51 on ``swarm1024``);
 * a team's links: up to 100 bytes each, for up to 64 neighbours per UAV;
 * tables over every pair of UAVs: 1 byte (G_0's membership), and 8 more
   with an imperfect network (17 with Gilbert-Elliott loss);
 * recordings: about 1 kB per UAV and tick for run.mcap and run.rrd together
   (Example 1: 0.8 kB; a 256-UAV grid: 0.6 kB for the MCAP alone);
-* a video: 60 ms a 640 x 480 frame plus 50 us per UAV (Mesa's software
-  renderer; 17-54 ms measured), in proportion to its pixels, and 10 kB a
-  frame on the disk (Example 1: 1 kB).
+* a video: 60 ms a 640 x 480 frame (in proportion to its pixels) plus
+  1.3 ms per UAV (Mesa's software renderer; Example 1: 17-54 ms measured;
+  64 / 256 / 1024 UAVs: 0.19 / 0.43 / 1.1 s, the render worker's start
+  included), and 10 kB a frame on the disk (Example 1: 1 kB).
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from .scenario import Scenario
 
@@ -38,8 +47,9 @@ LARGE_LOG_BYTES = 10e9
 _BASE_MEMORY = 400e6  # the interpreter, numpy, scipy, MuJoCo and the recorders' workers
 _PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
 _PER_TICK_S = {"mujoco": (0.2e-3, 12e-6), "kinematic": (0.15e-3, 3e-6)}
+_PER_LINK_S = 0.1e-6
 _LOG_BYTES_PER_UAV_TICK = 1000.0
-_FRAME_S, _FRAME_PER_UAV_S, _FRAME_BYTES, _FRAME_PIXELS = 60e-3, 50e-6, 10e3, 640 * 480
+_FRAME_S, _FRAME_PER_UAV_S, _FRAME_BYTES, _FRAME_PIXELS = 60e-3, 1.3e-3, 10e3, 640 * 480
 
 
 @dataclass(frozen=True)
@@ -71,13 +81,32 @@ def estimate(
     )
     memory = _BASE_MEMORY + n * _PER_UAV_MEMORY[kind] + links * 100.0 + per_pair * n * n
     base, per_uav = _PER_TICK_S[kind]
-    wall, log = ticks * (base + per_uav * n), ticks * n * _LOG_BYTES_PER_UAV_TICK if recorders else 0.0
+    per_tick = base + per_uav * n + _PER_LINK_S * expected_links(scenario)
+    wall, log = ticks * per_tick, ticks * n * _LOG_BYTES_PER_UAV_TICK if recorders else 0.0
     if video is not None:  # (the loop waits for the render workers: their time adds to its own)
         fps, width, height = video
         frames, scale = duration * fps, max(1.0, width * height / _FRAME_PIXELS)
         wall += frames * (_FRAME_S * scale + _FRAME_PER_UAV_S * n)
         log += frames * _FRAME_BYTES * scale
     return Budget(memory, wall, log)
+
+
+def expected_links(scenario: Scenario) -> float:
+    """The links of a tick over the run, for the time estimate (see the
+    module doc): the initial graph's mean degree grown 1.5x, at least 32, at
+    most the complete graph's."""
+    n = scenario.n_uav
+    if n < 2:
+        return 0.0
+    q, R = scenario.uav_positions(), scenario.network.comm_range_m
+    if n <= 256:
+        d2 = ((q[:, None, :] - q[None, :, :]) ** 2).sum(-1)
+        pairs = float((d2[np.triu_indices(n, 1)] <= R * R).sum())
+    else:
+        from scipy.spatial import cKDTree  # (large teams only: its import costs tens of ms)
+
+        pairs = float(cKDTree(q).count_neighbors(cKDTree(q), R) - n) / 2
+    return n * min(n - 1.0, max(1.5 * 2 * pairs / n, 32.0)) / 2
 
 
 def available_memory_bytes() -> float | None:
