@@ -426,3 +426,15 @@ def test_a_stopped_sweeps_message_promises_only_the_tables_it_wrote(tmp_path, mo
         assert err.startswith("error: SIGTERM: stopped with 3 of 4 runs done; the tables in") and "\n" not in err
     else:
         assert err == "error: SIGTERM: stopped before any of the 4 runs finished; the same command starts them"
+
+
+def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsys):
+    """Ray retries a dead address for over 90 s; the sweep says so in one line first."""
+    import time
+
+    t0 = time.perf_counter()
+    args = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--plant", "kinematic", "--engine", "ray"]
+    assert main([*args, "--address", "127.0.0.1:1", "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --address: 127.0.0.1:1: no Ray cluster answers there (") and "\n" not in err
+    assert time.perf_counter() - t0 < 30

@@ -725,7 +725,7 @@ def _shortfall(
 
 @_jit
 def _lookahead(
-    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, drift: np.ndarray, cmd_a: np.ndarray,
+    q: np.ndarray, p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray,
     cmd_w: np.ndarray,
     ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
     a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
@@ -814,7 +814,8 @@ def _lookahead(
             continue
         ct, st = math.cos(theta[i]), math.sin(theta[i])
         ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
-        dx, dy = drift[i, 0], drift[i, 1]
+        # its drift, ground minus air velocity (SafetyFilter.drift's operations), only where a link is at risk
+        dx, dy = p[i, 0] - speed[i] * ct, p[i, 1] - speed[i] * st
         _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, dx, dy, zx, zy)
         bad = 0.0
         for k in range(m):
@@ -923,7 +924,6 @@ def lookahead_filter(
     p: np.ndarray,
     speed: np.ndarray,
     theta: np.ndarray,
-    drift: np.ndarray,
     cmd_a: np.ndarray,
     cmd_w: np.ndarray,
     a: np.ndarray,
@@ -952,8 +952,9 @@ def lookahead_filter(
     candidates, every a of a_set with every w of w_set (in that order, a
     major), by branch and bound.
 
-    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad (air-relative);
-    drift: (N, 2) ground minus air velocity, m/s; cmd_a, cmd_w: (N,) the
+    q, p: (N, 2) m, m/s; speed, theta: (N,) m/s, rad (air-relative; the
+    drift p - speed (cos theta, sin theta) is taken per UAV where a link is
+    at risk, not for the whole team first); cmd_a, cmd_w: (N,) the
     nominal command, m/s^2, rad/s; dq (L, 2), dist (L,): q_b - q_a and its
     length, m; initial: (L,) bool, the links of G_0; scale: the spans of a and
     w that weigh the distance from nominal; r_safe, R_safe: r + margin and R -
@@ -967,7 +968,7 @@ def lookahead_filter(
     out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
         np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
         np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
-        np.ascontiguousarray(drift, dtype=float), np.ascontiguousarray(cmd_a, dtype=float),
+        np.ascontiguousarray(cmd_a, dtype=float),
         np.ascontiguousarray(cmd_w, dtype=float),
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
         np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],

@@ -237,7 +237,7 @@ class SafetyFilter:
         from . import kernels  # (numba: loaded by large teams only)
 
         a, w, active, changed = kernels.lookahead_filter(
-            q, p, speed, theta, self.drift(p, speed, theta), cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist,
+            q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist,
             initial_mask,
             a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
             r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,

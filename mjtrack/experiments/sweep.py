@@ -453,6 +453,22 @@ class _Pool:
         self.ex.shutdown(cancel_futures=cancel_futures)
 
 
+def _probe_ray(address: str) -> None:
+    """Refuse a HOST:PORT (or ray://HOST:PORT) where nothing listens, in one
+    line and at once: Ray itself retries its connection for over 90 s before
+    it gives up. ("auto" and other forms go to Ray as they are.)"""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5.0).close()
+    except OSError as e:
+        why = e.strerror or type(e).__name__.replace("Error", " error").lower()
+        raise ScenarioError("--address", address, f"no Ray cluster answers there ({why})") from None
+
+
 def _executor(engine: str, workers: int, address: str | None):
     """The engine: submit(fn, spec) -> a concurrent.futures.Future; stop()
     (abandon the runs in flight); shutdown(cancel_futures)."""
@@ -469,6 +485,8 @@ def _executor(engine: str, workers: int, address: str | None):
             ) from None
 
         if not ray.is_initialized():
+            if address:
+                _probe_ray(address)
             kw = {"address": address} if address else {"num_cpus": workers}
             ray.init(
                 include_dashboard=False,
