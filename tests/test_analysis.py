@@ -369,7 +369,7 @@ def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys):
     assert main(["analyze", str(out / "run.mcap"), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
     said = capsys.readouterr().out
     if "packet_loss" in sets[0]:
-        assert "network: 0.0% of messages delivered, mean age n/a ticks" in said
+        assert "network: 0% of messages delivered, mean age n/a ticks" in said
     assert (tmp_path / "a" / "distances.png").stat().st_size > 1000 and (tmp_path / "a" / "report.html").is_file()
 
 

@@ -214,6 +214,10 @@ def test_the_time_estimate_counts_links_and_a_large_teams_frames(tmp_path, capsy
     assert links > 2e5 and extra == pytest.approx(links * budget._PER_LINK_S * sparse.n_ticks)
     video = budget.estimate(sparse, "kinematic", False, video=(30, 640, 480)).wall_s
     assert video - budget.estimate(sparse, "kinematic", False).wall_s >= 300 * 1.0  # 300 frames, a second each
+    # a sweep is judged by its costliest grid point, its links counted: the wide range, not the first point
+    from mjtrack.cli.common import costliest
+
+    assert costliest([sparse, wide, sparse], "kinematic") is wide
     rc, _, err = run_cli(["run", ROOT / "scenarios" / "swarm1024.toml", "--video", "--out", tmp_path / "v"], capsys)
     assert_one_line_error(rc, err)
     assert "--allow-large" in err and not (tmp_path / "v").exists(), err
@@ -846,3 +850,23 @@ def test_the_cli_reports_a_nan_run_in_one_line_and_finalises_its_logs(monkeypatc
     assert "the run diverged: t = 3.0 s" in err and "finalised (completed = false)" in err
     end = read_end(tmp_path / "run.mcap")
     assert not end.completed and end.ticks == 30 and not (tmp_path / "summary.json").exists()
+
+
+def test_the_benchmark_refuses_a_section_it_does_not_have(capsys):
+    """--only 15 ran nothing and exited 0."""
+    from mjtrack.experiments.bench import main as bench
+
+    for only in ("15", "0,3"):
+        with pytest.raises(SystemExit) as e:
+            bench(["--only", only])
+        assert e.value.code == 2
+        assert "the sections are 1 to 14" in capsys.readouterr().err
+
+
+def test_recover_of_a_directory_or_nothing_is_one_line(tmp_path, capsys):
+    """An empty path ('.') or a directory: said before an output name is derived from it
+    (it ended in "internal: ValueError: PosixPath('.') has an empty name")."""
+    for arg, why in (("", "is a directory, not a run log"), (tmp_path, "is a directory"), (tmp_path / "x", "no such")):
+        rc, _, err = run_cli(["recover", arg], capsys)
+        assert_one_line_error(rc, err)
+        assert why in err and "internal" not in err, err

@@ -375,6 +375,12 @@ def test_the_sweeps_own_set_is_in_every_repeat_and_in_sweep_json(tmp_path, capsy
     alone = json.loads((again / "summary.json").read_text())
     assert alone["min_pair_distance_m"] == row["min_pair_distance_m"]
     assert alone["final_mean_error_m"] == row["final_mean_error_m"]
+    # a sweep.json written before it recorded the sets resumes (the scenario's sha256 tells --set apart)
+    key = json.loads((out / "sweep.json").read_text())
+    del key["sets"]
+    (out / "sweep.json").write_text(json.dumps(key))
+    capsys.readouterr()
+    assert main(args) == 0 and "0 run now" in capsys.readouterr().out
     # the same directory with another --set is another sweep
     capsys.readouterr()
     assert main([a if a != "control.b=2.0" else "control.b=1.0" for a in args]) == 2
@@ -438,3 +444,5 @@ def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --address: 127.0.0.1:1: no Ray cluster answers there (") and "\n" not in err
     assert time.perf_counter() - t0 < 30
+    assert not list(tmp_path.iterdir())  # (said before anything is written into --out)
+    assert not list(tmp_path.iterdir())  # (said before anything is written into --out)

@@ -479,3 +479,21 @@ def test_a_diverged_filters_numbers_stay_readable(tmp_path, capsys):
     assert re.search(r"mean estimation error after 10 s +\d\.\d\de\+2\d\d m", text), text  # the run's
     assert not re.search(r"\d{20}", text), text
     assert "overflow" not in text and "invalid value" not in text, text
+
+
+def test_the_printouts_per_cents_are_never_100_for_less(tmp_path, capsys):
+    """The Proposition 3 line, the safety filter's and the network's shares:
+    99.5 % is not "100%" (a verdict must not read all of the run for part of it)."""
+    from mjtrack.cli.run import print_summary
+
+    out = tmp_path / "run"
+    assert main(["run", EX1, "--plant", "kinematic", "--duration", "2", "--no-progress", "--out", str(out)]) == 0
+    m = json.loads((out / "summary.json").read_text())
+    m |= {"guarantee_unsaturated": False, "saturated_fraction": 0.995, "safety": "lookahead",
+          "safety_active_fraction": 0.9996, "message_delivery_ratio": 0.9995, "detection_ratio": 0.0004}  # fmt: skip
+    capsys.readouterr()
+    print_summary(m, 350.0, 50.0, None)
+    text = capsys.readouterr().out
+    assert "inputs saturated 99.5%" in text and "100%" not in text, text
+    assert re.search(r"safety filter active +> 99\.9% of UAV-ticks", text), text
+    assert "> 99.9% of messages delivered" in text and "< 0.1% detections" in text, text

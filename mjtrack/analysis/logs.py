@@ -99,13 +99,19 @@ def _stream_messages(f: IO[bytes], topics: set[str]) -> Iterator[tuple[Any, Any,
             yield sc, ch, rec, decoders[ch.id](rec.data)
 
 
-def _open(path: str | Path) -> tuple[Path, IO[bytes]]:
+def check_log_path(path: str | Path) -> Path:
+    """``path`` as a Path, or LogError if it is a directory or no file."""
     path = Path(path)
     if path.is_dir():
         hint = f" (did you mean {path / 'run.mcap'}?)" if (path / "run.mcap").is_file() else ""
         raise LogError(f"{path}: is a directory, not a run log{hint}")
     if not path.is_file():
         raise LogError(f"{path}: no such file")
+    return path
+
+
+def _open(path: str | Path) -> tuple[Path, IO[bytes]]:
+    path = check_log_path(path)
     f = open(path, "rb")  # noqa: SIM115  (returned to the caller, who closes it)
     magic = f.read(8)
     if magic[:5] != b"\x89MCAP":

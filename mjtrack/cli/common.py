@@ -2,6 +2,7 @@
 
 import contextlib
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -128,6 +129,15 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
     if not os.access(out, os.W_OK | os.X_OK):
         fail(f"{out}: {option}: not writable")
     return out
+
+
+def costliest(scenarios: Sequence[Scenario], plant: str) -> Scenario:
+    """The scenario of a sweep's grid whose run is estimated to take longest on
+    ``plant`` (its links count as well as its UAVs and ticks: a grid over the
+    range or the spacing is not one of equal runs)."""
+    from ..sim.budget import estimate
+
+    return max(scenarios, key=lambda s: estimate(s, plant, False).wall_s)
 
 
 def check_budget(

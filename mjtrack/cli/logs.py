@@ -50,6 +50,13 @@ def _load_logs(logs: list[Path], topics: Any = None) -> list[Any]:
     return runs
 
 
+def _beside(log: Path, suffix: str) -> Path:
+    """An output beside the log, named for it: run.mcap and a cut-short
+    run.mcap.partial both give run + suffix."""
+    base = log.name.removesuffix(".partial").removesuffix(".mcap") or log.stem
+    return log.with_name(base + suffix)
+
+
 @app.command(short_help="Re-render a video from a log (no re-simulation).")
 def render(
     log: LogArg,
@@ -91,9 +98,8 @@ def render(
         warn(str(w.message))
     if first is None:
         fail(f"{log}: no complete tick in the log: nothing to render")
-    if out is None:  # beside the log, named for it (run.mcap and run.mcap.partial: run_render.mp4)
-        base = log.name.removesuffix(".partial").removesuffix(".mcap") or log.stem
-        out = log.with_name(f"{base}_render.mp4")
+    if out is None:
+        out = _beside(log, "_render.mp4")
     prepare_out(out.parent, "--out")
     still = out.with_suffix(".png")
     for p in (out, still):  # (said now, not after the whole render)
@@ -248,8 +254,7 @@ def export(
     if format not in ("csv", "parquet"):
         fail(f"--format: {format!r}: choose csv or parquet")
     run = _load_logs([log])[0]
-    name = log.name.removesuffix(".partial")  # (a cut-short run.mcap.partial: run_tables too)
-    out = out or log.with_name(name.rsplit(".", 1)[0] + "_tables")
+    out = out or _beside(log, "_tables")
     prepare_out(out)
     paths = export_tables(run, out, format)
     typer.echo(f"{log}: {len(run.t)} ticks, {run.n} UAVs\n  wrote " + ", ".join(str(p) for p in paths))
@@ -278,8 +283,12 @@ def recover(
     The ticks that reached the disk are kept; the rebuilt log says
     completed = false. Stock MCAP readers need the index this writes.
     """
-    from ..analysis.logs import LogError, recover_log
+    from ..analysis.logs import LogError, check_log_path, recover_log
 
+    try:  # (first: a directory or a missing file has no name to derive --out from)
+        check_log_path(log)
+    except LogError as e:
+        fail(str(e))
     if out is None:
         out = (
             log.with_name(log.name.removesuffix(".partial"))

@@ -336,9 +336,7 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
                 f"NEES {readable(m[pre + 'nees_mean']).strip()} ({m[pre + 'nees_verdict']})"
             )
     if m.get("safety", "none") != "none":
-        lines.append(
-            f"  safety filter active              {_fmt(m.get('safety_active_fraction'), '8.1%')} of UAV-ticks"
-        )
+        lines.append(f"  safety filter active              {_pct(m.get('safety_active_fraction')):>8} of UAV-ticks")
     # (a metric with nothing to average is NaN in summary.json and None once read back: "n/a")
     delivery, age, failed, det = (m.get(k) for k in ("message_delivery_ratio", "mean_message_age_ticks",
                                                        "uavs_failed", "detection_ratio"))  # fmt: skip
@@ -351,8 +349,8 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
     )
     if faulty and "message_delivery_ratio" in m:
         lines.append(
-            f"  network: {_fmt(delivery, '.1%')} of messages delivered, mean age {_fmt(age, '.2f')} ticks, "
-            f"{failed} UAV{'' if failed == 1 else 's'} failed, {_fmt(det, '.1%')} detections"
+            f"  network: {_pct(delivery)} of messages delivered, mean age {_fmt(age, '.2f')} ticks, "
+            f"{failed} UAV{'' if failed == 1 else 's'} failed, {_pct(det)} detections"
         )
     if "guarantee_applies" in m:  # (wrapped between conditions, never inside one)
         line = "  Proposition 3 "

@@ -1305,7 +1305,7 @@ def main(argv=None) -> None:
         print("\n13. Faults (every kind at once) against none, per tick")
         for r in rows:
             goal = 1.3 if r["n"] <= 4 else 1.2
-            met = _goal(r["loop_ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goal is at N = 1024"
+            met = _goal(r["loop_ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goals are at N = 4, 1024"
             print(
                 f"   N = {r['n']:>5}: full loop (MuJoCo) {r['loop_off_ms']:.3f} -> {r['loop_on_ms']:.3f} ms "
                 "(best batches), "
@@ -1320,7 +1320,7 @@ def main(argv=None) -> None:
         print("\n14. Physics (8 m/s wind, Dryden turbulence, bank-to-turn) against still air and the servo airframe")
         for r in rows:
             goal = 1.2 if r["n"] <= 4 else 1.1
-            met = _goal(r["ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goal is at N = 1024"
+            met = _goal(r["ratio"] <= goal) if r["n"] in (4, 1024) else "not judged: the goals are at N = 4, 1024"
             print(
                 f"   N = {r['n']:>5}: full loop {r['today_ms']:.3f} -> {r['physics_ms']:.3f} ms a tick = "
                 f"{r['ratio']:.2f}x (goal <= {goal}x: {met}); plant step alone {r['step_today_ms']:.3f} -> "

@@ -146,12 +146,15 @@ class RunSpec:
 
     def repeat_command(self) -> str:
         """The ``mjtrack run`` (or ``fidelity``) command line that repeats this run alone."""
+        import shlex
+
         sets = " ".join(f"--set {k}={_toml_value(v)}" for k, v in self.overrides.items())
-        command = f"fidelity {self.scenario_file} {sets} --seed {self.seed}"
+        path = shlex.quote(self.scenario_file)
+        command = f"fidelity {path} {sets} --seed {self.seed}"
         if self.kind == "run":
-            command = f"run {self.scenario_file} {sets} --seed {self.seed} --plant {self.plant}"
+            command = f"run {path} {sets} --seed {self.seed} --plant {self.plant}"
         if self.duration_s:
-            command += f" --duration {self.duration_s:g}"
+            command += f" --duration {self.duration_s:.12g}"
         return f"mjtrack {command}".replace("  ", " ")
 
     def identity(self) -> dict:
@@ -346,7 +349,6 @@ class Sweep:
             "scenario_file": self.scenario_file,
             "grid": self.grid,
             **({"variants": self.variants} if self.variants else {}),
-            **({"sets": self.sets} if self.sets else {}),
             "plants": self.plants,
             "seeds": self.seeds,
             "base_seed": self.base_seed,
@@ -460,10 +462,12 @@ def _probe_ray(address: str) -> None:
     import socket
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
-    if not sep or not port.isdigit():
-        return
+    if not sep or not port.isdigit() or (":" in host and not host.startswith("[")):
+        return  # (not HOST:PORT; a bare IPv6 address is Ray's to read)
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=5.0).close()
+    except socket.gaierror as e:
+        raise ScenarioError("--address", address, f"cannot resolve the host {host!r} ({e.strerror})") from None
     except OSError as e:
         why = e.strerror or type(e).__name__.replace("Error", " error").lower()
         raise ScenarioError("--address", address, f"no Ray cluster answers there ({why})") from None
@@ -485,8 +489,6 @@ def _executor(engine: str, workers: int, address: str | None):
             ) from None
 
         if not ray.is_initialized():
-            if address:
-                _probe_ray(address)
             kw = {"address": address} if address else {"num_cpus": workers}
             ray.init(
                 include_dashboard=False,
@@ -532,6 +534,8 @@ def run_sweep(
     Returns {"done": ..., "skipped": ..., "failed": ..., "wall_s": ..., "rows": DataFrame}.
     """
     out = Path(out)
+    if engine == "ray" and address:  # (before anything is written into out)
+        _probe_ray(address)
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     key_path = out / "sweep.json"
@@ -539,6 +543,7 @@ def run_sweep(
     if key_path.exists():
         old = json.loads(key_path.read_text())
         old.pop("versions", None)  # (what the sweep was started with: a resume under other versions is allowed)
+        old.pop("sets", None)  # (a record: the scenario's sha256 above already tells --set apart)
         if old != json.loads(json.dumps(key)):
             raise ScenarioError(
                 str(key_path),
@@ -549,7 +554,8 @@ def run_sweep(
     else:  # with what started it (each run's row has the versions that ran it)
         from ..sim.provenance import versions
 
-        atomic_write(key_path, json.dumps({**key, "versions": versions()}, indent=2) + "\n")
+        sets = {"sets": sweep.sets} if sweep.sets else {}
+        atomic_write(key_path, json.dumps({**key, **sets, "versions": versions()}, indent=2) + "\n")
     specs = sweep.specs()
     todo = [s for s in specs if not _finished(runs_dir / f"{s.run_id}.json")]
     workers = workers or os.cpu_count() or 1

@@ -50,7 +50,8 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
             continue
         n = min(len(c) for c in cs)
         arr = np.stack([c[:n] for c in cs])
-        lo, med, hi = np.minimum(np.quantile(arr, [0.1, 0.5, 0.9], axis=0), ERROR_CEILING_M)
+        arr = np.where(np.isnan(arr), arr, np.minimum(arr, ERROR_CEILING_M))  # (before the quantiles: inf ones are NaN)
+        lo, med, hi = np.quantile(arr, [0.1, 0.5, 0.9], axis=0)
         bands.append((f"{_label(g.iloc[0], params)} [{plant}]", len(cs), plant, lo, med, hi))
     same = coinciding([b[4] for b in bands])
     for (name, count, plant, lo, med, hi), c in zip(bands, same):

@@ -135,7 +135,7 @@ def _duration(s: float) -> str:
 def problems(b: Budget, out: Path | None, allow_large: bool) -> list[str]:
     """What stands in the way of a run with budget ``b`` writing to ``out``, one
     phrase each (to follow "this run"); empty means go ahead. Every estimate
-    is an upper one, so ``allow_large`` lets the user try anyway."""
+    is a generous one, so ``allow_large`` lets the user try anyway."""
     if allow_large:
         return []
     found = []

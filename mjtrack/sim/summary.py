@@ -69,7 +69,8 @@ def percent(x: float) -> str:
     must not read "100 % of the run" for 99.8 % of it."""
     p = 100.0 * x
     if 0.0 < x < 1.0 and f"{p:.0f}" in ("0", "100"):
-        return "< 0.1" if p < 0.05 else "> 99.9" if p > 99.95 else f"{p:.1f}"
+        one = f"{p:.1f}"  # (judged on the text: 99.95 can round either way)
+        return "< 0.1" if one == "0.0" else "> 99.9" if one == "100.0" else one
     return f"{p:.0f}"
 
 
