@@ -479,6 +479,11 @@ def test_a_diverged_filters_numbers_stay_readable(tmp_path, capsys):
     assert re.search(r"mean estimation error after 10 s +\d\.\d\de\+2\d\d m", text), text  # the run's
     assert not re.search(r"\d{20}", text), text
     assert "overflow" not in text and "invalid value" not in text, text
+    # run on until the estimate is no longer finite: that one line, without numpy's overflow warnings before it
+    args = ["run", EX1, *sets, "--plant", "kinematic", "--duration", "30", "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "the run diverged" in err and err.count("\n") == 1, err
 
 
 def test_the_printouts_per_cents_are_never_100_for_less(tmp_path, capsys):

@@ -395,7 +395,9 @@ class Simulation:
                     counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
                 )
             t0 = time.perf_counter()
-            with deferred_stop_signals() as stop:
+            # A diverging filter overflows (numpy's "overflow encountered in matmul") a tick before its
+            # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
+            with deferred_stop_signals() as stop, np.errstate(over="ignore", invalid="ignore"):
                 for rec in self.steps(parts):
                     for c in consumers:
                         c(rec)
