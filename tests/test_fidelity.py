@@ -315,3 +315,21 @@ def test_ray_gives_the_same_rows(study, tmp_path):
         ray.shutdown()
     for a, b in zip(read_csv(tmp_path / "study.csv"), read_csv(study / "study.csv"), strict=True):
         assert all(same(a[k], b[k]) for k in a), (a, b)
+
+
+def test_an_empty_panel_says_the_runs_were_too_short(tmp_path, monkeypatch):
+    """6 s runs have no error after 10 s and no divergence at 10 or 60 s: those
+    panels say so (the closed-loop estimation panel said "no finished run")."""
+    from matplotlib.figure import Figure
+
+    texts: list[str] = []
+    real = Figure.savefig
+
+    def keep(self, *a, **k):
+        texts.extend(t.get_text() for ax in self.axes for t in ax.texts)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    assert main(["fidelity", EX1, "--seeds", "2", "--duration", "6", "--no-progress", "--out", str(tmp_path)]) == 0
+    empty = sorted(t for t in texts if t.startswith("no values"))
+    assert empty == ["no values: runs shorter than 10 s"] * 2 + ["no values: runs shorter than 60 s"], empty

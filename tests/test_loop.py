@@ -313,3 +313,40 @@ def test_the_logs_scenario_is_the_one_that_ran(tmp_path):
     assert (log.scenario.run.seed, log.scenario.run.duration_s) == (7, 3.0)
     again = mjtrack.run(log.scenario, plant="kinematic")
     assert again.summary["final_mean_error_m"] == res.summary["final_mean_error_m"]
+
+
+def test_api_misuse_says_what_is_wanted():
+    """Wrong types get a message that says what is wanted (they were
+    AttributeErrors from deep inside: "'int' object has no attribute 'split'")."""
+    from mjtrack.sim.scenario import ScenarioError
+
+    s = load_scenario(EXAMPLES[0])
+    for bad in (5, None, [3]):
+        with pytest.raises(TypeError, match=r'overrides: a dict \{"a.b": value\}'):
+            s.with_overrides(bad)
+    with pytest.raises(ScenarioError, match="an override's key is a dotted string"):
+        s.with_overrides({1: 2})
+    with pytest.raises(TypeError, match="scenario: a Scenario .* or a scenario file's path, got dict"):
+        mjtrack.run({"a": 1})
+    with pytest.raises(TypeError, match="plant: 'mujoco', 'kinematic' or a Plant"):
+        mjtrack.Simulation(s, plant=3)
+    for every in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="lambda2_every: a whole number of ticks >= 1"):
+            mjtrack.Simulation(s, "kinematic", lambda2_every=every)
+    assert mjtrack.Simulation(str(EXAMPLES[0]), "kinematic").n_ticks == s.n_ticks  # a path, as mjtrack.run takes
+    r = mjtrack.run(s, plant="kinematic", duration_s=1.0)
+    with pytest.raises(AttributeError, match="runs with faults only"):
+        r.ticks.alive
+
+
+def test_run_parts_serve_one_run():
+    """A second pass over the same RunParts started from the initial positions
+    with the random streams and filters moved on (trajectories 313 m apart, no
+    error): it is refused."""
+    sim = mjtrack.Simulation(load_scenario(EXAMPLES[0]), "kinematic", duration_s=1.0)
+    parts = sim.build()
+    first = [r.x_hat for r in sim.steps(parts)]
+    with pytest.raises(RuntimeError, match="these RunParts have run already"):
+        next(sim.steps(parts))
+    again = [r.x_hat for r in sim.steps(sim.build())]  # fresh parts: the same run
+    assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))

@@ -756,6 +756,12 @@ def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys
     rc, out, _ = run_cli(["recover", part], capsys)
     assert rc == 0 and "it replaces run.mcap.partial, now removed" in out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.mcap"]
+    shutil.copyfile(tmp_path / "run" / "run.mcap", part)  # a partial beside a log of its name: not replaced unasked
+    kept = (tmp_path / "run.mcap").read_bytes()
+    rc, _, err = run_cli(["recover", part], capsys)
+    assert_one_line_error(rc, err)
+    assert "run.mcap: exists already" in err and (tmp_path / "run.mcap").read_bytes() == kept
+    part.unlink()
     rc, _, err = run_cli(["recover", tmp_path / "run" / "run.mcap"], capsys)  # a complete log: said, nothing written
     assert_one_line_error(rc, err)
     assert "a complete, undamaged log (every chunk's CRC checked): nothing to recover" in err

@@ -297,6 +297,8 @@ def recover(
         )
     if out.resolve() == log.resolve():
         fail(f"--out: {out}: would overwrite the log being recovered")
+    if out.exists():  # (another run's log, or one recovered before: not replaced unasked)
+        fail(f"--out: {out}: exists already; remove it or give another --out")
     prepare_out(out.parent, "--out")
     try:
         ticks, damage = recover_log(log, out)

@@ -279,27 +279,31 @@ STUDY_METRICS = {
     "closed_loop_mujoco_initial_links_kept": "closed loop, MuJoCo: initial links kept",
 }
 
-#: study.png's panels: (title, y label, {metric: series label}).
+#: study.png's panels: (title, y label, {metric: series label}, the run length its metric needs in s or None).
 _PANELS = (
     (
         "Open loop: speed",
         "RMS error [m/s]",
         {"speed_rms_error_mps": "speed (plant state)", "ground_speed_rms_error_mps": "ground speed (positions)"},
+        None,
     ),
     (
         "Open loop: heading",
         "RMS error [rad]",
         {"heading_rms_error_rad": "heading (plant state)", "track_rms_error_rad": "ground track (positions)"},
+        None,
     ),
     (
         "Open loop: divergence at 10 s",
         "max position divergence [m]",
         {"position_divergence_10s_m": "MuJoCo vs kinematic"},
+        10.0,
     ),
     (
         "Open loop: divergence at 60 s",
         "max position divergence [m]",
         {"position_divergence_60s_m": "MuJoCo vs kinematic"},
+        60.0,
     ),
     (
         "Closed loop: estimation",
@@ -308,16 +312,19 @@ _PANELS = (
             "closed_loop_kinematic_mean_error_after_10s_m": "kinematic",
             "closed_loop_mujoco_mean_error_after_10s_m": "MuJoCo",
         },
+        10.0,
     ),
     (
         "Closed loop: safety",
         "min pair distance [m]",
         {"closed_loop_kinematic_min_pair_distance_m": "kinematic", "closed_loop_mujoco_min_pair_distance_m": "MuJoCo"},
+        None,
     ),
     (
         "Closed loop: connectivity",
         "initial links kept [fraction of seeds]",
         {"closed_loop_kinematic_initial_links_kept": "kinematic", "closed_loop_mujoco_initial_links_kept": "MuJoCo"},
+        None,
     ),
 )
 
@@ -473,7 +480,7 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
         groups.setdefault(rest, []).append((x, a))
     fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), constrained_layout=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, (title, ylabel, series) in zip(axes.flat, _PANELS):
+    for ax, (title, ylabel, series, needs_s) in zip(axes.flat, _PANELS):
         drawn = False
         for gi, (rest, pts) in enumerate(groups.items()):
             pts = sorted(pts, key=lambda p: p[0])
@@ -501,7 +508,7 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
                 if key == "mean":
                     ax.set_ylim(-0.05, 1.05)
         if not drawn:
-            why = f"runs shorter than {title.split(' at ')[-1]}" if " at " in title else "no finished run"
+            why = f"runs shorter than {needs_s:g} s" if needs_s else "no finished run"
             ax.text(0.5, 0.5, f"no values: {why}", ha="center", va="center", transform=ax.transAxes, color="0.4")
         ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
         if not numeric:

@@ -337,6 +337,8 @@ class TickBatch:
         f = FIELD.get(name)
         if f is not None:
             where = f"it comes from topic {TOPICS[f.group][0]}"
+            if f.optional:  # (the topic was read: the field is not in a run without faults)
+                where = f"it is in runs with faults only (on topic {TOPICS[f.group][0]})"
             if name == "M":  # (the one field a run in memory leaves out unless asked)
                 where += " (a log), or from a run kept with covariances=True (mjtrack.run, TickCollector)"
             kept = ", ".join(self.fields)
@@ -627,7 +629,7 @@ def markdown_table() -> str:
         shape = {"uav": f"(N, {sh})" if sh else "(N,)", "link": "(L,)"}.get(
             f.group, f"({sh},)" if len(f.shape) == 1 else f"({sh})"
         )
-        doc = f.doc.replace("|", "\\|")
+        doc = f.doc.replace("|", "\\|") + ("; runs with faults only" if f.optional else "")
         lines.append(
             f"| `{f.name}` | `{TOPICS[f.group][0]}` | {shape} | {f.unit} | {f.kind} | {', '.join(f.cols)} | {doc} |"
         )

@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import math
 import numbers
+import os
 import signal
 import threading
 import time
@@ -89,7 +90,8 @@ class RunParts:
     estimators by method; safety: the safety filter (None: none); network:
     the packets between UAVs (None: the paper's perfect exchange);
     detector: who measures the target (None: every UAV, every tick);
-    fail_tick: (N,) the tick each UAV fails (None: none fails).
+    fail_tick: (N,) the tick each UAV fails (None: none fails); used: a run
+    has taken them (one run each: :meth:`Simulation.steps` refuses them again).
     """
 
     truth: PlantState
@@ -104,13 +106,29 @@ class RunParts:
     network: Network | None = None
     detector: Detector | None = None
     fail_tick: np.ndarray | None = None
+    used: bool = False  # set by the run that takes them: their random streams and filters move on with it
+
+
+def as_scenario(scenario: Any) -> Scenario:
+    """A :class:`Scenario` as it is, or the one a scenario file's path holds
+    (:func:`~mjtrack.sim.scenario.load_scenario`); anything else is a TypeError
+    that says what is wanted."""
+    from .scenario import load_scenario
+
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, str | os.PathLike):
+        return load_scenario(os.fspath(scenario))
+    raise TypeError(
+        f"scenario: a Scenario (mjtrack.load_scenario) or a scenario file's path, got {type(scenario).__name__}"
+    )
 
 
 class Simulation:
     """Runs of one scenario on one plant with one seed.
 
     Args:
-        scenario: validated scenario.
+        scenario: validated scenario, or a scenario file's path.
         plant: ``"mujoco"``, ``"kinematic"`` or a :class:`~mjtrack.sim.plants.Plant`.
         seed: overrides ``scenario.run.seed``.
         duration_s: overrides ``scenario.run.duration_s``.
@@ -128,12 +146,19 @@ class Simulation:
 
     def __init__(
         self,
-        scenario: Scenario,
+        scenario: Scenario | str | os.PathLike[str],
         plant: str | Plant = "mujoco",
         seed: int | None = None,
         duration_s: float | None = None,
         lambda2_every: int | None = None,
     ):
+        scenario = as_scenario(scenario)
+        if not isinstance(plant, str) and not all(hasattr(plant, m) for m in ("reset", "step", "description")):
+            raise TypeError(f"plant: 'mujoco', 'kinematic' or a Plant (reset, step, ...), got {type(plant).__name__}")
+        if lambda2_every is not None and (
+            not isinstance(lambda2_every, numbers.Integral) or isinstance(lambda2_every, bool) or lambda2_every < 1
+        ):
+            raise ValueError(f"lambda2_every: a whole number of ticks >= 1, got {lambda2_every!r}")
         # Applied to the scenario, so they are checked as its keys are (one line naming the key) and the
         # scenario text in the logs is the one that ran; a random layout without its own seed follows the run's.
         if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):  # (numpy's integers too: np.arange)
@@ -286,6 +311,12 @@ class Simulation:
         """Run the loop from ``parts`` (default: a fresh :meth:`build`),
         yielding one :class:`StepRecord` per tick."""
         p = parts or self.build()
+        if p.used:
+            raise RuntimeError(
+                "these RunParts have run already (their random streams and filters moved on with that run): "
+                "take fresh ones from build()"
+            )
+        p.used = True
         truth, sampler, sensor, kcf, controller, g0 = p.truth, p.sampler, p.sensor, p.estimator, p.controller, p.initial
         shadows, safety = p.shadows, p.safety
         network, detector, fail_tick = p.network, p.detector, p.fail_tick

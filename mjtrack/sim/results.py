@@ -17,7 +17,7 @@ from ..core.network import LinkSet
 from .fields import TickBatch
 from .loop import Simulation
 from .records import RunEnd, RunHeader, StepRecord
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -126,8 +126,6 @@ def run(
 ) -> RunData:
     """Run a scenario (object or file path) to its end; returns its :class:`RunData`
     (with ``summary``). ``covariances=True`` keeps M (K, N, 4, 4) too."""
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
     col = TickCollector(covariances=covariances)
     summary = Simulation(scenario, plant, seed=seed, duration_s=duration_s).run([col, *consumers])
     return RunData(col.header, col.end, col.ticks, summary)

@@ -924,8 +924,16 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, sour
         overrides = [overrides]
     if isinstance(overrides, dict):
         items = list(overrides.items())
-    else:
+    elif isinstance(overrides, list | tuple) and all(isinstance(o, str) for o in overrides):
         items = [parse_override(o, source) for o in overrides]
+    else:
+        raise TypeError(
+            'overrides: a dict {"a.b": value}, a list of "a.b=value" or one "a.b=value", '
+            f"got {type(overrides).__name__}" + (" with other items" if isinstance(overrides, list | tuple) else "")
+        )
+    for key, _ in items:
+        if not isinstance(key, str):
+            raise ScenarioError(source, repr(key), "an override's key is a dotted string (e.g. control.b)")
     for key, value in items:
         parts = key.split(".")
         if not all(parts):
