@@ -346,6 +346,9 @@ def test_settings_that_cannot_work_or_do_nothing_are_warned_of(example1):
     assert "wind.speed_mps: 35 m/s is not below the UAVs' top airspeed" in text
     assert 'mujoco.roll_tau_s: has no effect with mujoco.airframe = "servo"' in text
     assert 'wind.scale_length_m: has no effect with wind.turbulence = "none"' in text
+    calm = example1.with_overrides({"wind.turbulence": "dryden", "wind.turbulence_intensity_mps": 0.0})
+    with pytest.warns(SettingWarning, match='wind.turbulence: "dryden" has no effect with wind.turbulence_intensity'):
+        MujocoPlant(calm)
     import tomllib
 
     from mjtrack.sim.scenario import load_scenario, parse_scenario

@@ -104,6 +104,12 @@ def warn_of_settings(scenario: Any) -> None:
             SettingWarning,
             stacklevel=3,
         )
+    if wind.turbulence == "dryden" and wind.turbulence_intensity_mps == 0:
+        warnings.warn(
+            f'{src}: wind.turbulence: "dryden" has no effect with wind.turbulence_intensity_mps = 0 (no gusts)',
+            SettingWarning,
+            stacklevel=3,
+        )
     idle: list[tuple[Any, Any, str, str, str]] = []  # (values, model, section, key ignored, the setting)
     if wind.turbulence == "none":
         idle += [(wind, WindSection, "wind", k, 'wind.turbulence = "none"')
