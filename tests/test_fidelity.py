@@ -10,6 +10,7 @@ import json
 import math
 import shutil
 import sys
+import tomllib
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from conftest import EXAMPLES
 from mjtrack.cli import main
 from mjtrack.experiments.fidelity import STUDY_METRICS
 from mjtrack.experiments.sweep import run_seed
+from mjtrack.sim.scenario import parse_scenario
 
 EX1 = str(EXAMPLES[0])
 TAU = "mujoco.speed_servo_tau_s"
@@ -100,6 +102,9 @@ def test_the_base_row_equals_a_plain_fidelity_run(study, tmp_path):
     plain = json.loads((tmp_path / "fidelity.json").read_text())
     row = next(r for r in read_csv(study / "study.csv") if r[TAU] == 0.02 and r["seed_index"] == 0)
     assert plain["seed"] == seed
+    # what ran, in the file itself: its scenario text loads as the scenario that ran
+    ran = parse_scenario(tomllib.loads(plain["scenario_toml"]))
+    assert plain["sets"] == [] and ran.run.seed == seed and ran.run.duration_s == 12.0
     for m in STUDY_METRICS:
         assert same(row[m], plain[m]), m
 

@@ -1,6 +1,8 @@
 """The closed loop: determinism, the paper's claims on both plants, the CLI outputs."""
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -350,3 +352,42 @@ def test_run_parts_serve_one_run():
         next(sim.steps(parts))
     again = [r.x_hat for r in sim.steps(sim.build())]  # fresh parts: the same run
     assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+
+
+def test_the_git_revision_is_the_packages_own_checkout(tmp_path):
+    """The revision recorded in every output: a checkout with the package at its
+    top gives its hash, "-dirty" for an untracked module in the package too (git
+    describe --dirty ignores those); a copy installed inside another repository
+    (a project's .venv) records no revision, not that repository's."""
+    import shutil
+    import subprocess
+    import sys
+
+    src = Path(mjtrack.__file__).parent
+    git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=t", "-c", "init.defaultBranch=main"]
+
+    def revision(root: Path) -> str | None:
+        code = "import json; from mjtrack.sim.provenance import versions; print(json.dumps(versions()))"
+        out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": str(root)}, cwd=root,
+                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+        return json.loads(out).get("git_revision")
+
+    def repo(path: Path) -> str:
+        subprocess.run([*git, "init", "-q", str(path)], check=True)
+        subprocess.run([*git, "-C", str(path), "add", "-A"], check=True)
+        subprocess.run([*git, "-C", str(path), "commit", "-q", "-m", "x"], check=True)
+        return subprocess.run([*git, "-C", str(path), "rev-parse", "--short=7", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()  # fmt: skip
+
+    checkout = tmp_path / "checkout"
+    shutil.copytree(src, checkout / "mjtrack", ignore=shutil.ignore_patterns("__pycache__"))
+    head = repo(checkout)
+    assert revision(checkout) == head
+    (checkout / "mjtrack" / "zz_new.py").write_text("")
+    assert revision(checkout) == head + "-dirty"
+    project = tmp_path / "project"  # an install inside another repository
+    (project / "src").mkdir(parents=True)
+    (project / "src" / "app.py").write_text("")
+    repo(project)
+    shutil.copytree(src, project / ".venv" / "site-packages" / "mjtrack", ignore=shutil.ignore_patterns("__pycache__"))
+    assert revision(project / ".venv" / "site-packages") is None

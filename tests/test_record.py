@@ -288,6 +288,16 @@ def test_video_frames_size_and_content(recorded):
     assert frames[0].shape == (VIDEO.height, VIDEO.width, 3)
     assert all(f.std() > 10 for f in frames[:: len(frames) // 5])  # not blank
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 2  # changes over time
+    # what made it, in the video's own tags and the still's text chunk (read by PyAV and Pillow)
+    header = read_header(out / "run.mcap")
+    with av.open(str(out / "run.mp4")) as c:
+        title, made = c.metadata["title"], json.loads(c.metadata["comment"])
+    assert title == f"{header.scenario_name} / {header.plant} / seed {header.seed}"
+    assert made["seed"] == str(header.seed) and made["versions"] == header.versions
+    assert made["scenario_toml"] == header.scenario_toml
+    from PIL import Image
+
+    assert json.loads(Image.open(out / "run.png").text["mjtrack"]) == made
 
 
 @pytest.mark.video

@@ -446,3 +446,13 @@ def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsy
     assert time.perf_counter() - t0 < 30
     assert not list(tmp_path.iterdir())  # (said before anything is written into --out)
     assert not list(tmp_path.iterdir())  # (said before anything is written into --out)
+
+
+def test_claims_against_a_number_with_a_list_valued_key_beside_it(tmp_path):
+    """A list-valued grid key beside the numeric one: claims.png groups by its text
+    (it failed: "internal: TypeError: unhashable type: 'list'")."""
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    grid = parse_grid(["control.accel_limits_mps2=[-5,5],[-3,3]", "estimation.consensus_gain=0,0.5"])
+    res = run_sweep(Sweep(s, 1, grid, ["kinematic"], duration_s=11.0), tmp_path, engine="serial", progress=False)
+    assert res["failed"] == 0 and len(res["rows"]) == 4
+    assert (tmp_path / "claims.png").stat().st_size > 10_000

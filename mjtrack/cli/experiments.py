@@ -122,9 +122,12 @@ def fidelity(
         report, ol = fidelity_report(s, progress=one_done)
         plot_fidelity(ol, out / "fidelity.png")
         bar.update(note="done")
+    made = {"sets": list(set_ or []), "scenario_toml": s.text}  # (what ran: fidelity.json alone repeats it)
     atomic_write(
         out / "fidelity.json",
-        to_json({k: v for k, v in report.items() if k != "goal"} | {f"goal_{k}": v for k, v in FIDELITY_GOAL.items()}),
+        to_json(
+            {k: v for k, v in report.items() if k != "goal"} | {f"goal_{k}": v for k, v in FIDELITY_GOAL.items()} | made
+        ),
     )
     r = report
     typer.echo(

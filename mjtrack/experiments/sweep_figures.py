@@ -112,6 +112,9 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
     x_key = numeric[0]
     x_col = f"param.{x_key}"
     others = [c for c in agg.columns if c.startswith("param.") and c != x_col]
+    agg = agg.copy()
+    for c in others:  # list values (e.g. control.accel_limits_mps2 = [-3, 3]) are no group keys: their text is
+        agg[c] = agg[c].map(lambda v: str(list(v)) if isinstance(v, list | tuple | np.ndarray) else v)
     fig, axes = plt.subplots(1, len(CLAIMS), figsize=(4.2 * len(CLAIMS), 4.2), sharey=True, constrained_layout=True)
     series = (
         agg.groupby(["variant", *others], sort=False, dropna=False) if others else agg.groupby("variant", sort=False)

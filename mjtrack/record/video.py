@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import signal
 import socket
@@ -119,6 +120,11 @@ class VideoPipeline:
     ):
         opts.check()
         self.on_frame = on_frame
+        # What made the video, as its own tags say it (the MP4's title and comment, the still's text chunk):
+        # the run's metadata without the large parts (initial links) and with the scenario text that ran.
+        md = {k: v for k, v in header.metadata().items() if k != "initial_links"}
+        self.made = json.dumps({**md, "versions": header.versions, "scenario_toml": header.scenario_toml})
+        self.title = f"{header.scenario_name} / {header.plant} / seed {header.seed}"
         self.opts, self.path, self.still = opts, Path(path), (Path(still) if still else None)
         self.tmp = partial_path(self.path)
         # The file first: one that cannot be made (no such directory, no permission, a directory in the
@@ -177,6 +183,7 @@ class VideoPipeline:
         o = self.opts
         try:
             c = av.open(str(self.tmp), mode="w", format="mp4")
+            c.metadata["title"], c.metadata["comment"] = self.title, self.made
             # One x264 thread: the cores are busy rendering, and frame threads cost
             # CPU (5.6 against 3.6 ms a frame measured here).
             s = c.add_stream("libx264", rate=o.fps, options={"crf": str(o.crf), "preset": o.preset, "threads": "1"})
@@ -254,10 +261,13 @@ class VideoPipeline:
             raise VideoError(self.error)
         os.replace(self.tmp, self.path)
         if self.still is not None and self.last is not None:
-            from PIL import Image
+            from PIL import Image, PngImagePlugin
 
+            info = PngImagePlugin.PngInfo()
+            info.add_text("Title", self.title)
+            info.add_itxt("mjtrack", self.made)
             with atomic_output(self.still) as stmp:
-                Image.fromarray(self.last).save(stmp, format="PNG")
+                Image.fromarray(self.last).save(stmp, format="PNG", pnginfo=info)
         return self.frames
 
     def abort(self) -> None:

@@ -46,27 +46,38 @@ def prefetch() -> None:
             atexit.register(_reap, _git)
 
 
-def _reap(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.kill()
-    proc.communicate()
+def _reap(procs: tuple[subprocess.Popen[str], ...]) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
 
 
-def _start_git() -> subprocess.Popen[str] | None:
-    here = Path(__file__).resolve().parent
-    try:  # one git call: the short hash, "-dirty" if tracked files changed (a source checkout only)
-        return subprocess.Popen(
-            ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
-            cwd=here,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
+def _start_git() -> tuple[subprocess.Popen[str], ...] | None:
+    """Two git calls side by side: the short hash, "-dirty" if tracked files
+    changed; and the package's untracked files (a new module not yet added
+    runs too, and ``describe --dirty`` does not count it). Only the checkout
+    the package sits at the top of: ``GIT_CEILING_DIRECTORIES`` stops git at
+    its parent folder, so an installed copy inside some other repository (a
+    project's .venv) does not record that repository's revision."""
+    import os
+
+    here = Path(__file__).resolve().parent.parent  # the mjtrack package
+    env = {**os.environ, "GIT_CEILING_DIRECTORIES": str(here.parent.parent)}
+    calls = (
+        ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
+        ["git", "status", "--porcelain", "--untracked-files=normal", "--", "."],
+    )
+    try:
+        return tuple(
+            subprocess.Popen(c, cwd=here, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            for c in calls
         )
     except OSError:
         return None
 
 
-_git: subprocess.Popen[str] | None = None
+_git: tuple[subprocess.Popen[str], ...] | None = None
 
 
 @functools.lru_cache(maxsize=1)
@@ -80,13 +91,14 @@ def _versions() -> dict[str, str]:
         "scipy": _dist_version("scipy", "scipy"),
         "mujoco": _dist_version("mujoco", "mujoco", "mujoco-core"),
     }
-    proc = _git or _start_git()
-    if proc is not None:
+    procs = _git or _start_git()
+    if procs is not None:
         try:
-            rev, _ = proc.communicate(timeout=5)
-            if proc.returncode == 0 and rev.strip():
-                out["git_revision"] = rev.strip()
+            (rev, _), (status, _) = (p.communicate(timeout=5) for p in procs)
+            rev = rev.strip()
+            if procs[0].returncode == 0 and rev:
+                untracked = procs[1].returncode == 0 and any(ln.startswith("??") for ln in status.splitlines())
+                out["git_revision"] = rev + "-dirty" if untracked and not rev.endswith("-dirty") else rev
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+            _reap(procs)
     return out
