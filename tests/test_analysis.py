@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, ROOT
 
 import mjtrack
 from mjtrack.analysis import LogError, load_run, run_metrics
@@ -399,3 +399,74 @@ def test_the_nees_figure_draws_the_band_of_the_team_alive(tmp_path, monkeypatch)
     np.testing.assert_allclose([lo[0], hi[0]], nees_band(4))
     np.testing.assert_allclose([lo[-1], hi[-1]], nees_band(2))
     assert t[np.argmax(lo != lo[0])] == pytest.approx(1.0)
+
+
+def test_analysis_metrics_count_a_failed_uav_only_while_it_is_alive(tmp_path):
+    """Two of four UAVs fail at 3 s (12 s run): their stale estimates after that are
+    not the filter's error (per-UAV RMS and the largest error after 10 s were
+    theirs, growing), and ticks with no value are skipped, not propagated."""
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"run.duration_s": 12.0, "faults.uav_failures": [{"uav": 1, "t_s": 3.0}, {"uav": 2, "t_s": 3.0}]}
+    )
+    Simulation(s, "kinematic").run([Recorders(tmp_path, ("mcap",))])
+    run = load_run(tmp_path / "run.mcap")
+    m = run_metrics(run)
+    err = np.where(run.alive, run.error, np.nan)
+    after = run.t >= m["convergence_time_s"]
+    for i in range(4):  # an independent computation per UAV over its live ticks
+        e = err[after, i]
+        e = e[np.isfinite(e)]
+        got = m["rms_error_after_convergence_per_uav_m"][i]
+        assert got is None if not e.size else got == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-12)
+    late = err[run.t >= 10.0]
+    assert m["max_uav_error_after_10s_m"] == pytest.approx(late[np.isfinite(late)].max(), rel=1e-12)
+    assert m["max_uav_error_after_10s_m"] < run.error[run.t >= 10.0][:, 1].max()  # (below the stale one's)
+    # a log cut short says how it ended
+    data = (tmp_path / "run.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cut = load_run(tmp_path / "cut.mcap")
+    assert not cut.end.completed and "cut short" in cut.end.reason
+
+
+def test_the_fidelity_figure_finds_its_pair_among_other_runs(real, tmp_path):
+    """Same scenario and seed on two plants, after a run of something else: the
+    fidelity figure is still made (only the first run's partners were looked for)."""
+    from mjtrack.analysis.figures import comparison_figures
+
+    other = tmp_path / "other"
+    other.mkdir()
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 3.0})
+    Simulation(s, "kinematic").run([Recorders(other, ("mcap",))])
+    runs = [load_run(p / "run.mcap") for p in (other, real["mujoco"], real["kinematic"])]
+    for d in ("cmp", "cmp2"):
+        (tmp_path / d).mkdir()
+    made = comparison_figures(runs, tmp_path / "cmp")
+    assert "fidelity" in made and made["fidelity"].stat().st_size > 1000
+    assert "fidelity" not in comparison_figures(runs[:2], tmp_path / "cmp2")  # (no pair: none)
+
+
+def test_a_report_of_different_scenarios_speaks_of_each(tmp_path, capsys):
+    """Example 1 (G_0: 6 links) beside grid16 with r = 40 m: the notes give each
+    run's G_0 size and r with its label (they gave the first run's for all), the
+    NEES note says which verdict is whose, and both scenarios' texts are shown."""
+    import html as html_mod
+    import re
+
+    logs = []
+    grid16 = ROOT / "scenarios" / "grid16.toml"
+    for name, path, sets in (("ex1", EXAMPLES[0], {}), ("g16", grid16, {"network.safety_distance_m": 40.0})):
+        d = tmp_path / name
+        d.mkdir()
+        s = mjtrack.load_scenario(path).with_overrides({"run.duration_s": 3.0, **sets})
+        Simulation(s, "kinematic").run([Recorders(d, ("mcap",))])
+        logs.append(str(d / "run.mcap"))
+    assert main(["analyze", *logs, "--out", str(tmp_path / "an"), "--no-progress"]) == 0
+    page = html_mod.unescape((tmp_path / "an" / "report.html").read_text())
+    g0 = mjtrack.load_scenario(grid16)
+    n16 = len(mjtrack.Simulation(g0, "kinematic").build().header.initial_i)
+    assert re.search(rf"G_0 has 6 \(paper_example1 [^)]*\), {n16} \(grid16 [^)]*\)", page), page
+    assert re.search(r"r = 50 m \(paper_example1 [^)]*\), 40 m \(grid16", page)
+    assert page.count("<h2>Scenario (") == 2 and "safety_distance_m = 40.0" in page
+    assert re.search(r"Here paper_example1 [^:]*: n/a; grid16 [^:]*: n/a", page)  # (3 s: no NEES after 10 s)

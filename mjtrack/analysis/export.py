@@ -31,7 +31,7 @@ def provenance(run: RunData) -> dict[str, Any]:
         md[key] = json.loads(md[key])
     md.pop("initial_links")
     end = run.end
-    reason = None if end.completed else end.reason or "no end record: the log was cut short (see mjtrack recover)"
+    reason = None if end.completed else end.reason
     return {
         **md,
         "log": str(run.path) if run.path else None,

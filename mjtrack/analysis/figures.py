@@ -304,14 +304,21 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
     made["comparison_error"] = _save(fig, out, "comparison_error")[0]
-    same = [
-        r
-        for r in runs
-        if r.header.scenario_toml == runs[0].header.scenario_toml and r.header.seed == runs[0].header.seed
-    ]
-    plants = {r.header.plant for r in same}
-    if len(same) >= 2 and len(plants) >= 2 and all("q" in r.fields for r in same):
-        a, b = same[0], next(r for r in same if r.header.plant != same[0].header.plant)
+    # the first two runs, in the order given, of one scenario and seed on two plants (any of the runs)
+    pair = next(
+        (
+            (a, b)
+            for i, a in enumerate(runs)
+            for b in runs[i + 1 :]
+            if (a.header.scenario_toml, a.header.seed) == (b.header.scenario_toml, b.header.seed)
+            and a.header.plant != b.header.plant
+            and "q" in a.fields
+            and "q" in b.fields
+        ),
+        None,
+    )
+    if pair is not None:
+        a, b = pair
         K = min(a.t.size, b.t.size)
         div = np.linalg.norm(a.q[:K] - b.q[:K], axis=2)
         fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)

@@ -33,7 +33,9 @@ CONVERGENCE_THRESHOLD_SIGMA0 = 1.0
 
 
 def convergence_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float:
-    """First time after which ``err`` stays below ``threshold`` (NaN if it never does)."""
+    """First time after which ``err`` stays below ``threshold`` (NaN if it never
+    does), judged on the ticks where it is defined: a tick with no live UAV
+    (NaN) neither breaks nor makes convergence."""
     above = np.flatnonzero(np.asarray(err) >= threshold)
     if above.size == 0:
         return float(t[0])
@@ -116,9 +118,9 @@ def run_metrics(run: RunData) -> dict[str, Any]:
     out |= {
         "convergence_threshold_m": thr,
         "convergence_time_s": tc,
-        "rms_mean_error_after_convergence_m": float(np.sqrt(np.mean(run.mean_error[after] ** 2)))
-        if after.any()
-        else float("nan"),
+        "rms_mean_error_after_convergence_m": float(np.sqrt(np.nanmean(run.mean_error[after] ** 2)))
+        if np.isfinite(run.mean_error[after]).any()
+        else float("nan"),  # (over the ticks with a live UAV, as the convergence is judged)
         "mean_lambda2": float(np.nanmean(run.lambda2)) if np.isfinite(run.lambda2).any() else float("nan"),
         "min_links": int(run.n_links.min()),
         "max_links": int(run.n_links.max()),
@@ -126,11 +128,17 @@ def run_metrics(run: RunData) -> dict[str, Any]:
     }
     if "error" in run.fields:
         late = run.t >= ERROR_SETTLE_TIME_S
-        rms_uav = np.sqrt(np.mean(run.error[after] ** 2, axis=0)) if after.any() else np.full(h.n, np.nan)
+        # each UAV's error while it is alive (a failed UAV's estimate goes stale: not the filter's error),
+        # and not where it has none (a missed detection's tick is still its estimate's: only NaN drops)
+        err = np.where(run.alive, run.error, np.nan) if "alive" in run.fields else run.error
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # (a UAV dead throughout: NaN, said as null)
+            rms_uav = np.sqrt(np.nanmean(err[after] ** 2, axis=0)) if after.any() else np.full(h.n, np.nan)
+        late_err = err[late]
         out |= {
             "nees_expected": float(STATE_DIM),
             "rms_error_after_convergence_per_uav_m": [float(x) for x in rms_uav],
-            "max_uav_error_after_10s_m": float(run.error[late].max()) if late.any() else float("nan"),
+            "max_uav_error_after_10s_m": float(np.nanmax(late_err)) if np.isfinite(late_err).any() else float("nan"),
         }
         if "nees" in run.fields:
             per_uav = (

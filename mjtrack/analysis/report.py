@@ -94,13 +94,29 @@ def _nees_verdict(m: dict) -> str:
     return f"{v:.2g}{se_s}: {verdict} ({why}){band_s}"
 
 
+def _each(values: list[Any], runs: list[RunData], fmt: str = "g", unit: str = " m") -> str:
+    """One value for every run (``50 m``), or each run's with its label where they differ."""
+    text = [format(v, fmt) + unit if isinstance(v, (int, float)) else "n/a" for v in values]
+    if len(set(text)) == 1:
+        return text[0]
+    return ", ".join(f"{t} ({html.escape(label(r, runs))})" for t, r in zip(text, runs))
+
+
 def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
-    """A sentence for each metric of the table that needs reading (HTML-safe text)."""
-    m, h = metrics[0], runs[0].header
-    sigma0 = m.get("convergence_threshold_m")
-    s0 = f"{sigma0:g} m" if isinstance(sigma0, (int, float)) else "sigma_0"
-    three = f"{3 * sigma0:g} m" if isinstance(sigma0, (int, float)) else "3 sigma_0"
-    nees = "; ".join(_nees_verdict(x) for x in metrics)
+    """A sentence for each metric of the table that needs reading (HTML-safe
+    text); a constant that differs between the runs (r, R, sigma_0, G_0's
+    size) is given for each, with its label."""
+    sig = [m.get("convergence_threshold_m") for m in metrics]
+    s0 = _each(sig, runs)
+    three = _each([3 * x if isinstance(x, (int, float)) else None for x in sig], runs)
+    r_, R_ = _each([r.header.r for r in runs], runs), _each([r.header.R for r in runs], runs)
+    g0 = _each([r.header.initial_i.size for r in runs], runs, "d", "")
+    verdicts = [_nees_verdict(x) for x in metrics]
+    nees = (
+        verdicts[0]
+        if len(runs) == 1
+        else "; ".join(f"{html.escape(label(r, runs))}: {v}" for r, v in zip(runs, verdicts))
+    )
     return {
         "mean_error_after_10s_m": "Distance between each UAV's estimate and the true target, averaged over UAVs and "
         f"over t >= 10 s; the bounded-error claim asks for less than 3 sigma_0 = {three}.",
@@ -108,7 +124,8 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "convergence_time_s": f"First time after which the mean error stays below sigma_0 = {s0}.",
         "rms_mean_error_after_convergence_m": "Root mean square of the mean error from the convergence time on.",
         "nees_mean": "Normalised estimation error squared of the 4-state estimate, (x - x_hat)' M^-1 (x - x_hat), "
-        f"averaged over UAVs and ticks: 4 for a filter whose covariance matches its errors. Here {nees}.",
+        f"averaged over UAVs and t >= 10 s (n/a for a shorter run): 4 for a filter whose covariance matches its "
+        f"errors. Here {nees}.",
         "mean_state_error_after_10s_m": "The paper's own metric (Figs. 4 and 8): the norm of the whole state error "
         "eta_i = x_hat_i - x (position and velocity, in m and m/s together), averaged over UAVs and t >= 10 s.",
         "nees_verdict": "consistent if the mean NEES is within 1.96 standard errors of 4 (the standard error from "
@@ -118,14 +135,14 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh): each tick's "
         "mean over the messages it used, averaged over the ticks.",
         "detection_ratio": "Fraction of UAV-ticks at which the UAV measured the target (1: every UAV, every tick).",
-        "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {h.r:g} m.",
-        "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {h.R:g} m "
+        "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {r_}.",
+        "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {R_} "
         "every initial link is kept.",
         "min_lambda2": "Smallest algebraic connectivity of the communication graph: above 0 the team stayed "
         "connected, and larger means better connected.",
-        "min_links": f"Fewest links of the communication graph at any tick (G_0 has {h.initial_i.size}).",
+        "min_links": f"Fewest links of the communication graph at any tick (G_0 has {g0}).",
         "mean_centre_target_distance_m": "Mean distance of the team's centre from the target; the group-follows "
-        f"claim asks for less than R = {h.R:g} m after 10 s.",
+        f"claim asks for less than R = {R_} after 10 s.",
         "saturated_fraction": "Fraction of UAV-ticks at which an acceleration or turn-rate limit clipped the command.",
         "wall_time_s": "Wall-clock time of the loop that wrote the log (its recorders included).",
     }
@@ -331,7 +348,14 @@ def write_report(
         fig_html.append(f"<h2>{html.escape(title)}</h2><div class=grid>{cells}</div>")
     if stills:
         fig_html.insert(0, f"<h2>Video</h2><div class=grid>{''.join(stills)}</div>")
-    scen = html.escape(runs[0].header.scenario_toml)
+    # the scenario text of each run, once for runs that share it
+    texts: dict[str, list[RunData]] = {}
+    for r in runs:
+        texts.setdefault(r.header.scenario_toml, []).append(r)
+    scen_html = "".join(
+        f"<h2>Scenario ({html.escape(', '.join(label(r, runs) for r in rs))})</h2><pre>{html.escape(t)}</pre>"
+        for t, rs in texts.items()
+    )
     page = f"""<!doctype html><html lang="en"><head><meta charset="utf-8"><title>mjtrack report</title>
 <link rel="icon" href="data:,">
 <style>body{{font-family:sans-serif;max-width:1200px;margin:1em auto;padding:0 1em}}
@@ -349,5 +373,5 @@ figcaption{{font-size:13px;text-align:center;padding:2px}}pre{{background:#f4f4f
 {_guarantee_table(runs, metrics)}
 {_estimator_table(runs, metrics)}
 {"".join(fig_html)}
-<h2>Scenario ({html.escape(label(runs[0], runs))})</h2><pre>{scen}</pre></body></html>"""
+{scen_html}</body></html>"""
     return atomic_write(out / "report.html", page)

@@ -26,6 +26,9 @@ from .logs import LogError, columns_from, decode, iter_messages, log_topics, rea
 
 __all__ = ["load_run", "LogError"]
 
+#: How a log without its end record ended, as RunData.end says it.
+CUT_SHORT = "no end record: the log was cut short (see mjtrack recover)"
+
 
 def load_run(path: str | Path, topics: Iterable[str] | None = None) -> RunData:
     """Read a ``run.mcap`` into a :class:`~mjtrack.sim.results.RunData` (default: every numeric topic).
@@ -54,5 +57,5 @@ def load_run(path: str | Path, topics: Iterable[str] | None = None) -> RunData:
     ticks = [{tp: per[tp][1][k] for tp in topics} for k in range(K)]
     cols, offsets = columns_from(ticks, topics)
     times = np.asarray(per[topics[0]][0][:K])
-    end = read_end(path) or RunEnd(completed=False, ticks=K, wall_time_s=float("nan"))
+    end = read_end(path) or RunEnd(completed=False, ticks=K, wall_time_s=float("nan"), reason=CUT_SHORT)
     return RunData(header, end, TickBatch(np.arange(K), times, cols, offsets), None, path)
