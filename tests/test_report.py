@@ -262,4 +262,6 @@ def test_coinciding_curves_are_noted(recorded, captured, tmp_path):
     names = _legend(captured["comparison_error"].axes[0])
     assert "on top of paper_example1 / kinematic / seed 1: at most 0 m apart" in names[1]
     x = np.linspace(0, 1, 100)
-    assert coinciding([x, x + 1e-4, x + 0.5, x[:50]]) == [None, (0, pytest.approx(1e-4)), None, None]
+    assert coinciding([x, x + 1e-4, x + 0.5, x[:50] + 0.2]) == [None, (0, pytest.approx(1e-4)), None, None]
+    # a curve over the first part of another (a log cut short beside its whole run) hides under it: noted
+    assert coinciding([x, x[:50]]) == [None, (0, 0.0)] and coinciding([x[:50], x]) == [None, (0, 0.0)]

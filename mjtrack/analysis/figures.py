@@ -250,18 +250,21 @@ def _legend_outside(ax) -> None:
 
 def coinciding(curves: list[np.ndarray], rtol: float = 0.005) -> list[tuple[int, float] | None]:
     """For each curve, (index of an earlier curve it cannot be told apart from
-    in a figure, their largest difference), else None: same length and
-    everywhere within ``rtol`` of the first curve's scale (0.5 %: two pixels
-    or less on a figure's axis)."""
+    in a figure, their largest difference), else None: everywhere the two
+    run (the shorter's length: a log cut short over its whole run, say)
+    within ``rtol`` of the earlier curve's scale (0.5 %: two pixels or less
+    on a figure's axis)."""
     out: list[tuple[int, float] | None] = []
     for k, c in enumerate(curves):
         same = None
         for j in range(k):
             o = curves[j]
-            if o.shape != c.shape or not o.size:
+            m = min(len(o), len(c))
+            if not m or o.shape[1:] != c.shape[1:]:
                 continue
+            o, c_ = o[:m], c[:m]
             scale = max(float(np.nanmax(o) - np.nanmin(o)), float(np.nanmax(np.abs(o))), 1e-12)
-            diff = float(np.nanmax(np.abs(o - c))) if np.isfinite(o - c).any() else 0.0
+            diff = float(np.nanmax(np.abs(o - c_))) if np.isfinite(o - c_).any() else 0.0
             if diff <= rtol * scale:
                 same = (j, diff)
                 break
