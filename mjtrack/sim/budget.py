@@ -33,8 +33,6 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from .scenario import Scenario
 
 __all__ = ["Budget", "estimate", "problems", "available_memory_bytes", "LONG_RUN_S", "LARGE_LOG_BYTES"]
@@ -95,17 +93,12 @@ def expected_links(scenario: Scenario) -> float:
     """The links of a tick over the run, for the time estimate (see the
     module doc): the initial graph's mean degree grown 1.5x, at least 32, at
     most the complete graph's."""
+    from ..core.network import proximity_graph
+
     n = scenario.n_uav
     if n < 2:
         return 0.0
-    q, R = scenario.uav_positions(), scenario.network.comm_range_m
-    if n <= 256:
-        d2 = ((q[:, None, :] - q[None, :, :]) ** 2).sum(-1)
-        pairs = float((d2[np.triu_indices(n, 1)] <= R * R).sum())
-    else:
-        from scipy.spatial import cKDTree  # (large teams only: its import costs tens of ms)
-
-        pairs = float(cKDTree(q).count_neighbors(cKDTree(q), R) - n) / 2
+    pairs = proximity_graph(scenario.uav_positions(), scenario.network.comm_range_m).n_links
     return n * min(n - 1.0, max(1.5 * 2 * pairs / n, 32.0)) / 2
 
 
