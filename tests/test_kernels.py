@@ -338,3 +338,57 @@ def test_compiled_safety_filter_equals_numpy(rng, n):
             assert (out.a is cmd.a) == (ref.a is cmd.a), name  # silent: the very same arrays, either path
             seen.add("silent" if ref.a is cmd.a else "filtered" if on.any() else "no better command")
     assert "silent" in seen and ("filtered" in seen or n == 2)  # (two UAVs: too few for random states to need it)
+
+
+def _dense_laplacian(a, b, n):
+    L = np.zeros((n, n))
+    L[a, b] = L[b, a] = -1.0
+    L[np.arange(n), np.arange(n)] = -L.sum(axis=1)
+    return L
+
+
+@pytest.mark.parametrize("block", [1, 2, 3, kernels.FIEDLER_MAX_BLOCK])
+def test_fiedler_lobpcg_equals_a_dense_eigen_solve(rng, block):
+    """The compiled LOBPCG of Connectivity, started from random vectors (the
+    hardest start: no warm block) and from its own last block after links
+    changed, against numpy's dense eigvalsh: lambda_2 to 1e-9 relative, the
+    block orthonormal and orthogonal to the constant vector."""
+    n = 120
+    for layout, q in _layouts(rng, n):
+        a, b, *_ = kernels.pairs_within(q, R)
+        ref = np.linalg.eigvalsh(_dense_laplacian(a, b, n))
+        connected, lam, X, it, res = kernels.fiedler(a, b, n, rng.normal(size=(block, n)), 1e-6, 2000)
+        assert connected == (ref[1] > 1e-9), layout
+        if not connected:
+            assert lam == 0.0 and it == 0
+            continue
+        assert res <= 1e-6
+        assert lam == pytest.approx(ref[1], rel=1e-9), layout
+        assert np.allclose(X @ X.T, np.eye(block), atol=1e-8) and np.allclose(X.sum(axis=1), 0.0, atol=1e-8)
+        moved = q + rng.normal(0.0, 15.0, q.shape)  # a few links change
+        a2, b2, *_ = kernels.pairs_within(moved, R)
+        ref2 = np.linalg.eigvalsh(_dense_laplacian(a2, b2, n))[1]
+        ok2, lam2, _, it2, _ = kernels.fiedler(a2, b2, n, X, 1e-6, 2000)
+        if ok2:
+            assert lam2 == pytest.approx(ref2, rel=1e-9), layout
+            assert it2 <= it  # (warm: no more iterations than from random vectors)
+
+
+def test_fiedler_of_a_path_and_bad_blocks():
+    """A path graph's lambda_2 = 2 (1 - cos(pi / n)); the connectivity test
+    alone with no block; a block of the wrong shape is refused; the block
+    limit network.py keeps (not importing numba) is the kernel's."""
+    from mjtrack.core import network
+
+    n = 200
+    a, b = np.arange(n - 1), np.arange(1, n)
+    ok, lam, *_ = kernels.fiedler(a, b, n, np.random.default_rng(1).normal(size=(3, n)), 1e-8, 5000)
+    assert ok and lam == pytest.approx(2 * (1 - np.cos(np.pi / n)), rel=1e-9)
+    assert kernels.fiedler(a, b, n, None, 1e-8, 10)[:2][0] is True
+    assert kernels.fiedler(a[1:], b[1:], n, None, 1e-8, 10)[:2] == (False, 0.0)
+    for shape in ((0, n), (kernels.FIEDLER_MAX_BLOCK + 1, n), (3, n - 1)):
+        with pytest.raises(ValueError, match="block"):
+            kernels.fiedler(a, b, n, np.ones(shape), 1e-8, 10)
+    assert network._FIEDLER_MAX_BLOCK == kernels.FIEDLER_MAX_BLOCK
+    with pytest.raises(ValueError, match="block"):
+        network.Connectivity(block=kernels.FIEDLER_MAX_BLOCK + 1)

@@ -167,7 +167,7 @@ def test_warm_started_lambda2_over_the_live_uavs(rng):
         assert lam == pytest.approx(ref, rel=1e-9, abs=1e-9), k
         assert lam == pytest.approx(algebraic_connectivity(g, alive), rel=1e-9, abs=1e-9), k
     assert conn.cold_starts <= 3  # the first solve and one after each new failure
-    assert conn._X is not None and conn._X.shape[0] == alive.sum()  # (warm: vectors of the live team kept)
+    assert conn._X is not None and conn._X.shape[1] == alive.sum()  # (warm: vectors of the live team kept)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -10,7 +10,9 @@ agents' rows: near the memory-bandwidth floor (measured in ``python -m
 mjtrack.bench --only 12``). The safety filter's look-ahead
 (:func:`lookahead_filter`) is one pass per UAV instead: its at-risk links
 against its nominal command and, where that breaks a barrier, against the
-candidate commands, by branch and bound (``--only 11``).
+candidate commands, by branch and bound (``--only 11``). lambda_2
+(:func:`fiedler`) is a compiled LOBPCG: scipy's spends 0.3 ms of Python an
+iteration, several times the iteration's arithmetic at N = 1024.
 
 Why numba: it compiles these loops as written (the equations stay readable,
 with the paper's symbols), is a well-kept library with wheels for every
@@ -52,6 +54,8 @@ __all__ = [
     "link_exchange",
     "message_disagreement",
     "MessagePass",
+    "fiedler",
+    "FIEDLER_MAX_BLOCK",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -1245,3 +1249,210 @@ def link_exchange(
                 ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
     ages, ij, x, scatter, c0, c1 = _select(a, b, state[2], ring, policy, fp[4], ip)
     return delivered, ages, ij, x, scatter, ukey, state, c0, c1
+
+
+# --- lambda_2: LOBPCG on the graph Laplacian (Connectivity's warm start) -----------------------
+
+#: The block's columns, padded: the Laplacian product gathers a neighbour's
+#: four values with one load (4 doubles, one SIMD register), 3-4x faster
+#: than a row at a time. Blocks of up to this many vectors.
+FIEDLER_MAX_BLOCK = 4
+
+
+@_jit
+def _adjacency(a: np.ndarray, b: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The links (a, b) as compressed rows: agent i's neighbours are
+    nbr[start[i]:start[i + 1]]. start (n + 1,), nbr (2L,) int64."""
+    start = np.zeros(n + 1, np.int64)
+    for e in range(a.size):
+        start[a[e] + 1] += 1
+        start[b[e] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    nbr = np.empty(2 * a.size, np.int64)
+    for e in range(a.size):
+        nbr[fill[a[e]]] = b[e]
+        fill[a[e]] += 1
+        nbr[fill[b[e]]] = a[e]
+        fill[b[e]] += 1
+    return start, nbr
+
+
+@_jit
+def _is_connected(start: np.ndarray, nbr: np.ndarray, n: int) -> bool:
+    """Whether the graph of (start, nbr) is one component (breadth-first from agent 0)."""
+    seen = np.zeros(n, np.bool_)
+    queue = np.empty(n, np.int64)
+    queue[0], seen[0] = 0, True
+    head, tail = 0, 1
+    while head < tail:
+        i = queue[head]
+        head += 1
+        for e in range(start[i], start[i + 1]):
+            j = nbr[e]
+            if not seen[j]:
+                seen[j] = True
+                queue[tail] = j
+                tail += 1
+    return tail == n
+
+
+@_jit
+def _laplacian_times(start: np.ndarray, nbr: np.ndarray, X: np.ndarray, Y: np.ndarray) -> None:
+    """Y = (L X^T)^T for the rows of X (k, n), k <= FIEDLER_MAX_BLOCK: L = Delta - A
+    (Section 2), one pass over the compressed rows."""
+    k, n = X.shape
+    XT = np.zeros((n, FIEDLER_MAX_BLOCK))  # (agent-major: one load a neighbour)
+    for i in range(n):
+        for c in range(k):
+            XT[i, c] = X[c, i]
+    for i in range(n):
+        d = float(start[i + 1] - start[i])
+        s0, s1, s2, s3 = d * XT[i, 0], d * XT[i, 1], d * XT[i, 2], d * XT[i, 3]
+        for e in range(start[i], start[i + 1]):
+            j = nbr[e]
+            s0 -= XT[j, 0]
+            s1 -= XT[j, 1]
+            s2 -= XT[j, 2]
+            s3 -= XT[j, 3]
+        Y[0, i] = s0
+        if k > 1:
+            Y[1, i] = s1
+        if k > 2:
+            Y[2, i] = s2
+        if k > 3:
+            Y[3, i] = s3
+
+
+@_jit
+def _centred_unit_rows(V: np.ndarray, AV: np.ndarray, r0: int, r1: int, with_image: bool) -> int:
+    """Rows r0..r1 of V: the mean removed (the complement of the constant
+    vector, L's null space) and scaled to unit norm, AV's rows scaled alike
+    if with_image; rows of zero norm are dropped and the rest moved up.
+    Returns r0 + the rows kept. (AV needs no centring: L maps mean-zero
+    vectors to mean-zero vectors.)"""
+    n = V.shape[1]
+    out = r0
+    for r in range(r0, r1):
+        mean = 0.0
+        for i in range(n):
+            mean += V[r, i]
+        mean /= n
+        norm2 = 0.0
+        for i in range(n):
+            V[r, i] -= mean
+            norm2 += V[r, i] * V[r, i]
+        if norm2 < 1e-300:
+            continue
+        inv = 1.0 / math.sqrt(norm2)
+        for i in range(n):
+            V[out, i] = V[r, i] * inv
+        if with_image:
+            for i in range(n):
+                AV[out, i] = AV[r, i] * inv
+        out += 1
+    return out
+
+
+@_jit
+def _rayleigh_ritz(S: np.ndarray, AS: np.ndarray, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k lowest Ritz pairs of L in the span of S[:m] (unit rows, not
+    orthogonal; AS = their images): coefficients C (m, k), values (k,).
+    The basis is orthonormalised through its Gram matrix's eigenvectors,
+    directions with an eigenvalue under 1e-12 of the largest dropped (a
+    search direction that has become dependent on the others as the
+    iteration converges)."""
+    Sm = S[:m]
+    G = Sm @ Sm.T
+    H = Sm @ AS[:m].T
+    g, U = np.linalg.eigh(0.5 * (G + G.T))
+    kept = 0
+    for p in range(m):
+        kept += g[p] > 1e-12 * g[m - 1]
+    B = np.empty((m, kept))
+    c = 0
+    for p in range(m):
+        if g[p] > 1e-12 * g[m - 1]:
+            B[:, c] = U[:, p] / math.sqrt(g[p])
+            c += 1
+    Hr = B.T @ (0.5 * (H + H.T)) @ B
+    vals, Y = np.linalg.eigh(0.5 * (Hr + Hr.T))
+    return B @ np.ascontiguousarray(Y[:, :k]), vals[:k].copy()
+
+
+@_jit
+def _lobpcg(
+    start: np.ndarray, nbr: np.ndarray, X0: np.ndarray, tol: float, maxiter: int
+) -> tuple[float, np.ndarray, int, float]:
+    k, n = X0.shape
+    S = np.empty((3 * k, n))  # the search basis [X; W; P]: the block, its residuals, the last step
+    AS = np.empty((3 * k, n))  # L times each
+    S[:k] = X0
+    if _centred_unit_rows(S, AS, 0, k, False) < k:
+        return math.nan, X0, -1, math.inf
+    _laplacian_times(start, nbr, S[:k], AS[:k])
+    C, theta = _rayleigh_ritz(S, AS, k, k)
+    Ct = np.ascontiguousarray(C.T)
+    X, AX = Ct @ S[:k], Ct @ AS[:k]
+    P, AP = np.empty((k, n)), np.empty((k, n))
+    n_p, it = 0, 0
+    while True:
+        res2 = 0.0  # the residual of the lowest pair decides: lambda_2 is its Ritz value
+        for c in range(k):
+            for i in range(n):
+                S[k + c, i] = AX[c, i] - theta[c] * X[c, i]
+        for i in range(n):
+            res2 += S[k, i] * S[k, i]
+        if math.sqrt(res2) <= tol or it >= maxiter:
+            break
+        it += 1
+        S[:k], AS[:k] = X, AX
+        m = _centred_unit_rows(S, AS, k, 2 * k, False)
+        _laplacian_times(start, nbr, S[k:m], AS[k:m])
+        if n_p:
+            S[m : m + n_p], AS[m : m + n_p] = P, AP
+            m = _centred_unit_rows(S, AS, m, m + n_p, True)
+        C, theta = _rayleigh_ritz(S, AS, m, k)
+        Ct = np.ascontiguousarray(C.T)
+        X, AX = Ct @ S[:m], Ct @ AS[:m]
+        Cp = np.ascontiguousarray(Ct[:, k:m])  # the step: the new block's part outside the old
+        P, AP = Cp @ S[k:m], Cp @ AS[k:m]
+        n_p = k
+    # The value returned is the exact Rayleigh quotient of the lowest vector
+    # (centred, unit, its product taken afresh): an upper bound on lambda_2,
+    # within residual^2 / gap of it.
+    x, Ax = X[:1].copy(), np.empty((1, n))
+    _centred_unit_rows(x, Ax, 0, 1, False)
+    _laplacian_times(start, nbr, x, Ax)
+    lam = 0.0
+    for i in range(n):
+        lam += x[0, i] * Ax[0, i]
+    res2 = 0.0
+    for i in range(n):
+        res2 += (Ax[0, i] - lam * x[0, i]) ** 2
+    return lam, X, it, math.sqrt(res2)
+
+
+def fiedler(
+    a: np.ndarray, b: np.ndarray, n: int, X: np.ndarray | None, tol: float, maxiter: int
+) -> tuple[bool, float, np.ndarray, int, float]:
+    """lambda_2 of the graph of the links (a, b) over n agents by LOBPCG
+    (Knyazev 2001) in the complement of the constant vector, started from
+    the block X (k, n), k <= FIEDLER_MAX_BLOCK (the last solve's vectors).
+
+    It stops when the lowest Ritz pair's residual ||L x - theta x|| <= tol
+    or after maxiter iterations. Returns (connected, lambda_2, the new block
+    (k, n), iterations, the residual); a graph that is not connected
+    returns (False, 0.0, X, 0, 0.0) without iterating, and so does X None
+    with nan for lambda_2 (the connectivity test alone).
+    """
+    start, nbr = _adjacency(np.ascontiguousarray(a, np.int64), np.ascontiguousarray(b, np.int64), n)
+    if not _is_connected(start, nbr, n):
+        return False, 0.0, np.empty((0, n)) if X is None else X, 0, 0.0
+    if X is None:
+        return True, math.nan, np.empty((0, n)), 0, math.nan
+    if not 1 <= X.shape[0] <= FIEDLER_MAX_BLOCK or X.shape[1] != n:
+        raise ValueError(f"the block is {X.shape}, wanted (k <= {FIEDLER_MAX_BLOCK}, {n})")
+    lam, Xn, it, res = _lobpcg(start, nbr, np.ascontiguousarray(X, dtype=float), float(tol), int(maxiter))
+    return True, float(lam), Xn, int(it), float(res)

@@ -369,33 +369,43 @@ def _arpack_start(n: int) -> np.ndarray:
 #: time (a 64 x 64 ``eigvalsh`` is 0.1 ms); beyond, it warm-starts LOBPCG.
 DENSE_LAMBDA2_MAX_N = 64
 
+#: :data:`.kernels.FIEDLER_MAX_BLOCK`, the compiled LOBPCG's largest block
+#: (not imported from there: that loads numba, which small teams never need).
+_FIEDLER_MAX_BLOCK = 4
+
 
 class Connectivity:
     """lambda_2 of a run's successive graphs, exact where sampled, cheap tick to tick.
 
     Re-solved only when the link set changes (the Laplacian depends on the
     links alone). For teams beyond :data:`DENSE_LAMBDA2_MAX_N`, a graph that
-    is not connected has lambda_2 = 0 (one connected-components pass); for a
-    connected one, LOBPCG (``scipy.sparse.linalg.lobpcg``) runs on the sparse
+    is not connected has lambda_2 = 0 (one breadth-first pass); for a
+    connected one, LOBPCG (compiled: :func:`.kernels.fiedler`) runs on the
     Laplacian in the complement of the constant vector, started from the
-    last solve's ``block`` lowest eigenvectors. While the links barely change
-    it converges in 2 iterations (0.6-0.7 ms at N = 1024); as a team moves
-    and its graph changes, 10-20 iterations (measured at N = 1024: 13 ms a
-    sample on a 150 m grid, 17-20 ms on a dense 60 m one, against 14 and
-    60 ms for shift-invert Lanczos). It stops at a residual ||L x - lambda
-    x|| <= ``tol``: the eigenvalue's error is of the order of the residual
-    squared over the gap, 1e-13 to 1e-11 relative as measured against
-    dense and shift-invert solves. A solve that does not get there, and the
-    first one, start cold from shift-invert Lanczos (the method of
-    :func:`algebraic_connectivity`), which also supplies the vectors.
+    last solve's ``block`` lowest eigenvectors. While the links stay the
+    same it needs no iteration; as a team moves and a few links change
+    every tick, 14-26 iterations at N = 1024 (a dense 60 m grid, a 150 m
+    one), 2-3 ms, against 10-20 ms for scipy's ``lobpcg`` (whose Python
+    costs 0.3 ms an iteration) and 11-14 ms for shift-invert Lanczos
+    (``python -m mjtrack.bench --only 12``). It stops at a residual
+    ||L x - lambda x|| <= ``tol`` of the lowest pair, and the value is that
+    vector's exact Rayleigh quotient: an upper bound on lambda_2 within the
+    residual squared over the gap, 1e-13 to 1e-10 relative as measured
+    against dense and shift-invert solves. A solve that does not get there
+    in ``maxiter`` iterations, and the first one, start cold from
+    shift-invert Lanczos (the method of :func:`algebraic_connectivity`),
+    which also supplies the vectors.
     """
 
-    def __init__(self, block: int = 3, tol: float = 1e-5) -> None:
+    def __init__(self, block: int = 3, tol: float = 1e-5, maxiter: int = 60) -> None:
+        if not 1 <= block <= _FIEDLER_MAX_BLOCK:
+            raise ValueError(f"block must be 1 to {_FIEDLER_MAX_BLOCK}, got {block}")
         self._key: tuple[Any, ...] | None = None
         self._value = float("nan")
-        self.block, self.tol = block, tol
-        self._X: np.ndarray | None = None  # (N, block) the last solve's eigenvectors
+        self.block, self.tol, self.maxiter = block, tol, maxiter
+        self._X: np.ndarray | None = None  # (block, N) the last solve's eigenvectors, a row each
         self.cold_starts = 0
+        self.iterations = 0  # LOBPCG iterations over all warm solves
 
     def __call__(self, graph: Graph, nodes: np.ndarray | None = None) -> float:
         """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`)."""
@@ -411,27 +421,22 @@ class Connectivity:
         return self._value
 
     def _warm(self, graph: Graph) -> float:
-        import warnings
-
-        from scipy.sparse import csgraph
-        from scipy.sparse.linalg import eigsh, lobpcg
+        from . import kernels
 
         n = graph.n
-        L = laplacian(graph).tocsr()
-        ncomp, _ = csgraph.connected_components(L, directed=False)
-        if ncomp > 1:
+        start = self._X if self._X is not None and self._X.shape[1] == n else None
+        connected, value, X, iterations, residual = kernels.fiedler(graph.a, graph.b, n, start, self.tol, self.maxiter)
+        if not connected:
             return 0.0
-        if self._X is not None and self._X.shape[0] == n:
-            with warnings.catch_warnings():  # (it warns when it stops at maxiter: checked below)
-                warnings.simplefilter("ignore")
-                ones = np.full((n, 1), 1.0 / np.sqrt(n))
-                vals, X = lobpcg(L, self._X, Y=ones, tol=self.tol, maxiter=60, largest=False)
-            res = float(np.linalg.norm(L @ X - X * vals, axis=0).max())
-            if res <= 10.0 * self.tol:
+        if start is not None:
+            self.iterations += iterations
+            if residual <= 10.0 * self.tol:
                 self._X = X
-                return float(max(vals.min(), 0.0))
+                return max(value, 0.0)
+        from scipy.sparse.linalg import eigsh
+
         self.cold_starts += 1
-        vals, vecs = eigsh(L.tocsc(), k=self.block + 1, sigma=-1e-3, which="LM", v0=_arpack_start(n))
+        vals, vecs = eigsh(laplacian(graph).tocsc(), k=self.block + 1, sigma=-1e-3, which="LM", v0=_arpack_start(n))
         order = np.argsort(vals)
-        self._X = np.ascontiguousarray(vecs[:, order[1:]])  # (the lowest is the constant vector, lambda_1 = 0)
+        self._X = np.ascontiguousarray(vecs[:, order[1:]].T)  # (the lowest is the constant vector, lambda_1 = 0)
         return float(max(vals[order[1]], 0.0))

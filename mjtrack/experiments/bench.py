@@ -694,6 +694,7 @@ def _lambda2_costs(s, ticks: int = 30) -> dict:
             diff = max(diff, abs(a - b) / max(abs(b), 1e-12))
     return {
         "solves": len(warm),
+        "iterations": conn.iterations / len(warm) if warm else math.nan,
         "warm_ms": float(np.median(warm)) * 1e3 if warm else math.nan,
         "warm_mean_ms": float(np.mean(warm)) * 1e3 if warm else math.nan,
         "cold_ms": float(np.median(cold)) * 1e3,
@@ -919,9 +920,11 @@ def bench_scale(quick: bool = False) -> None:
         lam = _lambda2_costs(s, 30 if quick else 100)
         print(
             f"   lambda_2 at N = 1024, {name}, every tick: warm-started {lam['warm_ms']:.2f} ms (median of the "
-            f"{lam['solves']} ticks whose links changed; mean {lam['warm_mean_ms']:.2f}), cold shift-invert "
-            f"{lam['cold_ms']:.1f} ms, largest relative difference {lam['max_rel_diff']:.1e}, "
-            f"{lam['cold_starts']} cold restarts"
+            f"{lam['solves']} ticks whose links changed, {lam['iterations']:.1f} LOBPCG iterations on average; "
+            f"mean {lam['warm_mean_ms']:.2f}), cold shift-invert {lam['cold_ms']:.1f} ms, largest relative "
+            f"difference {lam['max_rel_diff']:.1e}, {lam['cold_starts']} cold restarts; goal: cheap enough for "
+            f"every tick, taken as a sample <= 1 ms (a tenth of a tick at 10x real time) "
+            f"({_goal(lam['warm_ms'] <= 1.0)})"
         )
     rec = _recorder_ratio(team_scenario(1024, 5.0 if quick else 20.0), "mujoco", 1 if quick else 2)
     print(
