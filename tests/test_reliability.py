@@ -217,7 +217,10 @@ def test_the_time_estimate_counts_links_and_a_large_teams_frames(tmp_path, capsy
     # a sweep is judged by its costliest grid point, its links counted: the wide range, not the first point
     from mjtrack.cli.common import costliest
 
-    assert costliest([sparse, wide, sparse], "kinematic") is wide
+    assert costliest([sparse, wide, sparse], ["kinematic"]) == (wide, "kinematic")
+    # and by its costliest plant, whichever comes first in --plant
+    assert costliest([sparse], ["kinematic", "mujoco"]) == costliest([sparse], ["mujoco", "kinematic"])
+    assert costliest([sparse], ["kinematic", "mujoco"])[1] == "mujoco"
     rc, _, err = run_cli(["run", ROOT / "scenarios" / "swarm1024.toml", "--video", "--out", tmp_path / "v"], capsys)
     assert_one_line_error(rc, err)
     assert "--allow-large" in err and not (tmp_path / "v").exists(), err

@@ -179,6 +179,10 @@ def test_a_grid_point_or_plant_given_twice_is_refused(tmp_path, capsys):
         (["--grid", "run.duration_s=3,4"], "grid: run.duration_s: --duration (sweep.duration_s) sets every run's"),
         (["--grid", "comms.packet_loss=0.5,0.5"], "--grid: comms.packet_loss: the value 0.5 is given twice"),
         (["--grid", "comms.packet_loss=0,1.5"], "(at the grid point comms.packet_loss=1.5)"),
+        # a value a later layer replaces would be recorded as if it ran
+        (["--grid", "sweep.seeds=1,2"], "grid: sweep.seeds: the [sweep] recipe is read once"),
+        (["--grid", "control.b=0.5,1", "--set", "control.b=2"], "--set: control.b: the sweep's grid sets it"),
+        (["--grid", "control={b=0.5},{b=1}", "--set", "control.b=2"], "--set: control.b: the sweep's grid sets it"),
     ):
         assert main([*base, *extra]) == 2
         err = capsys.readouterr().err
@@ -326,6 +330,67 @@ def test_a_recipe_in_the_scenario_is_the_sweep(tmp_path, capsys):
     assert main([*args, "--grid", "network.safety_distance_m=45"]) == 0
     df2 = pd.read_parquet(out2 / "results.parquet")
     assert len(df2) == 2 and set(df2["param.network.safety_distance_m"]) == {45}
+
+
+def test_a_variants_key_that_the_grid_sets_is_refused(tmp_path, capsys):
+    """team_size_grid with --grid control.method=paper: its "flocking" rows were
+    paper runs, labelled flocking."""
+    from conftest import ROOT
+
+    recipe = ROOT / "scenarios" / "team_size_grid.toml"
+    assert main(["sweep", str(recipe), "--grid", "control.method=paper", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "variant flocking: control.method: the grid sets control.method" in err, err
+    assert not (tmp_path / "o").exists()
+    s = mjtrack.load_scenario(recipe)  # a table above the variant's key replaces it too
+    with pytest.raises(ScenarioError, match="variant flocking: control.method: the grid sets control"):
+        Sweep.from_recipe(s, grid=[("control", [{}])])
+    # a key below a variant's table refines it: allowed
+    wide = {"count": 2, "spacing_m": 300.0, "centre_m": [0.0, 0.0]}
+    sw = Sweep(s, 1, [("uavs.grid.count", [4])], variants=[("v", {"uavs.grid": wide})])
+    assert sw.point_scenarios[0].n_uav == 4 and sw.point_scenarios[0].uavs.grid.spacing_m == 300.0
+
+
+def test_a_damaged_sweep_json_and_a_scenario_named_another_way(tmp_path, capsys, monkeypatch):
+    """A sweep.json that is not JSON is one line naming it (it was "internal:
+    JSONDecodeError"); the same scenario named by an absolute path or from
+    another directory resumes (it was "a different sweep")."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "sweep.json").write_text('{"scen')
+    args = ["--seeds", "1", "--duration", "2", "--plant", "kinematic", "--out", str(out), "--no-progress"]
+    assert main(["sweep", str(EXAMPLES[0]), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{out / 'sweep.json'}: is not a sweep's record" in err, err
+    (out / "sweep.json").unlink()
+    monkeypatch.chdir(EXAMPLES[0].parent)
+    assert main(["sweep", EXAMPLES[0].name, *args]) == 0
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", str(EXAMPLES[0].resolve()), *args]) == 0
+    assert "0 run now" in capsys.readouterr().out
+
+
+def test_the_figures_name_each_variant_and_count_the_runs_judged(tmp_path):
+    """team-size-like grids: every curve's and box's label names its variant
+    (they were only "count=4 [kinematic]", three alike), and claims.png says
+    how many runs judged each point, failed ones left out."""
+    from mjtrack.experiments.sweep_figures import _label
+
+    assert _label({"variant": "flocking", "param.uavs.grid.count": 16}, ["param.uavs.grid.count"]) == (
+        "flocking, count=16"
+    )
+    assert _label({"variant": "", "param.a.b": 1}, ["param.a.b"]) == "b=1"
+    assert _label({"variant": ""}, []) == "base"
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    sw = Sweep(
+        s, 2, parse_grid(["network.safety_distance_m=40,45"]), ["kinematic"], duration_s=11.0,
+        variants=[("paper", {}), ("flocking", {"control.method": "flocking"})],
+    )  # fmt: skip
+    res = run_sweep(sw, tmp_path, engine="serial", progress=False)
+    agg = pd.read_csv(tmp_path / "aggregate.csv")
+    assert list(agg["claim.links_kept.judged"]) == [2, 2, 2, 2]
+    assert res["failed"] == 0 and (tmp_path / "claims.png").exists() and (tmp_path / "error_bands.png").exists()
 
 
 def test_a_bad_recipe_is_one_line(tmp_path, capsys):

@@ -131,13 +131,15 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
     return out
 
 
-def costliest(scenarios: Sequence[Scenario], plant: str) -> Scenario:
-    """The scenario of a sweep's grid whose run is estimated to take longest on
-    ``plant`` (its links count as well as its UAVs and ticks: a grid over the
-    range or the spacing is not one of equal runs)."""
+def costliest(scenarios: Sequence[Scenario], plants: Sequence[str]) -> tuple[Scenario, str]:
+    """The scenario of a sweep's grid and the plant whose run is estimated to
+    take longest (its links count as well as its UAVs and ticks: a grid over
+    the range or the spacing is not one of equal runs; and MuJoCo's runs cost
+    more than kinematic ones, whichever plant comes first)."""
     from ..sim.budget import estimate
 
-    return max(scenarios, key=lambda s: estimate(s, plant, False).wall_s)
+    pairs = [(s, p) for s in scenarios for p in plants]
+    return max(pairs, key=lambda sp: estimate(sp[0], sp[1], False).wall_s)
 
 
 def check_budget(

@@ -183,7 +183,7 @@ def _fidelity_study(
     s = load(scenario, set_, None, seed)
     sw = Sweep(s, seeds, parse_grid(grid or []), duration_s=duration, kind="fidelity", sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
-    largest = costliest(sw.point_scenarios, "mujoco")
+    largest, _ = costliest(sw.point_scenarios, ["mujoco"])
     check_budget(
         largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
     )
@@ -323,8 +323,8 @@ def sweep(
     plants = [p.strip() for p in plant.split(",") if p.strip()] if plant is not None else None
     sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration, sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
-    largest = costliest(sw.point_scenarios, sw.plants[0])
-    check_budget(largest, sw.plants[0], False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
+    largest, plant = costliest(sw.point_scenarios, sw.plants)
+    check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
     res = _stoppable(run_sweep, sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows

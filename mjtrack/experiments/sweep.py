@@ -227,6 +227,12 @@ def _toml_value(v: Any) -> str:
     return shlex.quote(toml_value(v))
 
 
+def _replaces(late: str, early: str) -> bool:
+    """Whether setting dotted key ``late`` after ``early`` replaces what ``early`` set
+    (the same key, or a table above it: ``uavs.grid`` replaces ``uavs.grid.count``)."""
+    return early == late or early.startswith(late + ".")
+
+
 class Sweep:
     """The runs of a sweep and where they go.
 
@@ -285,6 +291,10 @@ class Sweep:
         # Keys the sweep sets itself would be overridden in every run: refused, not recorded as if they ran.
         swept = [("grid", k) for k in keys] + [(f"variant {n}", k) for n, o in self.variants for k in o]
         for where, k in swept:
+            if k == "sweep" or k.startswith("sweep."):
+                raise ScenarioError(
+                    scenario.source, f"{where}: {k}", "the [sweep] recipe is read once, not per run: sweep it as a key"
+                )
             if k == "run.seed":
                 raise ScenarioError(
                     scenario.source, f"{where}: run.seed", "each run's seed comes from --seeds (sweep.seeds)"
@@ -293,6 +303,19 @@ class Sweep:
                 raise ScenarioError(
                     scenario.source, f"{where}: run.duration_s", "--duration (sweep.duration_s) sets every run's"
                 )
+        # A value set first and then replaced by a later one (--set, then a variant's, then the grid's) would
+        # be recorded as if it ran: refused, naming both.
+        for n, o in self.variants:
+            for k in o:
+                late = next((g for g in keys if _replaces(g, k)), None)
+                if late is not None:
+                    raise ScenarioError(
+                        scenario.source, f"variant {n}: {k}", f"the grid sets {late} in every run, over the variant's"
+                    )
+        for k in self.sets:
+            late = next((w for w, g in swept if _replaces(g, k)), None)
+            if late is not None:
+                raise ScenarioError("--set", k, f"the sweep's {late} sets it in the runs it covers, over --set")
         combos = [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in self.grid))]
         #: (variant name, grid values) of each grid point, variant-major
         self.points = [(n, p) for n, _ in (self.variants or [("", {})]) for p in combos]
@@ -541,10 +564,19 @@ def run_sweep(
     key_path = out / "sweep.json"
     key = sweep.key()
     if key_path.exists():
-        old = json.loads(key_path.read_text())
+        try:
+            old = json.loads(key_path.read_text())
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (ValueError, UnicodeDecodeError) as e:
+            raise ScenarioError(
+                str(key_path), "", f"is not a sweep's record ({e}): remove it, or use another --out"
+            ) from None
         old.pop("versions", None)  # (what the sweep was started with: a resume under other versions is allowed)
         old.pop("sets", None)  # (a record: the scenario's sha256 above already tells --set apart)
-        if old != json.loads(json.dumps(key)):
+        # (so is the scenario's path: the same file named from another directory, or absolutely, is the same sweep)
+        old.pop("scenario_file", None)
+        if old != json.loads(json.dumps({k: v for k, v in key.items() if k != "scenario_file"})):
             raise ScenarioError(
                 str(key_path),
                 "",
@@ -751,6 +783,7 @@ def aggregate(rows, sweep: Sweep):
             col = f"claim.{c}"
             judged = ok[col].dropna() if col in ok else ok.iloc[:0]  # (None: a run too short to judge it)
             rec[f"{col}.fraction"] = float(judged.astype(bool).mean()) if len(judged) else float("nan")
+            rec[f"{col}.judged"] = len(judged)  # (the runs the fraction is over)
         out.append(rec)
     return pd.DataFrame(out)
 

@@ -21,8 +21,19 @@ ERROR_CEILING_M = 1e100
 
 
 def _label(row, params) -> str:
-    """Short grid-point label: the last part of each key (``consensus_gain=0.5``)."""
-    return ", ".join(f"{p.rsplit('.', 1)[-1]}={row[p]}" for p in params) or "base"
+    """Short grid-point label: its variant, then the last part of each key
+    (``flocking, count=16``; ``consensus_gain=0.5``)."""
+    variant = [str(row["variant"])] if str(row.get("variant", "") or "") else []
+    return ", ".join(variant + [f"{p.rsplit('.', 1)[-1]}={row[p]}" for p in params]) or "base"
+
+
+def _legend(ax: Any, entries: int) -> None:
+    """The legend beside the axes where it would cover them (a grid of many
+    points: 30 curves of a team-size study), in columns of at most 16."""
+    if entries <= 8:
+        ax.legend(fontsize=8)
+        return
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=-(-entries // 16), borderaxespad=0.0)
 
 
 def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
@@ -42,7 +53,7 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     T = sweep.scenario.timing.sensor_period_s
     from ..analysis.figures import coinciding
 
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(8 + 3.5 * ((len(groups) > 8) + (len(groups) > 16)), 4.5), constrained_layout=True)
     bands = []
     for (_point, plant), g in groups:
         cs = [curves[r] for r in g["run_id"] if r in curves]
@@ -73,10 +84,16 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
         ax.set_ylim(top=ERROR_CEILING_M * 10)
         ax.axhline(ERROR_CEILING_M, color="r", ls=":", lw=1, label=f"diverged: drawn at {ERROR_CEILING_M:g} m")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax, len(ax.get_legend_handles_labels()[1]))
     _save(fig, out / "error_bands.png")
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4), constrained_layout=True)
+    many = len(groups) > 8  # (then a panel a row, as wide as its boxes need)
+    fig, axes = plt.subplots(
+        3 if many else 1,
+        1 if many else 3,
+        figsize=(max(12.0, 0.45 * len(groups)), 13) if many else (12, 4),
+        constrained_layout=True,
+    )
     labels = [f"{_label(g.iloc[0], params)}\n[{plant}]" for (point, plant), g in groups]
     for ax, (m, unit) in zip(
         axes, (("mean_error_after_10s_m", "m"), ("min_pair_distance_m", "m"), ("max_initial_link_distance_m", "m"))
@@ -84,7 +101,7 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
         ax.boxplot([g[m].astype(float).to_numpy() for _, g in groups], tick_labels=labels)
         ax.set_title(m.removesuffix("_m").replace("_", " "))
         ax.set_ylabel(unit)
-        ax.tick_params(axis="x", labelsize=7, labelrotation=25)
+        ax.tick_params(axis="x", labelsize=7, labelrotation=60 if many else 25)
         ax.grid(alpha=0.3)
     r, R = sweep.scenario.network.safety_distance_m, sweep.scenario.network.comm_range_m
     axes[1].axhline(r, color="r", ls="--", lw=1, label=f"r = {r:g} m")
@@ -136,7 +153,8 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
                     ls="--" if plant == "kinematic" else "-",
                     label=f"{label} [{plant}]",
                 )
-    runs = int(agg["runs"].max())
+    judged_counts = [agg[f"claim.{c}.judged"] for c in CLAIMS if f"claim.{c}.judged" in agg]
+    counts = sorted({int(v) for col in judged_counts for v in col if v > 0})
     for ax, (claim, text) in zip(axes, CLAIMS.items()):
         ax.set_title(text, fontsize=9, wrap=True)
         ax.set_xlabel(x_key)
@@ -159,8 +177,15 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
         ax.set_xticks(xs, [f"{v:g}" for v in xs])
         ax.set_ylim(-0.04, 1.04)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(f"fraction of runs in which it held ({runs} seeds)")
-    axes[-1].legend(fontsize=7, loc="best")
+    # (over the runs that judged it: a failed run, or one too short, is not counted either way)
+    if not counts:
+        each = "none judged"
+    elif len(counts) == 1:
+        each = f"{counts[0]} run{'s' * (counts[0] != 1)} a point"
+    else:
+        each = f"{counts[0]}-{counts[-1]} runs a point: see aggregate.csv"
+    axes[0].set_ylabel(f"fraction of the runs judged in which it held\n({each})")
+    _legend(axes[-1], len(axes[-1].get_legend_handles_labels()[1]))
     fig.suptitle(f"{sweep.scenario.run.name}: claims held against {x_key}")
     path = out / "claims.png"
     _save(fig, path)
