@@ -38,10 +38,12 @@ def atomic_output(path: str | Path, tmp: str | Path | None = None) -> Iterator[P
     try:
         yield tmp
         os.replace(tmp, final)
-    except OSError as e:  # (a full disk, a read-only directory): name the file meant, not its .partial
+    except OSError as e:  # (a full disk, a read-only directory): name the file meant, not its .partial,
+        # unless the .partial itself is what is in the way (a directory of that name)
+        where = tmp if tmp.is_dir() else final
         with contextlib.suppress(OSError):
             tmp.unlink()
-        raise OSError(e.errno, e.strerror or str(e), str(final)) from e
+        raise OSError(e.errno, e.strerror or str(e), str(where)) from e
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()

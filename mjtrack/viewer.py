@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -54,7 +54,7 @@ from .record.frames import (
 )
 from .sim.records import RunHeader
 
-__all__ = ["ViewOptions", "ViewerError", "check_display", "view_ticks", "live_ticks", "KEYS"]
+__all__ = ["ViewOptions", "ViewerError", "Shown", "check_display", "view_ticks", "live_ticks", "KEYS"]
 
 #: GLFW key codes the viewer answers to.
 KEYS = {"pause": (32,), "step": (262,), "faster": (61, 334), "slower": (45, 333), "follow": (70,)}
@@ -287,11 +287,11 @@ def view_ticks(
     opts: ViewOptions,
     say: Callable[[str], None] = print,
     on_time: Callable[[float, str], None] | None = None,
-) -> float:
+) -> Shown:
     """Show ``ticks`` (a live run or a log) in the viewer until its window is
     closed (or the run ends, with ``close_at_end``). ``say(line)`` tells what
     the keys did; ``on_time(t, note)`` gets the display time, s, and a note
-    (paused, speed) at every frame (progress). Returns the last time shown, s."""
+    (paused, speed) at every frame (progress). Returns how far it showed (:class:`Shown`)."""
     keys: queue.Queue = queue.Queue()
     win = _Window(header, opts, keys)
     win.on_free = lambda: say("camera: moved by hand; F follows the team again")
@@ -299,6 +299,7 @@ def view_ticks(
     try:
         player = _Player(ticks)
         speed, paused, told_end = opts.speed, False, False
+        pause_due = opts.pause_at is not None  # (once: at t = 0 too, which a "passed it" test never meets)
         last = time.perf_counter()
 
         def log(event: str) -> None:
@@ -347,14 +348,14 @@ def view_ticks(
                     break
                 if key in KEYS["pause"]:
                     paused = not paused
-                    say(f"{'paused' if paused else 'resumed'} at t = {player.t:.1f} s")
+                    say(f"{'paused' if paused else 'resumed'} at t = {_time(player.t)} s")
                     if paused:
                         frame("paused")
                         log("pause")
                 elif key in KEYS["step"]:
                     paused = True
                     player.advance_to(player.next_tick_time())
-                    say(f"step to t = {player.t:.1f} s (tick {player.prev.k})")
+                    say(f"step to t = {_time(player.t)} s (tick {player.prev.k})")
                     frame("paused")
                     log("step")
                 elif key in KEYS["faster"] or key in KEYS["slower"]:
@@ -366,27 +367,43 @@ def view_ticks(
             now = time.perf_counter()
             if not paused and not player.ended:
                 t_new = player.t + (now - last) * speed
-                if opts.pause_at is not None and player.t < opts.pause_at - 1e-9 <= t_new:
+                if pause_due and opts.pause_at is not None and opts.pause_at - 1e-9 <= t_new:
+                    pause_due = False
                     player.advance_to(opts.pause_at)
                     paused = True
                     frame("paused")
-                    say(f"paused at t = {player.t:.1f} s (tick {player.prev.k}); Space resumes, Right steps")
+                    say(f"paused at t = {_time(player.t)} s (tick {player.prev.k}); Space resumes, Right steps")
                     log("pause")
                 else:
                     player.advance_to(t_new)
             last = now
-            if player.ended and not told_end:
+            if player.ended and not told_end and not paused:  # (paused on the last tick: it ends when resumed)
                 told_end = True
                 frame("ended")
                 log("end")
                 if opts.close_at_end:
                     break
-                say(f"the run ended at t = {player.t:.1f} s; close the window to quit")
+                say(f"the run ended at t = {_time(player.t)} s; close the window to quit")
             frame("paused" if paused else "ended" if player.ended else "")
             time.sleep(max(0.0, _FRAME_S - (time.perf_counter() - t0)))
-        return player.t
+        return Shown(player.t, player.ended)
     finally:
         win.close()
+
+
+class Shown(NamedTuple):
+    """What a view showed: up to the display time ``t``, s; ``ended``: it got to
+    the last tick (of a live run, or the last one a log holds)."""
+
+    t: float
+    ended: bool
+
+
+def _time(t: float) -> str:
+    """A display time as the keys' messages give it: to the millisecond, no
+    trailing zeros (0.45, not 0.5 beside "tick 4"; 4.9; 5.0)."""
+    text = f"{t:.3f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
 
 
 def _speed(x: float) -> str:

@@ -179,6 +179,18 @@ def test_a_video_that_cannot_be_written_fails_at_once(tmp_path, capsys):
     rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", ""], capsys)
     assert_one_line_error(rc, err)
     assert "give a video file" in err
+    # the still's .partial: named as it is (the error named f.png, which does not exist), before a frame
+    # is rendered (a complete f.mp4 was left beside an exit 2)
+    (tmp_path / "f.png.partial").mkdir()
+    rc, _, err = run_cli(["render", tmp_path / "run.mcap", "--out", tmp_path / "f.mp4", "--no-progress"], capsys)
+    assert_one_line_error(rc, err)
+    assert f"{tmp_path / 'f.png.partial'} is a directory in the way of f.png" in err, err
+    assert not (tmp_path / "f.mp4").exists() and not (tmp_path / "f.mp4.partial").exists()
+    from mjtrack.files import atomic_write
+
+    with pytest.raises(IsADirectoryError) as e:  # and where it is met while writing, that file is named
+        atomic_write(tmp_path / "f.png", b"x")
+    assert e.value.filename == str(tmp_path / "f.png.partial")
 
 
 def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
@@ -817,6 +829,15 @@ def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
     rc, out, err = run_cli(["recover", tmp_path / "bad.mcap"], capsys)  # (complete but damaged: what is readable)
     assert rc == 0 and "recovered 50 ticks" in out and "bad.mcap is kept" in err
     assert messages(tmp_path / "bad.recovered.mcap") == got
+    # damage in the first chunk, which holds the first links message the header is read with: one line
+    # naming the file too (it was "internal: CRCValidationError", exit 1)
+    _damaged_copy(log, tmp_path / "start.mcap", chunk=0)
+    for cmd in (["analyze", tmp_path / "start.mcap", "--out", tmp_path / "an0"], ["render", tmp_path / "start.mcap"]):
+        rc, _, err = run_cli(cmd, capsys)
+        assert_one_line_error(rc, err)
+        assert "start.mcap: unreadable at its start: CRCValidationError" in err and "mjtrack recover" in err, err
+    with pytest.raises(mjtrack.analysis.LogError, match="unreadable at its start"):
+        mjtrack.analysis.load_run(tmp_path / "start.mcap")
 
 
 # -- numerical divergence ------------------------------------------------------------------------------------

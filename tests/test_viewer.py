@@ -196,6 +196,33 @@ def test_a_log_replays_in_the_viewer(display, tmp_path):
     assert [e["event"] for e in ev] == ["end"] and ev[0]["k"] == 29
 
 
+def test_pauses_at_the_start_between_ticks_and_on_the_last_tick(display, tmp_path):
+    """--pause-at 0 pauses (it played straight through: a "passed it" test never
+    met t = 0); a pause between ticks says its own time (0.45 read "0.5 s
+    (tick 4)"); a pause on the last tick with --close-at-end waits for Space
+    (it said "paused", then closed)."""
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    mjtrack.Simulation(s, "kinematic", duration_s=3.0).run([Recorders(tmp_path, ("mcap",))])
+    for at, line, k in (("0", "paused at t = 0.0 s (tick 0)", 0), ("0.45", "paused at t = 0.45 s (tick 4)", 4),
+                        ("2.9", "paused at t = 2.9 s (tick 29)", 29)):  # fmt: skip
+        run = tmp_path / f"at{at}"
+        run.mkdir()
+        p, log, err = _start([tmp_path / "run.mcap", "--speed", "8", "--pause-at", at, "--close-at-end"], run, display)
+        try:
+            wait_for_line(err, line, 60, p)
+            time.sleep(1.0)
+            assert p.poll() is None and _events(log)[-1]["event"] == "pause" and _events(log)[-1]["k"] == k
+            _key(display, "space")
+            out, _ = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        assert p.returncode == 0 and "shown up to t = 2.9 s of 2.9 s" in out, (out, err.read_text())
+        assert _events(log)[-1]["event"] == "end"
+
+
 def test_a_stopped_or_cut_log_replays_as_far_as_it_goes_and_says_so(display, tmp_path):
     """A log stopped at 1.4 s of a planned 6 s is measured against its own end
     (as render does); one cut short warns, as analyze and render do."""
@@ -231,6 +258,10 @@ def test_a_stopped_or_cut_log_replays_as_far_as_it_goes_and_says_so(display, tmp
     assert p.returncode == 0, err.read_text()
     text = err.read_text()
     assert "no index (the run was cut short?)" in text and "stopped after t =" in text, text
+    # the end of what the log holds, not of the run as planned (it read "shown up to t = 1.9 s of 5.9 s",
+    # as if the window had been closed early)
+    assert "where the log ends (cut short; 5.9 s were planned)" in out, out
+    assert "the file ends inside a record (cut short)" in text, text
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ read record by record up to the last complete chunk, with a warning.
 from __future__ import annotations
 
 import os
+import struct
 import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -132,11 +133,17 @@ def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str
     with f:
         r, indexed = _reader(f)
         if indexed:
-            for m in r.iter_metadata():
-                meta[m.name] = dict(m.metadata)
-            for a in r.iter_attachments():
-                att[a.name] = bytes(a.data)
-            first = next(iter(r.iter_decoded_messages(topics=["/uavs/links"])), None)
+            try:
+                for m in r.iter_metadata():
+                    meta[m.name] = dict(m.metadata)
+                for a in r.iter_attachments():
+                    att[a.name] = bytes(a.data)
+                first = next(iter(r.iter_decoded_messages(topics=["/uavs/links"])), None)
+            except Exception as e:  # (a changed byte: mcap's CRC check, zstd, protobuf; as iter_messages says it)
+                raise LogError(
+                    f"{path}: unreadable at its start: {type(e).__name__}: {e} "
+                    f"(mjtrack recover {path} rebuilds what is readable)"
+                ) from None
         else:  # no summary: walk the records from the start, up to the damage
             from mcap.records import Attachment, Metadata
             from mcap.stream_reader import StreamReader
@@ -208,7 +215,7 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
                     f"(mjtrack recover {path} rebuilds what is readable)"
                 ) from None
             why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-            if type(e).__name__ == "EndOfFile":
+            if type(e).__name__ == "EndOfFile" or isinstance(e, struct.error):  # (a record's length read past the end)
                 why = "the file ends inside a record (cut short)"
             warnings.warn(f"{path}: stopped after t = {t:.2f} s: {why}", stacklevel=3)
 

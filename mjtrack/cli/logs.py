@@ -105,6 +105,8 @@ def render(
     for p in (out, still):  # (said now, not after the whole render)
         if p.is_dir():
             fail(f"--out: {p} is a directory: give the video a file name, e.g. --out {out.parent / 'top.mp4'}")
+        if partial_path(p).is_dir():  # (each file is written as NAME.partial first)
+            fail(f"--out: {partial_path(p)} is a directory in the way of {p.name}: move it, or choose another --out")
     with warnings.catch_warnings():  # (said above)
         warnings.simplefilter("ignore")
         try:
@@ -131,7 +133,8 @@ def render(
     except (LogError, VideoError) as e:
         bar.close("failed")
         part = partial_path(out)
-        msg = str(e) if str(e).startswith(str(part)) else f"{out}: {e}"  # (a write error names the file it hit)
+        named = str(e).startswith((str(part), str(still)))  # (a write error names the file it hit)
+        msg = str(e) if named else f"{out}: {e}"
         fail(msg + (f"; incomplete: {part}" if part.exists() else ""))
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (RunInterrupted): stop, and name what is left
         from ..sim.loop import RunInterrupted

@@ -90,7 +90,7 @@ def view(
     bar = Progress(f"view {what}", last, counts=lambda d, t: f"t = {d:.1f}/{t:.1f} s", mode=progress_mode(progress))
     opts = ViewOptions(speed=speed, camera=camera, pause_at=pause_at, close_at_end=close_at_end)
     try:
-        shown = view_ticks(header, ticks, opts, say=bar.write, on_time=lambda t, note: bar.update(t, note))
+        shown, ended = view_ticks(header, ticks, opts, say=bar.write, on_time=lambda t, note: bar.update(t, note))
     except ViewerError as e:  # (e.g. a log with no complete tick)
         bar.close("failed")
         fail(f"{source}: {e}")
@@ -98,7 +98,13 @@ def view(
         bar.close("stopped")
         _fail_run(e, source)
         raise
-    bar.close("done" if shown >= last - 1e-6 and close_at_end else "window closed")
+    if ended and is_log and shown < last - 1e-6:  # a log cut short: the run as planned was longer than what it holds
+        bar.total = max(shown, 1e-9)
+        bar.update(shown)
+        bar.close("done")
+        typer.echo(f"{what}: shown up to t = {shown:.1f} s, where the log ends (cut short; {last:.1f} s were planned)")
+        return
+    bar.close("done" if ended else "window closed")
     typer.echo(f"{what}: shown up to t = {shown:.1f} s of {last:.1f} s")
 
 

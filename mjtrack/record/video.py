@@ -266,8 +266,14 @@ class VideoPipeline:
             info = PngImagePlugin.PngInfo()
             info.add_text("Title", self.title)
             info.add_itxt("mjtrack", self.made)
-            with atomic_output(self.still) as stmp:
-                Image.fromarray(self.last).save(stmp, format="PNG", pnginfo=info)
+            try:
+                with atomic_output(self.still) as stmp:
+                    Image.fromarray(self.last).save(stmp, format="PNG", pnginfo=info)
+            except OSError as e:  # (the video is whole: say so, rather than leave it looking like a failure's)
+                raise VideoError(
+                    f"{e.filename or self.still}: {e.strerror or e} (the video {self.path} is complete; "
+                    "only its last frame's PNG was not written)"
+                ) from None
         return self.frames
 
     def abort(self) -> None:
