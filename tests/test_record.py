@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import av
 import numpy as np
@@ -687,3 +688,48 @@ def test_the_rrd_file_pump_closes_twice_and_leaks_nothing_when_rerun_refuses(tmp
     with pytest.raises(RuntimeError, match="no blueprint"):
         rerun_writer.RerunSink(tmp_path / "b.rrd", header)
     assert fds() == before
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_event_detector_on_a_large_moving_team_equals_set_arithmetic(rng, shuffled):
+    """Links that change every tick at 150 UAVs (the binary-search path, in the
+    graph's sorted order and shuffled) against Python sets of the pairs:
+    formed, lost (initial or not), newly closer than r_a and within r, with
+    the distances the messages give."""
+    from mjtrack.core.network import proximity_graph
+
+    n, R, r_a, r = 150, 350.0, 120.0, 50.0
+    q = rng.uniform(0, 1800, (n, 2))
+    v = rng.normal(0, 8, (n, 2))
+    g0 = proximity_graph(q, R)
+    det = EventDetector(n, r_a, r, g0.a, g0.b)
+    initial = set(zip(g0.a.tolist(), g0.b.tolist()))
+    links, close_a, close_r = set(initial), set(), set()
+    seen: set[str] = set()
+    for k in range(30):
+        q = q + v
+        g = proximity_graph(q, R)
+        order = rng.permutation(g.n_links) if shuffled else np.arange(g.n_links)
+        tick = SimpleNamespace(
+            t=0.1 * k, link_i=g.a[order], link_j=g.b[order], link_dist=g.dist[order],
+            saturated=np.zeros(n, bool), a_cmd=np.zeros(n), w_cmd=np.zeros(n), has=lambda name: False,
+        )  # fmt: skip
+        got = sorted((e.kind, e.message) for e in det(tick))
+        now = set(zip(g.a.tolist(), g.b.tolist()))
+        dist = dict(zip(zip(g.a.tolist(), g.b.tolist()), g.dist.tolist()))
+        name = lambda p: f"UAV {p[0]} - UAV {p[1]}"
+        want = [("link_formed", f"link formed: {name(p)}") for p in now - links]
+        want += [
+            ("initial_link_lost", f"initial link lost: {name(p)}")
+            if p in initial
+            else ("link_lost", f"link lost: {name(p)}")
+            for p in links - now
+        ]
+        ca = {p for p in now if dist[p] < r_a}
+        cr = {p for p in now if dist[p] <= r}
+        want += [("within_r_a", f"{name(p)} closer than r_a = {r_a:g} m ({dist[p]:.1f} m)") for p in ca - close_a]
+        want += [("within_r", f"{name(p)} within safety distance r = {r:g} m ({dist[p]:.1f} m)") for p in cr - close_r]
+        assert got == sorted(want), k
+        seen.update(kind for kind, _ in want)
+        links, close_a, close_r = now, ca, cr
+    assert seen == {"link_formed", "link_lost", "initial_link_lost", "within_r_a", "within_r"}

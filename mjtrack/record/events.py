@@ -33,6 +33,21 @@ class Event:
     message: str
 
 
+#: The links' order when they come sorted by key already (a graph's own lexicographic order): no gather.
+_IDENTITY = np.empty(0, np.intp)
+
+
+def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a),) bool: which of a's values are in b, both sorted and unique (a
+    binary search each: np.isin and np.setdiff1d sort both again, 3x the cost
+    at 10^4 links a tick)."""
+    if not b.size:
+        return np.zeros(a.size, bool)
+    pos = np.minimum(np.searchsorted(b, a), b.size - 1)
+    out: np.ndarray = b[pos] == a
+    return out
+
+
 class EventDetector:
     """Stateful: call with each :class:`~mjtrack.sim.fields.Tick` in order;
     returns the events at that tick. Ticks where nothing changed cost a few
@@ -100,7 +115,9 @@ class EventDetector:
         t = b.t.tolist()
         out: list[list[Event]] = [[] for _ in range(K)]
         keys = self._keys
-        dist = b.link_dist.reshape(K, L)[:, self._d_order]  # (K, L) in key order
+        dist = b.link_dist.reshape(K, L)  # (K, L) in key order
+        if self._d_order is not _IDENTITY:
+            dist = dist[:, self._d_order]
         if self._close_a.size or (dist.size and dist.min() < self.r_a):
             for attr, close, kind, level, what in (
                 ("_close_a", dist < self.r_a, "within_r_a", INFO, f"closer than r_a = {self.r_a:g} m"),
@@ -139,14 +156,17 @@ class EventDetector:
         raw = (tick.link_i.tobytes(), tick.link_j.tobytes())
         if raw != self._raw:  # the links as given changed (same links in the same order: nothing to do)
             keys = pair_keys(tick.link_i, tick.link_j, self.n)
-            order = np.argsort(keys)
-            self._keys, self._d_order, self._raw = keys[order], order, raw
-            keys = self._keys
+            if keys.size > 1 and not (keys[1:] > keys[:-1]).all():  # (the graph's own order is already sorted)
+                order = np.argsort(keys)
+                keys = keys[order]
+            else:
+                order = _IDENTITY
+            self._keys, self._d_order, self._raw = keys, order, raw
             if keys.tobytes() != self._links.tobytes():
-                for k in np.setdiff1d(keys, self._links, assume_unique=True):
+                for k in keys[~_in_sorted(keys, self._links)]:
                     out.append(Event(t, INFO, "link_formed", f"link formed: {self._pair(k)}"))
-                lost = np.setdiff1d(self._links, keys, assume_unique=True)
-                for k, was_initial in zip(lost, np.isin(lost, self._initial, assume_unique=True)):
+                lost = self._links[~_in_sorted(self._links, keys)]
+                for k, was_initial in zip(lost, _in_sorted(lost, self._initial)):
                     gone = [u for u in divmod(int(k), self.n) if dead is not None and dead[u]]
                     if gone:  # (not the team's to keep any more: the claims are over the live UAVs)
                         out.append(Event(t, INFO, "link_lost", f"link lost with failed UAV {gone[0]}: {self._pair(k)}"))
@@ -155,7 +175,8 @@ class EventDetector:
                     else:
                         out.append(Event(t, INFO, "link_lost", f"link lost: {self._pair(k)}"))
                 self._links = keys
-        keys, d = self._keys, d[self._d_order]
+        keys = self._keys
+        d = d if self._d_order is _IDENTITY else d[self._d_order]
         # Close pairs: nothing to compare when no pair is, or was, within r_a (the common case).
         if self._close_a.size or (d.size and d.min() < self.r_a):
             for attr, close, kind, level, what in (
@@ -165,9 +186,9 @@ class EventDetector:
                 before = getattr(self, attr)
                 if close.tobytes() != before.tobytes():
                     new = np.setdiff1d(close, before, assume_unique=True)
-                    if new.size:
-                        dist = dict(zip(keys.tolist(), d.tolist()))
-                        out += [Event(t, level, kind, f"{self._pair(k)} {what} ({dist[int(k)]:.1f} m)") for k in new]
+                    if new.size:  # (keys are sorted: each new pair's distance by a binary search)
+                        dist = d[np.searchsorted(keys, new)].tolist()
+                        out += [Event(t, level, kind, f"{self._pair(k)} {what} ({x:.1f} m)") for k, x in zip(new, dist)]
                     setattr(self, attr, close)
         sat = np.asarray(tick.saturated, bool)
         started = sat & ~self._sat
