@@ -83,7 +83,7 @@ def _strip_array(rows: list[np.ndarray]):
     import pyarrow as pa
     from rerun.components import LineStrip2DBatch
 
-    pts = np.concatenate([r.reshape(-1, 2) for r in rows]).astype(np.float32)
+    pts = np.concatenate([r.reshape(-1, 2) for r in rows]).astype(np.float32, copy=False)
     lens = np.concatenate([np.full(r.shape[0], r.shape[1], np.int32) for r in rows])
     offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)
     inner = pa.FixedSizeListArray.from_arrays(pa.array(pts.reshape(-1)), 2)
@@ -182,7 +182,7 @@ class RerunSink:
         self._knots: np.ndarray | None = None  # (N, <= 31, 2): the trails' 1 s knots
         self._knots_target: list[np.ndarray] = []
         th = np.linspace(0, 2 * np.pi, _ELLIPSE_PTS)
-        self._circle = np.stack([np.cos(th), np.sin(th)], axis=1)
+        self._circle = np.stack([np.cos(th), np.sin(th)], axis=1).astype(np.float32)
         self._reset_buffers()
         self._styled: set[str] = set()
         self.ticks = 0
@@ -215,13 +215,18 @@ class RerunSink:
         P["world/uavs"].append((b.q.reshape(-1, 2), per_tick_n))
         P["world/estimates"].append((b.x_hat[:, :, :2].reshape(-1, 2), per_tick_n))
         # 2-sigma ellipses: the unit circle through each ellipse's map [[c ax, -s ay], [s ax, c ay]] (its
-        # semi-axes, rotated), moved to the estimate; one (K N, 2, 2) x (2, P) product, the same numbers as
-        # the elementwise form at half its time (N = 1024, this step alone: 0.8 -> 0.4 ms a tick)
+        # semi-axes, rotated), moved to the estimate. Written straight into the (K N, P, 2) float32 points
+        # Rerun stores: a float64 (K N, 2, P) product, transposed, cost a strided copy and a cast of
+        # every point after it (N = 1024: 33 points x 1024 UAVs a tick, about 1 ms a tick of the worker).
         ax, ay, ang = cov_ellipses(b.M[:, :, :2, :2].reshape(-1, 2, 2), 2.0)
         c, s_ = np.cos(ang), np.sin(ang)
-        ell = np.matmul(np.stack([c * ax, -s_ * ay, s_ * ax, c * ay], axis=1).reshape(-1, 2, 2), self._circle.T)
-        ell += b.x_hat[:, :, :2].reshape(-1, 2, 1)
-        S["world/estimates/ellipses"].append((ell.transpose(0, 2, 1), per_tick_n))  # (K N, P, 2)
+        centre = b.x_hat[:, :, :2].reshape(-1, 2).astype(np.float32)
+        ell = np.empty((ax.size, _ELLIPSE_PTS, 2), np.float32)
+        for d, (u, v) in enumerate(((c * ax, -s_ * ay), (s_ * ax, c * ay))):  # x, then y, of every point
+            np.multiply(u.astype(np.float32)[:, None], self._circle[:, 0], out=ell[:, :, d])
+            ell[:, :, d] += v.astype(np.float32)[:, None] * self._circle[:, 1]
+            ell[:, :, d] += centre[:, d, None]
+        S["world/estimates/ellipses"].append((ell, per_tick_n))
         tick_of_link = np.repeat(np.arange(K), np.diff(b.link_offsets))
         faults = "alive" in b.fields  # (a run with faults)
         through = b.link_delivered == 2 if faults else np.ones(b.link_i.size, bool)
@@ -230,9 +235,10 @@ class RerunSink:
             groups.append(("lost", ~through))
             failed = ~b.alive
             P.setdefault("world/uavs/failed", []).append((b.q[failed], failed.sum(axis=1)))
+        q32 = b.q.astype(np.float32)  # (the links' ends gathered as Rerun stores them)
         for name, sel in groups:
             kk = tick_of_link[sel]
-            seg = np.stack([b.q[kk, b.link_i[sel]], b.q[kk, b.link_j[sel]]], axis=1)  # (L, 2, 2)
+            seg = np.stack([q32[kk, b.link_i[sel]], q32[kk, b.link_j[sel]]], axis=1)  # (L, 2, 2)
             S.setdefault(f"world/links/{name}", []).append((seg, np.bincount(kk, minlength=K)))
         # Trails: 1 s knots plus the current point (a loop over the batch's ticks).
         keep = int(TRAIL_S) + 1
