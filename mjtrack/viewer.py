@@ -355,6 +355,8 @@ def view_ticks(
                 elif key in KEYS["step"]:
                     paused = True
                     player.advance_to(player.next_tick_time())
+                    if pause_due and opts.pause_at is not None and player.t >= opts.pause_at - 1e-9:
+                        pause_due = False  # (stepped up to or past it: Space resumes, it does not pause again)
                     say(f"step to t = {_time(player.t)} s (tick {player.prev.k})")
                     frame("paused")
                     log("step")

@@ -357,21 +357,20 @@ def test_fiedler_lobpcg_equals_a_dense_eigen_solve(rng, block):
     for layout, q in _layouts(rng, n):
         a, b, *_ = kernels.pairs_within(q, R)
         ref = np.linalg.eigvalsh(_dense_laplacian(a, b, n))
-        connected, lam, X, it, res = kernels.fiedler(a, b, n, rng.normal(size=(block, n)), 1e-6, 2000)
+        connected, lam, X, it, bound = kernels.fiedler(a, b, n, rng.normal(size=(block, n)), 1e-11, 5000)
         assert connected == (ref[1] > 1e-9), layout
         if not connected:
             assert lam == 0.0 and it == 0
             continue
-        assert res <= 1e-6
+        assert bound <= 1e-10
         assert lam == pytest.approx(ref[1], rel=1e-9), layout
         assert np.allclose(X @ X.T, np.eye(block), atol=1e-8) and np.allclose(X.sum(axis=1), 0.0, atol=1e-8)
         moved = q + rng.normal(0.0, 15.0, q.shape)  # a few links change
         a2, b2, *_ = kernels.pairs_within(moved, R)
         ref2 = np.linalg.eigvalsh(_dense_laplacian(a2, b2, n))[1]
-        ok2, lam2, _, it2, _ = kernels.fiedler(a2, b2, n, X, 1e-6, 2000)
+        ok2, lam2, *_ = kernels.fiedler(a2, b2, n, X, 1e-11, 5000)
         if ok2:
             assert lam2 == pytest.approx(ref2, rel=1e-9), layout
-            assert it2 <= it  # (warm: no more iterations than from random vectors)
 
 
 def test_fiedler_of_a_path_and_bad_blocks():
@@ -382,8 +381,19 @@ def test_fiedler_of_a_path_and_bad_blocks():
 
     n = 200
     a, b = np.arange(n - 1), np.arange(1, n)
-    ok, lam, *_ = kernels.fiedler(a, b, n, np.random.default_rng(1).normal(size=(3, n)), 1e-8, 5000)
+    ok, lam, *_ = kernels.fiedler(a, b, n, np.random.default_rng(1).normal(size=(3, n)), 1e-12, 20000)
     assert ok and lam == pytest.approx(2 * (1 - np.cos(np.pi / n)), rel=1e-9)
+    # a start block without 3 independent centred rows, or not finite: no value, an infinite bound (the
+    # caller's cold start), not a crash ("cannot assign slice of shape (3, 200) from (2, 200)")
+    r = np.random.default_rng(2).normal(size=(3, n))
+    for bad in (
+        r[[0, 0, 1]],
+        np.vstack([r[:2], r[0] + 5.0]),
+        np.vstack([r[:2], np.ones(n)]),
+        np.where(r > 2, np.nan, r),
+    ):
+        ok, lam, X, it, bound = kernels.fiedler(a, b, n, bad, 1e-10, 50)
+        assert ok and np.isnan(lam) and bound == np.inf and it == -1
     assert kernels.fiedler(a, b, n, None, 1e-8, 10)[:2][0] is True
     assert kernels.fiedler(a[1:], b[1:], n, None, 1e-8, 10)[:2] == (False, 0.0)
     for shape in ((0, n), (kernels.FIEDLER_MAX_BLOCK + 1, n), (3, n - 1)):

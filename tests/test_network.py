@@ -170,6 +170,25 @@ def test_warm_started_lambda2_over_the_live_uavs(rng):
     assert conn._X is not None and conn._X.shape[1] == alive.sum()  # (warm: vectors of the live team kept)
 
 
+def test_warm_lambda2_of_a_long_chain_is_exact_too(rng):
+    """A jittered chain of 300 (lambda_2 about 2e-4), moving tick to tick: the
+    warm start's test is relative to lambda_2 (an absolute residual of 1e-5
+    passed values 3e-4 off), and a graph whose warm solves run out of
+    iterations backs off to cold starts instead of paying for both."""
+    from mjtrack.core.network import Connectivity
+
+    n = 300
+    x = np.arange(n) * 100.0
+    conn = Connectivity()
+    for k in range(40):
+        q = np.stack([x + rng.normal(0, 10, n), rng.normal(0, 10, n)], axis=1)
+        g = proximity_graph(q, 195.0)
+        ref = _dense_lambda2(g)
+        assert ref < 1e-3
+        assert conn(g) == pytest.approx(ref, rel=1e-9, abs=1e-15), k
+    assert conn.iterations < 40 * conn.maxiter / 4  # (not maxiter wasted on every tick before its cold start)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_lambda2_of_random_graphs_equals_dense_solve(seed):
     """Random graphs (G(n, p), including disconnected ones and a complete

@@ -181,8 +181,11 @@ def test_a_grid_point_or_plant_given_twice_is_refused(tmp_path, capsys):
         (["--grid", "comms.packet_loss=0,1.5"], "(at the grid point comms.packet_loss=1.5)"),
         # a value a later layer replaces would be recorded as if it ran
         (["--grid", "sweep.seeds=1,2"], "grid: sweep.seeds: the [sweep] recipe is read once"),
-        (["--grid", "control.b=0.5,1", "--set", "control.b=2"], "--set: control.b: the sweep's grid sets it"),
-        (["--grid", "control={b=0.5},{b=1}", "--set", "control.b=2"], "--set: control.b: the sweep's grid sets it"),
+        (["--grid", "control.b=0.5,1", "--set", "control.b=2"], "--set: control.b: the sweep's grid sets control.b"),
+        (
+            ["--grid", "control={b=0.5},{b=1}", "--set", "control.b=2"],
+            "--set: control.b: the sweep's grid sets control ",
+        ),
     ):
         assert main([*base, *extra]) == 2
         err = capsys.readouterr().err
@@ -345,6 +348,20 @@ def test_a_variants_key_that_the_grid_sets_is_refused(tmp_path, capsys):
     s = mjtrack.load_scenario(recipe)  # a table above the variant's key replaces it too
     with pytest.raises(ScenarioError, match="variant flocking: control.method: the grid sets control"):
         Sweep.from_recipe(s, grid=[("control", [{}])])
+    # a --set that some variants replace applies to the others' runs, each row saying which (it was refused);
+    # one that every variant replaces is refused
+    sw = Sweep.from_recipe(s, grid=[("uavs.grid.count", [4])], sets=["control.safety=lookahead"])
+    over = {name: o for (name, _), o in zip(sw.points, sw.overrides)}
+    assert sw.sets == {"control.safety": "lookahead"} and over["paper + safety"]["control.safety"] == "lookahead"
+    assert {sp.variant: sp.overrides.get("control.safety") for sp in sw.specs()} == {
+        "paper": "lookahead", "flocking": "lookahead", "paper + safety": "lookahead"
+    }  # fmt: skip
+    sw2 = Sweep.from_recipe(s, grid=[("uavs.grid.count", [4])], sets=["control.method=paper"])
+    assert {sp.variant: sp.overrides["control.method"] for sp in sw2.specs()} == {
+        "paper": "paper", "flocking": "flocking", "paper + safety": "paper"
+    }  # fmt: skip
+    with pytest.raises(ScenarioError, match="control.b: every variant of the sweep sets it"):
+        Sweep(s, 1, [], variants=[("a", {"control.b": 1.0}), ("b", {"control.b": 2.0})], sets=["control.b=3"])
     # a key below a variant's table refines it: allowed
     wide = {"count": 2, "spacing_m": 300.0, "centre_m": [0.0, 0.0]}
     sw = Sweep(s, 1, [("uavs.grid.count", [4])], variants=[("v", {"uavs.grid": wide})])

@@ -223,6 +223,29 @@ def test_pauses_at_the_start_between_ticks_and_on_the_last_tick(display, tmp_pat
         assert _events(log)[-1]["event"] == "end"
 
 
+def test_stepping_past_the_pause_time_by_hand_leaves_nothing_to_pause_at(display, tmp_path):
+    """Right steps across --pause-at, then Space: it plays on (it paused again at
+    once, at the time stepped to)."""
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    mjtrack.Simulation(s, "kinematic", duration_s=3.0).run([Recorders(tmp_path, ("mcap",))])
+    p, log, err = _start([tmp_path / "run.mcap", "--speed", "0.015625", "--pause-at", "0.3"], tmp_path, display)
+    try:
+        wait_for_line(err, "progress: view", 60, p)  # (the window is up: its loop reports; t < 0.2 s at 1/64x)
+        for _ in range(4):
+            _key(display, "Right")
+            time.sleep(0.4)
+        wait_for_line(err, "(tick 5)", 20, p)  # (from tick 1 to 5, across 0.3 s)
+        _key(display, "space")
+        wait_for_line(err, "resumed at t = ", 20, p)
+        time.sleep(1.5)
+        assert "paused at" not in err.read_text() and _events(log)[-1]["event"] == "step", err.read_text()
+    finally:
+        p.kill()
+        p.communicate(timeout=30)
+
+
 def test_a_stopped_or_cut_log_replays_as_far_as_it_goes_and_says_so(display, tmp_path):
     """A log stopped at 1.4 s of a planned 6 s is measured against its own end
     (as render does); one cut short warns, as analyze and render do."""

@@ -1381,18 +1381,36 @@ def _rayleigh_ritz(S: np.ndarray, AS: np.ndarray, m: int, k: int) -> tuple[np.nd
     return B @ np.ascontiguousarray(Y[:, :k]), vals[:k].copy()
 
 
+@_jit_inline
+def _error_bound(res2: float, theta: np.ndarray) -> float:
+    """The relative error bound of the lowest Ritz value theta[0] of a block
+    with residual norm^2 res2: min(r^2 / gap, r) / theta[0]. A unit vector's
+    Rayleigh quotient is within r of an eigenvalue, and within r^2 / gap of
+    it where gap separates that eigenvalue from the rest; the gap is taken
+    as the block's spread theta[-1] - theta[0] (a block of one: theta[0]
+    itself), so that a cluster such as lambda_2 = lambda_3 of a square grid
+    sits inside the block and its gap is to the eigenvalues beyond; a block
+    inside one cluster (a complete graph's) has r alone."""
+    lam = max(theta[0], 1e-300)
+    gap = theta[theta.size - 1] - theta[0] if theta.size > 1 else lam
+    bound: float = min(res2 / max(gap, 1e-300), math.sqrt(res2)) / lam
+    return bound
+
+
 @_jit
 def _lobpcg(
-    start: np.ndarray, nbr: np.ndarray, X0: np.ndarray, tol: float, maxiter: int
+    start: np.ndarray, nbr: np.ndarray, X0: np.ndarray, rtol: float, maxiter: int
 ) -> tuple[float, np.ndarray, int, float]:
     k, n = X0.shape
     S = np.empty((3 * k, n))  # the search basis [X; W; P]: the block, its residuals, the last step
     AS = np.empty((3 * k, n))  # L times each
     S[:k] = X0
-    if _centred_unit_rows(S, AS, 0, k, False) < k:
+    if not np.isfinite(X0).all() or _centred_unit_rows(S, AS, 0, k, False) < k:
         return math.nan, X0, -1, math.inf
     _laplacian_times(start, nbr, S[:k], AS[:k])
     C, theta = _rayleigh_ritz(S, AS, k, k)
+    if C.shape[1] < k:  # (rows dependent once centred: no block to start from)
+        return math.nan, X0, -1, math.inf
     Ct = np.ascontiguousarray(C.T)
     X, AX = Ct @ S[:k], Ct @ AS[:k]
     P, AP = np.empty((k, n)), np.empty((k, n))
@@ -1404,7 +1422,7 @@ def _lobpcg(
                 S[k + c, i] = AX[c, i] - theta[c] * X[c, i]
         for i in range(n):
             res2 += S[k, i] * S[k, i]
-        if math.sqrt(res2) <= tol or it >= maxiter:
+        if _error_bound(res2, theta) <= rtol or it >= maxiter:
             break
         it += 1
         S[:k], AS[:k] = X, AX
@@ -1414,6 +1432,8 @@ def _lobpcg(
             S[m : m + n_p], AS[m : m + n_p] = P, AP
             m = _centred_unit_rows(S, AS, m, m + n_p, True)
         C, theta = _rayleigh_ritz(S, AS, m, k)
+        if C.shape[1] < k:  # (cannot happen with X in the basis, orthonormal: said, not looped on)
+            return math.nan, X, it, math.inf
         Ct = np.ascontiguousarray(C.T)
         X, AX = Ct @ S[:m], Ct @ AS[:m]
         Cp = np.ascontiguousarray(Ct[:, k:m])  # the step: the new block's part outside the old
@@ -1421,7 +1441,7 @@ def _lobpcg(
         n_p = k
     # The value returned is the exact Rayleigh quotient of the lowest vector
     # (centred, unit, its product taken afresh): an upper bound on lambda_2,
-    # within residual^2 / gap of it.
+    # within residual^2 / gap of it; and the bound, from that residual.
     x, Ax = X[:1].copy(), np.empty((1, n))
     _centred_unit_rows(x, Ax, 0, 1, False)
     _laplacian_times(start, nbr, x, Ax)
@@ -1431,21 +1451,26 @@ def _lobpcg(
     res2 = 0.0
     for i in range(n):
         res2 += (Ax[0, i] - lam * x[0, i]) ** 2
-    return lam, X, it, math.sqrt(res2)
+    theta[0] = lam
+    return lam, X, it, _error_bound(res2, theta)
 
 
 def fiedler(
-    a: np.ndarray, b: np.ndarray, n: int, X: np.ndarray | None, tol: float, maxiter: int
+    a: np.ndarray, b: np.ndarray, n: int, X: np.ndarray | None, rtol: float, maxiter: int
 ) -> tuple[bool, float, np.ndarray, int, float]:
     """lambda_2 of the graph of the links (a, b) over n agents by LOBPCG
     (Knyazev 2001) in the complement of the constant vector, started from
     the block X (k, n), k <= FIEDLER_MAX_BLOCK (the last solve's vectors).
 
-    It stops when the lowest Ritz pair's residual ||L x - theta x|| <= tol
-    or after maxiter iterations. Returns (connected, lambda_2, the new block
-    (k, n), iterations, the residual); a graph that is not connected
-    returns (False, 0.0, X, 0, 0.0) without iterating, and so does X None
-    with nan for lambda_2 (the connectivity test alone).
+    It stops when the lowest Ritz value's relative error bound, residual^2 /
+    gap / value (see :func:`_error_bound`), is at most rtol, or after
+    maxiter iterations. The bound is relative because lambda_2 is: a long
+    chain's is 1e-4 or less, where an absolute residual test passed values
+    wrong in the fourth digit. Returns (connected, lambda_2, the new block
+    (k, n), iterations, the bound; inf where the start block has no k
+    independent centred rows or is not finite); a graph that is not
+    connected returns (False, 0.0, X, 0, 0.0) without iterating, and so does
+    X None with nan for lambda_2 (the connectivity test alone).
     """
     start, nbr = _adjacency(np.ascontiguousarray(a, np.int64), np.ascontiguousarray(b, np.int64), n)
     if not _is_connected(start, nbr, n):
@@ -1454,5 +1479,5 @@ def fiedler(
         return True, math.nan, np.empty((0, n)), 0, math.nan
     if not 1 <= X.shape[0] <= FIEDLER_MAX_BLOCK or X.shape[1] != n:
         raise ValueError(f"the block is {X.shape}, wanted (k <= {FIEDLER_MAX_BLOCK}, {n})")
-    lam, Xn, it, res = _lobpcg(start, nbr, np.ascontiguousarray(X, dtype=float), float(tol), int(maxiter))
-    return True, float(lam), Xn, int(it), float(res)
+    lam, Xn, it, bound = _lobpcg(start, nbr, np.ascontiguousarray(X, dtype=float), float(rtol), int(maxiter))
+    return True, float(lam), Xn, int(it), float(bound)

@@ -384,28 +384,29 @@ class Connectivity:
     Laplacian in the complement of the constant vector, started from the
     last solve's ``block`` lowest eigenvectors. While the links stay the
     same it needs no iteration; as a team moves and a few links change
-    every tick, 14-26 iterations at N = 1024 (a dense 60 m grid, a 150 m
-    one), 2-3 ms, against 10-20 ms for scipy's ``lobpcg`` (whose Python
-    costs 0.3 ms an iteration) and 11-14 ms for shift-invert Lanczos
-    (``python -m mjtrack.bench --only 12``). It stops at a residual
-    ||L x - lambda x|| <= ``tol`` of the lowest pair, and the value is that
-    vector's exact Rayleigh quotient: an upper bound on lambda_2 within the
-    residual squared over the gap, 1e-13 to 1e-10 relative as measured
-    against dense and shift-invert solves. A solve that does not get there
-    in ``maxiter`` iterations, and the first one, start cold from
-    shift-invert Lanczos (the method of :func:`algebraic_connectivity`),
-    which also supplies the vectors.
+    every tick, tens of iterations at N = 1024 (``python -m mjtrack.bench
+    --only 12`` prints them, and the time against a cold shift-invert
+    Lanczos solve). It stops when the lowest Ritz value's relative error
+    bound (residual^2 / gap / value) is at most ``rtol``, and the value is
+    that vector's exact Rayleigh quotient (an upper bound on lambda_2). A
+    solve whose bound is still above 10 ``rtol`` after ``maxiter``
+    iterations, and the first one, start cold from shift-invert Lanczos
+    (the method of :func:`algebraic_connectivity`), which also supplies the
+    vectors: a long chain's lambda_2 (1e-4 and below) goes that way, where
+    LOBPCG without a preconditioner converges too slowly to be worth it.
     """
 
-    def __init__(self, block: int = 3, tol: float = 1e-5, maxiter: int = 60) -> None:
+    def __init__(self, block: int = 3, rtol: float = 1e-10, maxiter: int = 60) -> None:
         if not 1 <= block <= _FIEDLER_MAX_BLOCK:
             raise ValueError(f"block must be 1 to {_FIEDLER_MAX_BLOCK}, got {block}")
         self._key: tuple[Any, ...] | None = None
         self._value = float("nan")
-        self.block, self.tol, self.maxiter = block, tol, maxiter
+        self.block, self.rtol, self.maxiter = block, rtol, maxiter
         self._X: np.ndarray | None = None  # (block, N) the last solve's eigenvectors, a row each
         self.cold_starts = 0
         self.iterations = 0  # LOBPCG iterations over all warm solves
+        self._failed = 0  # warm solves in a row that fell back cold
+        self._skip = 0  # solves left to start cold without trying warm
 
     def __call__(self, graph: Graph, nodes: np.ndarray | None = None) -> float:
         """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`)."""
@@ -425,14 +426,22 @@ class Connectivity:
 
         n = graph.n
         start = self._X if self._X is not None and self._X.shape[1] == n else None
-        connected, value, X, iterations, residual = kernels.fiedler(graph.a, graph.b, n, start, self.tol, self.maxiter)
+        if self._skip:  # (backing off: see below)
+            self._skip -= 1
+            start = None
+        connected, value, X, iterations, bound = kernels.fiedler(graph.a, graph.b, n, start, self.rtol, self.maxiter)
         if not connected:
             return 0.0
         if start is not None:
             self.iterations += iterations
-            if residual <= 10.0 * self.tol:
-                self._X = X
+            if bound <= 10.0 * self.rtol:
+                self._X, self._failed = X, 0
                 return max(value, 0.0)
+            # A graph whose warm solve runs out of iterations (a long chain, a sparse grid's clustered
+            # lambda_2) is likely to again next tick: the next 1, 2, 4, ... 32 solves start cold at once
+            # rather than spend maxiter iterations first, and then it is tried again.
+            self._failed += 1
+            self._skip = min(2 ** (self._failed - 1), 32)
         from scipy.sparse.linalg import eigsh
 
         self.cold_starts += 1

@@ -312,10 +312,14 @@ class Sweep:
                     raise ScenarioError(
                         scenario.source, f"variant {n}: {k}", f"the grid sets {late} in every run, over the variant's"
                     )
+        # (a --set that some variants replace still applies to the others' runs, and each row's overrides say
+        # which: refused where no run keeps it, the grid's key or every variant's)
         for k in self.sets:
-            late = next((w for w, g in swept if _replaces(g, k)), None)
-            if late is not None:
-                raise ScenarioError("--set", k, f"the sweep's {late} sets it in the runs it covers, over --set")
+            by_grid = next((g for g in keys if _replaces(g, k)), None)
+            if by_grid is not None:
+                raise ScenarioError("--set", k, f"the sweep's grid sets {by_grid} in every run, over --set")
+            if self.variants and all(any(_replaces(g, k) for g in o) for _, o in self.variants):
+                raise ScenarioError("--set", k, "every variant of the sweep sets it, over --set")
         combos = [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in self.grid))]
         #: (variant name, grid values) of each grid point, variant-major
         self.points = [(n, p) for n, _ in (self.variants or [("", {})]) for p in combos]
@@ -568,7 +572,7 @@ def run_sweep(
             old = json.loads(key_path.read_text())
             if not isinstance(old, dict):
                 raise ValueError("not a JSON object")
-        except (ValueError, UnicodeDecodeError) as e:
+        except ValueError as e:  # (json's errors and UnicodeDecodeError are ValueErrors)
             raise ScenarioError(
                 str(key_path), "", f"is not a sweep's record ({e}): remove it, or use another --out"
             ) from None
