@@ -79,7 +79,7 @@ def test_study_json_aggregates_the_rows_and_says_what_made_them(study):
     assert meta["seed_of_index"] == [run_seed(1, 0), run_seed(1, 1)] and meta["version_mujoco"]
     assert meta["runs"] == 4 and meta["failed"] == 0 and len(meta["points"]) == 2
     for j, p in enumerate(meta["points"]):
-        assert p["params"] == {TAU: [0.02, 0.5][j]} and p["runs"] == 2
+        assert p["params"] == {TAU: [0.02, 0.5][j]} and p["runs"] == 2 and p["duration_s"] == 12.0
         for m in ("speed_rms_error_mps", "heading_rms_error_rad", "closed_loop_mujoco_min_pair_distance_m"):
             v = [r[m] for r in rows if r["point"] == j]
             q = p["metrics"][m]
@@ -338,3 +338,27 @@ def test_an_empty_panel_says_the_runs_were_too_short(tmp_path, monkeypatch):
     assert main(["fidelity", EX1, "--seeds", "2", "--duration", "6", "--no-progress", "--out", str(tmp_path)]) == 0
     empty = sorted(t for t in texts if t.startswith("no values"))
     assert empty == ["no values: runs shorter than 10 s"] * 2 + ["no values: runs shorter than 60 s"], empty
+
+
+def test_a_study_without_duration_records_what_its_points_ran():
+    """study.json's duration_s is the command line's (null without --duration);
+    each point says how long its runs were (it was nowhere)."""
+    from mjtrack.experiments.fidelity import study_aggregates
+    from mjtrack.experiments.sweep import Sweep, parse_grid
+    from mjtrack.sim.scenario import load_scenario
+
+    s = load_scenario(EXAMPLES[0])
+    sw = Sweep(s, 1, parse_grid(["run.duration_s=5,7"]), kind="fidelity")
+    assert sw.key()["duration_s"] is None
+    assert [p["duration_s"] for p in study_aggregates([], sw)] == [5.0, 7.0]
+    assert study_aggregates([], Sweep(s, 1, kind="fidelity"))[0]["duration_s"] == s.run.duration_s
+
+
+def test_a_single_comparison_into_a_study_directory_is_refused(tmp_path, capsys):
+    """fidelity.json and fidelity.png beside a study's tables read as one of its
+    rows; refused in one line before anything runs."""
+    (tmp_path / "sweep.json").write_text("{}")
+    assert main(["fidelity", str(EXAMPLES[0]), "--duration", "1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a study or sweep (sweep.json)" in err, err
+    assert not (tmp_path / "fidelity.json").exists()

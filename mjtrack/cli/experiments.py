@@ -106,6 +106,8 @@ def fidelity(
     if engine != "local" or workers is not None:  # (one comparison runs in this process)
         warn("--engine and --workers have no effect without --grid or --seeds above 1 (a study)")
     s = load(scenario, set_, duration, seed)
+    if (out / "sweep.json").is_file():  # (a study's or a sweep's directory: its tables would sit beside another run)
+        fail(f"--out: {out} holds a study or sweep (sweep.json): give this comparison a directory of its own")
     check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
     n_runs = len(FIDELITY_RUNS)
     with Progress(

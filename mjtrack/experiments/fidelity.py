@@ -395,6 +395,7 @@ def study_aggregates(records: list[dict], sweep: Sweep) -> list[dict]:
             {
                 "point": j,
                 "params": params,
+                "duration_s": sweep.point_scenarios[j].run.duration_s,  # (what ran: --duration, or the scenario's)
                 "runs": len(g),
                 "failed": len(g) - len(ok),
                 "metrics": {m: _quantiles([r[m] for r in ok]) for m in STUDY_METRICS},
