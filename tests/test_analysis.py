@@ -359,9 +359,18 @@ def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
         ["uavs.positions_m=[[200.0, 200.0]]"],  # one UAV: no pairs, no links
     ],
 )
-def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys):
+def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys, monkeypatch):
     """A metric with nothing to average is NaN in the summary and None once read
-    back: analyze prints n/a for it, draws every figure and exits 0."""
+    back: analyze prints n/a for it, draws every figure and exits 0 (one UAV's
+    distances panel says why it is empty, over the run's time)."""
+    from matplotlib.axes import Axes
+
+    texts, limits = [], []
+    real_text, real_xlim = Axes.text, Axes.set_xlim
+    monkeypatch.setattr(
+        Axes, "text", lambda self, x, y, s, *a, **k: texts.append(s) or real_text(self, x, y, s, *a, **k)
+    )
+    monkeypatch.setattr(Axes, "set_xlim", lambda self, *a, **k: limits.append(a) or real_xlim(self, *a, **k))
     out = tmp_path / "run"
     args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "12", "--no-rerun", "--no-progress"]
     assert main([*args, *(x for s in sets for x in ("--set", s)), "--out", str(out)]) == 0
@@ -370,6 +379,8 @@ def test_analyze_reads_logs_whose_metrics_are_nan(tmp_path, sets, capsys):
     said = capsys.readouterr().out
     if "packet_loss" in sets[0]:
         assert "network: 0% of messages delivered, mean age n/a ticks" in said
+    else:
+        assert "one UAV: no pair distances" in texts and (0.0, pytest.approx(11.9)) in limits
     assert (tmp_path / "a" / "distances.png").stat().st_size > 1000 and (tmp_path / "a" / "report.html").is_file()
 
 

@@ -119,6 +119,10 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.axhline(h.r, color="red", lw=1.2, ls=":", label=f"r = {h.r:g} m (safety)")
     ax.set(xlabel="time (s)", ylabel="distance (m)", title=f"Inter-UAV distances: {_title(run)}")
     ax.set_ylim(0, max(float(np.nanmax(d)) if d.size else 0.0, h.R) * 1.08)  # (one UAV: no pairs)
+    if h.n < 2:  # (an empty panel would look like a plotting failure)
+        ax.text(0.5, 0.5, "one UAV: no pair distances", ha="center", va="center", transform=ax.transAxes)
+        if t.size > 1:  # (the run's time, not matplotlib's default around 0 for a plot of nothing)
+            ax.set_xlim(float(t[0]), float(t[-1]))
     ax.grid(alpha=0.3)
     _legend_outside(ax)
     made["distances"] = _save(fig, out, "distances")[0]
