@@ -391,3 +391,24 @@ def test_the_git_revision_is_the_packages_own_checkout(tmp_path):
     repo(project)
     shutil.copytree(src, project / ".venv" / "site-packages" / "mjtrack", ignore=shutil.ignore_patterns("__pycache__"))
     assert revision(project / ".venv" / "site-packages") is None
+
+
+def test_the_git_lookup_takes_no_index_lock(tmp_path):
+    """git status and describe run with GIT_OPTIONAL_LOCKS=0: they would refresh
+    the index under .git/index.lock, and a command that ends before them kills
+    them, which left the lock in the user's checkout (their next commit failed:
+    "Unable to create .git/index.lock: File exists"). A stand-in git records
+    the environment it is given."""
+    import subprocess
+    import sys
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "git"
+    fake.write_text(f'#!/bin/sh\necho "$GIT_OPTIONAL_LOCKS $1" >> {tmp_path / "calls"}\nexit 1\n')
+    fake.chmod(0o755)
+    code = "import json; from mjtrack.sim.provenance import versions; print(json.dumps(versions()))"
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert "git_revision" not in json.loads(out)
+    assert sorted((tmp_path / "calls").read_text().split("\n")[:-1]) == ["0 describe", "0 status"]

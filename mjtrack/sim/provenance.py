@@ -63,7 +63,10 @@ def _start_git() -> tuple[subprocess.Popen[str], ...] | None:
     import os
 
     here = Path(__file__).resolve().parent.parent  # the mjtrack package
-    env = {**os.environ, "GIT_CEILING_DIRECTORIES": str(here.parent.parent)}
+    # GIT_OPTIONAL_LOCKS=0: status and describe otherwise refresh the index under .git/index.lock, and a
+    # command that ends first kills them (see _reap): the lock was left behind, and the user's next
+    # ``git commit`` in that checkout failed ("Unable to create .git/index.lock: File exists").
+    env = {**os.environ, "GIT_CEILING_DIRECTORIES": str(here.parent.parent), "GIT_OPTIONAL_LOCKS": "0"}
     calls = (
         ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
         ["git", "status", "--porcelain", "--untracked-files=normal", "--", "."],
