@@ -166,7 +166,7 @@ _CONDITIONS: list[_Condition] = [
         lambda m: f"{m['guarantee_energy_initial']:.4g} vs {m['guarantee_energy_bound']:.4g}",
     ),
     _Condition("complete initial graph G_0", "guarantee_initial_graph_complete", lambda m: ""),
-    _Condition("bounded noise (Assumption 1)", "guarantee_bounded_noise", lambda m: ""),
+    _Condition("bounded noise (Proposition 1's, which bounds b')", "guarantee_bounded_noise", lambda m: ""),
     _Condition(
         "feedback gain b > 2 b' (b' the largest ||C eta_i||)",
         "guarantee_b_ok",
@@ -367,7 +367,12 @@ td.num{{text-align:right;white-space:nowrap;font-variant-numeric:tabular-nums}}t
 figure{{margin:0}}figure img{{display:block;width:100%;height:360px;object-fit:contain;border:1px solid #ddd}}
 figcaption{{font-size:13px;text-align:center;padding:2px}}pre{{background:#f4f4f4;padding:8px;font-size:12px}}
 </style></head><body><h1>mjtrack run report</h1><ul>{"".join(prov)}</ul>
-<h2>The paper's claims</h2><table>{claims_head}{"".join(claim_rows)}</table>
+<h2>The paper's claims, as this tool tests them</h2>
+<p>The first two are Proposition 3's own statements (every initial link within R, no pair closer than
+r, over the whole run). The other two use thresholds the paper does not give: for Propositions 1-2's
+bounded error, the mean error after 10 s below 3 sigma_0; for Proposition 4, the group centre after
+10 s within R of the target.</p>
+<table>{claims_head}{"".join(claim_rows)}</table>
 <h2>Metrics</h2><table>{head}{"".join(rows)}</table>
 <p>All metrics: <a href="metrics.json">metrics.json</a>.</p>
 {_guarantee_table(runs, metrics)}

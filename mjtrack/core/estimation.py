@@ -34,8 +34,10 @@ its current neighbours' estimates. Per tick, for every UAV i at once:
            gamma_i = eps / (1 + ||M_i||_F)   [/ max(1, |N_i|)]
   predict  x_bar_i <- A x_hat_i,  P_i <- A M_i A^T + B Q B^T            (Eq. 5)
 
-Why this form: it is exact for the linear-Gaussian target between ticks
-(Eq. 5 integrated over T is the Riccati prediction above), and the
+Why this form: its prediction is exact for the linear-Gaussian target
+between ticks (the open-loop part of Eq. 5, integrated over T with the
+discretised B, is the Riccati prediction above; the continuous-time
+consensus and innovation terms of Eq. 5 become the sampled update), and the
 Frobenius normalisation makes gamma_i M_i a bounded step (||gamma M|| < eps)
 whatever the covariance's scale. Dividing by the degree as well keeps the
 consensus step a contraction when a UAV has many neighbours (eps / |N_i| per

@@ -6,7 +6,14 @@ and every pair stays farther apart than r if
 1. the initial relative state lies in the admissible set Omega:
    H(x_0, x_0, v_0) < c* = min(varphi_a(||r||_s), varphi_c(||R||_s));
 2. the initial graph G_0 is complete;
-3. Assumption 1 holds: the target's acceleration and the measurement noise are bounded;
+3. Assumption 1 holds: Lambda + 2 gamma L_hat >= delta I for some delta > 0, with
+   Lambda = diag(H^T R_i^-1 H + P_i^-1 B Q B^T P_i^-1) and L_hat = L (x) I. Not
+   measured here. Lambda alone positive definite is enough (L_hat is positive
+   semidefinite), and an audit found it so on Example 1: its smallest eigenvalue
+   stays >= 1.3e-3 over the run. What is measured is the bounded noise
+   (Section 4, before Proposition 1: the target's acceleration and the
+   measurement noise bounded), under which Proposition 1 bounds the estimation
+   error and so the b' of condition 4;
 4. b > 2 b', where b' bounds the tracking feedback's error ||C eta_i||,
    C = [c1 I, c2 I], eta_i = x - x_hat_i (the estimate's full-state error);
 

@@ -50,6 +50,12 @@ class PositionSensor:
         Returns:
             z: (N, 2) measured target positions, m; rho: (N,) variances with
             R_i = rho_i I_2, m^2.
+
+        rho is that of the true UAV-target distance d_i, and the filter is
+        given it: the noise model the paper states, with R_i known to each
+        UAV. A real UAV knows only its estimated distance; after the filter
+        converges the two differ by a few per cent of rho (about 13 % at t = 0
+        on Example 1, measured by an audit on 2026-12-21).
         """
         q_t = x_target[:2]
         d = np.hypot(q_uav[:, 0] - q_t[0], q_uav[:, 1] - q_t[1])

@@ -546,7 +546,9 @@ class Scenario(_Section):
 
     @property
     def bounded_noise(self) -> bool:
-        """Assumption 1 of the paper: the target's acceleration and the measurement noise are bounded."""
+        """The paper's bounded noise (Section 4, before Proposition 1): the target's acceleration and the
+        measurement noise are bounded, which bounds the estimation error and so b'. (Its Assumption 1,
+        Lambda + 2 gamma L_hat >= delta I, is another condition: see :mod:`mjtrack.core.guarantees`.)"""
         return self.target.accel_noise != "gaussian" and self.sensing.noise == "truncated_gaussian"
 
     @property

@@ -167,7 +167,7 @@ def summarize_guarantees(
         reasons.append(
             " and ".join(unbounded)
             + (" are" if len(unbounded) > 1 else " is")
-            + " Gaussian, not bounded (Assumption 1)"
+            + " Gaussian, not bounded (the bounded noise of Proposition 1, which bounds b')"
         )
     out["guarantee_b"] = c.b
     if feedback_error_max is not None and len(feedback_error_max):
