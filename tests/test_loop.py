@@ -381,7 +381,21 @@ def test_the_git_revision_is_the_packages_own_checkout(tmp_path):
 
     checkout = tmp_path / "checkout"
     shutil.copytree(src, checkout / "mjtrack", ignore=shutil.ignore_patterns("__pycache__"))
+    (checkout / "notes.txt").write_text("x")
     head = repo(checkout)
+    assert revision(checkout) == head
+    # a tracked file touched (its stat changed, not its content): the same revision, and the index is not
+    # rewritten (git describe --dirty refreshed it under .git/index.lock, which a killed lookup left behind)
+    index = checkout / ".git" / "index"
+    os.utime(checkout / "mjtrack" / "__init__.py", ns=(1, 1))
+    before = index.stat().st_mtime_ns
+    assert revision(checkout) == head and index.stat().st_mtime_ns == before
+    assert not (checkout / ".git" / "index.lock").exists()
+    (checkout / "scratch.txt").write_text("")  # untracked outside the package: not the package's change
+    assert revision(checkout) == head
+    (checkout / "notes.txt").write_text("y")  # a tracked file changed anywhere in the checkout
+    assert revision(checkout) == head + "-dirty"
+    (checkout / "notes.txt").write_text("x")
     assert revision(checkout) == head
     (checkout / "mjtrack" / "zz_new.py").write_text("")
     assert revision(checkout) == head + "-dirty"
@@ -394,11 +408,12 @@ def test_the_git_revision_is_the_packages_own_checkout(tmp_path):
 
 
 def test_the_git_lookup_takes_no_index_lock(tmp_path):
-    """git status and describe run with GIT_OPTIONAL_LOCKS=0: they would refresh
-    the index under .git/index.lock, and a command that ends before them kills
-    them, which left the lock in the user's checkout (their next commit failed:
+    """git status runs with GIT_OPTIONAL_LOCKS=0 and no describe runs (it
+    refreshed the index under .git/index.lock, and a command that ended
+    before it killed it: the lock stayed, and the user's next commit failed,
     "Unable to create .git/index.lock: File exists"). A stand-in git records
-    the environment it is given."""
+    the calls and the environment they get (the real index is checked in the
+    test above)."""
     import subprocess
     import sys
 
@@ -411,4 +426,4 @@ def test_the_git_lookup_takes_no_index_lock(tmp_path):
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert "git_revision" not in json.loads(out)
-    assert sorted((tmp_path / "calls").read_text().split("\n")[:-1]) == ["0 describe", "0 status"]
+    assert sorted((tmp_path / "calls").read_text().split("\n")[:-1]) == ["0 rev-parse", "0 status"]

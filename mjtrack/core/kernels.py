@@ -1383,14 +1383,18 @@ def _rayleigh_ritz(S: np.ndarray, AS: np.ndarray, m: int, k: int) -> tuple[np.nd
 
 @_jit_inline
 def _error_bound(res2: float, theta: np.ndarray) -> float:
-    """The relative error bound of the lowest Ritz value theta[0] of a block
+    """The relative error estimate of the lowest Ritz value theta[0] of a block
     with residual norm^2 res2: min(r^2 / gap, r) / theta[0]. A unit vector's
     Rayleigh quotient is within r of an eigenvalue, and within r^2 / gap of
     it where gap separates that eigenvalue from the rest; the gap is taken
     as the block's spread theta[-1] - theta[0] (a block of one: theta[0]
     itself), so that a cluster such as lambda_2 = lambda_3 of a square grid
     sits inside the block and its gap is to the eigenvalues beyond; a block
-    inside one cluster (a complete graph's) has r alone."""
+    inside one cluster (a complete graph's) has r alone. It is an estimate,
+    not a bound: the gap that matters is to the nearest eigenvalue outside the
+    block, which the spread overstates where the block misses one close to
+    lambda_2 (hence at least one iteration, and a tolerance well below the
+    accuracy wanted)."""
     lam = max(theta[0], 1e-300)
     gap = theta[theta.size - 1] - theta[0] if theta.size > 1 else lam
     bound: float = min(res2 / max(gap, 1e-300), math.sqrt(res2)) / lam
@@ -1422,7 +1426,9 @@ def _lobpcg(
                 S[k + c, i] = AX[c, i] - theta[c] * X[c, i]
         for i in range(n):
             res2 += S[k, i] * S[k, i]
-        if _error_bound(res2, theta) <= rtol or it >= maxiter:
+        # (one iteration at least: the start block's own spread is the bound's gap, and a block that misses
+        # an eigenvector near lambda_2 would pass at once on it; the first residuals bring that direction in)
+        if (it > 0 and _error_bound(res2, theta) <= rtol) or it >= maxiter:
             break
         it += 1
         S[:k], AS[:k] = X, AX
@@ -1462,12 +1468,13 @@ def fiedler(
     (Knyazev 2001) in the complement of the constant vector, started from
     the block X (k, n), k <= FIEDLER_MAX_BLOCK (the last solve's vectors).
 
-    It stops when the lowest Ritz value's relative error bound, residual^2 /
-    gap / value (see :func:`_error_bound`), is at most rtol, or after
-    maxiter iterations. The bound is relative because lambda_2 is: a long
-    chain's is 1e-4 or less, where an absolute residual test passed values
-    wrong in the fourth digit. Returns (connected, lambda_2, the new block
-    (k, n), iterations, the bound; inf where the start block has no k
+    It stops, after one iteration at least, when the lowest Ritz value's
+    relative error estimate, residual^2 / gap / value (see
+    :func:`_error_bound`), is at most rtol, or after maxiter iterations.
+    The test is relative because lambda_2 is: a long chain's is 1e-4 or
+    less, where an absolute residual test passed values wrong in the fourth
+    digit. Returns (connected, lambda_2, the new block
+    (k, n), iterations, the estimate; inf where the start block has no k
     independent centred rows or is not finite); a graph that is not
     connected returns (False, 0.0, X, 0, 0.0) without iterating, and so does
     X None with nan for lambda_2 (the connectivity test alone).

@@ -387,9 +387,9 @@ class Connectivity:
     every tick, tens of iterations at N = 1024 (``python -m mjtrack.bench
     --only 12`` prints them, and the time against a cold shift-invert
     Lanczos solve). It stops when the lowest Ritz value's relative error
-    bound (residual^2 / gap / value) is at most ``rtol``, and the value is
+    estimate (residual^2 / gap / value) is at most ``rtol``, and the value is
     that vector's exact Rayleigh quotient (an upper bound on lambda_2). A
-    solve whose bound is still above 10 ``rtol`` after ``maxiter``
+    solve whose estimate is still above 10 ``rtol`` after ``maxiter``
     iterations, and the first one, start cold from shift-invert Lanczos
     (the method of :func:`algebraic_connectivity`), which also supplies the
     vectors: a long chain's lambda_2 (1e-4 and below) goes that way, where

@@ -395,7 +395,7 @@ class Sweep:
                             j,
                             params,
                             variant,
-                            {**self.sets, **over},
+                            {**{k: v for k, v in self.sets.items() if not any(_replaces(g, k) for g in over)}, **over},
                             plant,
                             i,
                             run_seed(self.base_seed, i),

@@ -38,7 +38,8 @@ _IDENTITY = np.empty(0, np.intp)
 
 
 def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(len(a),) bool: which of a's values are in b, both sorted and unique (a
+    """(len(a),) bool: which of a's values are in b, both sorted and unique (the
+    links of a proximity graph are: a < b, once each; a
     binary search each: np.isin and np.setdiff1d sort both again, 3x the cost
     at 10^4 links a tick)."""
     if not b.size:

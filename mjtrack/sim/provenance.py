@@ -54,22 +54,26 @@ def _reap(procs: tuple[subprocess.Popen[str], ...]) -> None:
 
 
 def _start_git() -> tuple[subprocess.Popen[str], ...] | None:
-    """Two git calls side by side: the short hash, "-dirty" if tracked files
-    changed; and the package's untracked files (a new module not yet added
-    runs too, and ``describe --dirty`` does not count it). Only the checkout
-    the package sits at the top of: ``GIT_CEILING_DIRECTORIES`` stops git at
-    its parent folder, so an installed copy inside some other repository (a
-    project's .venv) does not record that repository's revision."""
+    """Two read-only git calls side by side: the package's path in its
+    checkout and the short hash (``rev-parse``); and the checkout's status,
+    "-dirty" for a tracked file changed anywhere or an untracked one in the
+    package (a new module not yet added runs too). Only the checkout the
+    package sits at the top of: ``GIT_CEILING_DIRECTORIES`` stops git at its
+    parent folder, so an installed copy inside some other repository (a
+    project's .venv) does not record that repository's revision.
+
+    Neither writes the index. ``git describe --dirty`` did, refreshing it
+    under .git/index.lock (``GIT_OPTIONAL_LOCKS=0`` does not stop describe,
+    only status), and a command that ended first killed it (see _reap): the
+    lock stayed, and the user's next ``git commit`` in that checkout failed
+    ("Unable to create .git/index.lock: File exists")."""
     import os
 
     here = Path(__file__).resolve().parent.parent  # the mjtrack package
-    # GIT_OPTIONAL_LOCKS=0: status and describe otherwise refresh the index under .git/index.lock, and a
-    # command that ends first kills them (see _reap): the lock was left behind, and the user's next
-    # ``git commit`` in that checkout failed ("Unable to create .git/index.lock: File exists").
     env = {**os.environ, "GIT_CEILING_DIRECTORIES": str(here.parent.parent), "GIT_OPTIONAL_LOCKS": "0"}
     calls = (
-        ["git", "describe", "--always", "--dirty", "--abbrev=7", "--match=^$"],
-        ["git", "status", "--porcelain", "--untracked-files=normal", "--", "."],
+        ["git", "rev-parse", "--show-prefix", "--short=7", "HEAD"],
+        ["git", "status", "--porcelain", "--untracked-files=normal"],
     )
     try:
         return tuple(
@@ -78,6 +82,21 @@ def _start_git() -> tuple[subprocess.Popen[str], ...] | None:
         )
     except OSError:
         return None
+
+
+def _revision(rev_parse: str, status: str) -> str | None:
+    """The short hash, with "-dirty" as :func:`_start_git` says, from its two
+    outputs (``rev-parse --show-prefix --short HEAD``: the package's path in
+    the checkout, then the hash; ``status --porcelain``: paths from the
+    checkout's root)."""
+    lines = rev_parse.split("\n")
+    if len(lines) < 2 or not lines[1].strip():
+        return None
+    prefix, rev = lines[0].strip(), lines[1].strip()
+    entries = [ln for ln in status.splitlines() if len(ln) > 3]
+    changed = any(not ln.startswith("??") for ln in entries)
+    new = any(ln.startswith("?? ") and ln[3:].strip('"').startswith(prefix) for ln in entries)
+    return rev + "-dirty" if changed or new else rev
 
 
 _git: tuple[subprocess.Popen[str], ...] | None = None
@@ -97,11 +116,11 @@ def _versions() -> dict[str, str]:
     procs = _git or _start_git()
     if procs is not None:
         try:
-            (rev, _), (status, _) = (p.communicate(timeout=5) for p in procs)
-            rev = rev.strip()
-            if procs[0].returncode == 0 and rev:
-                untracked = procs[1].returncode == 0 and any(ln.startswith("??") for ln in status.splitlines())
-                out["git_revision"] = rev + "-dirty" if untracked and not rev.endswith("-dirty") else rev
+            (rev_parse, _), (status, _) = (p.communicate(timeout=5) for p in procs)
+            if procs[0].returncode == 0 and procs[1].returncode == 0:
+                revision = _revision(rev_parse, status)
+                if revision:
+                    out["git_revision"] = revision
         except subprocess.TimeoutExpired:
             _reap(procs)
     return out
