@@ -1262,20 +1262,14 @@ FIEDLER_MAX_BLOCK = 4
 @_jit
 def _adjacency(a: np.ndarray, b: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The links (a, b) as compressed rows: agent i's neighbours are
-    nbr[start[i]:start[i + 1]]. start (n + 1,), nbr (2L,) int64."""
+    nbr[start[i]:start[i + 1]]. start (n + 1,), nbr (2L,) int64: the links
+    both ways, ordered by their first agent (:func:`_counting_sort`)."""
+    src, nbr = _counting_sort(np.concatenate((a, b)), np.concatenate((b, a)), n)
     start = np.zeros(n + 1, np.int64)
-    for e in range(a.size):
-        start[a[e] + 1] += 1
-        start[b[e] + 1] += 1
+    for e in range(src.size):
+        start[src[e] + 1] += 1
     for i in range(n):
         start[i + 1] += start[i]
-    fill = start[:-1].copy()
-    nbr = np.empty(2 * a.size, np.int64)
-    for e in range(a.size):
-        nbr[fill[a[e]]] = b[e]
-        fill[a[e]] += 1
-        nbr[fill[b[e]]] = a[e]
-        fill[b[e]] += 1
     return start, nbr
 
 

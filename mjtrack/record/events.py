@@ -33,15 +33,10 @@ class Event:
     message: str
 
 
-#: The links' order when they come sorted by key already (a graph's own lexicographic order): no gather.
-_IDENTITY = np.empty(0, np.intp)
-
-
 def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(len(a),) bool: which of a's values are in b, both sorted and unique (the
-    links of a proximity graph are: a < b, once each; a
-    binary search each: np.isin and np.setdiff1d sort both again, 3x the cost
-    at 10^4 links a tick)."""
+    """(len(a),) bool: which of a's values are in b, both sorted and unique (as
+    a graph's link keys are: a < b, each link once). A binary search each:
+    np.isin and np.setdiff1d sort both again, 3x the cost at 10^4 links a tick."""
     if not b.size:
         return np.zeros(a.size, bool)
     pos = np.minimum(np.searchsorted(b, a), b.size - 1)
@@ -116,15 +111,13 @@ class EventDetector:
         t = b.t.tolist()
         out: list[list[Event]] = [[] for _ in range(K)]
         keys = self._keys
-        dist = b.link_dist.reshape(K, L)  # (K, L) in key order
-        if self._d_order is not _IDENTITY:
-            dist = dist[:, self._d_order]
+        dist = b.link_dist.reshape(K, L)[:, self._d_order]  # (K, L) in key order
         if self._close_a.size or (dist.size and dist.min() < self.r_a):
             for attr, close, kind, level, what in (
                 ("_close_a", dist < self.r_a, "within_r_a", INFO, f"closer than r_a = {self.r_a:g} m"),
                 ("_close_r", dist <= self.r, "within_r", ERROR, f"within safety distance r = {self.r:g} m"),
             ):
-                before = np.isin(keys, getattr(self, attr))
+                before = _in_sorted(keys, getattr(self, attr))
                 new = close & ~np.concatenate([before[None], close[:-1]])  # pairs that came within, per tick
                 for k, m in zip(*new.nonzero()):
                     out[k].append(Event(t[k], level, kind, f"{self._pair(keys[m])} {what} ({dist[k, m]:.1f} m)"))
@@ -157,11 +150,9 @@ class EventDetector:
         raw = (tick.link_i.tobytes(), tick.link_j.tobytes())
         if raw != self._raw:  # the links as given changed (same links in the same order: nothing to do)
             keys = pair_keys(tick.link_i, tick.link_j, self.n)
-            if keys.size > 1 and not (keys[1:] > keys[:-1]).all():  # (the graph's own order is already sorted)
-                order = np.argsort(keys)
-                keys = keys[order]
-            else:
-                order = _IDENTITY
+            sorted_ = keys.size < 2 or bool((keys[1:] > keys[:-1]).all())  # (a graph's own order is)
+            order = np.arange(keys.size) if sorted_ else np.argsort(keys)
+            keys = keys if sorted_ else keys[order]
             self._keys, self._d_order, self._raw = keys, order, raw
             if keys.tobytes() != self._links.tobytes():
                 for k in keys[~_in_sorted(keys, self._links)]:
@@ -176,8 +167,7 @@ class EventDetector:
                     else:
                         out.append(Event(t, INFO, "link_lost", f"link lost: {self._pair(k)}"))
                 self._links = keys
-        keys = self._keys
-        d = d if self._d_order is _IDENTITY else d[self._d_order]
+        keys, d = self._keys, d[self._d_order]
         # Close pairs: nothing to compare when no pair is, or was, within r_a (the common case).
         if self._close_a.size or (d.size and d.min() < self.r_a):
             for attr, close, kind, level, what in (
@@ -186,7 +176,7 @@ class EventDetector:
             ):
                 before = getattr(self, attr)
                 if close.tobytes() != before.tobytes():
-                    new = np.setdiff1d(close, before, assume_unique=True)
+                    new = close[~_in_sorted(close, before)]
                     if new.size:  # (keys are sorted: each new pair's distance by a binary search)
                         dist = d[np.searchsorted(keys, new)].tolist()
                         out += [Event(t, level, kind, f"{self._pair(k)} {what} ({x:.1f} m)") for k, x in zip(new, dist)]
