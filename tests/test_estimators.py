@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import numpy as np
 import pytest
 from conftest import EXAMPLES
@@ -263,6 +266,35 @@ def test_mean_and_stderr_of_a_correlated_series():
     assert se == pytest.approx(np.sqrt(var * (1 + a) / (1 - a) / K), rel=0.1)
     white = rng.standard_normal(K)
     assert mean_and_stderr(white)[1] == pytest.approx(1 / np.sqrt(K), rel=0.1)
+
+
+def test_the_nees_verdict_does_not_call_an_untestable_series_consistent():
+    """A mean within 1.96 standard errors of 4 is consistent only where that
+    interval is narrower than 4 itself; a diverging filter's NEES (1e12 with a
+    standard error of 1e12, or a spread that overflows) is ``unknown``."""
+    from mjtrack.core.metrics import mean_and_stderr, nees_verdict
+
+    assert nees_verdict(4.3, 0.5) == "consistent"
+    assert nees_verdict(1.0, 0.2) == "pessimistic" and nees_verdict(30.0, 5.0) == "optimistic"
+    assert nees_verdict(2.77e12, 1.57e12) == "unknown"  # (passes the mean test only by its width)
+    assert nees_verdict(float("nan"), 0.1) == nees_verdict(5.0, float("inf")) == "unknown"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # (no overflow warning either)
+        mean, se = mean_and_stderr(np.array([1.0, 3.0, 1e200, 2e300, 4.0, 1e250]))
+    assert mean == pytest.approx(2e300 / 6) and se == math.inf
+    assert nees_verdict(mean, se) == "unknown"
+
+
+def test_a_diverged_filters_full_state_error_stays_finite():
+    """estimate_series: errors of 1e170 m (a diverged filter) give finite
+    position and full-state errors, the latter the 4-vector's length."""
+    from mjtrack.core.metrics import estimate_series
+
+    x_hat = np.array([[[3e170, 4e170, 0.0, 0.0], [1.0, 2.0, 2.0, 4.0]]])  # (K = 1, N = 2, 4)
+    M = np.broadcast_to(np.eye(4), (1, 2, 4, 4)).copy()
+    est = estimate_series(x_hat, M, np.zeros((1, 4)))
+    assert est.error[0, 0] == pytest.approx(5e170) and est.state_error[0, 0] == pytest.approx(5e170)
+    assert est.state_error[0, 1] == pytest.approx(5.0) and np.isfinite(est.mean_state_error).all()
 
 
 def test_the_nees_band_is_the_chi_square_quantiles():

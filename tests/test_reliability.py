@@ -204,6 +204,26 @@ def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
     assert "--allow-large" in err and "min on this machine" in err and not (tmp_path / "v").exists()
 
 
+def test_the_time_estimate_counts_the_physics_steps(tmp_path, capsys):
+    """A 1 us physics step is 100 000 mj_steps a tick (4 UAVs took 0.68 s a
+    tick): 3000 s of it asks for --allow-large on the MuJoCo plant, and the
+    kinematic plant, which takes no physics steps, is not charged for them."""
+    from mjtrack.sim import budget
+
+    s = mjtrack.load_scenario(EX1).with_overrides({"timing.physics_timestep_s": 1e-6})
+    assert s.substeps == 100_000
+    per_tick = budget.estimate(s, "mujoco", False).wall_s / s.n_ticks
+    assert 0.5 < per_tick < 2.0
+    assert (
+        budget.estimate(s, "kinematic", False).wall_s
+        == budget.estimate(mjtrack.load_scenario(EX1), "kinematic", False).wall_s
+    )
+    args = ["run", EX1, "--duration", "3000", "--set", "timing.physics_timestep_s=1e-6", "--no-mcap", "--no-rerun"]
+    rc, _, err = run_cli([*args, "--out", tmp_path / "r"], capsys)
+    assert_one_line_error(rc, err)
+    assert "--allow-large" in err and not (tmp_path / "r").exists()
+
+
 def test_the_time_estimate_counts_links_and_a_large_teams_frames(tmp_path, capsys):
     """The loop's estimate grows with the links (a dense 1024-UAV grid at R =
     700 m was estimated at 3.2 ms a tick and ran at 15-36), counted on the

@@ -109,6 +109,12 @@ BAD = [
         "uavs.random.min_spacing_m",
         "safety_distance_m",
     ),
+    (  # (a float-or-list key: its own name, not pydantic's "initial_heading_rad.constrained-float")
+        "union_branch_not_in_key",
+        GOOD.replace("initial_heading_rad = 0.79", "initial_heading_rad = nan"),
+        "uavs.initial_heading_rad: ",
+        "finite",
+    ),
     (  # (a fixed-length list too short: the list's key, not ".3", and what was given)
         "short_list",
         GOOD.replace(

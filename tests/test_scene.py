@@ -200,3 +200,15 @@ def test_vehicle_files_with_unsupported_sections_are_refused():
     root = ET.fromstring('<mujoco><compiler angle="degree"/><worldbody><body name="b"/></worldbody></mujoco>')
     with pytest.raises(ValueError, match="compiler"):
         S._vehicle_parts(root, "uav.xml", {"angle": "radian"})
+
+
+@pytest.mark.parametrize("name", sorted(_INTEGRATORS))
+def test_every_scenario_integrator_compiles_to_its_mujoco_integrator(name):
+    """Each ``mujoco.integrator`` the scenario accepts gives that integrator
+    (MJCF's keywords are case-sensitive: ``Euler``, ``RK4``), and a run steps."""
+    s = team_scenario(2, 1.0).with_overrides({"mujoco.integrator": name})
+    scene = S.build_scene(s, visuals=False)
+    assert scene.model.opt.integrator == _INTEGRATORS[name]
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_step(scene.model, data, nstep=10)
+    assert np.isfinite(data.qpos).all()

@@ -88,6 +88,7 @@ def _nees_verdict(m: dict) -> str:
         ),
         "optimistic": "the errors are larger than the covariance says, and its 2-sigma ellipses too narrow",
         "consistent": "the covariance matches the errors",
+        "unknown": "the NEES varies too much over the run for the test to tell",
     }.get(str(verdict), "")
     band_s = f"; a consistent filter's team average lies in {band[0]:.2g}-{band[1]:.2g} at 95 %" if band else ""
     se_s = f" +- {se:.2g}" if isinstance(se, float) and math.isfinite(se) else ""

@@ -319,12 +319,12 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
              f"safety {m.get('safety', 'none')}"]  # fmt: skip
     if _num(m.get("mean_state_error_after_10s_m")):  # (None for a run shorter than 10 s)
         lines.append(
-            f"  mean full-state error after 10 s  {m['mean_state_error_after_10s_m']:8.2f} m, m/s (paper's metric)"
+            f"  mean full-state error after 10 s  {readable(m['mean_state_error_after_10s_m'])} m, m/s (paper's metric)"
         )
     if _num(m.get("nees_mean")):
         lo, hi = m.get("nees_band", (float("nan"), float("nan")))
         lines.append(
-            f"  mean NEES                         {m['nees_mean']:8.2f}     {m.get('nees_verdict')} "
+            f"  mean NEES                         {readable(m['nees_mean'])}     {m.get('nees_verdict')} "
             f"(4 if consistent, 95 % band {lo:.2g}-{hi:.2g})"
         )
     tail = "_nees_verdict"  # (one key per shadow method: shadow_<method>_nees_verdict)

@@ -73,7 +73,8 @@ def estimate_series(x_hat: FloatArray, M: FloatArray, target: FloatArray) -> Est
     M (K, N, 4, 4) of the true target states target (K, 4)."""
     eta = x_hat - target[:, None, :]  # (K, N, 4)
     err = np.hypot(eta[..., 0], eta[..., 1])
-    state = np.sqrt(np.einsum("kni,kni->kn", eta, eta))
+    # (nested hypot, not the root of a sum of squares: a diverged filter's 1e170 m errors stay finite)
+    state = np.hypot(err, np.hypot(eta[..., 2], eta[..., 3]))
     if x_hat.shape[1] > DENSE_MAX_N:  # a large team: one compiled Cholesky pass (numba: loaded by large teams only)
         from . import kernels
 
@@ -195,7 +196,10 @@ def mean_and_stderr(x: FloatArray) -> tuple[float, float]:
     if K < 4:
         return float("nan"), float("nan")
     d = x - x.mean()
-    var = float(d @ d) / K
+    with np.errstate(over="ignore", invalid="ignore"):  # (a diverged filter's NEES of 1e300: no warning)
+        var = float(d @ d) / K
+    if not math.isfinite(var):  # (the spread overflows: the mean says nothing)
+        return float(x.mean()), math.inf
     if var == 0.0:
         return float(x.mean()), 0.0
     f = np.fft.rfft(d, 2 * K)
@@ -211,11 +215,14 @@ def nees_verdict(mean_nees: float, stderr: float, dim: int = STATE_DIM) -> str:
     run's mean NEES is within 1.96 standard errors of ``dim`` (a 95 % test of
     the mean), else ``pessimistic`` (below: the covariance is larger than the
     errors, its 2-sigma ellipses wider than they need be) or ``optimistic``
-    (above: the covariance is too small)."""
-    if math.isnan(mean_nees) or math.isnan(stderr):
+    (above: the covariance is too small). ``unknown`` where either is not
+    finite, and where the mean passes only because the test cannot tell: its
+    interval, +- 1.96 standard errors, is wider than ``dim`` itself (a series
+    that spans orders of magnitude, as a diverging filter's does)."""
+    if not (math.isfinite(mean_nees) and math.isfinite(stderr)):
         return "unknown"
     if abs(mean_nees - dim) <= 1.96 * stderr:
-        return "consistent"
+        return "consistent" if 1.96 * stderr < dim else "unknown"
     return "pessimistic" if mean_nees < dim else "optimistic"
 
 

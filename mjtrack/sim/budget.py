@@ -6,9 +6,12 @@ has free, a log larger than the disk's free space) and asks for an explicit
 10 GB). The coefficients are deliberately generous upper estimates from the
 benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
 
-* MuJoCo plant: the composed scene holds about 1 MB per UAV; a tick costs
-  about 0.2 ms plus 12 us per UAV (N = 1024: 11 ms measured);
 * kinematic plant: about 50 kB per UAV; 0.15 ms plus 3 us per UAV a tick;
+* MuJoCo plant: the composed scene holds about 1 MB per UAV; a tick costs
+  the kinematic plant's loop plus, for each physics step in it, 5 us plus
+  0.5 us per UAV (at the default 20 steps a tick 0.25 ms plus 13 us per UAV:
+  N = 1024, 11 ms measured; at 100 000 steps a tick, a 1 us physics step, 4
+  UAVs took 0.68 s a tick);
 * either plant, 0.1 us a tick per link (the neighbour search, the filter's
   and the controller's pair terms: 62-75 ns measured on dense 1024-UAV
   grids), for the initial graph's links with its mean degree grown 1.5x (a
@@ -44,7 +47,8 @@ LARGE_LOG_BYTES = 10e9
 
 _BASE_MEMORY = 400e6  # the interpreter, numpy, scipy, MuJoCo and the recorders' workers
 _PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
-_PER_TICK_S = {"mujoco": (0.2e-3, 12e-6), "kinematic": (0.15e-3, 3e-6)}
+_PER_TICK_S = (0.15e-3, 3e-6)  # the loop's own work a tick: fixed, per UAV
+_PER_PHYSICS_STEP_S = (5e-6, 0.5e-6)  # the MuJoCo plant's mj_step: fixed, per UAV
 _PER_LINK_S = 0.1e-6
 _LOG_BYTES_PER_UAV_TICK = 1000.0
 _FRAME_S, _FRAME_PER_UAV_S, _FRAME_BYTES, _FRAME_PIXELS = 60e-3, 1.3e-3, 10e3, 640 * 480
@@ -78,8 +82,11 @@ def estimate(
         0.0 if not scenario.comms_faulty else 17.0 if scenario.comms.loss_model == "gilbert_elliott" else 8.0
     )
     memory = _BASE_MEMORY + n * _PER_UAV_MEMORY[kind] + links * 100.0 + per_pair * n * n
-    base, per_uav = _PER_TICK_S[kind]
+    base, per_uav = _PER_TICK_S
     per_tick = base + per_uav * n + _PER_LINK_S * expected_links(scenario)
+    if kind == "mujoco":
+        step, step_per_uav = _PER_PHYSICS_STEP_S
+        per_tick += scenario.substeps * (step + step_per_uav * n)
     wall, log = ticks * per_tick, ticks * n * _LOG_BYTES_PER_UAV_TICK if recorders else 0.0
     if video is not None:  # (the loop waits for the render workers: their time adds to its own)
         fps, width, height = video

@@ -824,6 +824,8 @@ def _check(s: Scenario) -> None:
 # ---------------------------------------------------------------------- loading
 def _format_validation_error(err: ValidationError, source: str) -> ScenarioError:
     e = err.errors()[0]
+    # (a union's branch appears in the location as its type, "constrained-float" or "list[...]": not a key)
+    e["loc"] = tuple(p for p in e["loc"] if isinstance(p, int) or p.isidentifier())
     key = ".".join(str(p) for p in e["loc"])
     msg = e["msg"]
     if e["type"] == "missing" and key == "uavs":

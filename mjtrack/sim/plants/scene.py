@@ -216,7 +216,8 @@ def _configure_target(root: ET.Element, scenario) -> None:
     _el(root, "velocity", TARGET_ACT_YAW).set("kv", _nums(float(inertia[2]) / mj.target_servo_tau_s))
 
 
-_INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
+#: The scenario's integrator names (``mujoco.integrator``) as MJCF spells them (its keywords are case-sensitive).
+_INTEGRATORS = {"implicitfast": "implicitfast", "implicit": "implicit", "euler": "Euler", "rk4": "RK4"}
 
 
 def build_scene(scenario, visuals: bool = True) -> Scene:
@@ -343,7 +344,7 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
         raise ValueError(f"unknown integrator {scenario.mujoco.integrator!r}; choose one of {', '.join(_INTEGRATORS)}")
     option = _section(root, "option")
     option.set("timestep", _nums(scenario.timing.physics_timestep_s))
-    option.set("integrator", scenario.mujoco.integrator)
+    option.set("integrator", _INTEGRATORS[scenario.mujoco.integrator])
     q0 = scenario.uav_positions()
     n = q0.shape[0]
     t0 = np.asarray(scenario.target.initial_position_m, float)
