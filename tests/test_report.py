@@ -94,6 +94,26 @@ def test_report_rows_links_and_sentences(recorded, tmp_path, capsys):
         assert (tmp_path / src).is_file(), src
 
 
+def test_report_links_are_percent_encoded(recorded, tmp_path, capsys):
+    """A run directory named with "#", "?", a quote and non-ASCII: every link
+    and image is a URL that resolves to the file (a raw "#" made the rest of
+    the path a fragment)."""
+    import shutil
+    from urllib.parse import unquote, urlsplit
+
+    k, _ = recorded
+    odd = tmp_path / "it's #1 ?x ✈"
+    shutil.copytree(k, odd)
+    out = tmp_path / "an"
+    page = _analyze([odd / "run.mcap"], out, capsys)
+    targets = page.links + page.imgs
+    assert any(h.endswith("run.mcap") for h in targets)
+    for h in targets:
+        parts = urlsplit(h)
+        assert not parts.fragment and not parts.query and "#" not in h and "?" not in h, h
+        assert (out / unquote(parts.path)).is_file(), h
+
+
 def _chromium(page: Path, tmp_path: Path) -> tuple[dict, list[str]]:
     """Load ``page`` in headless Chromium; returns (what a check script found
     after the load event, the console messages)."""

@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
+from urllib.parse import quote
 
 from ..core.metrics import claim_word
 from ..files import atomic_write
@@ -293,7 +294,8 @@ def write_report(
     """``report.html``: scenario, seed, versions, the paper's claims, the
     metrics (side by side for several runs, with how to read them), links to
     the recordings, the figures and the scenario."""
-    rel = lambda p: html.escape(os.path.relpath(p, out), quote=True)  # noqa: E731
+    # a link's path, relative and percent-encoded (a "#" or "?" in a directory's name is not a fragment or query)
+    rel = lambda p: html.escape(quote(Path(os.path.relpath(p, out)).as_posix()), quote=True)  # noqa: E731
     head = (
         "<tr><th>metric</th>"
         + "".join(f"<th>{html.escape(label(r, runs))}</th>" for r in runs)
