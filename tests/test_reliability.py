@@ -409,6 +409,31 @@ def test_a_video_on_a_full_disk_says_so(tmp_path, capsys):
         assert "render worker" not in err and not out.exists()
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_long_video_on_a_full_disk_stops_instead_of_hanging(tmp_path, capsys):
+    """Once the encoder stops on a full disk nobody takes the workers' frames:
+    they blocked handing them over and the feeder behind them, for ever (a
+    300-frame render on a tmpfs with 190 kB free hung for over 10 minutes).
+    Now the workers are stopped with the encoder and the error is one line."""
+    from mjtrack.record import Recorders
+    from mjtrack.sim.loop import Simulation
+    from mjtrack.sim.scenario import load_scenario
+
+    Simulation(load_scenario(EX1), "kinematic", duration_s=60.0).run([Recorders(tmp_path, ("mcap",))])
+    with small_disk(tmp_path / "disk", "100k") as disk:
+        if disk is None:
+            pytest.skip("needs a tmpfs mount (root)")
+        out = disk / "x.mp4"
+        t0 = time.monotonic()
+        args = ["render", tmp_path / "run.mcap", "--out", out, "--fps", "10", "--resolution", "320x240"]
+        rc, _, err = run_cli([*args, "--no-progress"], capsys)
+        assert time.monotonic() - t0 < 120, "a full disk must stop the video, not hang it"
+        assert_one_line_error(rc, err)
+        assert err.startswith(f"error: {out}.partial: No space left on device"), err
+        assert not out.exists()
+
+
 def test_a_read_only_directory(tmp_path, capsys):
     with small_disk(tmp_path / "ro", ro=True) as disk:
         if disk is None:

@@ -215,12 +215,16 @@ class VideoPipeline:
             self.error = self.error or f"{self.tmp}: {e.strerror or e}"
         except Exception as e:
             self.error = f"{type(e).__name__}: {e}"
+        finally:
+            if self.error is not None:  # nobody takes the workers' frames now: they would block handing them over,
+                for p in self.procs:  # and feed() behind them, for ever; their pipes fail at once instead
+                    p.kill()
 
     def feed(self, ticks: TickBatch | None) -> None:
         if self.enc_thread is None:  # started late, so no other fork happens while it runs
             self.enc_thread = threading.Thread(target=self._encode_loop, daemon=True, name="mjtrack-encode")
             self.enc_thread.start()
-        if ticks is None or not len(ticks):
+        if ticks is None or not len(ticks) or self.error is not None:  # (the encoder stopped: close() says why)
             return
         data = ForkingPickler.dumps(("ticks", ticks))  # pickled once for every worker
         for c in self.tick_conns:
