@@ -196,6 +196,48 @@ def test_ctrl_c_stops_between_ticks(example1):
     assert signal.getsignal(signal.SIGINT) is before
 
 
+class _SignalAtFinish(_Counter):
+    """A consumer that sends this process SIGINT ``times`` times as the run's files are finished."""
+
+    def finish(self, end):
+        import os
+        import signal
+
+        for _ in range(self.times):
+            os.kill(os.getpid(), signal.SIGINT)
+        super().finish(end)
+
+
+def test_a_signal_while_the_files_are_finished_waits_for_them(example1, tmp_path):
+    """One SIGINT after the last tick (the video's last frames rendering) is
+    deferred like one in the loop: every consumer finishes, the video is whole,
+    and the run then stops (RunInterrupted) with end.completed true. It was
+    taken for a second signal: the video was aborted, left .partial. Two
+    signals there still stop the video at once."""
+    import signal
+
+    import av
+
+    from mjtrack.record import VideoOptions, VideoRecorder
+    from mjtrack.sim.loop import RunInterrupted, Simulation
+
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        pytest.skip("SIGINT is ignored in this process (a background job): nothing to defer")
+    s = example1.with_overrides({"run.duration_s": 3.0})
+    opts = VideoOptions(width=160, height=120, fps=5, camera="topdown")
+    video = VideoRecorder(tmp_path / "a.mp4", opts)
+    sim, last = Simulation(s, plant="kinematic"), _Counter()
+    with pytest.raises(RunInterrupted):
+        sim.run([_SignalAtFinish(), video, last])
+    assert sim.end.completed and last.finished and sim.ticks_done == sim.n_ticks
+    with av.open(str(tmp_path / "a.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 15  # 3 s at 5 fps
+    video = VideoRecorder(tmp_path / "b.mp4", opts)
+    with pytest.raises(KeyboardInterrupt):
+        Simulation(s, plant="kinematic").run([_SignalAtFinish(times=2), video])
+    assert not (tmp_path / "b.mp4").exists() and (tmp_path / "b.mp4.partial").exists()
+
+
 def test_team_series_equals_per_tick_reference(rng):
     """team_series over K ticks against a plain loop over ticks and pairs."""
     from mjtrack.core.metrics import team_series, team_tick

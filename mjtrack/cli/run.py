@@ -172,7 +172,8 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     def finalised() -> str:
         done = [str(f) for f in files if f.exists()]
         left = [str(partial_path(f)) for f in files if not f.exists() and partial_path(f).exists()]
-        return (f"finalised (completed = false): {', '.join(done)}; " if done else "") + (
+        whole = "true" if sim.end is not None and sim.end.completed else "false"  # (true: stopped as they finished)
+        return (f"finalised (completed = {whole}): {', '.join(done)}; " if done else "") + (
             f"incomplete (stopped by a second signal): {', '.join(left)}; " if left else ""
         )
 

@@ -409,6 +409,7 @@ class Simulation:
         consumers = [summary, *consumers]
         parts = self.build()
         self.ticks_done, completed, wall, reason = 0, False, float("nan"), "not started"
+        stop: list[int] = []  # the stop signal noted, if one came (see deferred_stop_signals)
         started: list[Consumer] = []
         bar = None
         t0 = time.perf_counter()
@@ -428,7 +429,7 @@ class Simulation:
             t0 = time.perf_counter()
             # A diverging filter overflows (numpy's "overflow encountered in matmul") a tick before its
             # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
-            with deferred_stop_signals() as stop, np.errstate(over="ignore", invalid="ignore"):
+            with deferred_stop_signals(stop), np.errstate(over="ignore", invalid="ignore"):
                 for rec in self.steps(parts):
                     for c in consumers:
                         c(rec)
@@ -453,15 +454,20 @@ class Simulation:
                 bar.close()
             self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), None if completed else reason)
             errors = []
-            for c in started:
-                try:
-                    c.finish(self.end)
-                except Exception as e:  # finish the others, then report the first
-                    errors.append(e)
+            # Finishing is deferred too: a first signal waits for the files (a video's last frames, the
+            # recorders' flush); after a first signal, in the loop or here, a second stops them at once.
+            with deferred_stop_signals(stop):
+                for c in started:
+                    try:
+                        c.finish(self.end)
+                    except Exception as e:  # finish the others, then report the first
+                        errors.append(e)
             if summary in started:  # (a consumer that failed to start leaves no series to take)
                 self.team_series: TeamSeries = summary.series
             if errors and completed:
                 raise errors[0]
+            if stop and completed:  # a signal while the files were finished: every tick ran, the files are whole
+                raise RunInterrupted(stop[0])
         return summary.result
 
 
@@ -586,10 +592,12 @@ def stop_signals_held() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def deferred_stop_signals() -> Iterator[list[int]]:
+def deferred_stop_signals(noted: list[int] | None = None) -> Iterator[list[int]]:
     """Defer SIGINT and SIGTERM to the next boundary of the caller's work (a
     run's tick, a sweep's finished run); yields the list the first signal's
-    number is appended to, which the caller checks at each boundary.
+    number is appended to, which the caller checks at each boundary
+    (``noted``, if given: a list that already holds a signal makes the next
+    one the second).
 
     A signal landing inside a consumer (say, halfway through sending a batch
     to a recorder process) would leave consumers disagreeing about how many
@@ -600,7 +608,7 @@ def deferred_stop_signals() -> Iterator[list[int]]:
     deferred; a signal that is ignored (SIGINT in a background job or under
     ``nohup``) stays ignored.
     """
-    got: list[int] = []
+    got: list[int] = noted if noted is not None else []
     if threading.current_thread() is not threading.main_thread():
         yield got
         return
