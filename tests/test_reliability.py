@@ -945,3 +945,44 @@ def test_recover_of_a_directory_or_nothing_is_one_line(tmp_path, capsys):
         rc, _, err = run_cli(["recover", arg], capsys)
         assert_one_line_error(rc, err)
         assert why in err and "internal" not in err, err
+
+
+def test_a_directory_another_run_writes_into_is_refused(tmp_path, capsys):
+    """A second ``run --out D`` while a run writes into D, and ``recover`` of
+    that run's live .partial, are one line each, and D is left alone (two runs
+    wrote into one run.mcap.partial; recover deleted the live file). The lock
+    is taken here by a separate process holding D, as a running mjtrack would;
+    two runs one after the other in one process are not refused (the lock
+    must not stay with the recorders' forked workers)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "d"
+    out.mkdir()
+    live = out / "run.mcap.partial"
+    live.write_bytes(b"\x89MCAP0\r\n")  # (a run's log as it starts)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjtrack.cli.common import claimed\n"
+         "with claimed(Path(sys.argv[1]), 'busy'): print('held', flush=True); time.sleep(60)", str(out)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
+        assert_one_line_error(rc, err)
+        assert "another mjtrack command is writing into this directory;" in err, err
+        rc, _, err = run_cli(["recover", live], capsys)
+        assert_one_line_error(rc, err)
+        assert "still writing" in err and live.read_bytes() == b"\x89MCAP0\r\n", err
+        assert sorted(p.name for p in out.iterdir()) == ["run.mcap.partial"]
+    finally:
+        holder.kill()
+        holder.wait()
+    live.unlink()  # (the holder gone, the directory is free again)
+    rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
+    assert rc == 0, err
+    assert (out / "summary.json").is_file() and not list(out.glob(".*"))
+    rc, _, err = run_cli(["run", EX1, "--duration", "1", "--out", out], capsys)  # (recorders on: their workers)
+    assert rc == 0, err
+    rc, _, err = run_cli(["run", EX1, "--duration", "1", "--out", out], capsys)
+    assert rc == 0, err

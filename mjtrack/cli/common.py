@@ -1,8 +1,9 @@
 """What every command shares: the app, its errors, options and output checks."""
 
 import contextlib
+import fcntl
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -129,6 +130,40 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
     if not os.access(out, os.W_OK | os.X_OK):
         fail(f"{out}: {option}: not writable")
     return out
+
+
+@contextlib.contextmanager
+def claimed(d: Path, busy: str) -> Iterator[None]:
+    """Hold an exclusive lock on the directory ``d`` while this command writes
+    into it, or fail with ``busy`` (one line) where another process holds it.
+
+    Two runs into one --out wrote into the same run.mcap.partial (a log no
+    reader could open, and a run that failed at its end); ``recover`` of a
+    live run's .partial deleted the file it was writing. The lock is a POSIX
+    record lock on a file named for ``d``'s real path in the temporary
+    directory (``mjtrack-locks/``): it goes with the process however it ends,
+    is not inherited by the recorders' forked workers (a lock on ``d`` itself,
+    flock, was: a second run in the same process found it held), and leaves
+    nothing in ``d``. Where that file cannot be made, there is no lock."""
+    import hashlib
+    import tempfile
+
+    where = Path(tempfile.gettempdir()) / "mjtrack-locks"
+    name = hashlib.sha256(str(d.resolve()).encode()).hexdigest()[:32] + ".lock"
+    try:
+        where.mkdir(mode=0o1777, exist_ok=True)
+        fd = os.open(where / name, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:  # (no writable temporary directory: run unlocked, as before)
+        yield
+        return
+    try:
+        try:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # (EAGAIN or EACCES: held)
+            fail(busy)
+        yield
+    finally:
+        os.close(fd)
 
 
 def costliest(scenarios: Sequence[Scenario], plants: Sequence[str]) -> tuple[Scenario, str]:

@@ -15,6 +15,7 @@ from .common import (
     ProgressOpt,
     ResOpt,
     app,
+    claimed,
     fail,
     out_path,
     prepare_out,
@@ -303,8 +304,10 @@ def recover(
     if out.exists():  # (another run's log, or one recovered before: not replaced unasked)
         fail(f"--out: {out}: exists already; remove it or give another --out")
     prepare_out(out.parent, "--out")
+    busy = f"{log}: a run is still writing into {log.parent}; recover its log once that run has stopped"
     try:
-        ticks, damage = recover_log(log, out)
+        with claimed(log.parent.resolve(), busy):  # (a live run's .partial is not a cut-short log)
+            ticks, damage = recover_log(log, out)
     except LogError as e:
         fail(str(e))
     if damage is not None:

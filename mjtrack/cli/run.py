@@ -1,5 +1,6 @@
 """``mjtrack run`` and ``mjtrack scenario``."""
 
+import contextlib
 import math
 import signal
 from collections.abc import Sequence
@@ -19,9 +20,11 @@ from .common import (
     SetOpt,
     app,
     check_budget,
+    claimed,
     fail,
     load,
     out_path,
+    prepare_out,
     progress_mode,
     video_options,
     warn,
@@ -92,6 +95,16 @@ def run(
     check_budget(
         s, plant, recording, out, allow_large, video=(opts.fps, opts.width, opts.height) if opts is not None else None
     )
+    with contextlib.ExitStack() as held:
+        if out is not None:
+            prepare_out(out)
+            busy = f"{out}: another mjtrack command is writing into this directory; wait for it or choose another --out"
+            held.enter_context(claimed(out, busy))
+        _run_into(s, plant, out, mcap, rerun, opts, progress)
+
+
+def _run_into(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: Any, progress: bool) -> None:
+    """The run command's run, with ``out`` (if any) created and held (see :func:`.common.claimed`)."""
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
         _clear_earlier_run(out)
         repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"
