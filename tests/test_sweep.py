@@ -495,10 +495,11 @@ def test_a_diverged_filter_still_gets_its_tables_and_figures(tmp_path):
         assert px.std() > 10, f
 
 
-@pytest.mark.parametrize("done", [0, 3])
+@pytest.mark.parametrize("done", [0, 3, 4])
 def test_a_stopped_sweeps_message_promises_only_the_tables_it_wrote(tmp_path, monkeypatch, capsys, done):
     """Stopped before any run finished there are no tables (write_tables has no
-    rows): the message says so instead of pointing at them."""
+    rows): the message says so instead of pointing at them. A signal after the
+    last run (while the tables were written) is said too, not dropped with exit 0."""
     import signal
 
     import mjtrack.experiments.sweep as sweep_mod
@@ -510,7 +511,9 @@ def test_a_stopped_sweeps_message_promises_only_the_tables_it_wrote(tmp_path, mo
     args = ["sweep", str(EXAMPLES[0]), "--seeds", "2", "--plant", "kinematic", "--out", str(tmp_path), "--no-progress"]
     assert main(args) == 128 + signal.SIGTERM
     err = capsys.readouterr().err.strip()
-    if done:
+    if done == 4:
+        assert err == f"error: SIGTERM: came after all 4 runs had finished; the tables in {tmp_path} are complete"
+    elif done:
         assert err.startswith("error: SIGTERM: stopped with 3 of 4 runs done; the tables in") and "\n" not in err
     else:
         assert err == "error: SIGTERM: stopped before any of the 4 runs finished; the same command starts them"

@@ -220,6 +220,11 @@ def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dic
         res: dict = run_sweep(sw, out, *args, **kw)
     except SweepStopped as e:
         name = signal.Signals(e.signum).name
+        if e.done == e.total:  # (the signal came as the tables were written: they are whole)
+            fail(
+                f"{name}: came after all {e.total} {what} had finished; the tables in {out} are complete",
+                128 + e.signum,
+            )
         if not e.done:  # (no tables: there is nothing to tabulate)
             fail(
                 f"{name}: stopped before any of the {e.total} {what} finished; the same command starts them",

@@ -658,7 +658,7 @@ def run_sweep(
                 write_tables(rows, out, sweep)
         finally:
             bar.close("stopped" if stop else "done")
-    if stop and skipped + n_done < len(specs):
+    if stop:  # (also one that came after every run had finished, while the tables were written: said, not dropped)
         raise SweepStopped(stop[0], skipped + n_done, len(specs))
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
 
