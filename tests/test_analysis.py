@@ -323,6 +323,37 @@ def test_export_tables(real, tmp_path):
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["run.mcap.partial", "run_tables"]
 
 
+def test_an_export_stopped_halfway_leaves_the_earlier_set_whole(real, tmp_path, monkeypatch):
+    """Every table goes to its .partial and all are renamed together at the
+    end: a Ctrl-C while the third table is made leaves the earlier export's
+    tables and provenance byte for byte, and no .partial (it left the new
+    uavs and target tables beside the old team, links and provenance)."""
+    from mjtrack.analysis import export
+    from mjtrack.sim.results import RunData
+
+    out = tmp_path / "e"
+    assert main(["export", str(real["kinematic"] / "run.mcap"), "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"uavs.csv", "target.csv", "team.csv", "links.csv", "provenance.json"}
+    run = mjtrack.load_run(real["mujoco"] / "run.mcap")  # another log
+    frame = RunData.frame
+
+    def stopped_at_team(self, table):
+        if table == "team":
+            raise KeyboardInterrupt
+        return frame(self, table)
+
+    monkeypatch.setattr(RunData, "frame", stopped_at_team)
+    with pytest.raises(KeyboardInterrupt):
+        export.export_tables(run, out, "csv")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    monkeypatch.setattr(RunData, "frame", frame)
+    assert export.export_tables(run, out, "csv") == [out / f"{t}.csv" for t in export.TABLES] + [
+        out / "provenance.json"
+    ]
+    assert json.loads((out / "provenance.json").read_text())["plant"] == "mujoco"
+
+
 def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
     data = (real["mujoco"] / "run.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"

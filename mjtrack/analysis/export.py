@@ -8,11 +8,13 @@ directory gets ``provenance.json`` with the same beside its tables.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_output, atomic_write
+from ..files import partial_path
 from ..sim.results import RunData
 
 __all__ = ["export_tables", "TABLES"]
@@ -44,16 +46,23 @@ def provenance(run: RunData) -> dict[str, Any]:
 
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
     """uavs, target, team and links tables as CSV or Parquet (see the module doc
-    for their provenance)."""
+    for their provenance). The set replaces an earlier export's whole: every
+    table is written to its ``.partial`` first and renamed into place with the
+    others at the end (an export stopped halfway left the new uavs and target
+    tables beside the old team and links tables and the old provenance)."""
+    from ..sim.loop import deferred_stop_signals
+
     if fmt not in ("csv", "parquet"):
         raise ValueError(f"--format: {fmt!r}: choose csv or parquet")
     out.mkdir(parents=True, exist_ok=True)
     made = json.dumps(provenance(run), indent=2)
-    paths = []
-    for table in TABLES:
-        df = run.frame(table)
-        p = out / f"{table}.{fmt}"
-        with atomic_output(p) as tmp:
+    staged: dict[Path, Path] = {}  # final path: its .partial, written
+    final = out
+    try:
+        for table in TABLES:
+            df = run.frame(table)
+            final = out / f"{table}.{fmt}"
+            tmp = staged[final] = partial_path(final)
             if fmt == "csv":
                 df.to_csv(tmp, index=False)
             else:
@@ -62,9 +71,18 @@ def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
 
                 t = pa.Table.from_pandas(df, preserve_index=False)
                 pq.write_table(t.replace_schema_metadata({**(t.schema.metadata or {}), b"mjtrack": made.encode()}), tmp)
-        paths.append(p)
-    if fmt == "csv":
-        p = out / "provenance.json"
-        atomic_write(p, made + "\n")
-        paths.append(p)
-    return paths
+        if fmt == "csv":
+            final = out / "provenance.json"
+            tmp = staged[final] = partial_path(final)
+            tmp.write_text(made + "\n")
+        with deferred_stop_signals():  # (the renames together: a signal waits the microseconds they take)
+            for final, tmp in staged.items():
+                os.replace(tmp, final)
+    except BaseException as e:
+        for tmp in staged.values():
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        if isinstance(e, OSError):  # (a full disk: named as the table meant, not its .partial)
+            raise OSError(e.errno, e.strerror or str(e), str(final)) from e
+        raise
+    return list(staged)
