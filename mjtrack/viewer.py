@@ -89,7 +89,7 @@ def check_display() -> None:
     try:
         import glfw
     except ImportError as e:
-        raise ViewerError(f"the viewer needs GLFW ({e}); pip install 'mujoco>=4.0.1,<4.1'") from None
+        raise ViewerError(f"the viewer needs GLFW ({e}); pip install 'mujoco>=4.2.0,<4.3'") from None
     old = glfw.ERROR_REPORTING
     glfw.ERROR_REPORTING = "raise"
     try:

@@ -882,8 +882,8 @@ def bench_scale(quick: bool = False) -> None:
         lin = (r16["s"] / 4096) / (by[1024]["s"] / 1024)
         print(
             f"     goal N = 4096 <= 10 s: {r16['s']:.1f} s ({_goal(r16['s'] <= 10.0)}); linear: the cost a UAV "
-            f"grows {lin:.1f}x from 1024 to 4096 ({_goal(lin <= 1.5)}; MuJoCo 4.0's parser costs more "
-            "per element the larger the spec: README, Scale)"
+            f"grows {lin:.1f}x from 1024 to 4096 ({_goal(lin <= 1.5)}; MuJoCo's compiler, mj_setConst, "
+            "costs more per UAV the larger the model: README, Scale)"
         )
 
     # Warm the compiled kernels (their first call in a process loads them from the cache).

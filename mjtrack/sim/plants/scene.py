@@ -13,11 +13,16 @@ Why one document: ``MjSpec.attach`` per UAV costs more the larger the spec
 bodies to one spec directly (MuJoCo 4.0 re-lists and re-hashes the whole tree
 on every element added) and MJCF ``replicate`` (an attach per copy: 2.6 s at
 1024). One generated document, parsed once, took 0.56 s at N = 1024.
-Even so the parser's cost per element grows with the document (a document
-twice as long takes 4-5x as long to parse), so the plant's model leaves out
-what only drawing needs (``build_scene(..., visuals=False)``); the full
-model, what renderers and ``model.xml`` get, is composed as text on demand
-(:meth:`Scene.to_xml`) and parsed only by whoever draws it.
+In MuJoCo 4.0 even so the parser's cost per element grew with the document
+(each element added re-serialised and re-hashed the whole spec: a document
+twice as long took 4-5x as long to parse; MuJoCo 4.2's is linear, 0.30
+against 1.97 s for 4096 UAVs). Compiling is still faster than linear in
+both: ``mj_setConst`` works through every body's dense Jacobian over all nv
+DOFs (0.64 s of a 1024-UAV compile, 3.1 s of a 4096-UAV one, measured
+alone). So the plant's model leaves out what only drawing needs
+(``build_scene(..., visuals=False)``); the full model, what renderers and
+``model.xml`` get, is composed as text on demand (:meth:`Scene.to_xml`) and
+parsed only by whoever draws it.
 """
 
 from __future__ import annotations
