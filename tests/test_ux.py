@@ -136,14 +136,19 @@ def _run_cli(args, env_extra=None, cwd=ROOT):
 
 @pytest.mark.slow
 def test_a_run_shows_progress_within_a_second_and_reports_honest_times(tmp_path):
-    best = None
-    for k in range(3):  # the best of three (a shared machine: 0.43 s quiet, up to 1.1 s at load 5)
+    best, floor = None, math.inf
+    for k in range(3):  # the best of three (a shared machine: 0.43 s quiet, up to 1.5 s under load)
         rc, out, err, first, wall = _run_cli(
             ["run", EX1, "--out", tmp_path / f"r{k}"], {"MJTRACK_PROGRESS": "bar", "COLUMNS": "120"}
         )
         assert rc == 0, err
         best = first if best is None else min(best, first)
-    assert best is not None and best < 1.0, f"first progress after {best} s"
+        t0 = time.perf_counter()  # the import floor under the same load, interleaved (0.3 s quiet, 1.0 s at load 4)
+        subprocess.run([sys.executable, "-c", "import numpy, scipy.spatial, mujoco"], check=True)
+        floor = min(floor, time.perf_counter() - t0)
+    # within a second, or, where the machine is so loaded that importing numpy and MuJoCo alone takes
+    # most of one, within 0.6 s of that floor
+    assert best is not None and best < max(1.0, floor + 0.6), f"first progress after {best} s (floor {floor} s)"
     assert "100%" in err.split("\r")[-1] and "60.0/60.0 s sim, done" in err
     # The summary: the loop's time and the whole command's, each with its real-time factor.
     m = re.search(r"loop ([\d.]+) s \(([\d.]+)x real time\), whole command ([\d.]+) s \(([\d.]+)x real time\)", out)
