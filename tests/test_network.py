@@ -69,13 +69,19 @@ def test_linkset_membership(rng):
     np.testing.assert_array_equal(ls.contains(qi, qj), [(a, b) in truth for a, b in zip(qi.tolist(), qj.tolist())])
 
 
-@pytest.mark.parametrize("n", [6, 300])
+@pytest.mark.parametrize("n", [6, 256, 300])
 def test_algebraic_connectivity_of_a_path(n):
-    """Path graph P_n: lambda_2 = 2 (1 - cos(pi / n)); split in two, 0."""
+    """Path graph P_n: lambda_2 = 2 (1 - cos(pi / n)) (256 agents, the dense
+    solve's largest and its smallest connected lambda_2: 1.5e-4); split in
+    two, or in many pieces, exactly 0 (the dense solve gave 5e-17)."""
     q = np.stack([np.arange(n) * 100.0, np.zeros(n)], axis=1)
     assert algebraic_connectivity(proximity_graph(q, 150.0)) == pytest.approx(2 * (1 - np.cos(np.pi / n)), rel=1e-6)
     q[n // 2 :, 0] += 1000.0
-    assert algebraic_connectivity(proximity_graph(q, 150.0)) == pytest.approx(0.0, abs=1e-9)
+    assert algebraic_connectivity(proximity_graph(q, 150.0)) == 0.0
+    rng = np.random.default_rng(n)
+    for _ in range(20):  # random teams in two clusters far apart
+        c = rng.uniform(0, 400, (n, 2)) + np.where(np.arange(n) < n // 3, 0.0, 5000.0)[:, None]
+        assert algebraic_connectivity(proximity_graph(c, 150.0)) == 0.0
 
 
 def test_connectivity_cache_is_exact(rng):

@@ -343,7 +343,11 @@ def algebraic_connectivity(graph: Graph, nodes: np.ndarray | None = None) -> flo
         L = np.zeros((n, n))
         L[graph.i, graph.j] = -1.0
         L[np.arange(n), np.arange(n)] = graph.degree
-        return float(max(np.linalg.eigvalsh(L)[1], 0.0))
+        lam = float(np.linalg.eigvalsh(L)[1])
+        # A connected graph has lambda_2 >= 4 / (n D) >= 4 / (n (n - 1)) (Mohar; D, its diameter, is below n):
+        # 6e-5 at 256 agents. eigvalsh's error is ~1e-13 ||L||, so anything below 1e-6 is a split team's zero
+        # with round-off (5e-17 was reported as a positive lambda_2, "connected"), and is exactly 0 here.
+        return lam if lam > 1e-6 else 0.0
     L = laplacian(graph)
     from scipy.sparse import csgraph  # (imported here: it costs 40 ms at start-up, and small teams never need it)
 
