@@ -351,6 +351,23 @@ def test_a_failed_uav_leaves_the_graph_and_the_claims():
     assert run.lambda2[-1] == pytest.approx(np.linalg.eigvalsh(Lap)[1]) and run.lambda2[-1] > 0
 
 
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
+def test_a_failed_uav_flies_none_of_its_delayed_commands(plant):
+    """With control.command_delay_ticks, the commands still on their way to a
+    UAV when it fails are not flown: it holds speed and heading from its
+    failure on, as without the delay (it went on manoeuvring for the 15
+    ticks of its queue, w_real up to 0.19 rad/s, while a_cmd said 0)."""
+    run = _runs({"faults.uav_failures": [{"uav": 0, "t_s": 3.0}], "control.command_delay_ticks": 15}, 6.0, plant)
+    k0 = 30
+    assert not run.alive[k0:, 0].any() and run.alive[:k0, 0].all()
+    # (a_real, w_real at tick k: what the UAV flew over the step that ended there; on MuJoCo the servos
+    # settle within a tick or two, as they do for a failure without the delay)
+    settled = k0 + (1 if plant == "kinematic" else 3)
+    tol = 0.0 if plant == "kinematic" else 2e-3
+    assert np.abs(run.a_real[settled:, 0]).max() <= tol and np.abs(run.w_real[settled:, 0]).max() <= tol
+    assert run.a_real[k0:, 1:].any()  # (the others still fly their delayed commands)
+
+
 def test_faults_are_deterministic_and_leave_the_other_streams_alone():
     over = {
         "comms.packet_loss": 0.4,

@@ -388,6 +388,8 @@ class Simulation:
             if delay:  # the plant gets the command of ``delay`` ticks before
                 queue.append((cmd.a, cmd.w))
                 a, w = queue.popleft()
+                if live is not None:  # (a failed UAV flies none of the commands still on their way to it)
+                    a, w = np.where(live, a, 0.0), np.where(live, w, 0.0)
                 truth = self.plant.step(a, w, w_target)
             else:
                 truth = self.plant.step(cmd.a, cmd.w, w_target)
