@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT
@@ -576,3 +578,25 @@ def test_a_team_whose_every_uav_fails_runs_and_says_n_a(tmp_path, capsys):
         rc = main(["run", str(f), "--plant", "kinematic", "--no-progress"])
     out = capsys.readouterr().out
     assert rc == 0 and "min pair distance                      n/a (never two live UAVs)" in out, out
+
+
+def test_ticks_with_no_live_uav_count_for_nothing():
+    """With every UAV failed from 12 s of 14, the NEES band fraction is over the
+    ticks that have a NEES (it counted the rest as outside: 0.225 against
+    0.45), and failed from 1 s of 12 it is NaN, as nees_mean is; b' is NaN on
+    a tick with no UAV alive, as the energy is (it was 0), so b' after 10 s is NaN."""
+    from mjtrack.core.metrics import nees_bands
+
+    fail = lambda t: [{"uav": u, "t_s": t} for u in range(4)]
+    run = _runs({"faults.uav_failures": fail(12.0)}, 14.0, scenario=EXAMPLES[0])
+    late = run.t >= 10.0
+    a = run.ticks.mean_nees[late]
+    has = np.isfinite(a)
+    assert has.any() and not has.all()
+    lo, hi = nees_bands(np.maximum(run.alive.sum(1), 1)[late])
+    expect = ((a >= lo) & (a <= hi))[has].mean()
+    assert run.summary["nees_inside_band_fraction"] == pytest.approx(expect)
+    assert np.isnan(run.ticks.feedback_error_max[~run.alive.any(1)]).all()
+    gone = _runs({"faults.uav_failures": fail(1.0)}, 12.0, scenario=EXAMPLES[0])
+    assert math.isnan(gone.summary["nees_mean"]) and math.isnan(gone.summary["nees_inside_band_fraction"])
+    assert math.isnan(gone.summary["guarantee_b_prime_after_10s"])

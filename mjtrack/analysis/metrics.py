@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.guarantees import energy_series, feedback_error, speed_limited
+from ..core.guarantees import energy_series, feedback_error_max, speed_limited
 from ..core.metrics import CLAIMS, ERROR_SETTLE_TIME_S, STATE_DIM, claims
 from ..core.network import LinkSet, proximity_graph
 from ..files import json_safe
@@ -85,7 +85,7 @@ def run_metrics(run: RunData) -> dict[str, Any]:
         graphs = [proximity_graph(q, h.R) for q in run.q]
         extra = {
             "energy": energy_series(run.q, run.p, graphs, LinkSet(h.n, h.initial_i, h.initial_j), prm),
-            "feedback_error_max": feedback_error(run.x_hat, run.target, prm.c1, prm.c2).max(axis=1),
+            "feedback_error_max": feedback_error_max(run.x_hat, run.target, prm.c1, prm.c2),
         }
         team = SimpleNamespace(
             **{n: getattr(team, n) for n in (*_TEAM_NEEDS, "mean_state_error", "mean_nees") if hasattr(team, n)},

@@ -42,7 +42,15 @@ import numpy as np
 from .control import sigma_of_distance, varphi_a, varphi_c
 from .network import Graph, LinkSet
 
-__all__ = ["PotentialParams", "energy", "energy_bound", "energy_series", "feedback_error", "speed_limited"]
+__all__ = [
+    "PotentialParams",
+    "energy",
+    "energy_bound",
+    "energy_series",
+    "feedback_error",
+    "feedback_error_max",
+    "speed_limited",
+]
 
 
 class PotentialParams(NamedTuple):
@@ -141,6 +149,22 @@ def feedback_error(x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float) 
     eta = target[..., None, :] - x_hat
     d = c1 * eta[..., :2] + c2 * eta[..., 2:]
     out: np.ndarray = np.hypot(d[..., 0], d[..., 1])
+    return out
+
+
+def feedback_error_max(
+    x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float, alive: np.ndarray | None = None
+) -> np.ndarray:
+    """b' of each tick: the largest :func:`feedback_error` over the UAVs alive
+    (alive (K, N) bool, None: all), m/s^2; x_hat (K, N, 4), target (K, 4) ->
+    (K,). NaN on a tick with no UAV alive (as the energy is there: it was 0, a
+    bound that held vacuously)."""
+    fe = feedback_error(x_hat, target, c1, c2)
+    if alive is None:
+        out: np.ndarray = fe.max(axis=1)
+        return out
+    out = np.where(alive, fe, -np.inf).max(axis=1)
+    out[~alive.any(axis=1)] = np.nan
     return out
 
 

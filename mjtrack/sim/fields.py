@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from ..core.guarantees import PotentialParams, energy_series, feedback_error
+from ..core.guarantees import PotentialParams, energy_series, feedback_error_max
 from ..core.metrics import estimate_series, team_series
 from ..core.network import LinkSet
 
@@ -460,8 +460,7 @@ class TickBatch:
             vel = np.stack([s.p for s in st])
             alive = np.stack([r.faults.alive for r in recs if r.faults is not None]) if recs[0].faults else None
             cols["energy"] = energy_series(q, vel, g, initial, params, alive)
-            fe = feedback_error(x_hat, target, params.c1, params.c2)
-            cols["feedback_error_max"] = (fe if alive is None else np.where(alive, fe, 0.0)).max(axis=1)
+            cols["feedback_error_max"] = feedback_error_max(x_hat, target, params.c1, params.c2, alive)
         for method in recs[0].shadows or {}:  # the shadow estimators, on the same measurements
             xs = np.stack([r.shadows[method][0] for r in recs if r.shadows])
             Ms = np.stack([r.shadows[method][1] for r in recs if r.shadows])

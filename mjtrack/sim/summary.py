@@ -8,11 +8,13 @@ from a log equals the one the run wrote.
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, Protocol
 
 import numpy as np
 
-from ..core.guarantees import energy_bound, energy_series, feedback_error, speed_limited
+from ..core.guarantees import energy_bound, energy_series, feedback_error_max, speed_limited
 from ..core.metrics import (
     ERROR_SETTLE_TIME_S,
     TeamSeries,
@@ -110,7 +112,8 @@ def summarize_estimate(
         lo, hi = nees_bands(live[late])
         band = nees_band(int(live[-1])) if live.size else nees_band(n_uav)
         nees, se = mean_and_stderr(a)
-        inside = float(np.mean((a >= lo) & (a <= hi))) if a.size else float("nan")
+        has = np.isfinite(a)  # (a tick with no UAV alive has no NEES: neither inside nor outside)
+        inside = float(np.mean((a >= lo) & (a <= hi), where=has)) if has.any() else float("nan")
         out |= {
             f"{prefix}nees_mean": nees,
             f"{prefix}nees_stderr": se,
@@ -171,11 +174,12 @@ def summarize_guarantees(
         )
     out["guarantee_b"] = c.b
     if feedback_error_max is not None and len(feedback_error_max):
-        bp = float(np.nanmax(feedback_error_max))
-        late = np.asarray(t) >= ERROR_SETTLE_TIME_S
-        bp_late = float(np.nanmax(feedback_error_max[late])) if late.any() else float("nan")
-        out |= {"guarantee_b_prime": bp, "guarantee_b_prime_after_10s": bp_late, "guarantee_b_ok": bool(c.b > 2 * bp)}
-        if not c.b > 2 * bp:
+        bp = _late_max(feedback_error_max)  # (NaN on ticks with no UAV alive)
+        bp_late = _late_max(feedback_error_max, np.asarray(t) >= ERROR_SETTLE_TIME_S)
+        out |= {"guarantee_b_prime": bp, "guarantee_b_prime_after_10s": bp_late}
+        if math.isfinite(bp):  # (NaN: no UAV was ever alive to feed an error back; the condition is not judged)
+            out["guarantee_b_ok"] = bool(c.b > 2 * bp)
+        if math.isfinite(bp) and not c.b > 2 * bp:
             reasons.append(f"b = {c.b:g} m/s^2 is not above 2 b' = {2 * bp:.3g} m/s^2 (b' the largest ||C eta_i||)")
     out["guarantee_unsaturated"] = bool(saturated_fraction == 0)
     if saturated_fraction:
@@ -393,12 +397,11 @@ class SummaryMetrics:
             speed, a = np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b])
             self.speed_limited += int(np.count_nonzero(speed_limited(speed, a, self._T, self._speed_limits, alive)))
             prm = self._params
-            fe = feedback_error(x_hat, target, prm.c1, prm.c2)  # (K, N)
             self._guard.append(
                 np.stack(
                     [
                         energy_series(q, vel, graphs, self._initial, prm, alive),
-                        (fe if alive is None else np.where(alive, fe, 0.0)).max(axis=1),  # b' over the live UAVs
+                        feedback_error_max(x_hat, target, prm.c1, prm.c2, alive),  # b' over the live UAVs
                         np.hypot(target[:, 2], target[:, 3]),
                     ],
                     axis=1,
