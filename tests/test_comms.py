@@ -600,3 +600,22 @@ def test_ticks_with_no_live_uav_count_for_nothing():
     gone = _runs({"faults.uav_failures": fail(1.0)}, 12.0, scenario=EXAMPLES[0])
     assert math.isnan(gone.summary["nees_mean"]) and math.isnan(gone.summary["nees_inside_band_fraction"])
     assert math.isnan(gone.summary["guarantee_b_prime_after_10s"])
+
+
+def test_the_n_a_after_10_s_says_why(tmp_path, capsys):
+    """A 12 s run whose every UAV failed at 1 s: 'no UAV alive after 10 s'
+    from run and analyze (they said 'no tick after 10 s' and 'shorter than
+    10 s'); a 5 s run: 'no tick after 10 s'."""
+    from mjtrack.cli import main
+
+    f = tmp_path / "allfail.toml"
+    f.write_text(
+        "[run]\nname = 'allfail'\nduration_s = 12.0\n[uavs]\npositions_m = [[0.0, 0.0], [200.0, 0.0]]\n"
+        "[faults]\nuav_failures = [{uav = 0, t_s = 1.0}, {uav = 1, t_s = 1.0}]\n"
+    )
+    assert main(["run", str(f), "--plant", "kinematic", "--no-progress", "--out", str(tmp_path / "o")]) == 0
+    assert "after 10 s  n/a (no UAV alive after 10 s)\n" in capsys.readouterr().out
+    assert main(["analyze", str(tmp_path / "o" / "run.mcap"), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    assert "mean error after 10 s n/a (no UAV alive after 10 s)" in capsys.readouterr().out
+    assert main(["run", str(EXAMPLES[0]), "--duration", "5", "--plant", "kinematic", "--no-progress"]) == 0
+    assert "n/a (no tick after 10 s; final " in capsys.readouterr().out

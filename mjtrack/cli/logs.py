@@ -219,13 +219,13 @@ def analyze(
         report = write_report(runs, metrics, figures, comparison, out)
         bar.update(steps, note="done")
     from ..core.metrics import claim_word
-    from .run import detail_lines, readable
+    from .run import detail_lines, no_late_error, readable
 
     lines = []
     for m in metrics:
         verdict = ", ".join(f"{k}: {claim_word(c['holds'])}" for k, c in m["claims"].items())
         e10 = m["mean_error_after_10s_m"]
-        e10 = "n/a (shorter than 10 s)" if e10 is None else f"{readable(e10).strip()} m"
+        e10 = f"n/a ({no_late_error(m)})" if e10 is None else f"{readable(e10).strip()} m"
         lines.append(
             f"{m['log']}: {m['scenario']} / {m['plant']} / seed {m['seed']}, {m['n_ticks']} ticks"
             f"{'' if m['completed'] else ' (log incomplete)'}; mean error after 10 s {e10}; {verdict}"

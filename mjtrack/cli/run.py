@@ -216,6 +216,13 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
     return summary, sim, files
 
 
+def no_late_error(m: dict[str, Any]) -> str:
+    """Why a summary's mean error after 10 s is n/a: the run ends by then, or
+    no UAV is alive after it (every one failed)."""
+    end = m.get("n_ticks", 0) * m.get("sensor_period_s", math.nan)
+    return "no UAV alive after 10 s" if end > 10.0 + 1e-9 else "no tick after 10 s"
+
+
 def readable(x: float) -> str:
     """A number for the printout (a distance, a NEES): 8.2f, or 8.3g beyond a million (a diverged filter's 1e180 m)."""
     return f"{x:8.2f}" if abs(x) < 1e6 or x != x else f"{x:8.3g}"
@@ -255,7 +262,7 @@ def print_summary(
         + (
             f"{readable(e10)} m   (final {readable(final).strip()} m)"
             if _num(e10)
-            else f"n/a (no tick after 10 s; final {readable(final).strip()} m)"
+            else f"n/a ({no_late_error(m)}" + (f"; final {readable(final).strip()} m)" if _num(final) else ")")
         ),
         (
             f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "

@@ -9,7 +9,6 @@ from a log equals the one the run wrote.
 from __future__ import annotations
 
 import math
-
 from typing import Any, Protocol
 
 import numpy as np
