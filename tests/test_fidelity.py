@@ -362,3 +362,14 @@ def test_a_single_comparison_into_a_study_directory_is_refused(tmp_path, capsys)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "holds a study or sweep (sweep.json)" in err, err
     assert not (tmp_path / "fidelity.json").exists()
+
+
+def test_a_warning_is_printed_once_a_command(tmp_path, capsys):
+    """fidelity runs the scenario several times; a fault the runs end before is
+    one warning line, not one per run."""
+    from mjtrack.cli import main
+
+    args = ["fidelity", str(EXAMPLES[0]), "--duration", "2", "--out", str(tmp_path), "--no-progress"]
+    assert main([*args, "--set", "faults.uav_failures=[{uav = 1, t_s = 5.0}]"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("faults.uav_failures.0.t_s: 5 s is at or after the run's end") == 1, err

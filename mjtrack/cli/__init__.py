@@ -58,10 +58,17 @@ from . import experiments  # noqa: F401
 __all__ = ["app", "main", "CliError"]
 
 
+_warned: set[str] = set()  # the warnings this command has printed
+
+
 def _show_warning(message: Any, category: Any, filename: str, lineno: int, file: Any = None, line: Any = None) -> None:
+    """A warning as one line, once a command (fidelity's runs warned of the same late fault once each)."""
     from ..progress import print_line
 
-    print_line(f"warning: {message}")
+    text = f"warning: {message}"
+    if text not in _warned:
+        _warned.add(text)
+        print_line(text)
 
 
 _signalled: list[int] = []  # the stop signals delivered (typer turns any KeyboardInterrupt into a bare 130)
@@ -84,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point: runs the app and turns every failure into one line."""
     args = sys.argv[1:] if argv is None else argv
     _signalled.clear()  # (a process may run several commands: tests, scripts)
+    _warned.clear()
     if next((a for a in args if not a.startswith("-")), None) != "view":
         # Only the live viewer draws in this process (videos render in worker processes).
         no_gl_in_process()
