@@ -89,7 +89,6 @@ BAD = [
     ),
     ("duration_not_multiple", GOOD.replace("duration_s = 60.0", "duration_s = 60.05"), "run.duration_s", "multiple"),
     ("not_toml", GOOD.replace("[run]", "[run"), "", "not valid TOML"),
-    ("servo_faster_than_step", GOOD + "\n[mujoco]\nyaw_servo_tau_s = 0.001\n", "mujoco.yaw_servo_tau_s", "at least"),
     ("negative_seed", GOOD.replace("seed = 1", "seed = -3"), "run.seed", "greater"),
     (
         "two_layouts",
@@ -276,3 +275,30 @@ def test_scenario_text_round_trips_every_value():
     back = tomllib.loads(toml_text(odd))
     assert back["a"] == odd["a"] and back["t"] == odd["t"]
     assert back["f"] == odd["f"] and str(back["f"][1]) == "-0.0"
+
+
+def test_a_servo_faster_than_the_physics_step_is_refused_by_the_mujoco_plant_only(tmp_path, capsys):
+    """The servos' time constants matter to the MuJoCo plant alone: the
+    scenario loads and runs on the kinematic plant (it was refused there too),
+    and run, sweep and fidelity on MuJoCo refuse it in one line before anything
+    runs, as the plant itself does for the Python API."""
+    import mjtrack
+    from mjtrack.sim.scenario import ScenarioError
+
+    path = tmp_path / "fast_servo.toml"
+    path.write_text(GOOD + "\n[mujoco]\nyaw_servo_tau_s = 0.001\n")
+    s = load_scenario(path)
+    with pytest.raises(ScenarioError, match="mujoco.yaw_servo_tau_s: must be at least"):
+        mjtrack.Simulation(s, "mujoco")
+    base = [str(path), "--duration", "1"]
+    assert main(["run", *base, "--plant", "kinematic", "--no-progress"]) == 0
+    capsys.readouterr()
+    for args in (
+        ["run", *base],
+        ["sweep", *base, "--seeds", "1", "--plant", "kinematic,mujoco", "--out", str(tmp_path / "sw")],
+        ["fidelity", *base, "--out", str(tmp_path / "fi")],
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and err.startswith(f"error: {path}: mujoco.yaw_servo_tau_s: must be at least"), err
+    assert not (tmp_path / "sw" / "runs").exists() and not (tmp_path / "fi" / "fidelity.json").exists()

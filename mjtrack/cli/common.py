@@ -166,6 +166,16 @@ def claimed(d: Path, busy: str) -> Iterator[None]:
         os.close(fd)
 
 
+def check_plants(scenarios: Sequence[Scenario], plants: Sequence[str]) -> None:
+    """Refuse, before anything runs, a scenario that one of ``plants`` cannot
+    run (:func:`~mjtrack.sim.scenario.check_plant`: one line naming the key)."""
+    from ..sim.scenario import check_plant
+
+    for s in scenarios:
+        for p in plants:
+            check_plant(s, p)
+
+
 def costliest(scenarios: Sequence[Scenario], plants: Sequence[str]) -> tuple[Scenario, str]:
     """The scenario of a sweep's grid and the plant whose run is estimated to
     take longest (its links count as well as its UAVs and ticks: a grid over

@@ -14,6 +14,7 @@ from .common import (
     SetOpt,
     app,
     check_budget,
+    check_plants,
     costliest,
     fail,
     load,
@@ -108,6 +109,7 @@ def fidelity(
     s = load(scenario, set_, duration, seed)
     if (out / "sweep.json").is_file():  # (a study's or a sweep's directory: its tables would sit beside another run)
         fail(f"--out: {out} holds a study or sweep (sweep.json): give this comparison a directory of its own")
+    check_plants([s], ["mujoco"])
     check_budget(s, "mujoco", False, out, allow_large, runs=len(FIDELITY_RUNS))
     n_runs = len(FIDELITY_RUNS)
     with Progress(
@@ -185,6 +187,7 @@ def _fidelity_study(
     s = load(scenario, set_, None, seed)
     sw = Sweep(s, seeds, parse_grid(grid or []), duration_s=duration, kind="fidelity", sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
+    check_plants(sw.point_scenarios, ["mujoco"])
     largest, _ = costliest(sw.point_scenarios, ["mujoco"])
     check_budget(
         largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
@@ -330,6 +333,7 @@ def sweep(
     plants = [p.strip() for p in plant.split(",") if p.strip()] if plant is not None else None
     sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration, sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
+    check_plants(sw.point_scenarios, sw.plants)
     largest, plant = costliest(sw.point_scenarios, sw.plants)
     check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
     res = _stoppable(run_sweep, sw, out, engine, workers, address, progress=progress_mode(progress))

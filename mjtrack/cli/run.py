@@ -20,6 +20,7 @@ from .common import (
     SetOpt,
     app,
     check_budget,
+    check_plants,
     claimed,
     fail,
     load,
@@ -91,6 +92,7 @@ def run(
         warn("--no-mcap and --no-rerun have no effect without --out")
     opts = video_options(fps, resolution, camera) if video else None
     s = load(scenario, set_, duration, seed)
+    check_plants([s], [plant])
     recording = out is not None and (mcap or rerun or video)
     check_budget(
         s, plant, recording, out, allow_large, video=(opts.fps, opts.width, opts.height) if opts is not None else None

@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 __all__ = [
     "Scenario",
     "ScenarioError",
+    "check_plant",
     "load_scenario",
     "parse_scenario",
     "apply_overrides",
@@ -812,12 +813,23 @@ def _check(s: Scenario) -> None:
         if uf.uav in seen:
             fail(f"faults.uav_failures.{k}.uav", f"UAV {uf.uav} fails twice")
         seen.add(uf.uav)
-    mj = s.mujoco
+
+
+def check_plant(s: Scenario, plant: str) -> None:
+    """Raise :class:`ScenarioError` where ``s`` cannot run on ``plant``: the
+    MuJoCo plant's servos need time constants of at least one physics step.
+    The kinematic plant has neither servos nor physics steps, so a scenario
+    it can run is not refused for them."""
+    if plant != "mujoco":
+        return
+    dt = s.timing.physics_timestep_s
     for key in ("speed_servo_tau_s", "yaw_servo_tau_s", "target_servo_tau_s"):
-        if getattr(mj, key) < dt:
-            fail(
+        if getattr(s.mujoco, key) < dt:
+            raise ScenarioError(
+                s.source,
                 f"mujoco.{key}",
-                f"must be at least timing.physics_timestep_s ({dt}) for the servo to resolve, got {getattr(mj, key)}",
+                f"must be at least timing.physics_timestep_s ({dt}) for the servo to resolve on the MuJoCo plant, "
+                f"got {getattr(s.mujoco, key)}",
             )
 
 

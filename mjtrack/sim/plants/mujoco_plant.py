@@ -126,6 +126,9 @@ class MujocoPlant:
     name = "mujoco"
 
     def __init__(self, scenario):
+        from ..scenario import check_plant
+
+        check_plant(scenario, "mujoco")
         self.scenario = scenario
         warn_of_settings(scenario)
         self.scene = build_scene(scenario, visuals=False)  # simulated only: renderers load to_xml()
