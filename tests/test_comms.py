@@ -619,3 +619,7 @@ def test_the_n_a_after_10_s_says_why(tmp_path, capsys):
     assert "mean error after 10 s n/a (no UAV alive after 10 s)" in capsys.readouterr().out
     assert main(["run", str(EXAMPLES[0]), "--duration", "5", "--plant", "kinematic", "--no-progress"]) == 0
     assert "n/a (no tick after 10 s; final " in capsys.readouterr().out
+    # 10.2 s of 0.3 s ticks: 34 ticks, the last at 9.9 s (longer than 10 s, but no tick after it)
+    args = ["run", str(EXAMPLES[0]), "--duration", "10.2", "--set", "timing.sensor_period_s=0.3"]
+    assert main([*args, "--plant", "kinematic", "--no-progress"]) == 0
+    assert "n/a (no tick after 10 s; final " in capsys.readouterr().out

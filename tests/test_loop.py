@@ -197,18 +197,24 @@ def test_ctrl_c_stops_between_ticks(example1):
 
 
 class _SignalAtFinish(_Counter):
-    """A consumer that sends this process SIGINT ``times`` times as the run's files are finished."""
+    """A consumer that sends this process ``sig`` ``times`` times as the run's files are finished."""
+
+    def __init__(self, times=1, sig=None):
+        import signal
+
+        super().__init__(times=times)
+        self.sig = signal.SIGINT if sig is None else sig
 
     def finish(self, end):
         import os
-        import signal
 
         for _ in range(self.times):
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), self.sig)
         super().finish(end)
 
 
-def test_a_signal_while_the_files_are_finished_waits_for_them(example1, tmp_path):
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_files_are_finished_waits_for_them(example1, tmp_path, signame):
     """One SIGINT after the last tick (the video's last frames rendering) is
     deferred like one in the loop: every consumer finishes, the video is whole,
     and the run then stops (RunInterrupted) with end.completed true. It was
@@ -227,14 +233,16 @@ def test_a_signal_while_the_files_are_finished_waits_for_them(example1, tmp_path
     opts = VideoOptions(width=160, height=120, fps=5, camera="topdown")
     video = VideoRecorder(tmp_path / "a.mp4", opts)
     sim, last = Simulation(s, plant="kinematic"), _Counter()
-    with pytest.raises(RunInterrupted):
-        sim.run([_SignalAtFinish(), video, last])
+    sig = getattr(signal, signame)
+    with pytest.raises(RunInterrupted) as stopped:
+        sim.run([_SignalAtFinish(sig=sig), video, last])
+    assert stopped.value.signum == sig
     assert sim.end.completed and last.finished and sim.ticks_done == sim.n_ticks
     with av.open(str(tmp_path / "a.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == 15  # 3 s at 5 fps
     video = VideoRecorder(tmp_path / "b.mp4", opts)
     with pytest.raises(KeyboardInterrupt):
-        Simulation(s, plant="kinematic").run([_SignalAtFinish(times=2), video])
+        Simulation(s, plant="kinematic").run([_SignalAtFinish(times=2, sig=sig), video])
     assert not (tmp_path / "b.mp4").exists() and (tmp_path / "b.mp4.partial").exists()
 
 

@@ -986,3 +986,46 @@ def test_a_directory_another_run_writes_into_is_refused(tmp_path, capsys):
     assert rc == 0, err
     rc, _, err = run_cli(["run", EX1, "--duration", "1", "--out", out], capsys)
     assert rc == 0, err
+
+
+def test_the_out_lock_is_the_directory_not_its_spelling(tmp_path, capsys, monkeypatch):
+    """The lock is the directory's (device, inode): held through a symlink to
+    it, the directory is busy under its own name too, and recover of a link to
+    the live .partial is refused; a file system without locks (ENOLCK) runs
+    unlocked instead of calling every directory busy."""
+    import errno
+    import fcntl
+
+    from mjtrack.cli.common import claimed
+
+    out = tmp_path / "d"
+    out.mkdir()
+    (tmp_path / "alias").symlink_to(out)
+    live = out / "run.mcap.partial"
+    live.write_bytes(b"\x89MCAP0\r\n")
+    (tmp_path / "link.partial").symlink_to(live)
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjtrack.cli.common import claimed\n"
+         "with claimed(Path(sys.argv[1]), 'busy'): print('held', flush=True); time.sleep(60)", str(tmp_path / "alias")],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
+        assert_one_line_error(rc, err)
+        rc, _, err = run_cli(["recover", tmp_path / "link.partial"], capsys)
+        assert_one_line_error(rc, err)
+        assert "still writing" in err and live.exists(), err
+    finally:
+        holder.kill()
+        holder.wait()
+
+    def no_locks(fd, how):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "lockf", no_locks)
+    with claimed(out, "busy"):  # (no lock to be had: not "busy")
+        pass

@@ -114,6 +114,12 @@ BAD = [
         "uavs.initial_heading_rad: ",
         "finite",
     ),
+    (  # (a key of sweep.grid is dotted: kept whole in the location)
+        "grid_key_in_location",
+        GOOD + '\n[sweep]\ngrid = { "control.b" = [] }\n',
+        "sweep.grid.control.b: ",
+        "at least 1 item",
+    ),
     (  # (a fixed-length list too short: the list's key, not ".3", and what was given)
         "short_list",
         GOOD.replace(

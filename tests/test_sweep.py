@@ -505,14 +505,17 @@ def test_a_stopped_sweeps_message_promises_only_the_tables_it_wrote(tmp_path, mo
     import mjtrack.experiments.sweep as sweep_mod
 
     def stopped(*a, **k):
-        raise sweep_mod.SweepStopped(signal.SIGTERM, done, 4)
+        raise sweep_mod.SweepStopped(signal.SIGTERM, done, 4, failed=1 if done == 4 else 0)
 
     monkeypatch.setattr(sweep_mod, "run_sweep", stopped)
     args = ["sweep", str(EXAMPLES[0]), "--seeds", "2", "--plant", "kinematic", "--out", str(tmp_path), "--no-progress"]
     assert main(args) == 128 + signal.SIGTERM
     err = capsys.readouterr().err.strip()
     if done == 4:
-        assert err == f"error: SIGTERM: came after all 4 runs had finished; the tables in {tmp_path} are complete"
+        assert err == (
+            f"error: SIGTERM: came after all 4 runs had finished (1 failed: their rows say why); "
+            f"the tables in {tmp_path} are complete"
+        )
     elif done:
         assert err.startswith("error: SIGTERM: stopped with 3 of 4 runs done; the tables in") and "\n" not in err
     else:

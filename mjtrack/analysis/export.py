@@ -46,11 +46,12 @@ def provenance(run: RunData) -> dict[str, Any]:
 
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
     """uavs, target, team and links tables as CSV or Parquet (see the module doc
-    for their provenance). The set replaces an earlier export's whole: every
+    for their provenance). The set replaces an earlier export's of the same
+    format whole: every
     table is written to its ``.partial`` first and renamed into place with the
     others at the end (an export stopped halfway left the new uavs and target
     tables beside the old team and links tables and the old provenance)."""
-    from ..sim.loop import deferred_stop_signals
+    from ..sim.loop import stop_signals_held
 
     if fmt not in ("csv", "parquet"):
         raise ValueError(f"--format: {fmt!r}: choose csv or parquet")
@@ -75,7 +76,7 @@ def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
             final = out / "provenance.json"
             tmp = staged[final] = partial_path(final)
             tmp.write_text(made + "\n")
-        with deferred_stop_signals():  # (the renames together: a signal waits the microseconds they take)
+        with stop_signals_held():  # (the renames together: a signal is delivered after the microseconds they take)
             for final, tmp in staged.items():
                 os.replace(tmp, final)
     except BaseException as e:

@@ -140,27 +140,37 @@ def claimed(d: Path, busy: str) -> Iterator[None]:
     Two runs into one --out wrote into the same run.mcap.partial (a log no
     reader could open, and a run that failed at its end); ``recover`` of a
     live run's .partial deleted the file it was writing. The lock is a POSIX
-    record lock on a file named for ``d``'s real path in the temporary
-    directory (``mjtrack-locks/``): it goes with the process however it ends,
-    is not inherited by the recorders' forked workers (a lock on ``d`` itself,
-    flock, was: a second run in the same process found it held), and leaves
-    nothing in ``d``. Where that file cannot be made, there is no lock."""
-    import hashlib
+    record lock on a file named for ``d`` (its device and inode, so a
+    directory reached by two paths is one) in the temporary directory's
+    ``mjtrack-locks/``, open to every user: it goes with the process however
+    it ends, is not inherited by the recorders' forked workers (a lock on
+    ``d`` itself, flock, was: a second run in the same process found it
+    held), and leaves nothing in ``d``. Where the lock cannot be taken for
+    another reason (no writable temporary directory, a file system without
+    locks) the command runs unlocked, as before; and two machines sharing
+    ``d`` over a network each have their own temporary directory."""
+    import errno
     import tempfile
 
     where = Path(tempfile.gettempdir()) / "mjtrack-locks"
-    name = hashlib.sha256(str(d.resolve()).encode()).hexdigest()[:32] + ".lock"
+    st = os.stat(d)
     try:
-        where.mkdir(mode=0o1777, exist_ok=True)
-        fd = os.open(where / name, os.O_RDWR | os.O_CREAT, 0o666)
+        if not where.is_dir():
+            where.mkdir(exist_ok=True)
+            os.chmod(where, 0o1777)  # (every user's runs lock here: the umask would keep others out)
+        fd = os.open(where / f"{st.st_dev:x}-{st.st_ino:x}.lock", os.O_RDWR | os.O_CREAT, 0o666)
     except OSError:  # (no writable temporary directory: run unlocked, as before)
         yield
         return
     try:
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, 0o666)  # (the umask's cut: another user opens it too; only its owner can widen it)
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:  # (EAGAIN or EACCES: held)
-            fail(busy)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EACCES):  # held by another process
+                fail(busy)
+            # (ENOLCK and the like, a file system without locks: run unlocked)
         yield
     finally:
         os.close(fd)

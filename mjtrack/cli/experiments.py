@@ -224,8 +224,9 @@ def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dic
     except SweepStopped as e:
         name = signal.Signals(e.signum).name
         if e.done == e.total:  # (the signal came as the tables were written: they are whole)
+            failed = f" ({e.failed} failed: their rows say why)" if e.failed else ""
             fail(
-                f"{name}: came after all {e.total} {what} had finished; the tables in {out} are complete",
+                f"{name}: came after all {e.total} {what} had finished{failed}; the tables in {out} are complete",
                 128 + e.signum,
             )
         if not e.done:  # (no tables: there is nothing to tabulate)

@@ -306,7 +306,7 @@ def recover(
     prepare_out(out.parent, "--out")
     busy = f"{log}: a run is still writing into {log.parent}; recover its log once that run has stopped"
     try:
-        with claimed(log.parent.resolve(), busy):  # (a live run's .partial is not a cut-short log)
+        with claimed(log.resolve().parent, busy):  # (a live run's .partial, or a link to one, is not a cut-short log)
             ticks, damage = recover_log(log, out)
     except LogError as e:
         fail(str(e))

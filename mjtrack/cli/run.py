@@ -219,10 +219,13 @@ def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: An
 
 
 def no_late_error(m: dict[str, Any]) -> str:
-    """Why a summary's mean error after 10 s is n/a: the run ends by then, or
-    no UAV is alive after it (every one failed)."""
-    end = m.get("n_ticks", 0) * m.get("sensor_period_s", math.nan)
-    return "no UAV alive after 10 s" if end > 10.0 + 1e-9 else "no tick after 10 s"
+    """Why a summary's mean error after 10 s is n/a: the run has no tick at
+    or after 10 s (the summary's own test, t >= 10 s, on its last tick's time
+    (n_ticks - 1) T), or it has, and no UAV is alive then (every one failed)."""
+    from ..core.metrics import ERROR_SETTLE_TIME_S
+
+    last = (m.get("n_ticks", 0) - 1) * m.get("sensor_period_s", math.nan)
+    return "no UAV alive after 10 s" if last >= ERROR_SETTLE_TIME_S else "no tick after 10 s"
 
 
 def readable(x: float) -> str:

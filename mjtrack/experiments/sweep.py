@@ -415,9 +415,9 @@ class SweepStopped(RunInterrupted):
     """A sweep stopped by SIGINT or SIGTERM after ``done`` of its ``total``
     runs (those before included); the tables cover them."""
 
-    def __init__(self, signum: int, done: int, total: int):
+    def __init__(self, signum: int, done: int, total: int, failed: int = 0):
         super().__init__(signum)
-        self.done, self.total = done, total
+        self.done, self.total, self.failed = done, total, failed
 
 
 def _worker_init() -> None:
@@ -659,7 +659,8 @@ def run_sweep(
         finally:
             bar.close("stopped" if stop else "done")
     if stop:  # (also one that came after every run had finished, while the tables were written: said, not dropped)
-        raise SweepStopped(stop[0], skipped + n_done, len(specs))
+        n_failed = int((rows["status"] != "ok").sum()) if len(rows) else 0  # (those before included)
+        raise SweepStopped(stop[0], skipped + n_done, len(specs), n_failed)
     return {"done": len(todo), "skipped": len(specs) - len(todo), "failed": failed, "wall_s": wall, "rows": rows}
 
 

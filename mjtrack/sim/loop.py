@@ -415,61 +415,63 @@ class Simulation:
         started: list[Consumer] = []
         bar = None
         t0 = time.perf_counter()
-        try:
-            for c in consumers:
-                c.start(parts.header)
-                started.append(c)
-            if progress:  # (the command line's display: a bar on a terminal, plain lines elsewhere)
-                from ..progress import Progress, sig
+        # From the first start to the last finish a first stop signal is only noted: the loop stops at the next
+        # tick, and the files are finished (a video's last frames, the recorders' flush) before the run stops;
+        # after a first signal a second stops it at once, wherever it lands.
+        with deferred_stop_signals(stop):
+            try:
+                for c in consumers:
+                    c.start(parts.header)
+                    started.append(c)
+                if progress:  # (the command line's display: a bar on a terminal, plain lines elsewhere)
+                    from ..progress import Progress, sig
 
-                T, total_s = self.T, self.n_ticks * self.T
-                bar = Progress(
-                    f"{self.scenario.run.name} [{self.plant.name}]",
-                    total_s,
-                    counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
+                    T, total_s = self.T, self.n_ticks * self.T
+                    bar = Progress(
+                        f"{self.scenario.run.name} [{self.plant.name}]",
+                        total_s,
+                        counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
+                    )
+                t0 = time.perf_counter()
+                # A diverging filter overflows (numpy's "overflow encountered in matmul") a tick before its
+                # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    for rec in self.steps(parts):
+                        for c in consumers:
+                            c(rec)
+                        self.ticks_done += 1
+                        if bar is not None:
+                            bar.update(self.ticks_done * T)
+                        if stop:
+                            raise RunInterrupted(stop[0])
+                completed = True
+            except BaseException as e:
+                reason = (
+                    f"stopped by {signal.Signals(e.signum).name}"
+                    if isinstance(e, RunInterrupted)
+                    else "interrupted"
+                    if isinstance(e, KeyboardInterrupt)
+                    else f"{type(e).__name__}: {e}"
                 )
-            t0 = time.perf_counter()
-            # A diverging filter overflows (numpy's "overflow encountered in matmul") a tick before its
-            # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
-            with deferred_stop_signals(stop), np.errstate(over="ignore", invalid="ignore"):
-                for rec in self.steps(parts):
-                    for c in consumers:
-                        c(rec)
-                    self.ticks_done += 1
-                    if bar is not None:
-                        bar.update(self.ticks_done * T)
-                    if stop:
-                        raise RunInterrupted(stop[0])
-            completed = True
-        except BaseException as e:
-            reason = (
-                f"stopped by {signal.Signals(e.signum).name}"
-                if isinstance(e, RunInterrupted)
-                else "interrupted"
-                if isinstance(e, KeyboardInterrupt)
-                else f"{type(e).__name__}: {e}"
-            )
-            raise
-        finally:
-            wall = time.perf_counter() - t0
-            if bar is not None:
-                bar.close()
-            self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), None if completed else reason)
-            errors = []
-            # Finishing is deferred too: a first signal waits for the files (a video's last frames, the
-            # recorders' flush); after a first signal, in the loop or here, a second stops them at once.
-            with deferred_stop_signals(stop):
+                raise
+            finally:
+                wall = time.perf_counter() - t0
+                if bar is not None:
+                    bar.close()
+                why = None if completed else reason
+                self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), why)
+                errors = []
                 for c in started:
                     try:
                         c.finish(self.end)
                     except Exception as e:  # finish the others, then report the first
                         errors.append(e)
-            if summary in started:  # (a consumer that failed to start leaves no series to take)
-                self.team_series: TeamSeries = summary.series
-            if errors and completed:
-                raise errors[0]
-            if stop and completed:  # a signal while the files were finished: every tick ran, the files are whole
-                raise RunInterrupted(stop[0])
+                if summary in started:  # (a consumer that failed to start leaves no series to take)
+                    self.team_series: TeamSeries = summary.series
+                if errors and completed:
+                    raise errors[0]
+                if stop and completed:  # a signal as the files were finished: every tick ran, the files are whole
+                    raise RunInterrupted(stop[0])
         return summary.result
 
 

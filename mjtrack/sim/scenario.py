@@ -836,8 +836,9 @@ def check_plant(s: Scenario, plant: str) -> None:
 # ---------------------------------------------------------------------- loading
 def _format_validation_error(err: ValidationError, source: str) -> ScenarioError:
     e = err.errors()[0]
-    # (a union's branch appears in the location as its type, "constrained-float" or "list[...]": not a key)
-    e["loc"] = tuple(p for p in e["loc"] if isinstance(p, int) or p.isidentifier())
+    # (a union's branch appears in the location as its type, "constrained-float" or "list[...]": not a key;
+    # a key of sweep.grid, "control.b", is one)
+    e["loc"] = tuple(p for p in e["loc"] if isinstance(p, int) or not ("[" in p or p.startswith("constrained-")))
     key = ".".join(str(p) for p in e["loc"])
     msg = e["msg"]
     if e["type"] == "missing" and key == "uavs":

@@ -59,9 +59,9 @@ def _late_mean(a: np.ndarray, late: np.ndarray | slice = slice(None)) -> float:
 
 
 def _late_max(a: np.ndarray, late: np.ndarray | slice = slice(None)) -> float:
-    """The largest value of the ticks ``late`` (default all) that have one."""
+    """The largest value of the ticks ``late`` (default all) that have one (NaN: none; inf, a diverged one's)."""
     a = np.asarray(a, float)[late]
-    return float(np.nanmax(a)) if a.size and np.isfinite(a).any() else float("nan")
+    return float(np.nanmax(a)) if a.size and not np.isnan(a).all() else float("nan")
 
 
 def percent(x: float) -> str:
@@ -176,9 +176,9 @@ def summarize_guarantees(
         bp = _late_max(feedback_error_max)  # (NaN on ticks with no UAV alive)
         bp_late = _late_max(feedback_error_max, np.asarray(t) >= ERROR_SETTLE_TIME_S)
         out |= {"guarantee_b_prime": bp, "guarantee_b_prime_after_10s": bp_late}
-        if math.isfinite(bp):  # (NaN: no UAV was ever alive to feed an error back; the condition is not judged)
+        if not math.isnan(bp):  # (NaN: no UAV was ever alive to feed an error back; the condition is not judged)
             out["guarantee_b_ok"] = bool(c.b > 2 * bp)
-        if math.isfinite(bp) and not c.b > 2 * bp:
+        if not math.isnan(bp) and not c.b > 2 * bp:
             reasons.append(f"b = {c.b:g} m/s^2 is not above 2 b' = {2 * bp:.3g} m/s^2 (b' the largest ||C eta_i||)")
     out["guarantee_unsaturated"] = bool(saturated_fraction == 0)
     if saturated_fraction:
