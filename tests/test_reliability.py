@@ -947,6 +947,22 @@ def test_recover_of_a_directory_or_nothing_is_one_line(tmp_path, capsys):
         assert why in err and "internal" not in err, err
 
 
+@contextlib.contextmanager
+def _held_elsewhere(d: Path):
+    """Another process holding ``d`` with :func:`mjtrack.cli.common.claimed`, as a running mjtrack would."""
+    code = (
+        "import sys, time; from pathlib import Path; from mjtrack.cli.common import claimed\n"
+        "with claimed(Path(sys.argv[1]), 'busy'): print('held', flush=True); time.sleep(60)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code, str(d)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        yield
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 def test_a_directory_another_run_writes_into_is_refused(tmp_path, capsys):
     """A second ``run --out D`` while a run writes into D, and ``recover`` of
     that run's live .partial, are one line each, and D is left alone (two runs
@@ -954,20 +970,11 @@ def test_a_directory_another_run_writes_into_is_refused(tmp_path, capsys):
     is taken here by a separate process holding D, as a running mjtrack would;
     two runs one after the other in one process are not refused (the lock
     must not stay with the recorders' forked workers)."""
-    import subprocess
-    import sys
-
     out = tmp_path / "d"
     out.mkdir()
     live = out / "run.mcap.partial"
     live.write_bytes(b"\x89MCAP0\r\n")  # (a run's log as it starts)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjtrack.cli.common import claimed\n"
-         "with claimed(Path(sys.argv[1]), 'busy'): print('held', flush=True); time.sleep(60)", str(out)],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    with _held_elsewhere(out):
         rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
         assert_one_line_error(rc, err)
         assert "another mjtrack command is writing into this directory;" in err, err
@@ -975,9 +982,6 @@ def test_a_directory_another_run_writes_into_is_refused(tmp_path, capsys):
         assert_one_line_error(rc, err)
         assert "still writing" in err and live.read_bytes() == b"\x89MCAP0\r\n", err
         assert sorted(p.name for p in out.iterdir()) == ["run.mcap.partial"]
-    finally:
-        holder.kill()
-        holder.wait()
     live.unlink()  # (the holder gone, the directory is free again)
     rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
     assert rc == 0, err
@@ -1004,24 +1008,12 @@ def test_the_out_lock_is_the_directory_not_its_spelling(tmp_path, capsys, monkey
     live = out / "run.mcap.partial"
     live.write_bytes(b"\x89MCAP0\r\n")
     (tmp_path / "link.partial").symlink_to(live)
-    import subprocess
-    import sys
-
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjtrack.cli.common import claimed\n"
-         "with claimed(Path(sys.argv[1]), 'busy'): print('held', flush=True); time.sleep(60)", str(tmp_path / "alias")],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    with _held_elsewhere(tmp_path / "alias"):
         rc, _, err = run_cli(["run", EX1, "--duration", "1", "--plant", "kinematic", "--out", out], capsys)
         assert_one_line_error(rc, err)
         rc, _, err = run_cli(["recover", tmp_path / "link.partial"], capsys)
         assert_one_line_error(rc, err)
         assert "still writing" in err and live.exists(), err
-    finally:
-        holder.kill()
-        holder.wait()
 
     def no_locks(fd, how):
         raise OSError(errno.ENOLCK, "No locks available")
