@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["partial_path", "atomic_output", "atomic_write", "json_safe", "to_json"]
+__all__ = ["partial_path", "atomic_output", "atomic_outputs", "atomic_write", "json_safe", "to_json"]
 
 
 def partial_path(path: str | Path) -> Path:
@@ -29,25 +29,50 @@ def partial_path(path: str | Path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path, tmp: str | Path | None = None) -> Iterator[Path]:
-    """Yield the temporary path to write ``path`` through (``tmp``, default
-    :func:`partial_path`); on success rename it into place, on an exception
-    remove it (nothing half-written remains)."""
-    final = Path(path)
-    tmp = partial_path(final) if tmp is None else Path(tmp)
+def atomic_outputs(paths: list[Path], tmps: list[Path] | None = None) -> Iterator[list[Path]]:
+    """Yield the temporary paths to write ``paths`` through (``tmps``, default
+    each one's :func:`partial_path`); on success rename them all into place,
+    together at the end (several: with the stop signals held for the
+    microseconds the renames take, so a set is replaced whole or not at all);
+    on an exception remove them (nothing half-written remains). A write error
+    names the file meant, not its .partial, unless the .partial itself is what
+    is in the way (a directory of that name)."""
+    finals = [Path(p) for p in paths]
+    temps = [partial_path(f) for f in finals] if tmps is None else [Path(t) for t in tmps]
     try:
-        yield tmp
-        os.replace(tmp, final)
-    except OSError as e:  # (a full disk, a read-only directory): name the file meant, not its .partial,
-        # unless the .partial itself is what is in the way (a directory of that name)
-        where = tmp if tmp.is_dir() else final
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        yield temps
+        if len(finals) > 1:
+            from .sim.loop import stop_signals_held  # (a set's renames together; one rename is atomic already)
+
+            with stop_signals_held():
+                for tmp, final in zip(temps, finals):
+                    os.replace(tmp, final)
+        else:
+            for tmp, final in zip(temps, finals):
+                os.replace(tmp, final)
+    except OSError as e:  # (a full disk, a read-only directory)
+        # the file it hit: the one the error names, else the last one begun (they are written in turn)
+        named = [k for k, t in enumerate(temps) if str(t) == e.filename]
+        begun = [k for k, t in enumerate(temps) if t.exists()]
+        k = (named or begun or [0])[-1]
+        where = temps[k] if temps[k].is_dir() else finals[k]
+        for tmp in temps:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         raise OSError(e.errno, e.strerror or str(e), str(where)) from e
     except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        for tmp in temps:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         raise
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | Path, tmp: str | Path | None = None) -> Iterator[Path]:
+    """:func:`atomic_outputs` of one file: yield the temporary path to write
+    ``path`` through (``tmp``, default :func:`partial_path`)."""
+    with atomic_outputs([Path(path)], None if tmp is None else [Path(tmp)]) as (t,):
+        yield t
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> Path:

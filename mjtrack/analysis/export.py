@@ -8,13 +8,11 @@ directory gets ``provenance.json`` with the same beside its tables.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
-from ..files import partial_path
+from ..files import atomic_outputs
 from ..sim.results import RunData
 
 __all__ = ["export_tables", "TABLES"]
@@ -47,23 +45,17 @@ def provenance(run: RunData) -> dict[str, Any]:
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
     """uavs, target, team and links tables as CSV or Parquet (see the module doc
     for their provenance). The set replaces an earlier export's of the same
-    format whole: every
-    table is written to its ``.partial`` first and renamed into place with the
-    others at the end (an export stopped halfway left the new uavs and target
-    tables beside the old team and links tables and the old provenance)."""
-    from ..sim.loop import stop_signals_held
-
+    format whole (:func:`~mjtrack.files.atomic_outputs`: an export stopped
+    halfway left the new uavs and target tables beside the old team and links
+    tables and the old provenance)."""
     if fmt not in ("csv", "parquet"):
         raise ValueError(f"--format: {fmt!r}: choose csv or parquet")
     out.mkdir(parents=True, exist_ok=True)
     made = json.dumps(provenance(run), indent=2)
-    staged: dict[Path, Path] = {}  # final path: its .partial, written
-    final = out
-    try:
-        for table in TABLES:
+    paths = [out / f"{table}.{fmt}" for table in TABLES] + ([out / "provenance.json"] if fmt == "csv" else [])
+    with atomic_outputs(paths) as tmps:
+        for table, tmp in zip(TABLES, tmps):
             df = run.frame(table)
-            final = out / f"{table}.{fmt}"
-            tmp = staged[final] = partial_path(final)
             if fmt == "csv":
                 df.to_csv(tmp, index=False)
             else:
@@ -73,17 +65,5 @@ def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
                 t = pa.Table.from_pandas(df, preserve_index=False)
                 pq.write_table(t.replace_schema_metadata({**(t.schema.metadata or {}), b"mjtrack": made.encode()}), tmp)
         if fmt == "csv":
-            final = out / "provenance.json"
-            tmp = staged[final] = partial_path(final)
-            tmp.write_text(made + "\n")
-        with stop_signals_held():  # (the renames together: a signal is delivered after the microseconds they take)
-            for final, tmp in staged.items():
-                os.replace(tmp, final)
-    except BaseException as e:
-        for tmp in staged.values():
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-        if isinstance(e, OSError):  # (a full disk: named as the table meant, not its .partial)
-            raise OSError(e.errno, e.strerror or str(e), str(final)) from e
-        raise
-    return list(staged)
+            tmps[-1].write_text(made + "\n")
+    return paths

@@ -25,7 +25,6 @@ from .common import (
     fail,
     load,
     out_path,
-    prepare_out,
     progress_mode,
     video_options,
     warn,
@@ -97,11 +96,8 @@ def run(
     check_budget(
         s, plant, recording, out, allow_large, video=(opts.fps, opts.width, opts.height) if opts is not None else None
     )
-    with contextlib.ExitStack() as held:
-        if out is not None:
-            prepare_out(out)
-            busy = f"{out}: another mjtrack command is writing into this directory; wait for it or choose another --out"
-            held.enter_context(claimed(out, busy))
+    busy = f"{out}: another mjtrack command is writing into this directory; wait for it or choose another --out"
+    with claimed(out, busy) if out is not None else contextlib.nullcontext():  # (check_budget made out)
         _run_into(s, plant, out, mcap, rerun, opts, progress)
 
 

@@ -178,8 +178,8 @@ def summarize_guarantees(
         out |= {"guarantee_b_prime": bp, "guarantee_b_prime_after_10s": bp_late}
         if not math.isnan(bp):  # (NaN: no UAV was ever alive to feed an error back; the condition is not judged)
             out["guarantee_b_ok"] = bool(c.b > 2 * bp)
-        if not math.isnan(bp) and not c.b > 2 * bp:
-            reasons.append(f"b = {c.b:g} m/s^2 is not above 2 b' = {2 * bp:.3g} m/s^2 (b' the largest ||C eta_i||)")
+            if not out["guarantee_b_ok"]:
+                reasons.append(f"b = {c.b:g} m/s^2 is not above 2 b' = {2 * bp:.3g} m/s^2 (b' the largest ||C eta_i||)")
     out["guarantee_unsaturated"] = bool(saturated_fraction == 0)
     if saturated_fraction:
         reasons.append(

@@ -18,9 +18,9 @@ In MuJoCo 4.0 even so the parser's cost per element grew with the document
 twice as long took 4-5x as long to parse; since MuJoCo 4.1 appending an
 element is O(1), and 4.2's parse of 4096 UAVs took 0.30 against 1.97 s).
 Compiling is still faster than linear in both: ``mj_setConst`` works
-through every body's dense Jacobian over all nv
-DOFs (0.64 s of a 1024-UAV compile, 3.1 s of a 4096-UAV one, measured
-alone). So the plant's model leaves out what only drawing needs
+through every body's dense Jacobian over all nv DOFs (0.64 s of a 1024-UAV
+compile, 3.1 s of a 4096-UAV one, measured alone). So the plant's model
+leaves out what only drawing needs
 (``build_scene(..., visuals=False)``); the full model, what renderers and
 ``model.xml`` get, is composed as text on demand (:meth:`Scene.to_xml`) and
 parsed only by whoever draws it.
