@@ -13,19 +13,48 @@ import contextlib
 import json
 import math
 import os
+import signal
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["partial_path", "atomic_output", "atomic_outputs", "atomic_write", "json_safe", "to_json"]
+__all__ = [
+    "partial_path",
+    "atomic_output",
+    "atomic_outputs",
+    "atomic_write",
+    "json_safe",
+    "to_json",
+    "STOP_SIGNALS",
+    "stop_signals_held",
+]
+
+#: The signals a run stops on between ticks (see :func:`mjtrack.sim.loop.deferred_stop_signals`).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def partial_path(path: str | Path) -> Path:
     """Where ``path`` is written before it is complete: ``NAME.partial``."""
     p = Path(path)
     return p.with_name(p.name + ".partial")
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Hold :data:`STOP_SIGNALS` back while the block runs (they are delivered
+    after it), where the main thread can; elsewhere nothing (a block that must
+    not be cut short, such as stopping a sweep's workers)."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager
@@ -41,9 +70,7 @@ def atomic_outputs(paths: list[Path], tmps: list[Path] | None = None) -> Iterato
     temps = [partial_path(f) for f in finals] if tmps is None else [Path(t) for t in tmps]
     try:
         yield temps
-        if len(finals) > 1:
-            from .sim.loop import stop_signals_held  # (a set's renames together; one rename is atomic already)
-
+        if len(finals) > 1:  # (a set's renames together; one rename is atomic already)
             with stop_signals_held():
                 for tmp, final in zip(temps, finals):
                     os.replace(tmp, final)

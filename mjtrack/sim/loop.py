@@ -48,6 +48,7 @@ from ..core.motion import TargetAccelSampler, cv_matrices
 from ..core.network import Connectivity, Graph, proximity_graph
 from ..core.safety import SafetyFilter
 from ..core.sensing import Detector, PositionSensor
+from ..files import STOP_SIGNALS, stop_signals_held
 from .plants import Plant, PlantState, make_plant
 from .provenance import versions
 from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
@@ -560,10 +561,6 @@ class NonFiniteState(FloatingPointError):
     """A run's state became NaN or infinite; the message says when and where."""
 
 
-#: The signals a run stops on between ticks.
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
 def ignore_stop_signals() -> None:
     """In a worker process of a run or a sweep (a recorder, a renderer, a
     sweep's pool worker): ignore :data:`STOP_SIGNALS`. The parent decides when
@@ -578,21 +575,6 @@ def ignore_stop_signals() -> None:
     see to it); a recorder whose parent has gone notices by itself."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
-
-
-@contextlib.contextmanager
-def stop_signals_held() -> Iterator[None]:
-    """Hold :data:`STOP_SIGNALS` back while the block runs (they are delivered
-    after it), where the main thread can; elsewhere nothing (a block that must
-    not be cut short, such as stopping a sweep's workers)."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager
