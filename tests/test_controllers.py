@@ -14,8 +14,9 @@ from mjtrack.core import reference
 from mjtrack.core.control import PotentialController, phi_a
 from mjtrack.core.guarantees import PotentialParams, energy, energy_bound
 from mjtrack.core.network import LinkSet, proximity_graph
-from mjtrack.core.safety import SafetyFilter
+from mjtrack.core.safety import BarrierFilter, LookaheadFilter
 
+LAYERS = ["lookahead", "cbf"]  # control.safety's filters
 PRM = PotentialParams(r=50.0, r_a=120.0, r_c=250.0, R=350.0, eps=0.1, alpha1=20.0, alpha2=20.0, c1=0.04, c2=0.4)
 
 
@@ -156,7 +157,8 @@ def test_flocking_is_permutation_equivariant(seed, n):
 
 def test_keys_the_chosen_methods_do_not_use_are_warned_of():
     """flocking has no attraction; without the safety layer its horizon and margin do
-    nothing. Changed from their defaults they warn (once each); defaults stay quiet."""
+    nothing, and the look-ahead has no barrier rate. Changed from their defaults they
+    warn (once each); defaults stay quiet."""
     import warnings
 
     from mjtrack.sim.scenario import SettingWarning
@@ -169,22 +171,32 @@ def test_keys_the_chosen_methods_do_not_use_are_warned_of():
         mjtrack.Simulation(s, "kinematic")
     said = sorted(str(w.message).split(": ")[1] for w in got if isinstance(w.message, SettingWarning))
     assert said == ["control.attraction_gain_mps2", "control.safety_horizon_s"], said
+    with pytest.warns(
+        SettingWarning, match="control.safety_gamma_per_s: has no effect with control.safety = .lookahead"
+    ):
+        mjtrack.Simulation(
+            base.with_overrides({"control.safety": "lookahead", "control.safety_gamma_per_s": 1.0}), "kinematic"
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("error", SettingWarning)
         mjtrack.Simulation(base.with_overrides({"control.method": "flocking"}), "kinematic")
+        for layer in LAYERS:
+            mjtrack.Simulation(
+                base.with_overrides({"control.safety": layer, "control.safety_margin_m": 5.0}), "kinematic"
+            )
         mjtrack.Simulation(
-            base.with_overrides({"control.safety": "lookahead", "control.safety_margin_m": 5.0}), "kinematic"
+            base.with_overrides({"control.safety": "cbf", "control.safety_gamma_per_s": 1.0}), "kinematic"
         )
 
 
 # -- the safety layer -------------------------------------------------------------------------------------
-def _filter():
-    return SafetyFilter(
-        r=50.0, R=350.0, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), speed_limits=(20.0, 30.0)
-    )
+def _filter(kind="lookahead"):
+    limits = dict(r=50.0, R=350.0, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), speed_limits=(20.0, 30.0))
+    return LookaheadFilter(**limits) if kind == "lookahead" else BarrierFilter(**limits, period_s=0.1)
 
 
-def test_the_filter_is_silent_when_no_barrier_is_active(rng):
+@pytest.mark.parametrize("kind", LAYERS)
+def test_the_filter_is_silent_when_no_barrier_is_active(rng, kind):
     n = 9
     q = np.stack(np.meshgrid(np.arange(3), np.arange(3)), -1).reshape(-1, 2) * 200.0
     theta = np.zeros(n)  # all flying east together: no pair closes in 4 s, no link stretches
@@ -194,20 +206,25 @@ def test_the_filter_is_silent_when_no_barrier_is_active(rng):
     ctl = _controller(q)
     g = proximity_graph(q, 350.0)
     cmd = ctl(q, p, speed, theta, x_hat, g)
-    out, active = _filter()(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
+    out, active = _filter(kind)(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
     assert not active.any()
     assert out.a is cmd.a and out.w is cmd.w  # the very same arrays
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 30), spread=st.sampled_from([150.0, 400.0, 1500.0]))
-def test_the_filter_never_leaves_the_input_limits(seed, n, spread):
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 30),
+    spread=st.sampled_from([150.0, 400.0, 1500.0]),
+    kind=st.sampled_from(LAYERS),
+)
+def test_the_filter_never_leaves_the_input_limits(seed, n, spread, kind):
     rng = np.random.default_rng(seed)
     q0, q, p, speed, theta, x_hat = random_team(rng, n, spread)
     ctl = _controller(q0)
     g = proximity_graph(q, 350.0)
     cmd = ctl(q, p, speed, theta, x_hat, g)
-    out, active = _filter()(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
+    out, active = _filter(kind)(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
     assert np.all((out.a >= -5.0) & (out.a <= 5.0) & (out.w >= -0.3) & (out.w <= 0.3))
     np.testing.assert_array_equal(out.a[~active], cmd.a[~active])
     np.testing.assert_array_equal(out.w[~active], cmd.w[~active])
@@ -225,7 +242,67 @@ def test_the_filter_turns_two_head_on_uavs_apart():
     assert active.all() and np.abs(out.w).min() > 0.1  # both turn
 
 
-def test_the_filter_predicts_ground_paths_in_a_wind():
+def _closest_approach(d, dv, H, samples=200_001):
+    """min over t in [0, H] of |d + t dv| by dense sampling: not the closed form."""
+    t = np.linspace(0.0, H, samples)[:, None]
+    return np.hypot(*(d + t * dv).T).min()
+
+
+def test_the_barrier_half_plane_is_the_derivative_of_the_closest_approach(rng):
+    """BarrierFilter's row n . u_a <= bound is h' + gamma h >= 0 with h' the rate
+    of change of the closest approach (r barrier) and of the link's length H_R
+    ahead (R barrier) when UAV a accelerates by u and b flies straight: checked
+    against a finite difference of both distances, computed here by dense
+    sampling and by hand, over random pairs."""
+    f = _filter("cbf")
+    checked = {0: 0, 1: 0}
+    for _ in range(60):
+        q = np.array([[0.0, 0.0], rng.uniform(-300, 300, 2)])
+        p = rng.uniform(-30, 30, (2, 2))
+        g = proximity_graph(q, 350.0)
+        if not g.n_links:
+            continue
+        link, nx, ny, bound = f.barriers(g, p, np.ones(1, bool))
+        n_r = f.barriers(g, p, np.zeros(1, bool))[0].size  # the r rows come first
+        d, dv = q[1] - q[0], p[1] - p[0]
+        for k in range(link.size):
+            r_row = k < n_r
+            n_ = np.array([nx[k], ny[k]])
+            u = rng.uniform(-5, 5, 2)
+            eps = 1e-4  # a's velocity changes by u eps: the pair's relative velocity by -u eps
+            if r_row:
+                h = lambda dv_: _closest_approach(d + eps * dv_, dv_, 4.0) - 60.0
+                h0 = _closest_approach(d, dv, 4.0) - 60.0
+                lever = min(-(d @ dv) / (dv @ dv), 4.0)  # t*, clipped to the horizon
+            else:
+                h = lambda dv_: 340.0 - np.hypot(*(d + eps * dv_ + 1.0 * dv_))
+                h0 = 340.0 - np.hypot(*(d + dv))
+                lever = 1.0
+            rate = (h(dv - u * eps) - h0) / eps  # h' under u
+            assert rate == pytest.approx(n_ @ dv - lever * (n_ @ u), abs=2e-2 * (1 + abs(rate)))
+            assert bound[k] == pytest.approx((n_ @ dv + 0.5 * h0) / lever, rel=1e-6, abs=1e-6)
+            checked[0 if r_row else 1] += 1
+    assert checked[0] > 5 and checked[1] > 5, checked
+
+
+def test_the_barrier_turns_two_nearly_head_on_uavs_apart():
+    """Closing at 50 m/s, 5 m off each other's line, 150 m apart: the straight
+    lines pass 5 m apart in 3 s. Both turn, each away from the other (the
+    half-plane's normal is across the line: turning is what clears it)."""
+    q = np.array([[0.0, 0.0], [150.0, 5.0]])
+    theta = np.array([0.0, np.pi])
+    speed = np.full(2, 25.0)
+    p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+    g = proximity_graph(q, 350.0)
+    cmd = _controller(q, b=0.0)(q, p, speed, theta, np.tile([75.0, 2.5, 0.0, 0.0], (2, 1)), g)
+    cmd = cmd._replace(a=np.zeros(2), w=np.zeros(2))
+    out, active = _filter("cbf")(q, p, speed, theta, cmd, g, np.ones(1, bool))
+    assert active.all()
+    assert out.w[0] < -0.05 and out.w[1] < -0.05  # UAV 0 (below, flying +x) turns right; UAV 1 (flying -x) too
+
+
+@pytest.mark.parametrize("kind", LAYERS)
+def test_the_filter_predicts_ground_paths_in_a_wind(kind):
     """Speed and heading are air-relative in a wind, the neighbours' p over the
     ground: each UAV's own path drifts with the air. Two UAVs in trail 80 m
     apart at the same airspeed and heading in a 10 m/s tailwind keep their
@@ -241,24 +318,25 @@ def test_the_filter_predicts_ground_paths_in_a_wind():
         p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1) + wind
         cmd = ctl(q, p, speed, theta, x_hat, g)
         cmd = cmd._replace(a=np.zeros(2), w=np.zeros(2))  # (hold speed and heading: the barrier alone decides)
-        out, active = _filter()(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
+        out, active = _filter(kind)(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
         assert active.tolist() == acts, speed
         if acts[0]:
             assert out.a[0] < 0.0 or abs(out.w[0]) > 0.0  # the one behind slows or turns away
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("kind", LAYERS)
 @pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
-def test_the_safety_layer_keeps_r_on_the_16_uav_grid(plant):
+def test_the_safety_layer_keeps_r_on_the_16_uav_grid(plant, kind):
     """scenarios/grid16.toml: the paper's controller alone brings pairs within r;
-    with the look-ahead filter at least 19 of 20 seeds keep every pair above r."""
+    with either safety filter at least 19 of 20 seeds keep every pair above r."""
     from mjtrack.experiments.sweep import run_seed
 
     s = mjtrack.load_scenario(ROOT / "scenarios" / "grid16.toml")
     bare = mjtrack.run(s, plant=plant).summary
     assert not bare["safety_distance_kept"]
     kept = [
-        mjtrack.run(s.with_overrides({"control.safety": "lookahead"}), plant=plant, seed=run_seed(1, i)).summary[
+        mjtrack.run(s.with_overrides({"control.safety": kind}), plant=plant, seed=run_seed(1, i)).summary[
             "safety_distance_kept"
         ]
         for i in range(20)

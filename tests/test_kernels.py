@@ -17,7 +17,7 @@ from mjtrack.core.network import (
     link_sum,
     proximity_graph,
 )
-from mjtrack.core.safety import SafetyFilter
+from mjtrack.core.safety import BarrierFilter, LookaheadFilter
 
 R = 350.0
 N_SIZES = [2, DENSE_MAX_N, DENSE_MAX_N + 1, 150]
@@ -302,26 +302,31 @@ def test_team_metrics_of_a_large_team_equal_the_numpy_path(rng, monkeypatch):
         np.testing.assert_allclose(a, b, rtol=1e-9)
 
 
-def _safety_filter():
-    return SafetyFilter(r=50.0, R=R, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), speed_limits=(20.0, 30.0))
+def _safety_filter(kind):
+    limits = dict(r=50.0, R=R, accel_limits=(-5.0, 5.0), turn_rate_limits=(-0.3, 0.3), speed_limits=(20.0, 30.0))
+    return LookaheadFilter(**limits) if kind == "lookahead" else BarrierFilter(**limits, period_s=0.1)
 
 
+@pytest.mark.parametrize("kind", ["lookahead", "cbf"])
 @pytest.mark.parametrize("n", N_SIZES)
-def test_compiled_safety_filter_equals_numpy(rng, n):
-    """The look-ahead filter's kernel against its numpy path, bit for bit: random
-    teams (some UAVs filtered), none linked (silent), all within 100 m (every
+def test_compiled_safety_filter_equals_numpy(rng, n, kind):
+    """Each filter's kernel against its numpy path, bit for bit: random teams
+    (some UAVs filtered), none linked (silent), all within 100 m (every
     barrier at risk, few commands that clear), neighbours exactly R apart; in
-    a wind (ground and air velocities differ); and nominal commands that are
-    candidates (exact ties)."""
-    saf = _safety_filter()
+    a wind (ground and air velocities differ); nominal commands that are
+    candidates (exact ties); and UAVs at their speed limits (the barrier
+    filter's clipped acceleration)."""
+    saf = _safety_filter(kind)
     seen = set()
     for name, q in _layouts(rng, n):
-        for rep in range(3):
+        for rep in range(4):
             q0 = q + rng.normal(0, 40, q.shape)
             ctl = _controller(q0, "paper")
             g = proximity_graph(q, R)
             theta = rng.uniform(-np.pi, np.pi, n)
             speed = rng.uniform(20.0, 30.0, n)
+            if rep == 3:  # at a speed limit, or just past it (a servo's overshoot)
+                speed = rng.choice([20.0, 30.0, 19.9, 30.1, 25.0], n)
             p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
             if rep == 1:  # in a wind: air-relative speed and heading, ground velocity p (a drift in each path)
                 p = p + rng.normal(0, 5, 2) + rng.normal(0, 0.5, (n, 2))

@@ -87,6 +87,14 @@ BAD = {
         GOOD.replace("[control]\n", '[control]\nsafety = "lookahead"\nsafety_margin_m = 150.0\n'),
         "control.safety_margin_m: must be below (R - r) / 2 = 150 m",
     ),
+    "barrier safety margin that crosses the barriers": (
+        GOOD.replace("[control]\n", '[control]\nsafety = "cbf"\nsafety_margin_m = 150.0\n'),
+        "control.safety_margin_m: must be below (R - r) / 2 = 150 m",
+    ),
+    "barrier rate of zero": (
+        GOOD.replace("[control]\n", '[control]\nsafety = "cbf"\nsafety_gamma_per_s = 0.0\n'),
+        "control.safety_gamma_per_s",
+    ),
     "safety horizon between samples": (
         GOOD.replace("[control]\n", '[control]\nsafety = "lookahead"\nsafety_horizon_s = 0.74\n'),
         "control.safety_horizon_s: must be a multiple of the filter's 0.5 s sample step",

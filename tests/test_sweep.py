@@ -352,13 +352,13 @@ def test_a_variants_key_that_the_grid_sets_is_refused(tmp_path, capsys):
     # one that every variant replaces is refused
     sw = Sweep.from_recipe(s, grid=[("uavs.grid.count", [4])], sets=["control.safety=lookahead"])
     over = {name: o for (name, _), o in zip(sw.points, sw.overrides)}
-    assert sw.sets == {"control.safety": "lookahead"} and over["paper + safety"]["control.safety"] == "lookahead"
+    assert sw.sets == {"control.safety": "lookahead"} and over["paper + lookahead"]["control.safety"] == "lookahead"
     assert {sp.variant: sp.overrides.get("control.safety") for sp in sw.specs()} == {
-        "paper": "lookahead", "flocking": "lookahead", "paper + safety": "lookahead"
+        "paper": "lookahead", "flocking": "lookahead", "paper + lookahead": "lookahead", "paper + cbf": "cbf"
     }  # fmt: skip
     sw2 = Sweep.from_recipe(s, grid=[("uavs.grid.count", [4])], sets=["control.method=paper"])
     assert {sp.variant: sp.overrides["control.method"] for sp in sw2.specs()} == {
-        "paper": "paper", "flocking": "flocking", "paper + safety": "paper"
+        "paper": "paper", "flocking": "flocking", "paper + lookahead": "paper", "paper + cbf": "paper"
     }  # fmt: skip
     with pytest.raises(ScenarioError, match="control.b: every variant of the sweep sets it"):
         Sweep(s, 1, [], variants=[("a", {"control.b": 1.0}), ("b", {"control.b": 2.0})], sets=["control.b=3"])
@@ -421,7 +421,7 @@ def test_a_bad_recipe_is_one_line(tmp_path, capsys):
     assert "sweep.variants" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name,runs", [("grid16", 160), ("team_size_grid", 600), ("team_size_random", 600)])
+@pytest.mark.parametrize("name,runs", [("grid16", 240), ("team_size_grid", 800), ("team_size_random", 800)])
 def test_shipped_recipes_are_valid_sweeps(name, runs):
     from conftest import ROOT
 

@@ -7,10 +7,12 @@ over L-long temporaries (``take``, ``hypot``, a mask, a ``bincount`` per
 column), so a tick costs tens of passes over memory. Here every quantity is
 one loop over the links that reads each link once and accumulates into the
 agents' rows: near the memory-bandwidth floor (measured in ``python -m
-mjtrack.bench --only 12``). The safety filter's look-ahead
-(:func:`lookahead_filter`) is one pass per UAV instead: its at-risk links
-against its nominal command and, where that breaks a barrier, against the
-candidate commands, by branch and bound (``--only 11``). lambda_2
+mjtrack.bench --only 12``). The safety filters (``--only 11``) are one
+pass per UAV instead: the look-ahead's (:func:`lookahead_filter`) its
+at-risk links against its nominal command and, where that breaks a barrier,
+against the candidate commands, by branch and bound; the barrier's
+(:func:`barrier_filter`) after one pass over the links for their
+half-planes, its rows against every candidate at once. lambda_2
 (:func:`fiedler`) is a compiled LOBPCG: scipy's spends 0.3 ms of Python an
 iteration, several times the iteration's arithmetic at N = 1024.
 
@@ -51,6 +53,7 @@ __all__ = [
     "kcf_local_update",
     "nees",
     "lookahead_filter",
+    "barrier_filter",
     "link_exchange",
     "message_disagreement",
     "MessagePass",
@@ -64,6 +67,14 @@ _EVERY = np.empty(0, np.bool_)  # (no mask: every agent)
 
 def _jit(f: F) -> F:
     return cast(F, numba.njit(cache=True, nogil=True)(f))
+
+
+def _jit_ieee(f: F) -> F:
+    """:func:`_jit` with IEEE division (``error_model="numpy"``: x / 0 is inf or
+    nan, not ZeroDivisionError). Python's check of every divisor is a branch
+    that keeps a loop from vectorising; a kernel compiled so divides only by
+    what cannot be zero."""
+    return cast(F, numba.njit(cache=True, nogil=True, error_model="numpy")(f))
 
 
 @_jit
@@ -683,7 +694,7 @@ def _own_path(
     v_hi: float, dx: float, dy: float, zx: np.ndarray, zy: np.ndarray,
 ) -> None:  # fmt: skip
     """One UAV's predicted positions under a constant (a, w) into zx, zy (S,), m:
-    :meth:`.SafetyFilter._own_paths` operation for operation (the same rounding).
+    :meth:`.LookaheadFilter._own_paths` operation for operation (the same rounding).
     (x, y, v): its position and speed now; (ct, st): cos and sin of its
     heading; (ch, sh): of half a step's turn, w dt / 2; (dx, dy): its drift."""
     h = 0.5 * dt
@@ -706,7 +717,7 @@ def _shortfall(
 ) -> float:  # fmt: skip
     """The largest barrier shortfall (m) of one UAV-side link over the samples:
     own path (zx, zy) (S,) against the neighbour's straight line, row k of
-    (ox, oy) (N, S); :meth:`.SafetyFilter._violation` for one entry."""
+    (ox, oy) (N, S); :meth:`.LookaheadFilter._violation` for one entry."""
     ex, ey = zx[0] - ox[j, 0], zy[0] - oy[j, 0]
     closest = far2 = ex * ex + ey * ey
     for s in range(1, zx.size):
@@ -738,7 +749,7 @@ def _lookahead(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
     n, L = q.shape[0], ga.size
     n_a, n_w = a_set.size, w_set.size
-    C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), SafetyFilter.cand_a and cand_w
+    C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), LookaheadFilter.cand_a and cand_w
     # 1. the screen, one pass over the links; the at-risk ones listed in link order
     keep = np.empty(L, np.int64)
     # the stretch test on squares (see _sqrt_exceeds): beyond stretch2hi surely, below stretch2lo surely not
@@ -818,7 +829,7 @@ def _lookahead(
             continue
         ct, st = math.cos(theta[i]), math.sin(theta[i])
         ch, sh = math.cos(h * cmd_w[i]), math.sin(h * cmd_w[i])
-        # its drift, ground minus air velocity (SafetyFilter.drift's operations), only where a link is at risk
+        # its drift, ground minus air velocity (LookaheadFilter.drift's operations), only where a link is at risk
         dx, dy = p[i, 0] - speed[i] * ct, p[i, 1] - speed[i] * st
         _own_path(q[i, 0], q[i, 1], speed[i], ct, st, cmd_a[i], ch, sh, dt, v_lo, v_hi, dx, dy, zx, zy)
         bad = 0.0
@@ -950,7 +961,7 @@ def lookahead_filter(
     close2: float,
     stretch: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """The look-ahead barrier filter (:class:`.SafetyFilter`) in one pass per
+    """The look-ahead barrier filter (:class:`.LookaheadFilter`) in one pass per
     UAV: the screen over the links (a, b), then each UAV's at-risk links
     against its nominal command and, where that breaks a barrier, against the
     candidates, every a of a_set with every w of w_set (in that order, a
@@ -1249,6 +1260,191 @@ def link_exchange(
                 ring[blk, slot * n + u, col] = payload[u, 4 * blk + col]
     ages, ij, x, scatter, c0, c1 = _select(a, b, state[2], ring, policy, fp[4], ip)
     return delivered, ages, ij, x, scatter, ukey, state, c0, c1
+
+
+@_jit_ieee
+def _barrier(
+    p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
+    ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, initial: np.ndarray, cand_a: np.ndarray, cand_w: np.ndarray,
+    lim: np.ndarray, fp: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
+    a_lo, a_hi, w_lo, w_hi, v_lo, v_hi = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5]
+    scale_a, scale_w, weight, r_safe, R_safe, T, H, H_link, gamma, u_max = (
+        fp[0],
+        fp[1],
+        fp[2],
+        fp[3],
+        fp[4],
+        fp[5],
+        fp[6],
+        fp[7],
+        fp[8],
+        fp[9],
+    )
+    n, L = p.shape[0], ga.size
+    # 1. the half-planes (*) of every link from its agent a (BarrierFilter.barriers, operation for operation):
+    # one pass without branches (it vectorises: a data-dependent branch a link cost more than its arithmetic),
+    # then the rows that some command could break listed, the r rows in link order, then the R rows
+    rel = np.empty((4, L))  # q_ab and p_ab, x and y: gathered first, so that the arithmetic below reads contiguous rows
+    for e in range(L):
+        i, j = ga[e], gb[e]
+        rel[0, e], rel[1, e], rel[2, e], rel[3, e] = dq[e, 0], dq[e, 1], p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+    dqx, dqy, dvx, dvy = rel[0], rel[1], rel[2], rel[3]
+    half = np.empty((6, L))  # r: nx, ny, bound; R: nx, ny, bound
+    ok = np.empty((2, L), np.bool_)
+    for e in range(L):
+        vv = max(dvx[e] * dvx[e] + dvy[e] * dvy[e], 1e-12)
+        t_star = -(dqx[e] * dvx[e] + dqy[e] * dvy[e]) / vv
+        t_star = min(t_star if t_star > 0.0 else 0.0, H)
+        cx, cy = dqx[e] + t_star * dvx[e], dqy[e] + t_star * dvy[e]
+        c = math.sqrt(cx * cx + cy * cy)
+        r_row = (t_star > 0.0) & (c > 0.0)
+        c_, lever = (c if r_row else 1.0), (t_star if r_row else 1.0)
+        nx, ny = cx / c_, cy / c_
+        bound = ((nx * dvx[e] + ny * dvy[e]) + gamma * (c - r_safe)) / lever
+        half[0, e], half[1, e], half[2, e] = nx, ny, bound
+        ok[0, e] = r_row & (bound < u_max)
+        fx, fy = dqx[e] + H_link * dvx[e], dqy[e] + H_link * dvy[e]
+        f = math.sqrt(fx * fx + fy * fy)
+        R_row = initial[e] & (f > 0.0)
+        f_ = f if R_row else 1.0
+        nx, ny = -fx / f_, -fy / f_
+        bound = ((nx * dvx[e] + ny * dvy[e]) + gamma * (R_safe - f)) / H_link
+        half[3, e], half[4, e], half[5, e] = nx, ny, bound
+        ok[1, e] = R_row & (bound < u_max)
+    r_link, R_link = np.empty(L, np.int64), np.empty(L, np.int64)
+    rows = np.empty((2, L, 3))  # (r / R, row, (nx, ny, bound))
+    Kr = KR = 0
+    for e in range(L):  # (branch-free: each entry written at the next free row, which advances if it is kept)
+        r_link[Kr], rows[0, Kr, 0], rows[0, Kr, 1], rows[0, Kr, 2] = e, half[0, e], half[1, e], half[2, e]
+        Kr += ok[0, e]
+        R_link[KR], rows[1, KR, 0], rows[1, KR, 1], rows[1, KR, 2] = e, half[3, e], half[4, e], half[5, e]
+        KR += ok[1, e]
+    a_out, w_out = cmd_a.copy(), cmd_w.copy()
+    active = np.zeros(n, np.bool_)
+    K = Kr + KR
+    if K == 0:
+        return a_out, w_out, active, False
+    # 2. each UAV's rows in the numpy path's order: all rows from end a (n), then all from end b (-n)
+    deg = np.zeros(n + 1, np.int64)
+    for k in range(K):
+        e = r_link[k] if k < Kr else R_link[k - Kr]
+        deg[ga[e] + 1] += 1
+        deg[gb[e] + 1] += 1
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    fill = deg[:n].copy()
+    own = np.empty((2 * K, 3))  # (nx, ny, bound) of each UAV's rows, grouped by UAV
+    for end in range(2):
+        sign = 1.0 if end == 0 else -1.0
+        for k in range(K):
+            kind, r = (0, k) if k < Kr else (1, k - Kr)
+            e = r_link[r] if kind == 0 else R_link[r]
+            i = ga[e] if end == 0 else gb[e]
+            own[fill[i], 0], own[fill[i], 1] = sign * rows[kind, r, 0], sign * rows[kind, r, 1]
+            own[fill[i], 2] = rows[kind, r, 2]
+            fill[i] += 1
+    C = cand_a.size + 1  # the projection, then the candidates of CommandSet
+    ca, cw, total, cux, cuy = np.empty(C), np.empty(C), np.empty(C), np.empty(C), np.empty(C)
+    sa2, sw2 = scale_a * scale_a, scale_w * scale_w
+    any_bad = False
+    # 3. per UAV with a row: its nominal command, then (if that breaks a row) the projection and the candidates
+    for i in range(n):
+        lo, hi = deg[i], deg[i + 1]
+        if hi == lo:
+            continue
+        ct, st, v = math.cos(theta[i]), math.sin(theta[i]), speed[i]
+        a_min, a_max = (v_lo - v) / T, (v_hi - v) / T  # (BarrierFilter.accelerations: the speed clip)
+        a_eff = min(max(cmd_a[i], a_min), a_max)
+        vw = v * cmd_w[i]
+        ux, uy = a_eff * ct - vw * st, a_eff * st + vw * ct
+        bad, worst, k_worst = 0.0, -1.0, lo
+        for k in range(lo, hi):
+            sh = max((own[k, 0] * ux + own[k, 1] * uy) - own[k, 2], 0.0)
+            bad += sh
+            if sh > worst:
+                worst, k_worst = sh, k
+        if not bad > 0.0:
+            continue
+        any_bad = True
+        nx, ny = own[k_worst, 0], own[k_worst, 1]
+        ka = nx * ct + ny * st
+        kw = v * (ny * ct - nx * st)
+        den = ka * ka * sa2 + kw * kw * sw2
+        excess = max((ka * cmd_a[i] + kw * cmd_w[i]) - own[k_worst, 2], 0.0)
+        step = excess / den if den > 0.0 else 0.0
+        ca[0] = min(max(cmd_a[i] - step * ka * sa2, a_lo), a_hi)
+        cw[0] = min(max(cmd_w[i] - step * kw * sw2, w_lo), w_hi)
+        ca[1:], cw[1:] = cand_a, cand_w
+        for c in range(C):  # each candidate's acceleration
+            a_eff = min(max(ca[c], a_min), a_max)
+            vw = v * cw[c]
+            cux[c], cuy[c] = a_eff * ct - vw * st, a_eff * st + vw * ct
+            total[c] = 0.0
+        for k in range(lo, hi):  # the rows in order, every candidate at once (SIMD lanes: the sums stay in row order)
+            nx, ny, bound = own[k, 0], own[k, 1], own[k, 2]
+            for c in range(C):
+                total[c] += max((nx * cux[c] + ny * cuy[c]) - bound, 0.0)
+        best, best_score = 0, math.inf
+        for c in range(C):
+            score = total[c] * weight + (abs(ca[c] - cmd_a[i]) / scale_a + abs(cw[c] - cmd_w[i]) / scale_w)
+            if score < best_score:  # (strict: the first on ties, as argmin)
+                best, best_score = c, score
+        if total[best] < bad:
+            a_out[i], w_out[i] = ca[best], cw[best]
+            active[i] = True
+    return a_out, w_out, active, any_bad
+
+
+def barrier_filter(
+    p: np.ndarray,
+    speed: np.ndarray,
+    theta: np.ndarray,
+    cmd_a: np.ndarray,
+    cmd_w: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    dq: np.ndarray,
+    initial: np.ndarray,
+    *,
+    cand_a: np.ndarray,
+    cand_w: np.ndarray,
+    limits: tuple[float, float, float, float, float, float],
+    scale: tuple[float, float],
+    weight: float,
+    r_safe: float,
+    R_safe: float,
+    period: float,
+    H: float,
+    H_link: float,
+    gamma: float,
+    u_max: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The closed-form barrier filter (:class:`.BarrierFilter`): one pass over
+    the links (a, b) for their half-planes, then one per UAV with a row.
+
+    p: (N, 2) ground velocities, m/s; speed, theta: (N,) airspeed and heading,
+    m/s and rad; cmd_a, cmd_w: (N,) the nominal command, m/s^2 and rad/s; dq
+    (L, 2): q_b - q_a, m; initial: (L,) bool, the links of G_0; cand_a,
+    cand_w: (C,) the candidates; limits: (a_min, a_max, w_min, w_max,
+    p_v,min, p_v,max); scale: the spans of a and w that weigh the distance
+    from nominal; weight: of the summed shortfall against it; r_safe,
+    R_safe: r + margin and R - margin, m; period: the command period, s; H,
+    H_link: the horizons of the r and R barriers, s; gamma: 1/s; u_max: the
+    screen's bound, m/s^2. Returns the filtered a, w (N,) (copies), where the
+    filter changed them (N,) bool, and whether any UAV's nominal command broke
+    a half-plane. Equal, bit for bit, to the numpy path.
+    """
+    f64 = np.float64
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _barrier(
+        np.ascontiguousarray(p, dtype=f64), np.ascontiguousarray(speed, dtype=f64),
+        np.ascontiguousarray(theta, dtype=f64), np.ascontiguousarray(cmd_a, dtype=f64),
+        np.ascontiguousarray(cmd_w, dtype=f64), a, b, np.ascontiguousarray(dq, dtype=f64),
+        np.ascontiguousarray(initial, dtype=np.bool_), np.ascontiguousarray(cand_a, dtype=f64),
+        np.ascontiguousarray(cand_w, dtype=f64), np.array(limits, dtype=f64),
+        np.array((*scale, weight, r_safe, R_safe, period, H, H_link, gamma, u_max), dtype=f64),
+    )  # fmt: skip
+    return out
 
 
 # --- lambda_2: LOBPCG on the graph Laplacian (Connectivity's warm start) -----------------------

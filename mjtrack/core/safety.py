@@ -1,35 +1,30 @@
-"""A safety layer for the controllers: a filter on the commanded (a_i, w_i).
+"""Safety layers for the controllers: filters on the commanded (a_i, w_i).
 
 Fixed-wing UAVs cannot stop (p_v >= p_v,min) and turn at most w_max, so
 keeping two of them apart takes seconds of look-ahead, not one tick: a
 one-step control-barrier condition on the distance has relative degree two
 in (a, w) and is not enough when the closing speed is 60 m/s and the turn
-radius 70-100 m. This filter is a sampled-data, look-ahead barrier, local
-and vectorised over UAVs:
+radius 70-100 m. Both filters here look ahead, are local (a UAV uses its
+neighbours' positions and ground velocities only) and vectorised over UAVs,
+and pick, where the nominal command breaks a barrier, from candidate
+commands spanning the limits (:class:`CommandSet`, the same rule in both):
 
-1. Each UAV i predicts its own motion over ``horizon_s`` under a command held
-   constant (the unicycle of Eq. (10), speed clipped to its limits, flown
-   through the air and carried by it: plus its drift p_i - p_v,i (cos theta_i,
-   sin theta_i), the wind as its ground and air velocities give it) and each
-   neighbour j's as a straight line at its current ground velocity p_j (what
-   j broadcasts; j's own filter reacts too). The barrier for a pair is its
-   predicted distance staying above ``r + margin_m`` at every sample, and for
-   a link of G_0 below ``R - margin_m``.
-2. If the nominal command (the controller's, within the input limits) keeps
-   every barrier, it is used unchanged (bit-identical: the filter is silent).
-3. Otherwise UAV i picks, among a fixed set of commands spanning its limits
-   (every a in {a_min, 0, a_max} with every w in {w_min, w_min/2, 0, w_max/2,
-   w_max}), the one with the smallest predicted violation (summed over its
-   neighbours, the largest shortfall in metres of each), ties going to the one
-   nearest the nominal command.
+- :class:`LookaheadFilter` (``control.safety = "lookahead"``): a sampled-data
+  barrier. It flies each candidate through the unicycle of Eq. (10) over the
+  horizon and checks the predicted distances at every sample.
+- :class:`BarrierFilter` (``control.safety = "cbf"``): a closed-form control
+  barrier function per link, on the closest approach that the pair's
+  straight-line motion predicts; linear in (a_i, w_i), so each candidate costs
+  two multiply-adds a link. It is several times cheaper than the look-ahead.
 
-What it guarantees: every command it outputs is within the input limits, and
-a UAV whose barriers all hold is left alone. What it does not: the
-prediction assumes neighbours fly straight for ``horizon_s``, both UAVs of a
-pair react at once (each expecting the other not to), and when no command in
-the set clears a barrier (three UAVs closing from three sides, a pair already
-inside r) it only does its best. It is a filter, not a proof: the team-size
-study in the README measures how often it keeps r.
+What both guarantee: every command they output is within the input limits,
+and a UAV whose barriers all hold is left alone (bit-identical: the filter is
+silent). What they do not: the prediction assumes neighbours fly straight
+(each neighbour's filter reacts too, and both UAVs of a pair react at once,
+each expecting the other not to), and when no candidate clears a barrier
+(three UAVs closing from three sides, a pair already inside r) they only do
+their best. They are filters, not proofs: the team-size study in the README
+measures how often they keep r.
 """
 
 from __future__ import annotations
@@ -39,14 +34,81 @@ import numpy as np
 from .control import ControlCommand
 from .network import DENSE_MAX_N, Graph
 
-__all__ = ["SafetyFilter", "SAMPLE_STEP_S"]
+__all__ = ["CommandSet", "LookaheadFilter", "BarrierFilter", "SafetyLayer", "safety_layer", "SAMPLE_STEP_S"]
 
 #: The filter's sampling step along its horizon, s (the horizon is a whole number of them).
 SAMPLE_STEP_S = 0.5
 
 
-class SafetyFilter:
-    """The look-ahead barrier filter (see the module doc).
+class CommandSet:
+    """The limits, the candidate commands and the choice rule of both filters.
+
+    accel_limits, turn_rate_limits, speed_limits: the UAVs' input limits
+    (m/s^2, rad/s) and speed limits (m/s). The candidates are every a in
+    {a_min, 0, a_max} with every w in {w_min, w_min/2, 0, w_max/2, w_max}
+    (``cand_a``, ``cand_w``, (C,) = (15,), a major).
+    """
+
+    #: Weight of a unit of summed shortfall against the distance from nominal (at most 2, the two spans):
+    #: beyond 2 / 100 of a unit of shortfall, the smaller shortfall wins whatever the distance.
+    SHORTFALL_WEIGHT = 100.0
+
+    def __init__(
+        self,
+        accel_limits: tuple[float, float],
+        turn_rate_limits: tuple[float, float],
+        speed_limits: tuple[float, float],
+    ):
+        self.a_lim, self.w_lim, self.v_lim = accel_limits, turn_rate_limits, speed_limits
+        a_lo, a_hi = accel_limits
+        w_lo, w_hi = turn_rate_limits
+        a_set, w_set = np.array([a_lo, 0.0, a_hi]), np.array([w_lo, w_lo / 2, 0.0, w_hi / 2, w_hi])
+        self.a_set, self.w_set = a_set, w_set
+        self.cand_a = np.repeat(a_set, w_set.size)  # (C,): every a with every w, a major
+        self.cand_w = np.tile(w_set, a_set.size)
+        self._scale = np.array([max(a_hi - a_lo, 1e-9), max(w_hi - w_lo, 1e-9)])
+        # the largest planar acceleration (along-track a, cross-track p_v w), m/s^2
+        self.u_max = float(np.hypot(max(abs(a_lo), abs(a_hi)), speed_limits[1] * max(abs(w_lo), abs(w_hi))))
+
+    def _choose(
+        self, cmd: ControlCommand, who: np.ndarray, bad: np.ndarray, total: np.ndarray, ca: np.ndarray, cw: np.ndarray
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """The filtered command: each UAV of ``who`` (W,), whose nominal command
+        breaks its barriers by ``bad`` (N,), takes the candidate (ca, cw) ((C,)
+        or (W, C)) with the smallest summed shortfall ``total`` (W, C), ties
+        going to the one nearest the nominal (the first on exact ties), and
+        only where that shortfall is smaller than the nominal's."""
+        n = cmd.a.size
+        dist = np.abs(ca - cmd.a[who, None]) / self._scale[0] + np.abs(cw - cmd.w[who, None]) / self._scale[1]
+        best = np.argmin(total * self.SHORTFALL_WEIGHT + dist, axis=1)
+        rows = np.arange(who.size)
+        improve = total[rows, best] < bad[who]
+        a, w = cmd.a.copy(), cmd.w.copy()
+        chosen = who[improve]
+        a[chosen] = np.broadcast_to(ca, total.shape)[rows[improve], best[improve]]
+        w[chosen] = np.broadcast_to(cw, total.shape)[rows[improve], best[improve]]
+        active = np.zeros(n, bool)
+        active[chosen] = True
+        return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+
+
+class LookaheadFilter(CommandSet):
+    """The sampled-data look-ahead barrier (``control.safety = "lookahead"``).
+
+    1. Each UAV i predicts its own motion over ``horizon_s`` under a command
+       held constant (the unicycle of Eq. (10), speed clipped to its limits,
+       flown through the air and carried by it: plus its drift p_i - p_v,i
+       (cos theta_i, sin theta_i), the wind as its ground and air velocities
+       give it) and each neighbour j's as a straight line at its current
+       ground velocity p_j (what j broadcasts; j's own filter reacts too). The
+       barrier for a pair is its predicted distance staying above ``r +
+       margin_m`` at every sample, and for a link of G_0 below ``R - margin_m``.
+    2. If the nominal command (the controller's, within the input limits)
+       keeps every barrier, it is used unchanged.
+    3. Otherwise UAV i picks, among the candidates of :class:`CommandSet`, the
+       one with the smallest predicted violation (summed over its neighbours,
+       the largest shortfall in metres of each), ties going to the one nearest
+       the nominal command.
 
     r, R: safety distance and communication range, m; accel_limits,
     turn_rate_limits, speed_limits: the UAVs' input and speed limits;
@@ -70,22 +132,12 @@ class SafetyFilter:
         margin_m: float = 10.0,
         link_horizon_s: float = 1.0,
     ):
+        super().__init__(accel_limits, turn_rate_limits, speed_limits)
         self.r_safe, self.R_safe = r + margin_m, R - margin_m
-        self.v_lim = speed_limits
         self.dt = dt_s
         self.steps = max(1, round(horizon_s / dt_s))
-        a_lo, a_hi = accel_limits
-        w_lo, w_hi = turn_rate_limits
-        a_set, w_set = np.array([a_lo, 0.0, a_hi]), np.array([w_lo, w_lo / 2, 0.0, w_hi / 2, w_hi])
-        self.a_set, self.w_set = a_set, w_set
-        self.cand_a = np.repeat(a_set, w_set.size)  # (C,): every a with every w, a major
-        self.cand_w = np.tile(w_set, a_set.size)
-        self._scale = np.array([max(a_hi - a_lo, 1e-9), max(w_hi - w_lo, 1e-9)])
-        # how far a UAV can leave its straight line over the horizon: 1/2 u_max H^2, u_max its largest
-        # planar acceleration (along-track a, cross-track p_v w)
-        u_max = float(np.hypot(max(abs(a_lo), abs(a_hi)), speed_limits[1] * max(abs(w_lo), abs(w_hi))))
-        self.u_max = u_max
-        self.deviation = 0.5 * u_max * (self.steps * self.dt) ** 2
+        # how far a UAV can leave its straight line over the horizon: 1/2 u_max H^2
+        self.deviation = 0.5 * self.u_max * (self.steps * self.dt) ** 2
         self.link_steps = max(1, min(self.steps, round(link_horizon_s / dt_s)))
         # the screen's thresholds (see _screen): a closest approach below sqrt(close2), a link stretching beyond
         # ``stretch`` over the link horizon
@@ -295,14 +347,247 @@ class SafetyFilter:
         n_c = self.cand_a.size
         total = np.bincount((row[:, None] * n_c + np.arange(n_c)).ravel(), cand_viol.ravel(), who.size * n_c)
         total = total.reshape(who.size, n_c)  # (W, C): each UAV's summed shortfall per candidate
-        dist = (
-            np.abs(self.cand_a[None] - cmd.a[who, None]) / self._scale[0]
-            + np.abs(self.cand_w[None] - cmd.w[who, None]) / self._scale[1]
+        return self._choose(cmd, who, bad, total, self.cand_a, self.cand_w)
+
+
+class BarrierFilter(CommandSet):
+    """A closed-form control barrier function per link (``control.safety = "cbf"``).
+
+    For a pair (i, j), with q_ij = q_j - q_i and p_ij = p_j - p_i (ground
+    positions and velocities, m and m/s), the straight-line relative motion
+    comes closest at t* = clip(-q_ij . p_ij / |p_ij|^2, 0, H), at
+    c = q_ij + t* p_ij. Two barriers, each a predicted distance:
+
+    - the r barrier, every link: h = |c| - (r + margin);
+    - the R barrier, links of G_0: h = (R - margin) - |f|, f = q_ij + H_R p_ij
+      (the link's length H_R = ``link_horizon_s`` ahead).
+
+    With j flying straight (p_j' = 0) and i's planar acceleration
+    u_i = a_i e_i + p_v,i w_i n_i (e_i = (cos theta_i, sin theta_i) its air
+    heading, n_i = e_i turned by +90 degrees: the unicycle of Eq. (10); a
+    steady wind adds no acceleration), each barrier's derivative is affine in
+    u_i: h' = n . p_ij - lever (n . u_i), with n = c / |c| and lever = t* for
+    the r barrier (c is perpendicular to p_ij at an interior t*, so only the
+    lever term moves it) and n = -f / |f|, lever = H_R for the R barrier. The
+    barrier condition h' >= -gamma h is then one half-plane a link:
+
+        n . u_i <= (n . p_ij + gamma h) / lever                      (*)
+
+    the same bound from j's end with -n (both UAVs react, each expecting the
+    other not to). The speed limits enter through u_i: a command that would
+    take p_v,i past a limit within the tick (``period_s``) is clipped to the
+    acceleration that reaches it.
+
+    If the nominal command keeps every (*), it is used unchanged. Otherwise
+    UAV i picks the candidate with the smallest summed shortfall of (*)
+    (m/s^2) among the nominal projected onto its most violated half-plane
+    (the closed-form solution of the one-constraint barrier QP in the scaled
+    (a, w) plane, clipped to the limits) and the 15 of :class:`CommandSet`.
+    A link whose bound exceeds u_max, the largest planar acceleration, holds
+    for every command and is not looked at further (the screen), and a pair
+    that is not closing within H (t* = 0) has no r condition.
+
+    r, R: safety distance and communication range, m; the limits as in
+    :class:`CommandSet`; period_s: the command period (the sensor period T),
+    s; horizon_s: H, s; gamma_per_s: gamma, 1/s (smaller: the barrier acts
+    earlier and more gently); margin_m: kept inside r and R, m;
+    link_horizon_s: H_R, s.
+    """
+
+    def __init__(
+        self,
+        *,
+        r: float,
+        R: float,
+        accel_limits: tuple[float, float],
+        turn_rate_limits: tuple[float, float],
+        speed_limits: tuple[float, float],
+        period_s: float,
+        horizon_s: float = 4.0,
+        gamma_per_s: float = 0.5,
+        margin_m: float = 10.0,
+        link_horizon_s: float = 1.0,
+    ):
+        super().__init__(accel_limits, turn_rate_limits, speed_limits)
+        self.r_safe, self.R_safe = r + margin_m, R - margin_m
+        self.period, self.H, self.H_link, self.gamma = period_s, horizon_s, link_horizon_s, gamma_per_s
+
+    def barriers(self, graph: Graph, p: np.ndarray, initial_mask: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The half-planes (*) that some command could break, from each link's
+        agent a: rows n . u_a <= bound (from b: -n . u_b <= bound). Returns
+        link (K,) the rows' links, the r rows first, then the R rows, each in
+        link order; nx, ny (K,) the unit normal n; bound (K,), m/s^2.
+
+        p: (N, 2) ground velocities, m/s; initial_mask: (L,) the links of G_0."""
+        dqx, dqy = graph.dq[:, 0], graph.dq[:, 1]
+        dv = p.take(graph.b, axis=0) - p.take(graph.a, axis=0)
+        dvx, dvy = dv[:, 0], dv[:, 1]
+        vv = np.maximum(dvx * dvx + dvy * dvy, 1e-12)
+        t_star = np.minimum(np.maximum(-(dqx * dvx + dqy * dvy) / vv, 0.0), self.H)
+        cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
+        c = np.sqrt(cx * cx + cy * cy)
+        # (the divisions where the condition exists: t* > 0 and c > 0; 1.0 elsewhere, dropped below)
+        r_row = (t_star > 0.0) & (c > 0.0)
+        c_, lever = np.where(r_row, c, 1.0), np.where(r_row, t_star, 1.0)
+        rnx, rny = cx / c_, cy / c_
+        r_bound = ((rnx * dvx + rny * dvy) + self.gamma * (c - self.r_safe)) / lever
+        r_row &= r_bound < self.u_max
+        fx, fy = dqx + self.H_link * dvx, dqy + self.H_link * dvy
+        f = np.sqrt(fx * fx + fy * fy)
+        R_row = initial_mask & (f > 0.0)
+        f_ = np.where(R_row, f, 1.0)
+        Rnx, Rny = -fx / f_, -fy / f_
+        R_bound = ((Rnx * dvx + Rny * dvy) + self.gamma * (self.R_safe - f)) / self.H_link
+        R_row &= R_bound < self.u_max
+        r_k, R_k = r_row.nonzero()[0], R_row.nonzero()[0]
+        return (
+            np.concatenate([r_k, R_k]),
+            np.concatenate([rnx[r_k], Rnx[R_k]]),
+            np.concatenate([rny[r_k], Rny[R_k]]),
+            np.concatenate([r_bound[r_k], R_bound[R_k]]),
         )
-        best = np.argmin(total * 100.0 + dist, axis=1)  # > 2 cm of shortfall outweighs any distance from nominal (<= 2)
-        improve = total[np.arange(who.size), best] < bad[who]
-        a, w = cmd.a.copy(), cmd.w.copy()
-        chosen = who[improve]
-        a[chosen], w[chosen] = self.cand_a[best[improve]], self.cand_w[best[improve]]
-        active[chosen] = True
+
+    def accelerations(
+        self, speed: np.ndarray, ct: np.ndarray, st: np.ndarray, a: np.ndarray, w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """u = a_eff e + p_v w n (m/s^2, x and y) of UAVs at airspeed ``speed``
+        with heading cosines ``ct``, sines ``st``, under commands (a, w)
+        (broadcast together); a_eff is a clipped to what reaches the speed
+        limits within one command period."""
+        lo, hi = self.v_lim
+        a_eff = np.minimum(np.maximum(a, (lo - speed) / self.period), (hi - speed) / self.period)
+        vw = speed * w
+        return a_eff * ct - vw * st, a_eff * st + vw * ct
+
+    def __call__(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """The filtered command and (N,) where the filter changed it (arguments
+        as :meth:`LookaheadFilter.__call__`). Teams beyond
+        :data:`~mjtrack.core.network.DENSE_MAX_N` go through the compiled
+        kernel (the same numbers, bit for bit), small ones through numpy."""
+        if q.shape[0] > DENSE_MAX_N:
+            return self._filter_compiled(q, p, speed, theta, cmd, graph, initial_mask)
+        return self._filter_numpy(q, p, speed, theta, cmd, graph, initial_mask)
+
+    def _filter_compiled(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """:meth:`__call__` through :func:`.kernels.barrier_filter` (large teams; q enters through graph.dq)."""
+        from . import kernels  # (numba: loaded by large teams only)
+
+        a, w, active, changed = kernels.barrier_filter(
+            p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, initial_mask,
+            cand_a=self.cand_a, cand_w=self.cand_w, limits=(*self.a_lim, *self.w_lim, *self.v_lim),
+            scale=(float(self._scale[0]), float(self._scale[1])), weight=self.SHORTFALL_WEIGHT,
+            r_safe=self.r_safe, R_safe=self.R_safe, period=self.period, H=self.H, H_link=self.H_link,
+            gamma=self.gamma, u_max=self.u_max,
+        )  # fmt: skip
+        if not changed:
+            return cmd, active
         return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+
+    def _filter_numpy(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """:meth:`__call__` in numpy, vectorised over the half-planes (small
+        teams, and the reference of the compiled kernel). (q enters through
+        graph.dq: the same arguments as the look-ahead's.)"""
+        n = p.shape[0]
+        active = np.zeros(n, bool)
+        if not graph.a.size:
+            return cmd, active
+        link, nx, ny, bound = self.barriers(graph, p, initial_mask)
+        if not link.size:
+            return cmd, active
+        # Every row from both ends: agent a with n, then agent b with -n (the same bound).
+        side = np.concatenate([graph.a[link], graph.b[link]])
+        nx, ny, bound = np.concatenate([nx, -nx]), np.concatenate([ny, -ny]), np.concatenate([bound, bound])
+        ct, st = np.cos(theta), np.sin(theta)
+        ux, uy = self.accelerations(speed[side], ct[side], st[side], cmd.a[side], cmd.w[side])
+        short = np.maximum((nx * ux + ny * uy) - bound, 0.0)
+        bad = np.bincount(side, weights=short, minlength=n)
+        who = (bad > 0).nonzero()[0]
+        if not who.size:
+            return cmd, active
+        # The UAVs whose nominal command breaks a half-plane: the projection and the 15 candidates.
+        sel = (bad[side] > 0).nonzero()[0]  # their rows, in row order
+        rows = np.empty(n, np.intp)
+        rows[who] = np.arange(who.size)
+        row = rows[side[sel]]
+        # each UAV's most violated row: the first of its largest shortfall in row order
+        order = np.lexsort((sel, -short[sel], row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
+        k = sel[first]  # (W,) the worst row of each UAV of who, in the order of who
+        v, c_, s_ = speed[who], ct[who], st[who]
+        ka = nx[k] * c_ + ny[k] * s_  # the row in (a, w): ka a + kw w <= bound (a not clipped)
+        kw = v * (ny[k] * c_ - nx[k] * s_)
+        sa2, sw2 = self._scale[0] * self._scale[0], self._scale[1] * self._scale[1]
+        den = ka * ka * sa2 + kw * kw * sw2
+        excess = np.maximum((ka * cmd.a[who] + kw * cmd.w[who]) - bound[k], 0.0)  # (0: broken by the speed clip only)
+        step = np.where(den > 0.0, excess / np.where(den > 0.0, den, 1.0), 0.0)
+        proj_a = np.minimum(np.maximum(cmd.a[who] - step * ka * sa2, self.a_lim[0]), self.a_lim[1])
+        proj_w = np.minimum(np.maximum(cmd.w[who] - step * kw * sw2, self.w_lim[0]), self.w_lim[1])
+        ca = np.concatenate([proj_a[:, None], np.broadcast_to(self.cand_a, (who.size, self.cand_a.size))], axis=1)
+        cw = np.concatenate([proj_w[:, None], np.broadcast_to(self.cand_w, (who.size, self.cand_w.size))], axis=1)
+        n_c = ca.shape[1]
+        ux, uy = self.accelerations(v[row, None], c_[row, None], s_[row, None], ca[row], cw[row])  # (E, C)
+        cand_short = np.maximum((nx[sel, None] * ux + ny[sel, None] * uy) - bound[sel, None], 0.0)
+        total = np.bincount((row[:, None] * n_c + np.arange(n_c)).ravel(), cand_short.ravel(), who.size * n_c)
+        return self._choose(cmd, who, bad, total.reshape(who.size, n_c), ca, cw)
+
+
+#: A safety layer: what ``control.safety`` names.
+SafetyLayer = LookaheadFilter | BarrierFilter
+
+
+def safety_layer(
+    name: str,
+    *,
+    r: float,
+    R: float,
+    accel_limits: tuple[float, float],
+    turn_rate_limits: tuple[float, float],
+    speed_limits: tuple[float, float],
+    period_s: float,
+    horizon_s: float,
+    margin_m: float,
+    gamma_per_s: float,
+) -> SafetyLayer | None:
+    """The safety layer that ``control.safety`` names (``none``: None), from the
+    scenario's values: r, R, m; the limits; period_s, the command period T, s;
+    horizon_s, s; margin_m, m; gamma_per_s (``cbf`` only), 1/s."""
+    if name == "none":
+        return None
+    if name == "lookahead":
+        return LookaheadFilter(
+            r=r, R=R, accel_limits=accel_limits, turn_rate_limits=turn_rate_limits, speed_limits=speed_limits,
+            horizon_s=horizon_s, margin_m=margin_m,
+        )  # fmt: skip
+    if name == "cbf":
+        return BarrierFilter(
+            r=r, R=R, accel_limits=accel_limits, turn_rate_limits=turn_rate_limits, speed_limits=speed_limits,
+            period_s=period_s, horizon_s=horizon_s, gamma_per_s=gamma_per_s, margin_m=margin_m,
+        )  # fmt: skip
+    raise ValueError(f"control.safety: none, lookahead or cbf, got {name!r}")

@@ -28,10 +28,11 @@ Prints, measured in one run on this machine:
    sampled each second, and its growth per minute of wall time;
 10. estimators: the loop per tick with each ``estimation.method``, and with
    three shadow estimators beside the KCF, at N = 4 and 256 (kinematic);
-11. the safety filter (``control.safety = "lookahead"``) against the
-   controller it filters, per tick at N = 1024: on a loose 250 m grid where
-   no barrier is at risk (the filter only screens), and on the 150 m grid
-   after 6 s, where about half the team is being filtered;
+11. the safety filters (``control.safety = "lookahead"`` and ``"cbf"``)
+   against the controller they filter, per tick at N = 1024: on a loose
+   250 m grid where no barrier is at risk (the filters only screen), on the
+   150 m grid after 6 s, where about half the team is being filtered, and
+   averaged over a 30 s run on that grid that each filter flies itself;
 12. scale: composing the MuJoCo scene for N = 64 ... 4096 (each in a fresh
    process, with its peak memory); the loop at N = 1024 sparse (150 m grid)
    and dense (60 m grid, R = 350 and 700 m) on both plants and at N = 4096,
@@ -62,6 +63,7 @@ neighbours each at R = 350 m) with the target at its centre.
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import math
 import os
@@ -534,46 +536,77 @@ def bench_estimators(sizes=(4, 256), reps: int = 3) -> list[dict]:
     return rows
 
 
-def _safety_case(n: int, spacing_m: float, ticks: int, reps: int) -> dict:
-    """Controller and safety filter on one state: n UAVs on a grid of the given
-    spacing, after ``ticks`` ticks (kinematic plant); best of ``reps``."""
-    s = team_scenario(n, 10.0).with_overrides({"control.safety": "lookahead", "uavs.grid.spacing_m": spacing_m})
-    sim = Simulation(s, "kinematic")
-    parts = sim.build()
-    records = sim.steps(parts)
-    rec = next(records)
-    for _ in range(ticks - 1):
-        rec = next(records)
-    st, controller, safety = rec.truth, parts.controller, parts.safety
-    assert safety is not None
-    g = proximity_graph(st.q, s.network.comm_range_m)
+SAFETY_LAYERS = ("lookahead", "cbf")
+
+
+def _time_safety(parts: Any, layers: dict[str, Any], rec: Any, reps: int) -> dict:
+    """The controller and each safety layer of ``layers`` on one tick's state
+    (rec, from the run of ``parts``), timed alternately: best of ``reps``
+    rounds, ms; and how many UAVs each filters."""
+    st, controller = rec.truth, parts.controller
+    g = proximity_graph(st.q, controller.R)
     cmd = controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g)
     mask = controller.initial_link_mask(g)
-    t_ctl, t_saf = _best_alternating(
-        [
-            lambda: controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g),
-            lambda: safety(st.q, st.p, st.speed, st.heading, cmd, g, mask),
-        ],
-        5 * reps,
-    )
-    active = int(safety(st.q, st.p, st.speed, st.heading, cmd, g, mask)[1].sum())
+    fns: list[Callable[[], object]] = [lambda: controller(st.q, st.p, st.speed, st.heading, rec.x_hat, g)]
+    fns += [functools.partial(f, st.q, st.p, st.speed, st.heading, cmd, g, mask) for f in layers.values()]
+    times = _best_alternating(fns, reps)
+    out = {"links": g.n_links, "ctl_ms": times[0] * 1e3}
+    for (name, f), t in zip(layers.items(), times[1:], strict=True):
+        out[f"{name}_ms"] = t * 1e3
+        out[f"{name}_ratio"] = t / times[0]
+        out[f"{name}_active"] = int(f(st.q, st.p, st.speed, st.heading, cmd, g, mask)[1].sum())
+    return out
+
+
+def _safety_run(n: int, spacing_m: float, layer: str) -> Any:
+    """(parts, records) of an n-UAV run on a grid of the given spacing flown
+    with ``control.safety = layer`` (kinematic plant)."""
+    s = team_scenario(n, 30.0).with_overrides({"control.safety": layer, "uavs.grid.spacing_m": spacing_m})
+    sim = Simulation(s, "kinematic")
+    parts = sim.build()
+    return parts, sim.steps(parts)
+
+
+def _safety_case(n: int, spacing_m: float, ticks: int, reps: int) -> dict:
+    """The controller and both safety layers on one state: n UAVs on a grid of
+    the given spacing, after ``ticks`` ticks flown with the look-ahead."""
+    layers = {name: _safety_run(n, spacing_m, name)[0].safety for name in SAFETY_LAYERS}
+    parts, records = _safety_run(n, spacing_m, "lookahead")
+    for _ in range(ticks):
+        rec = next(records)
+    return {"n": n, **_time_safety(parts, layers, rec, 5 * reps)}
+
+
+def _safety_over_a_run(n: int, spacing_m: float, layer: str, every: int, reps: int) -> dict:
+    """One safety layer against the controller averaged over a 30 s run on a
+    grid that the layer flies itself: every ``every``-th tick timed (best of
+    ``reps`` alternating rounds each); the mean and worst ratio."""
+    parts, records = _safety_run(n, spacing_m, layer)
+    rows = [_time_safety(parts, {layer: parts.safety}, rec, reps) for k, rec in enumerate(records) if k % every == 0]
+    ctl = float(np.mean([r["ctl_ms"] for r in rows]))
+    filt = float(np.mean([r[f"{layer}_ms"] for r in rows]))
     return {
         "n": n,
-        "links": g.n_links,
-        "active": active,
-        "ctl_ms": t_ctl * 1e3,
-        "filter_ms": t_saf * 1e3,
-        "ratio": t_saf / t_ctl,
+        "layer": layer,
+        "samples": len(rows),
+        "ctl_ms": ctl,
+        "filter_ms": filt,
+        "ratio": filt / ctl,
+        "worst": max(r[f"{layer}_ratio"] for r in rows),
+        "active": float(np.mean([r[f"{layer}_active"] for r in rows])),
     }
 
 
-def bench_safety(n: int = 1024, reps: int = 20) -> list[dict]:
-    """The safety filter against the controller on two states of an n-UAV
-    team: quiet (250 m grid at t = 0) and busy (150 m grid after 6 s)."""
-    return [
+def bench_safety(n: int = 1024, reps: int = 20) -> tuple[list[dict], list[dict]]:
+    """The safety layers against the controller at N = n: on two states
+    (quiet: 250 m grid at t = 0; busy: 150 m grid after 6 s), and over a 30 s
+    run on the 150 m grid that each layer flies."""
+    states = [
         {"case": "quiet: 250 m grid, t = 0", **_safety_case(n, 250.0, 1, reps)},
         {"case": "busy: 150 m grid, t = 6 s", **_safety_case(n, 150.0, 60, reps)},
     ]
+    runs = [_safety_over_a_run(n, 150.0, layer, 10, 5) for layer in SAFETY_LAYERS]
+    return states, runs
 
 
 def _scene_build_in_child(n: int) -> dict:
@@ -1331,14 +1364,26 @@ def main(argv=None) -> None:
             )
 
     if want(11):
-        rows = bench_safety(256 if args.quick else 1024)
-        print(f"\n11. Safety filter (lookahead) against the controller, N = {rows[0]['n']}, per tick")
-        for r in rows:
+        states, runs = bench_safety(256 if args.quick else 1024)
+        n = states[0]["n"]
+        judged = n == 1024
+
+        def safety_goal(ratio: float) -> str:
+            return "goal <= 1.3x" + (": " + _goal(ratio <= 1.3) if judged else ", at N = 1024: not judged")
+
+        print(f"\n11. Safety filters against the controller, N = {n}, per tick (alternating, best of each)")
+        for r in states:
+            print(f"   {r['case']} ({r['links']} links): controller {r['ctl_ms']:.3f} ms")
+            for layer in SAFETY_LAYERS:
+                print(
+                    f"      {layer:<9} {r[layer + '_ms']:.3f} ms = {r[layer + '_ratio']:.2f}x "
+                    f"({r[layer + '_active']} UAVs filtered; {safety_goal(r[layer + '_ratio'])})"
+                )
+        for r in runs:
             print(
-                f"   {r['case']:<27} {r['links']:>6} links, {r['active']:>4} UAVs filtered: controller "
-                f"{r['ctl_ms']:.3f} ms, filter {r['filter_ms']:.3f} ms = {r['ratio']:.2f}x (goal <= 1.3x"
-                + (": " + _goal(r["ratio"] <= 1.3) if r["n"] == 1024 else ", at N = 1024: not judged")
-                + ")"
+                f"   over a 30 s run on the 150 m grid, flown with {r['layer']} ({r['samples']} ticks timed, "
+                f"{r['active']:.0f} UAVs filtered on average): controller {r['ctl_ms']:.3f} ms, filter "
+                f"{r['filter_ms']:.3f} ms = {r['ratio']:.2f}x, worst tick {r['worst']:.2f}x ({safety_goal(r['ratio'])})"
             )
 
     if want(12):

@@ -46,7 +46,7 @@ from ..core.estimation import Estimator, make_estimator
 from ..core.metrics import TeamSeries
 from ..core.motion import TargetAccelSampler, cv_matrices
 from ..core.network import Connectivity, Graph, proximity_graph
-from ..core.safety import SafetyFilter
+from ..core.safety import SafetyLayer, safety_layer
 from ..core.sensing import Detector, PositionSensor
 from ..files import STOP_SIGNALS, stop_signals_held
 from .plants import Plant, PlantState, make_plant
@@ -103,7 +103,7 @@ class RunParts:
     initial: Graph
     header: RunHeader
     shadows: dict[str, Estimator]
-    safety: SafetyFilter | None = None
+    safety: SafetyLayer | None = None
     network: Network | None = None
     detector: Detector | None = None
     fail_tick: np.ndarray | None = None
@@ -240,17 +240,18 @@ class Simulation:
             turn_rate_limits=ctl.turn_rate_limits_rps,
             method=ctl.method,
         )
-        safety = None
-        if ctl.safety == "lookahead":
-            safety = SafetyFilter(
-                r=net.safety_distance_m,
-                R=net.comm_range_m,
-                accel_limits=ctl.accel_limits_mps2,
-                turn_rate_limits=ctl.turn_rate_limits_rps,
-                speed_limits=ctl.speed_limits_mps,
-                horizon_s=ctl.safety_horizon_s,
-                margin_m=ctl.safety_margin_m,
-            )
+        safety = safety_layer(
+            ctl.safety,
+            r=net.safety_distance_m,
+            R=net.comm_range_m,
+            accel_limits=ctl.accel_limits_mps2,
+            turn_rate_limits=ctl.turn_rate_limits_rps,
+            speed_limits=ctl.speed_limits_mps,
+            period_s=s.timing.sensor_period_s,
+            horizon_s=ctl.safety_horizon_s,
+            margin_m=ctl.safety_margin_m,
+            gamma_per_s=ctl.safety_gamma_per_s,
+        )
         header = RunHeader(
             estimator=est.method,
             controller=ctl.method,

@@ -189,9 +189,11 @@ class ControlSection(_Section):
     attraction and velocity consensus on the initial links) or ``flocking``
     (Olfati-Saber 2006 with navigational feedback: the same repulsion, no
     attraction, velocity consensus with all current neighbours). ``safety``:
-    ``none`` or ``lookahead``, a filter on the commands that predicts
-    ``safety_horizon_s`` ahead and keeps pairs ``safety_margin_m`` outside r
-    and initial links as far inside R (see ``mjtrack.core.safety``).
+    ``none``, or a filter on the commands that looks ``safety_horizon_s``
+    ahead and keeps pairs ``safety_margin_m`` outside r and initial links as
+    far inside R (see ``mjtrack.core.safety``): ``lookahead`` (sampled
+    predicted paths) or ``cbf`` (a closed-form barrier per link, with the
+    barrier condition h' >= -``safety_gamma_per_s`` h).
     """
 
     sigma_eps: PositiveFloat = 0.1  # eps of the sigma-norm (Olfati-Saber 2006)
@@ -204,9 +206,10 @@ class ControlSection(_Section):
     turn_rate_limits_rps: Vec2 = (-0.3, 0.3)  # [w_min, w_max]
     speed_limits_mps: Vec2 = (20.0, 30.0)  # [p_v,min, p_v,max]
     method: Literal["paper", "flocking"] = "paper"
-    safety: Literal["none", "lookahead"] = "none"
+    safety: Literal["none", "lookahead", "cbf"] = "none"
     safety_horizon_s: Annotated[float, Field(strict=True, gt=0, le=60.0, allow_inf_nan=False)] = 4.0
     safety_margin_m: NonNegFloat = 10.0
+    safety_gamma_per_s: Annotated[float, Field(strict=True, gt=0, le=100.0, allow_inf_nan=False)] = 0.5  # cbf's gamma
     # Commands applied this many ticks late (computation and link delay); until the first one
     # arrives a UAV holds its speed and heading (a = w = 0).
     command_delay_ticks: Annotated[int, Field(strict=True, ge=0, le=10_000)] = 0
@@ -628,7 +631,9 @@ def warn_of_idle_controls(s: Scenario) -> None:
         idle.append((s.control, ControlSection, "control", "attraction_gain_mps2", 'control.method = "flocking"'))
     if s.control.safety == "none":
         idle += [(s.control, ControlSection, "control", k, 'control.safety = "none"')
-                 for k in ("safety_horizon_s", "safety_margin_m")]  # fmt: skip
+                 for k in ("safety_horizon_s", "safety_margin_m", "safety_gamma_per_s")]  # fmt: skip
+    elif s.control.safety == "lookahead":
+        idle.append((s.control, ControlSection, "control", "safety_gamma_per_s", 'control.safety = "lookahead"'))
     warn_idle(s.source, idle)
 
 
@@ -666,12 +671,13 @@ def _check(s: Scenario) -> None:
         )
     if not r < R:
         fail("network.comm_range_m", f"must be larger than network.safety_distance_m (R > r), got R={R} <= r={r}")
-    if ctl.safety == "lookahead":
-        from ..core.safety import SAMPLE_STEP_S
-
+    if ctl.safety != "none":
         m = ctl.safety_margin_m
         if not 2.0 * m < R - r:  # the barriers d > r + margin and d < R - margin must leave room between them
             fail("control.safety_margin_m", f"must be below (R - r) / 2 = {(R - r) / 2:g} m, got {m:g}")
+    if ctl.safety == "lookahead":
+        from ..core.safety import SAMPLE_STEP_S
+
         if not is_whole_ticks(ctl.safety_horizon_s, SAMPLE_STEP_S):
             fail(
                 "control.safety_horizon_s",
