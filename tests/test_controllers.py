@@ -301,6 +301,52 @@ def test_the_barrier_turns_two_nearly_head_on_uavs_apart():
     assert out.w[0] < -0.05 and out.w[1] < -0.05  # UAV 0 (below, flying +x) turns right; UAV 1 (flying -x) too
 
 
+def test_the_barrier_parts_two_uavs_on_an_exact_collision_course():
+    """Head on along the y axis, 340 m apart: p_ab has no x part to the bit (cos(pi/2) is
+    the same for both). Beyond H (t* = 6.8 s) the closest approach lies along the line and
+    the barrier brakes both; once they are within H of it, c is exactly 0 and its normal
+    undefined, and the r barrier pushes across p_ab, each UAV to its own side. Flown through
+    a unicycle (Eq. 10, written here) with the filter alone in the loop, the pair stays
+    above r (it came to 0.6 m when such a pair had no r barrier)."""
+    f = _filter("cbf")
+    q = np.array([[0.0, 0.0], [0.0, 340.0]])
+    theta = np.array([np.pi / 2, -np.pi / 2])
+    speed = np.full(2, 25.0)
+    p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+    assert p[1, 0] - p[0, 0] == 0.0
+    g = proximity_graph(q, 350.0)
+    cmd0 = _controller(q, b=0.0)(q, p, speed, theta, np.tile([0.0, 170.0, 0.0, 0.0], (2, 1)), g)
+    cmd0 = cmd0._replace(a=np.zeros(2), w=np.zeros(2))
+    out, active = f(q, p, speed, theta, cmd0, g, np.ones(1, bool))
+    assert active.all() and (out.a < 0.0).all()
+    closest, turned = np.inf, []
+    for _ in range(150):  # 15 s at T = 0.1 s
+        g = proximity_graph(q, 350.0)
+        cmd, _ = f(q, p, speed, theta, cmd0, g, np.ones(g.n_links, bool))
+        turned.append(cmd.w.copy())
+        speed = np.clip(speed + cmd.a * 0.1, 20.0, 30.0)
+        theta = theta + cmd.w * 0.1
+        p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+        q = q + p * 0.1
+        closest = min(closest, float(np.hypot(*(q[1] - q[0]))))
+    assert closest > 50.0, closest
+    w = np.array(turned)
+    assert (w > 0.0).all(axis=1).any()  # both turn left, each to its own side of the line
+
+
+def test_the_barrier_screen_covers_speeds_beyond_the_limits():
+    """Within the limits any command gives |u| <= u_max = hypot(a_max, p_v,max w_max); a
+    UAV past a speed limit is pulled back within the tick (T = 0.1 s), so the screen's
+    bound grows with it: 30.5 m/s turns harder than u_max allows, 19 m/s accelerates at
+    10 m/s^2."""
+    f = _filter("cbf")
+    assert f.screen_bound(np.array([20.0, 25.0, 30.0])) == pytest.approx(np.hypot(5.0, 9.0))
+    assert f.screen_bound(np.array([30.5])) == pytest.approx(np.hypot(5.0, 30.5 * 0.3))
+    assert f.screen_bound(np.array([19.0, 25.0])) == pytest.approx(np.hypot(10.0, 9.0))
+    ux, uy = f.accelerations(np.array([19.0]), np.ones(1), np.zeros(1), np.array([-5.0]), np.array([0.3]))
+    assert np.hypot(ux, uy)[0] == pytest.approx(np.hypot(10.0, 19.0 * 0.3))
+
+
 @pytest.mark.parametrize("kind", LAYERS)
 def test_the_filter_predicts_ground_paths_in_a_wind(kind):
     """Speed and heading are air-relative in a wind, the neighbours' p over the

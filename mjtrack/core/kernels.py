@@ -1298,9 +1298,12 @@ def _barrier(
         t_star = min(t_star if t_star > 0.0 else 0.0, H)
         cx, cy = dqx[e] + t_star * dvx[e], dqy[e] + t_star * dvy[e]
         c = math.sqrt(cx * cx + cy * cy)
-        r_row = (t_star > 0.0) & (c > 0.0)
-        c_, lever = (c if r_row else 1.0), (t_star if r_row else 1.0)
-        nx, ny = cx / c_, cy / c_
+        r_row = t_star > 0.0
+        hit = r_row & (c == 0.0)  # an exact collision course: n is p_ab turned by +90 degrees
+        c_, lever = (c if r_row & (not hit) else 1.0), (t_star if r_row else 1.0)
+        speed_ = math.sqrt(vv)
+        nx = -dvy[e] / speed_ if hit else cx / c_
+        ny = dvx[e] / speed_ if hit else cy / c_
         bound = ((nx * dvx[e] + ny * dvy[e]) + gamma * (c - r_safe)) / lever
         half[0, e], half[1, e], half[2, e] = nx, ny, bound
         ok[0, e] = r_row & (bound < u_max)
@@ -1431,7 +1434,7 @@ def barrier_filter(
     from nominal; weight: of the summed shortfall against it; r_safe,
     R_safe: r + margin and R - margin, m; period: the command period, s; H,
     H_link: the horizons of the r and R barriers, s; gamma: 1/s; u_max: the
-    screen's bound, m/s^2. Returns the filtered a, w (N,) (copies), where the
+    screen's bound (:meth:`.BarrierFilter.screen_bound`), m/s^2. Returns the filtered a, w (N,) (copies), where the
     filter changed them (N,) bool, and whether any UAV's nominal command broke
     a half-plane. Equal, bit for bit, to the numpy path.
     """

@@ -383,15 +383,16 @@ class BarrierFilter(CommandSet):
     (m/s^2) among the nominal projected onto its most violated half-plane
     (the closed-form solution of the one-constraint barrier QP in the scaled
     (a, w) plane, clipped to the limits) and the 15 of :class:`CommandSet`.
-    A link whose bound exceeds u_max, the largest planar acceleration, holds
-    for every command and is not looked at further (the screen), and a pair
-    that is not closing within H (t* = 0) has no r condition.
+    A link whose bound exceeds the largest planar acceleration any command
+    gives (u_max within the speed limits, :meth:`screen_bound`) holds for
+    every command and is not looked at further (the screen), and a pair that
+    is not closing within H (t* = 0) has no r condition.
 
     r, R: safety distance and communication range, m; the limits as in
     :class:`CommandSet`; period_s: the command period (the sensor period T),
     s; horizon_s: H, s; gamma_per_s: gamma, 1/s (smaller: the barrier acts
     earlier and more gently); margin_m: kept inside r and R, m;
-    link_horizon_s: H_R, s.
+    link_horizon_s: H_R, s (at most H).
     """
 
     def __init__(
@@ -410,15 +411,38 @@ class BarrierFilter(CommandSet):
     ):
         super().__init__(accel_limits, turn_rate_limits, speed_limits)
         self.r_safe, self.R_safe = r + margin_m, R - margin_m
-        self.period, self.H, self.H_link, self.gamma = period_s, horizon_s, link_horizon_s, gamma_per_s
+        # (the R barrier looks no further than the r barrier, as the look-ahead's)
+        self.period, self.H, self.H_link = period_s, horizon_s, min(link_horizon_s, horizon_s)
+        self.gamma = gamma_per_s
 
-    def barriers(self, graph: Graph, p: np.ndarray, initial_mask: np.ndarray) -> tuple[np.ndarray, ...]:
+    def screen_bound(self, speed: np.ndarray) -> float:
+        """The largest planar acceleration |u| (m/s^2) that any command gives
+        UAVs at airspeeds ``speed`` (N,): u_max, or more where a speed is
+        beyond its limits (the clip then pulls it back within the tick,
+        :meth:`accelerations`). A half-plane whose bound exceeds it holds for
+        every command (the screen)."""
+        lo, hi = self.v_lim
+        (a_lo, a_hi), (w_lo, w_hi) = self.a_lim, self.w_lim
+        if not speed.size:
+            return self.u_max
+        v_top, v_bottom = max(float(speed.max()), hi), min(float(speed.min()), lo)
+        a = max(abs(a_lo), abs(a_hi), (lo - v_bottom) / self.period, (v_top - hi) / self.period)
+        return float(np.hypot(a, v_top * max(abs(w_lo), abs(w_hi))))
+
+    def barriers(
+        self, graph: Graph, p: np.ndarray, initial_mask: np.ndarray, u_bound: float | None = None
+    ) -> tuple[np.ndarray, ...]:
         """The half-planes (*) that some command could break, from each link's
         agent a: rows n . u_a <= bound (from b: -n . u_b <= bound). Returns
         link (K,) the rows' links, the r rows first, then the R rows, each in
         link order; nx, ny (K,) the unit normal n; bound (K,), m/s^2.
 
-        p: (N, 2) ground velocities, m/s; initial_mask: (L,) the links of G_0."""
+        p: (N, 2) ground velocities, m/s; initial_mask: (L,) the links of G_0;
+        u_bound: the screen's bound, m/s^2 (:meth:`screen_bound`; default
+        u_max). A pair on an exact collision course (c = 0: its normal
+        undefined) gets n = p_ij turned by +90 degrees, so that the two turn
+        apart to opposite sides."""
+        u_bound = self.u_max if u_bound is None else u_bound
         dqx, dqy = graph.dq[:, 0], graph.dq[:, 1]
         dv = p.take(graph.b, axis=0) - p.take(graph.a, axis=0)
         dvx, dvy = dv[:, 0], dv[:, 1]
@@ -426,19 +450,21 @@ class BarrierFilter(CommandSet):
         t_star = np.minimum(np.maximum(-(dqx * dvx + dqy * dvy) / vv, 0.0), self.H)
         cx, cy = dqx + t_star * dvx, dqy + t_star * dvy
         c = np.sqrt(cx * cx + cy * cy)
-        # (the divisions where the condition exists: t* > 0 and c > 0; 1.0 elsewhere, dropped below)
-        r_row = (t_star > 0.0) & (c > 0.0)
-        c_, lever = np.where(r_row, c, 1.0), np.where(r_row, t_star, 1.0)
-        rnx, rny = cx / c_, cy / c_
+        # (the divisions where the condition exists, t* > 0; by 1.0 elsewhere, dropped below)
+        r_row = t_star > 0.0
+        hit = r_row & (c == 0.0)
+        c_, lever = np.where(r_row & ~hit, c, 1.0), np.where(r_row, t_star, 1.0)
+        speed_ = np.sqrt(vv)
+        rnx, rny = np.where(hit, -dvy / speed_, cx / c_), np.where(hit, dvx / speed_, cy / c_)
         r_bound = ((rnx * dvx + rny * dvy) + self.gamma * (c - self.r_safe)) / lever
-        r_row &= r_bound < self.u_max
+        r_row &= r_bound < u_bound
         fx, fy = dqx + self.H_link * dvx, dqy + self.H_link * dvy
         f = np.sqrt(fx * fx + fy * fy)
         R_row = initial_mask & (f > 0.0)
         f_ = np.where(R_row, f, 1.0)
         Rnx, Rny = -fx / f_, -fy / f_
         R_bound = ((Rnx * dvx + Rny * dvy) + self.gamma * (self.R_safe - f)) / self.H_link
-        R_row &= R_bound < self.u_max
+        R_row &= R_bound < u_bound
         r_k, R_k = r_row.nonzero()[0], R_row.nonzero()[0]
         return (
             np.concatenate([r_k, R_k]),
@@ -495,7 +521,7 @@ class BarrierFilter(CommandSet):
             cand_a=self.cand_a, cand_w=self.cand_w, limits=(*self.a_lim, *self.w_lim, *self.v_lim),
             scale=(float(self._scale[0]), float(self._scale[1])), weight=self.SHORTFALL_WEIGHT,
             r_safe=self.r_safe, R_safe=self.R_safe, period=self.period, H=self.H, H_link=self.H_link,
-            gamma=self.gamma, u_max=self.u_max,
+            gamma=self.gamma, u_max=self.screen_bound(speed),
         )  # fmt: skip
         if not changed:
             return cmd, active
@@ -518,7 +544,7 @@ class BarrierFilter(CommandSet):
         active = np.zeros(n, bool)
         if not graph.a.size:
             return cmd, active
-        link, nx, ny, bound = self.barriers(graph, p, initial_mask)
+        link, nx, ny, bound = self.barriers(graph, p, initial_mask, self.screen_bound(speed))
         if not link.size:
             return cmd, active
         # Every row from both ends: agent a with n, then agent b with -n (the same bound).

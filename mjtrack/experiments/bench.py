@@ -31,7 +31,8 @@ Prints, measured in one run on this machine:
 11. the safety filters (``control.safety = "lookahead"`` and ``"cbf"``)
    against the controller they filter, per tick at N = 1024: on a loose
    250 m grid where no barrier is at risk (the filters only screen), on the
-   150 m grid after 6 s, where about half the team is being filtered, and
+   150 m grid after 6 s, where the look-ahead filters about half the team
+   and the barrier more (its half-planes act earlier), and
    averaged over a 30 s run on that grid that each filter flies itself;
 12. scale: composing the MuJoCo scene for N = 64 ... 4096 (each in a fresh
    process, with its peak memory); the loop at N = 1024 sparse (150 m grid)
