@@ -407,3 +407,68 @@ def test_fiedler_of_a_path_and_bad_blocks():
     assert network._FIEDLER_MAX_BLOCK == kernels.FIEDLER_MAX_BLOCK
     with pytest.raises(ValueError, match="block"):
         network.Connectivity(block=kernels.FIEDLER_MAX_BLOCK + 1)
+
+
+def test_the_neighbour_list_equals_a_fresh_proximity_graph_every_tick(rng):
+    """NeighbourList (the Verlet list of the loop) against proximity_graph on
+    every tick of a long random motion of 200 agents: smooth turns at 20-45
+    m/s (faster than any UAV, so the skin runs out every few ticks), a few
+    jumps of hundreds of metres, and agents failing (the alive mask): the
+    same links, in the same order, with the same q_b - q_a, lengths and
+    degrees, bit for bit; and it searched far less often than every tick."""
+    from mjtrack.core.network import NeighbourList
+
+    n, ticks, T = 200, 600, 0.1
+    q = rng.uniform(0, 2500, (n, 2))
+    heading, speed = rng.uniform(-np.pi, np.pi, n), rng.uniform(20, 45, n)
+    nl = NeighbourList(R)
+    alive = np.ones(n, bool)
+    for k in range(ticks):
+        heading += rng.normal(0, 0.05, n)
+        q = q + T * speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
+        if k % 97 == 50:  # a jump: one agent teleports (the skin can't cover it)
+            q[rng.integers(n)] += rng.uniform(-600, 600, 2)
+        if k % 150 == 149:
+            alive[rng.integers(n)] = False
+        live = None if alive.all() else alive
+        got, ref = nl(q, live), proximity_graph(q, R, live)
+        for f in ("a", "b", "dq", "dist", "degree"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f"{f} at tick {k}")
+    assert 10 < nl.searches < ticks / 3, nl.searches
+
+
+def test_a_run_with_the_neighbour_list_equals_one_that_searches_every_tick(monkeypatch):
+    """The loop's graphs come from NeighbourList: a 48-UAV run (with a UAV failing and
+    the safety layer on) gives the very same ticks as one whose graphs are searched
+    afresh every tick."""
+    from conftest import ROOT
+
+    import mjtrack
+    import mjtrack.sim.loop as loop
+
+    s = mjtrack.load_scenario(ROOT / "scenarios" / "team_size_grid.toml").without_sweep()
+    s = s.with_overrides(
+        {
+            "uavs.grid.count": 48,
+            "run.duration_s": 30.0,
+            "control.safety": "cbf",
+            "faults.uav_failures": [{"uav": 7, "t_s": 12.0}],
+        }
+    )
+    ours = mjtrack.run(s, plant="kinematic")
+
+    class Fresh:
+        def __init__(self, R):
+            self.R = R
+
+        def __call__(self, q, alive=None):
+            return proximity_graph(q, self.R, alive)
+
+    monkeypatch.setattr(loop, "NeighbourList", Fresh)
+    fresh = mjtrack.run(s, plant="kinematic")
+    for f in ("q", "p", "x_hat", "a_cmd", "w_cmd", "n_links", "min_pair_distance"):
+        np.testing.assert_array_equal(getattr(ours.ticks, f), getattr(fresh.ticks, f), err_msg=f)
+    timing = {"wall_time_s", "real_time_factor"}
+    assert {k: v for k, v in ours.summary.items() if k not in timing} == {
+        k: v for k, v in fresh.summary.items() if k not in timing
+    }

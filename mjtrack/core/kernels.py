@@ -44,6 +44,8 @@ import numpy as np
 
 __all__ = [
     "pairs_within",
+    "pairs_among",
+    "moved_beyond",
     "weighted_disagreement",
     "PairTerms",
     "potential_pass",
@@ -189,6 +191,53 @@ def pairs_within(
     live = _EVERY if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
     a, b, dq, d = _links(np.ascontiguousarray(q, dtype=float), float(R), live)
     return a.astype(np.intp, copy=False), b.astype(np.intp, copy=False), dq, d
+
+
+@_jit
+def _moved_beyond(q: np.ndarray, q0: np.ndarray, limit2: float) -> bool:
+    """Whether any agent is more than sqrt(limit2) from where it was (q0), or not finite."""
+    for i in range(q.shape[0]):
+        ex, ey = q[i, 0] - q0[i, 0], q[i, 1] - q0[i, 1]
+        if not ex * ex + ey * ey <= limit2:
+            return True
+    return False
+
+
+@_jit
+def _pairs_of(
+    ca: np.ndarray, cb: np.ndarray, q: np.ndarray, R: float, alive: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The candidate pairs (ca, cb) (a < b, in (a, b) order) that are links
+    now: ||q_b - q_a|| <= R (and both marked in ``alive``, unless it is
+    empty), with their q_b - q_a and length; :func:`_links`' exact test and
+    arithmetic, so the same links and numbers."""
+    K = ca.size
+    a, b, dq, d = np.empty(K, np.int64), np.empty(K, np.int64), np.empty((K, 2)), np.empty(K)
+    every = alive.size == 0
+    L = 0
+    for e in range(K):  # (branch-free: every candidate is written, the output advances on a link)
+        i, j = ca[e], cb[e]
+        ex, ey = q[j, 0] - q[i, 0], q[j, 1] - q[i, 1]
+        r = math.sqrt(ex * ex + ey * ey)
+        a[L], b[L], dq[L, 0], dq[L, 1], d[L] = i, j, ex, ey, r
+        L += (r <= R) & (every or (alive[i] & alive[j]))
+    return a[:L], b[:L], dq[:L], d[:L]
+
+
+def pairs_among(
+    ca: np.ndarray, cb: np.ndarray, q: np.ndarray, R: float, alive: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`pairs_within` over candidate pairs (ca, cb) only (intp, a < b, in
+    (a, b) order, e.g. the pairs within R + skin some ticks ago): the same
+    outputs wherever every link is a candidate."""
+    live = _EVERY if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
+    a, b, dq, d = _pairs_of(ca, cb, np.ascontiguousarray(q, dtype=float), float(R), live)
+    return a.astype(np.intp, copy=False), b.astype(np.intp, copy=False), dq, d
+
+
+def moved_beyond(q: np.ndarray, q0: np.ndarray, distance: float) -> bool:
+    """Whether any row of q (N, 2) is more than ``distance`` from q0's, or not finite."""
+    return bool(_moved_beyond(np.ascontiguousarray(q, dtype=float), q0, float(distance) ** 2))
 
 
 @_jit

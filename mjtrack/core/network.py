@@ -26,6 +26,7 @@ if TYPE_CHECKING:  # (scipy is imported where it is used: small teams' runs neve
 __all__ = [
     "Graph",
     "proximity_graph",
+    "NeighbourList",
     "closest_pair",
     "link_sum",
     "laplacian",
@@ -238,6 +239,51 @@ def proximity_graph(q: np.ndarray, R: float, alive: np.ndarray | None = None) ->
     a, b, dq, d = kernels.pairs_within(q, R, alive)
     degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
     return Graph(n, a, b, dq, d, degree)
+
+
+class NeighbourList:
+    """G(q) tick after tick, with a skin (a Verlet list): the same graphs as
+    :func:`proximity_graph`, cheaper for large teams.
+
+    Beyond :data:`DENSE_MAX_N` agents it keeps the pairs within R + ``skin_m``
+    of where the agents were when it last searched (the cell list), and each
+    call tests only those. That is exact while no agent has moved more than
+    skin / 2 since: a pair's distance shrinks by at most the two agents'
+    displacements, so a pair farther than R + skin then is farther than R
+    now. When one has, or the team's size changes, it searches again. (At
+    30 m/s and T = 0.1 s, a 50 m skin lasts 8 ticks or more; the candidates
+    are (1 + skin / R)^2, about 1.3x, the links.) Small teams go to
+    :func:`proximity_graph` every call, which is cheaper there.
+    """
+
+    def __init__(self, R: float, skin_m: float = 50.0) -> None:
+        if not skin_m > 0.0:
+            raise ValueError(f"skin_m must be positive, got {skin_m}")
+        self.R, self.skin = float(R), float(skin_m)
+        self._q0: np.ndarray | None = None  # where the agents were at the last search
+        self._cand: tuple[np.ndarray, np.ndarray] | None = None
+        self.searches = 0  # cell-list searches so far (the rest were candidate tests)
+
+    def __call__(self, q: np.ndarray, alive: np.ndarray | None = None) -> Graph:
+        """G(q) over the agents marked in ``alive`` (None: all), as :func:`proximity_graph`."""
+        n = q.shape[0]
+        if n <= DENSE_MAX_N:
+            return proximity_graph(q, self.R, alive)
+        from . import kernels
+
+        # (a hair inside skin / 2: no rounding of the distances can then lose a link)
+        if (
+            self._q0 is None
+            or self._q0.shape != q.shape
+            or kernels.moved_beyond(q, self._q0, 0.5 * self.skin * (1 - 1e-9))
+        ):
+            ca, cb, _, _ = kernels.pairs_within(q, self.R + self.skin)
+            self._q0, self._cand = np.array(q, dtype=float), (ca, cb)
+            self.searches += 1
+        assert self._cand is not None
+        a, b, dq, d = kernels.pairs_among(*self._cand, q, self.R, alive)
+        degree = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+        return Graph(n, a, b, dq, d, degree)
 
 
 def subgraph(graph: Graph, keep: np.ndarray) -> Graph:

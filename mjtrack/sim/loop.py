@@ -45,7 +45,7 @@ from ..core.control import ControlCommand, PotentialController
 from ..core.estimation import Estimator, make_estimator
 from ..core.metrics import TeamSeries
 from ..core.motion import TargetAccelSampler, cv_matrices
-from ..core.network import Connectivity, Graph, proximity_graph
+from ..core.network import Connectivity, Graph, NeighbourList, proximity_graph
 from ..core.safety import SafetyLayer, safety_layer
 from ..core.sensing import Detector, PositionSensor
 from ..files import STOP_SIGNALS, stop_signals_held
@@ -324,6 +324,7 @@ class Simulation:
         network, detector, fail_tick = p.network, p.detector, p.fail_tick
         R = self.scenario.network.comm_range_m
         connectivity, nan = Connectivity(), float("nan")
+        neighbours = NeighbourList(R)  # G(q) each tick (a Verlet list for large teams: the same graphs)
         diverged: set[str] = set()  # the shadow estimators that have turned non-finite
         isfinite = math.isfinite
         faults = alive = detected = exchange = None
@@ -338,9 +339,9 @@ class Simulation:
             if fail_tick is not None:  # a run with faults (a failed UAV is silent: its links are gone)
                 alive = k < fail_tick
                 live = None if k < first_failure else alive
-                graph = proximity_graph(truth.q, R, live)
+                graph = neighbours(truth.q, live)
             else:
-                graph = proximity_graph(truth.q, R)
+                graph = neighbours(truth.q)
             z, rho = sensor.measure(truth.q, truth.target)
             if detector is not None:  # a run with faults
                 assert alive is not None
