@@ -37,7 +37,8 @@ Prints, measured in one run on this machine:
 12. scale: composing the MuJoCo scene for N = 64 ... 4096 (each in a fresh
    process, with its peak memory); the loop at N = 1024 sparse (150 m grid)
    and dense (60 m grid, R = 350 and 700 m) on both plants and at N = 4096,
-   against bare physics; the per-link cost of each stage; lambda_2 per
+   against bare physics; the per-link cost of each stage; G(q) tick to
+   tick, searched afresh against the loop's Verlet list; lambda_2 per
    sample, warm-started against a cold solve; MCAP + Rerun at N = 1024 and
    on Example 1; ``scenarios/swarm1024.toml``; and the N = 4 loop against
    bare physics. Every goal of the issue is printed with its number, met or not.
@@ -697,6 +698,36 @@ def _stage_costs(s) -> dict:
     return {"links": L, "degree": 2 * L / s.n_uav, **{k: v / L * 1e9 for k, v in t.items()}}
 
 
+def _neighbour_list_cost(s, ticks: int = 200) -> dict:
+    """G(q) over the ``ticks`` states of a run of scenario s (kinematic):
+    searched afresh every tick (proximity_graph) against the loop's Verlet
+    list (NeighbourList), ms a tick, best of 3 passes each, alternating."""
+    from ..core.network import NeighbourList
+
+    R = s.network.comm_range_m
+    qs = [r.truth.q.copy() for r in Simulation(s, "kinematic", duration_s=ticks * s.timing.sensor_period_s).steps()]
+    searches = 0
+
+    def fresh() -> None:
+        for q in qs:
+            proximity_graph(q, R)
+
+    def listed() -> None:
+        nonlocal searches
+        nl = NeighbourList(R)
+        for q in qs:
+            nl(q)
+        searches = nl.searches
+
+    t_fresh, t_list = _best_alternating([fresh, listed], 3)
+    return {
+        "ticks": len(qs),
+        "fresh_ms": t_fresh / len(qs) * 1e3,
+        "list_ms": t_list / len(qs) * 1e3,
+        "searches": searches,
+    }
+
+
 def _lambda2_costs(s, ticks: int = 30) -> dict:
     """lambda_2 of every graph of ``ticks`` ticks of scenario s (kinematic):
     warm-started (Connectivity) against a cold shift-invert solve
@@ -950,6 +981,13 @@ def bench_scale(quick: bool = False) -> None:
         c = _stage_costs(s)
         stages = ", ".join(f"{k} {v:.1f}" for k, v in c.items() if k not in ("links", "degree"))
         print(f"   per-link cost, N = 1024, {name} ({c['links']} links, degree {c['degree']:.0f}), ns a link: {stages}")
+    for name, s in (("150 m grid", sparse), ("60 m grid", dense)):
+        nl = _neighbour_list_cost(s, 50 if quick else 200)
+        print(
+            f"   G(q) tick to tick, N = 1024, {name}: searched every tick {nl['fresh_ms']:.3f} ms, Verlet list "
+            f"{nl['list_ms']:.3f} ms ({nl['searches']} searches in {nl['ticks']} ticks) = "
+            f"{nl['fresh_ms'] / nl['list_ms']:.2f}x cheaper"
+        )
     for name, s in (("150 m grid", sparse), ("60 m grid", dense)):
         lam = _lambda2_costs(s, 30 if quick else 100)
         print(
