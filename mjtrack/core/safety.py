@@ -41,7 +41,8 @@ SAMPLE_STEP_S = 0.5
 
 
 class CommandSet:
-    """The limits, the candidate commands and the choice rule of both filters.
+    """What both filters share: the limits, the candidate commands, the choice
+    rule, and the call (numpy for small teams, a compiled kernel beyond).
 
     accel_limits, turn_rate_limits, speed_limits: the UAVs' input limits
     (m/s^2, rad/s) and speed limits (m/s). The candidates are every a in
@@ -69,6 +70,53 @@ class CommandSet:
         self._scale = np.array([max(a_hi - a_lo, 1e-9), max(w_hi - w_lo, 1e-9)])
         # the largest planar acceleration (along-track a, cross-track p_v w), m/s^2
         self.u_max = float(np.hypot(max(abs(a_lo), abs(a_hi)), speed_limits[1] * max(abs(w_lo), abs(w_hi))))
+
+    def __call__(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        """The filtered command and (N,) where the filter changed it.
+
+        q, p: (N, 2) positions and ground velocities, m and m/s; speed,
+        theta: (N,) airspeed and air heading, m/s and rad; cmd: the nominal
+        command (within the limits); graph: G(q); initial_mask: (L,) which of
+        its links are G_0's.
+        Teams beyond :data:`~mjtrack.core.network.DENSE_MAX_N` go through the
+        compiled kernel (the same numbers, bit for bit), small ones through numpy.
+        """
+        if q.shape[0] > DENSE_MAX_N:
+            return self._filter_compiled(q, p, speed, theta, cmd, graph, initial_mask)
+        return self._filter_numpy(q, p, speed, theta, cmd, graph, initial_mask)
+
+    def _filter_numpy(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        raise NotImplementedError  # (each filter's own: numpy, vectorised; the compiled kernel's reference)
+
+    def _filter_compiled(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        speed: np.ndarray,
+        theta: np.ndarray,
+        cmd: ControlCommand,
+        graph: Graph,
+        initial_mask: np.ndarray,
+    ) -> tuple[ControlCommand, np.ndarray]:
+        raise NotImplementedError  # (each filter's own kernel, for large teams)
 
     def _choose(
         self, cmd: ControlCommand, who: np.ndarray, bad: np.ndarray, total: np.ndarray, ca: np.ndarray, cw: np.ndarray
@@ -253,27 +301,6 @@ class LookaheadFilter(CommandSet):
         risky |= initial_mask & stretch
         out: np.ndarray = risky.nonzero()[0]
         return out
-
-    def __call__(
-        self,
-        q: np.ndarray,
-        p: np.ndarray,
-        speed: np.ndarray,
-        theta: np.ndarray,
-        cmd: ControlCommand,
-        graph: Graph,
-        initial_mask: np.ndarray,
-    ) -> tuple[ControlCommand, np.ndarray]:
-        """The filtered command and (N,) where the filter changed it.
-
-        q, p: (N, 2); speed, theta: (N,); cmd: the nominal command (within
-        the limits); graph: G(q); initial_mask: (L,) which of its links are G_0's.
-        Teams beyond :data:`~mjtrack.core.network.DENSE_MAX_N` go through the
-        compiled kernel (the same numbers, bit for bit), small ones through numpy.
-        """
-        if q.shape[0] > DENSE_MAX_N:
-            return self._filter_compiled(q, p, speed, theta, cmd, graph, initial_mask)
-        return self._filter_numpy(q, p, speed, theta, cmd, graph, initial_mask)
 
     def _filter_compiled(
         self,
@@ -484,24 +511,6 @@ class BarrierFilter(CommandSet):
         a_eff = np.minimum(np.maximum(a, (lo - speed) / self.period), (hi - speed) / self.period)
         vw = speed * w
         return a_eff * ct - vw * st, a_eff * st + vw * ct
-
-    def __call__(
-        self,
-        q: np.ndarray,
-        p: np.ndarray,
-        speed: np.ndarray,
-        theta: np.ndarray,
-        cmd: ControlCommand,
-        graph: Graph,
-        initial_mask: np.ndarray,
-    ) -> tuple[ControlCommand, np.ndarray]:
-        """The filtered command and (N,) where the filter changed it (arguments
-        as :meth:`LookaheadFilter.__call__`). Teams beyond
-        :data:`~mjtrack.core.network.DENSE_MAX_N` go through the compiled
-        kernel (the same numbers, bit for bit), small ones through numpy."""
-        if q.shape[0] > DENSE_MAX_N:
-            return self._filter_compiled(q, p, speed, theta, cmd, graph, initial_mask)
-        return self._filter_numpy(q, p, speed, theta, cmd, graph, initial_mask)
 
     def _filter_compiled(
         self,
