@@ -26,9 +26,10 @@ T = 0.1
 TEXT = EXAMPLES[0].read_text()  # sigma_0 = 10 m, R = 350 m, r = 50 m, r_a = 120 m
 
 
-def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
+def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0, safety="none"):
     """A log of 4 UAVs whose positions follow q_of_t(t) -> (4, 2); every
-    estimate sits error_m east of the target (constant error by construction)."""
+    estimate sits error_m east of the target (constant error by construction);
+    ``safety``: the safety layer its header names."""
     q0 = q_of_t(0.0)
     g0 = proximity_graph(q0, 350.0)
     i0, j0 = g0.undirected()
@@ -50,6 +51,7 @@ def synthetic_log(path, q_of_t, n_ticks=200, error_m=2.0):
         initial_j=j0.copy(),
         lambda2_every=1,
         versions=versions(),
+        safety=safety,
     )
     sink = McapSink(path, h)
     init = set(zip(i0.tolist(), j0.tolist()))
@@ -204,6 +206,23 @@ def test_two_runs_of_one_name_are_told_apart_by_their_folders(tmp_path, capsys):
     assert main(["analyze", *(str(tmp_path / d / "run.mcap") for d in ("A", "B")), "--out", str(tmp_path / "c")]) == 0
     page = (tmp_path / "c" / "report.html").read_text()
     assert "seed 7 [A]" in page and "seed 7 [B]" in page
+
+
+def test_two_runs_of_one_name_are_told_apart_by_their_methods_first(tmp_path):
+    """The same scenario, plant and seed flown with and without a safety layer: named by
+    the method that differs, not by the folder; where the methods do not tell every run
+    apart (two of three alike), by the folders."""
+    from mjtrack.analysis.figures import label
+
+    for d, safety in (("A", "none"), ("B", "cbf"), ("C", "cbf")):
+        (tmp_path / d).mkdir()
+        synthetic_log(tmp_path / d / "run.mcap", lambda t: square(200.0), n_ticks=20, safety=safety)
+    runs = [load_run(tmp_path / d / "run.mcap") for d in ("A", "B", "C")]
+    assert [label(r, runs[:2]) for r in runs[:2]] == [
+        "synthetic / kinematic / seed 7 [safety none]",
+        "synthetic / kinematic / seed 7 [safety cbf]",
+    ]
+    assert [label(r, runs) for r in runs] == [f"synthetic / kinematic / seed 7 [{d}]" for d in ("A", "B", "C")]
 
 
 @pytest.fixture(scope="module")

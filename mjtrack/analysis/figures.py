@@ -278,13 +278,24 @@ def coinciding(curves: list[np.ndarray], rtol: float = 0.005) -> list[tuple[int,
     return out
 
 
+#: The methods that name a run apart from others of its scenario, plant and seed.
+_METHODS = ("controller", "safety", "estimator")
+
+
 def label(run: RunData, runs: Sequence[RunData] = ()) -> str:
     """``scenario / plant / seed N``: how a run is named in figures and the report;
     among ``runs`` that share that name (two variants of one scenario, say), with
-    the shortest part of its log's folder that tells them apart: ``... [A]``."""
+    the methods that tell them apart (``... [safety cbf]``), or else the shortest
+    part of its log's folder that does: ``... [A]``."""
     h = run.header
     base = f"{h.scenario_name} / {h.plant} / seed {h.seed}"
-    paths = sorted({Path(r.path).resolve() for r in runs if r.path is not None and label(r) == base})
+    same = [r for r in runs if label(r) == base]
+    differ = [k for k in _METHODS if len({getattr(r.header, k) for r in same}) > 1]
+    if differ:
+        tags = [", ".join(f"{k} {getattr(r.header, k)}" for k in differ) for r in same]
+        if len(set(tags)) == len(same):
+            return f"{base} [{', '.join(f'{k} {getattr(h, k)}' for k in differ)}]"
+    paths = sorted({Path(r.path).resolve() for r in same if r.path is not None})
     if len(paths) < 2 or run.path is None:  # (alone, or the same log given twice)
         return base
     mine = Path(run.path).resolve()
