@@ -794,7 +794,7 @@ def _lookahead(
     ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, dist: np.ndarray, initial: np.ndarray,
     a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
     r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
-    H: float, H_link: float, close2: float, stretch: float,
+    H: float, H_link: float, close2: float, stretch: float, weight: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
     n, L = q.shape[0], ga.size
     n_a, n_w = a_set.size, w_set.size
@@ -959,7 +959,7 @@ def _lookahead(
                 continue
             if gap[c] > best_score or (gap[c] == best_score and c > best_c):
                 break  # every later candidate is as far or farther
-            lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+            lost = part[c] * weight + gap[c] > best_score * (1.0 + 1e-12)
             t = done[c]
             while not lost and t < m:
                 k = perm[t]
@@ -967,14 +967,14 @@ def _lookahead(
                 v = _shortfall(cx_[c], cy_[c], ox, oy, nbr[lo + k], link_steps, dist[e], initial[e], r_safe, R_safe)
                 cv[c, k] = v
                 part[c] += v
-                lost = part[c] * 100.0 + gap[c] > best_score * (1.0 + 1e-12)
+                lost = part[c] * weight + gap[c] > best_score * (1.0 + 1e-12)
                 t += 1
             if lost:
                 continue
             total = 0.0
             for k in range(m):  # in link order, as the numpy path sums
                 total += cv[c, k]
-            score = total * 100.0 + gap[c]
+            score = total * weight + gap[c]
             if score < best_score or (score == best_score and c < best_c):
                 best_score, best_c, best_total = score, c, total
         if best_total < bad:
@@ -1009,6 +1009,7 @@ def lookahead_filter(
     H_link: float,
     close2: float,
     stretch: float,
+    weight: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """The look-ahead barrier filter (:class:`.LookaheadFilter`) in one pass per
     UAV: the screen over the links (a, b), then each UAV's at-risk links
@@ -1025,7 +1026,8 @@ def lookahead_filter(
     margin, m; dt, steps, link_steps: the sampling step (s) and the samples of
     the r and R barriers; H, H_link: their horizons, s; close2, stretch: the
     screen's thresholds, the squared closest approach (m^2) and the link
-    length (m) beyond which a link is at risk. Returns the filtered a, w (N,)
+    length (m) beyond which a link is at risk; weight: of the summed shortfall
+    against the distance from nominal. Returns the filtered a, w (N,)
     (copies), where the filter changed them (N,) bool, and whether any UAV's
     nominal command broke a barrier. Equal, bit for bit, to the numpy path.
     """
@@ -1037,6 +1039,7 @@ def lookahead_filter(
         a, b, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(dist, dtype=float),
         np.ascontiguousarray(initial, dtype=np.bool_), a_set, w_set, scale[0], scale[1],
         r_safe, R_safe, speed_limits[0], speed_limits[1], dt, steps, link_steps, H, H_link, close2, stretch,
+        weight,
     )  # fmt: skip
     return out
 

@@ -321,6 +321,7 @@ class LookaheadFilter(CommandSet):
             a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
             r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,
             link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=self.close2, stretch=self.stretch,
+            weight=self.SHORTFALL_WEIGHT,
         )  # fmt: skip
         if not changed:  # no nominal command broke a barrier: the very same command
             return cmd, active
