@@ -50,6 +50,25 @@ def test_gilbert_elliott_has_the_configured_rate_and_bursts():
     assert abs(bursts.mean() - L) < 4 * bursts.std() / np.sqrt(bursts.size), bursts.mean()  # geometric, mean L
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_an_alternating_chain_starts_each_link_at_the_long_run_rate(compiled):
+    """packet_loss 0.5 with bursts of one tick is a chain that alternates Good and
+    Bad every tick (lambda = -1): a link new in range starts Bad with probability
+    0.5 (its own phase), not every link Good on the same ticks whatever the seed."""
+    from mjtrack.core import comms, kernels
+
+    assert comms._NEVER == kernels.NEVER_TICK  # (the two paths' "never drawn")
+    q, g = _line(6)
+    first = []
+    for seed in range(60):
+        net = _net(6, seed, packet_loss=0.5, loss_model="gilbert_elliott", mean_burst_ticks=1.0, compiled=compiled)
+        lost = np.stack([~net.exchange(k, g, np.zeros((6, 8))).delivered for k in range(4)])  # (4, E)
+        np.testing.assert_array_equal(lost[1:], ~lost[:-1])  # then each link alternates
+        first.append(lost[0])
+    first = np.concatenate(first).astype(float)
+    assert abs(first.mean() - 0.5) < 4 * np.sqrt(0.25 / first.size), first.mean()
+
+
 def test_iid_losses_are_independent_across_links_and_ticks():
     p, K = 0.4, 20000
     q, g = _line(4)
@@ -157,6 +176,7 @@ def test_hold_bridges_a_lost_packet_with_the_last_one_predicted_forward():
         dict(packet_loss=0.1, fade_start_m=200.0, latency_ticks=1, stale={"estimate": "hold"}, channels=["state"]),
         dict(packet_loss=0.5, loss_model="gilbert_elliott", latency_ticks=3, stale={"state": "hold"}, max_age_ticks=5),
         dict(packet_loss=1.0, loss_model="gilbert_elliott", stale="hold"),
+        dict(packet_loss=0.5, loss_model="gilbert_elliott", mean_burst_ticks=1.0),
     ],
 )  # fmt: skip
 def test_the_compiled_exchange_equals_the_numpy_steps(n, kw):

@@ -255,9 +255,11 @@ class Network:
             # Each link's chain, advanced in closed form over the ticks since it was last drawn:
             # P(Bad after m steps | s) = pi_B + (s - pi_B) lambda^m (m = 1 on a link that stayed in range;
             # a link never seen starts from pi_B, the long-run loss rate).
-            m = (k - self._drawn[keys]).astype(float)
+            drawn = self._drawn[keys]
+            m = (k - drawn).astype(float)
             s = self._bad[keys].astype(float)
-            p_bad = self.loss + (s - self.loss) * self._lam**m
+            # (a link never seen: lambda^m = 0, also for lambda = -1, a chain that alternates every tick)
+            p_bad = self.loss + (s - self.loss) * np.where(drawn == _NEVER, 0.0, self._lam**m)
             u = self.rng.random(e)
             lost = u < p_bad
             self._bad[keys], self._drawn[keys] = lost, k

@@ -65,6 +65,8 @@ __all__ = [
 
 F = TypeVar("F", bound=Callable[..., Any])
 _EVERY = np.empty(0, np.bool_)  # (no mask: every agent)
+#: The tick a link's chain was "drawn" before it was ever in range (``comms._NEVER``, the same value).
+NEVER_TICK = np.iinfo(np.int64).min // 4
 
 
 def _jit(f: F) -> F:
@@ -1126,7 +1128,9 @@ def _draw(
         l = e if e < L else e - L
         if ge:  # the chain advanced in closed form over the m ticks since it was last drawn
             m = k - s_drawn[e]
-            decay = lam if m == 1 else lam ** float(m)  # (m = 1, a link that stayed: no pow, the same value)
+            # (m = 1, a link that stayed: no pow, the same value; a link never seen starts from pi_B, also
+            # where lambda = -1, a chain that alternates, whose lambda^m would not tend to 0)
+            decay = lam if m == 1 else 0.0 if s_drawn[e] == NEVER_TICK else lam ** float(m)
             p_bad = loss + ((1.0 * s_bad[e]) - loss) * decay
             bad = u_loss[e] < p_bad
             s_bad[e] = 1 if bad else 0
