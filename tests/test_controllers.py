@@ -11,7 +11,7 @@ from scipy.integrate import quad
 
 import mjtrack
 from mjtrack.core import reference
-from mjtrack.core.control import PotentialController, phi_a
+from mjtrack.core.control import ControlCommand, PotentialController, phi_a
 from mjtrack.core.guarantees import PotentialParams, energy, energy_bound
 from mjtrack.core.network import LinkSet, proximity_graph
 from mjtrack.core.safety import BarrierFilter, LookaheadFilter
@@ -345,6 +345,32 @@ def test_the_barrier_screen_covers_speeds_beyond_the_limits():
     assert f.screen_bound(np.array([19.0, 25.0])) == pytest.approx(np.hypot(10.0, 9.0))
     ux, uy = f.accelerations(np.array([19.0]), np.ones(1), np.zeros(1), np.array([-5.0]), np.array([0.3]))
     assert np.hypot(ux, uy)[0] == pytest.approx(np.hypot(10.0, 19.0 * 0.3))
+
+
+@pytest.mark.parametrize("n", [2, 40])  # numpy, compiled
+def test_the_lookahead_screen_covers_speeds_beyond_the_limits(rng, n, monkeypatch):
+    """A UAV beyond a speed limit is clipped back at once, a jump no acceleration
+    limit bounds: the screen must still keep every link some command could break.
+    The filter with its screen equals one that screens nothing, on random states
+    with speeds of 5-60 m/s (limits 20-30), and on a pair the fixed bound missed
+    (5 m/s clipped to 20 m/s carries UAV 1 60 m further along its track in 4 s)."""
+    f = _filter("lookahead")
+    cases = [(np.array([[0.0, 0.0], [239.0, 123.0]]), np.array([60.0, 5.0]), np.array([-2.94, 0.94]))] if n == 2 else []
+    for _ in range(40):
+        q = rng.uniform(0, 300 if n == 2 else 1500, (n, 2))
+        cases.append((q, rng.uniform(5.0, 60.0, n), rng.uniform(-np.pi, np.pi, n)))
+    for q, speed, theta in cases:
+        p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+        g = proximity_graph(q, 350.0)
+        init = np.ones(g.a.size, bool)
+        cmd = ControlCommand(np.zeros((len(q), 2)), np.zeros(len(q)), np.zeros(len(q)), np.zeros(len(q), bool))
+        out, active = f(q, p, speed, theta, cmd, g, init)
+        with monkeypatch.context() as m:
+            m.setattr(LookaheadFilter, "thresholds", lambda self, speed: (np.inf, -np.inf))  # every link at risk
+            ref, ref_active = f(q, p, speed, theta, cmd, g, init)
+        np.testing.assert_array_equal(active, ref_active)
+        np.testing.assert_array_equal(out.a, ref.a)
+        np.testing.assert_array_equal(out.w, ref.w)
 
 
 @pytest.mark.parametrize("kind", LAYERS)

@@ -280,14 +280,33 @@ class LookaheadFilter(CommandSet):
         out: np.ndarray = np.maximum(np.maximum(short, far), 0.0)
         return out
 
-    def _screen(self, graph: Graph, p: np.ndarray, initial_mask: np.ndarray) -> np.ndarray:
+    def thresholds(self, speed: np.ndarray) -> tuple[float, float]:
+        """The screen's thresholds for UAVs at airspeeds ``speed`` (N,), m/s:
+        (close2, m^2, the squared closest approach below which a pair is at
+        risk; stretch, m, the length beyond which an initial link is).
+
+        Within the speed limits a UAV leaves its straight line by at most
+        ``deviation`` (1/2 u_max H^2) over the horizon. A UAV beyond a limit
+        is clipped back to it at once (:meth:`_own_paths`), a jump in speed
+        no acceleration limit bounds, which moves it along its track by up
+        to that excess times t more: the thresholds widen by the team's
+        largest excess over each horizon."""
+        lo, hi = self.v_lim
+        excess = max(lo - float(speed.min()), float(speed.max()) - hi, 0.0) if speed.size else 0.0
+        if not excess:
+            return self.close2, self.stretch
+        return (self.r_safe + self.deviation + excess * self.H) ** 2, self.stretch - excess * self.H_link
+
+    def _screen(self, graph: Graph, p: np.ndarray, initial_mask: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """The links whose barriers some command could break over the horizon:
         the neighbour flies straight and the UAV leaves its straight line by at
         most ``deviation`` (half its largest acceleration times the horizon
-        squared), so a pair whose straight-line distance stays above r + margin
-        + deviation, and an initial link whose stays below R - margin - that
-        over the link horizon, is safe whatever the command. The bound is the
-        same from both ends: one closest-approach formula per link."""
+        squared; more beyond a speed limit: :meth:`thresholds`), so a pair whose
+        straight-line distance stays above r + margin + deviation, and an
+        initial link whose stays below R - margin - that over the link horizon,
+        is safe whatever the command. The bound is the same from both ends: one
+        closest-approach formula per link."""
+        close2, stretch_m = self.thresholds(speed)
         H, H_link = self.H, self.H_link
         dqx, dqy = graph.dq[:, 0], graph.dq[:, 1]
         dv = p.take(graph.b, axis=0) - p.take(graph.a, axis=0)
@@ -295,9 +314,9 @@ class LookaheadFilter(CommandSet):
         vv = np.maximum(dvx * dvx + dvy * dvy, 1e-12)
         t_star = np.minimum(np.maximum(-(dqx * dvx + dqy * dvy) / vv, 0.0), H)
         cx, cy = dqx + t_star * dvx, dqy + t_star * dvy  # closest approach over the horizon (squared below)
-        risky = cx * cx + cy * cy < self.close2
+        risky = cx * cx + cy * cy < close2
         fx, fy = dqx + H_link * dvx, dqy + H_link * dvy  # the link's end of the link horizon
-        stretch = np.maximum(graph.dist, np.sqrt(fx * fx + fy * fy)) > self.stretch
+        stretch = np.maximum(graph.dist, np.sqrt(fx * fx + fy * fy)) > stretch_m
         risky |= initial_mask & stretch
         out: np.ndarray = risky.nonzero()[0]
         return out
@@ -315,12 +334,13 @@ class LookaheadFilter(CommandSet):
         """:meth:`__call__` through :func:`.kernels.lookahead_filter` (large teams)."""
         from . import kernels  # (numba: loaded by large teams only)
 
+        close2, stretch = self.thresholds(speed)
         a, w, active, changed = kernels.lookahead_filter(
             q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist,
             initial_mask,
             a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
             r_safe=self.r_safe, R_safe=self.R_safe, speed_limits=self.v_lim, dt=self.dt, steps=self.steps,
-            link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=self.close2, stretch=self.stretch,
+            link_steps=self.link_steps, H=self.H, H_link=self.H_link, close2=close2, stretch=stretch,
             weight=self.SHORTFALL_WEIGHT,
         )  # fmt: skip
         if not changed:  # no nominal command broke a barrier: the very same command
@@ -343,7 +363,7 @@ class LookaheadFilter(CommandSet):
         active = np.zeros(n, bool)
         if not graph.a.size:
             return cmd, active
-        keep = self._screen(graph, p, initial_mask)
+        keep = self._screen(graph, p, initial_mask, speed)
         if not keep.size:
             return cmd, active
         # Each link at risk seen from both ends: the UAV (side) against its neighbour (other).
