@@ -278,6 +278,24 @@ def test_compiled_kcf_update_equals_numpy(rng, n, eps, normalised):
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9, err_msg=name)
 
 
+@pytest.mark.parametrize("n", N_SIZES)
+def test_compiled_kcf_predict_equals_numpy(rng, n, monkeypatch):
+    from mjtrack.core import estimation
+
+    x_hat = rng.normal(0, 50, (n, 4))
+    L = rng.normal(0, 3, (n, 4, 4))
+    M = L @ L.transpose(0, 2, 1)
+    A = np.eye(4) + rng.normal(0, 0.3, (4, 4))  # any A, not only the constant-velocity one
+    W = rng.normal(size=(4, 2))
+    BQBt = W @ W.T
+    out = estimation.kcf_predict(x_hat, M, A, BQBt)
+    monkeypatch.setattr(estimation, "DENSE_MAX_N", 10**9)  # the numpy path at every size
+    ref = estimation.kcf_predict(x_hat, M, A, BQBt)
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(out[1], out[1].transpose(0, 2, 1))  # exactly symmetric
+
+
 def test_nees_kernel_equals_the_linear_solve(rng):
     L = rng.normal(size=(7, 40, 4, 4))
     M = L @ L.transpose(0, 1, 3, 2) + 0.1 * np.eye(4)  # some nearly singular

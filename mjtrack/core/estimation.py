@@ -169,6 +169,10 @@ def kcf_predict(
     Returns x_bar (N, 4), P (N, 4, 4).
     """
     n = M.shape[0]
+    if n > DENSE_MAX_N:  # a large team: one compiled pass over the agents (numba: large teams only)
+        from . import kernels
+
+        return kernels.kcf_time_update(x_hat, M, A, BQBt)
     x_bar = x_hat @ A.T
     # A M_i A^T for all i as one product on the flattened covariances:
     # vec(A M A^T) = (A kron A) vec(M) in row-major order.

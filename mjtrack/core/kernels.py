@@ -53,6 +53,7 @@ __all__ = [
     "max_link_distance",
     "link_outcomes",
     "kcf_local_update",
+    "kcf_time_update",
     "nees",
     "lookahead_filter",
     "barrier_filter",
@@ -678,6 +679,36 @@ def kcf_local_update(
         f8(x_bar, dtype=float), f8(P, dtype=float), f8(z, dtype=float), f8(rho, dtype=float), det, sums,
         f8(degree, dtype=np.int64), float(eps), bool(degree_normalised), consensus,
     )  # fmt: skip
+    return out
+
+
+@_jit
+def _kcf_predict(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = x_hat.shape[0]
+    x_bar, P, AM = np.empty((n, 4)), np.empty((n, 4, 4)), np.empty((4, 4))
+    for i in range(n):
+        for r in range(4):  # x_bar_i = A x_hat_i, and A M_i
+            x_bar[i, r] = A[r, 0] * x_hat[i, 0] + A[r, 1] * x_hat[i, 1] + A[r, 2] * x_hat[i, 2] + A[r, 3] * x_hat[i, 3]
+            for c in range(4):
+                AM[r, c] = A[r, 0] * M[i, 0, c] + A[r, 1] * M[i, 1, c] + A[r, 2] * M[i, 2, c] + A[r, 3] * M[i, 3, c]
+        for r in range(4):  # P_i = (A M_i) A^T + B Q B^T, its upper triangle mirrored (exactly symmetric)
+            for c in range(r, 4):
+                v = BQBt[r, c] + AM[r, 0] * A[c, 0] + AM[r, 1] * A[c, 1] + AM[r, 2] * A[c, 2] + AM[r, 3] * A[c, 3]
+                P[i, r, c] = v
+                P[i, c, r] = v
+    return x_bar, P
+
+
+def kcf_time_update(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The time update of all N filters (Eq. 5) in one pass over the agents
+    (what :func:`mjtrack.core.estimation.kcf_predict` computes with numpy, to
+    round-off): x_hat (N, 4), M (N, 4, 4), A (4, 4), BQBt (4, 4) = B Q B^T.
+    Returns x_bar = A x_hat (N, 4) and P = A M A^T + B Q B^T (N, 4, 4), exactly
+    symmetric."""
+    f8 = np.ascontiguousarray
+    out: tuple[np.ndarray, np.ndarray] = _kcf_predict(
+        f8(x_hat, dtype=float), f8(M, dtype=float), f8(A, dtype=float), f8(BQBt, dtype=float)
+    )
     return out
 
 
