@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, ROOT
 
 import mjtrack
 from mjtrack.cli import main
@@ -477,3 +477,54 @@ def test_the_git_lookup_takes_no_index_lock(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert "git_revision" not in json.loads(out)
     assert sorted((tmp_path / "calls").read_text().split("\n")[:-1]) == ["0 rev-parse", "0 status"]
+
+
+def test_the_batch_consumers_share_one_batching_and_the_summary_is_the_same(monkeypatch):
+    """A run with several TickConsumers batches each tick once for all of them and
+    its summary (which then takes its team metrics from those batches): the summary
+    and the team series equal a run's without them, key for key, in a run with
+    faults and shadow estimators; a collector that did not ask for M keeps none of
+    the shared batches' M, and a consumer used on its own batches its records itself."""
+    from mjtrack.sim.fields import TickBatch
+    from mjtrack.sim.loop import Simulation
+    from mjtrack.sim.results import TickCollector
+
+    s = load_scenario(ROOT / "scenarios" / "lossy_swarm16.toml").with_overrides(
+        {"run.duration_s": 32.0, "estimation.shadow": ["centralized", "local"]}  # (UAV 9 fails at 30 s)
+    )
+    plain_sim = Simulation(s, "kinematic")
+    plain = plain_sim.run()
+    ticks = []
+    build = TickBatch.from_records.__func__
+
+    def counted(cls, recs, *a, **kw):
+        ticks.append(len(recs))
+        return build(cls, recs, *a, **kw)
+
+    monkeypatch.setattr(TickBatch, "from_records", classmethod(counted))
+    with_m, without = TickCollector(covariances=True), TickCollector()
+    sim = Simulation(s, "kinematic")
+    shared = sim.run([with_m, without])
+    assert sum(ticks) == sim.n_ticks == len(with_m.ticks) == len(without.ticks)  # each tick batched once
+    assert "M" in with_m.ticks.fields and "M" not in without.ticks.fields
+    assert "centralized/M" in with_m.ticks.columns and "centralized/M" not in without.ticks.columns
+    assert shared.keys() == plain.keys()
+    for k in plain:
+        if not k.startswith("wall") and k != "real_time_factor":
+            assert shared[k] == plain[k] or (shared[k] != shared[k] and plain[k] != plain[k]), k  # (NaN = NaN)
+    for f in plain_sim.team_series._fields:
+        np.testing.assert_array_equal(getattr(sim.team_series, f), getattr(plain_sim.team_series, f), err_msg=f)
+    for name, col in without.ticks.columns.items():
+        np.testing.assert_array_equal(col, with_m.ticks.columns[name], err_msg=name)
+    # on its own (no loop to share with), a TickConsumer batches its records itself: the same ticks
+    ticks.clear()
+    alone = TickCollector()
+    own = Simulation(s, "kinematic")
+    parts = own.build()
+    alone.start(parts.header)
+    for rec in own.steps(parts):
+        alone(rec)
+    alone.finish(sim.end)
+    assert sum(ticks) == sim.n_ticks
+    for name, col in without.ticks.columns.items():
+        np.testing.assert_array_equal(alone.ticks.columns[name], col, err_msg=name)

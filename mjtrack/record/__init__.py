@@ -1,6 +1,6 @@
 """Recorders: what a run leaves behind for people to open without code.
 
-    consumer.py       TickConsumer: step records in, column-wise tick batches out
+    (TickConsumer, the base of the recorders, is mjtrack.sim.batching's)
     workers.py        Recorders: one forked worker per sink (MCAP, Rerun)
     mcap_writer.py    run.mcap for Foxglove (Foxglove schemas + mjtrack's numeric schemas)
     schemas.py        mjtrack's protobuf schemas, derived from mjtrack.sim.fields.FIELDS
@@ -26,6 +26,6 @@ __getattr__, __dir__ = lazy_attributes(
         "VideoRecorder": ".video",
         "VideoOptions": ".video",
         "CAMERAS": ".video",
-        "TickConsumer": ".consumer",
+        "TickConsumer": "..sim.batching",
     },
 )

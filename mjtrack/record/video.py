@@ -30,10 +30,10 @@ import numpy as np
 
 from .. import RENDER_GL
 from ..files import atomic_output, partial_path
+from ..sim.batching import TickConsumer
 from ..sim.fields import TickBatch
 from ..sim.loop import STOP_SIGNALS, ignore_stop_signals
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer
 
 __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "render_ticks", "CAMERAS", "VideoError"]
 

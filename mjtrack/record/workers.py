@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ..files import partial_path
+from ..sim.batching import TickConsumer
 from ..sim.loop import ignore_stop_signals, stop_signals_held
 from ..sim.records import RunEnd, RunHeader
-from .consumer import TickConsumer
 
 __all__ = ["Recorders", "RecorderError", "SINKS", "open_sink"]
 

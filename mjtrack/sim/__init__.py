@@ -5,6 +5,7 @@ vocabulary of what a run holds.
     loop.py       Simulation: build a run, step it, run it with consumers
     records.py    StepRecord (one tick), RunHeader (what produced a run), RunEnd, Consumer
     fields.py     FIELDS, the one table of per-tick quantities; TickBatch, Tick
+    batching.py   records -> TickBatches, once a run for every TickConsumer
     summary.py    summary.json from the team metrics
     results.py    RunData (a run's arrays), TickCollector, run()
     provenance.py versions recorded in every output
@@ -26,6 +27,7 @@ __all__ = [
     "FIELDS",
     "TickBatch",
     "Tick",
+    "TickConsumer",
     "RunData",
     "TickCollector",
     "run",
@@ -47,6 +49,7 @@ __getattr__, __dir__ = lazy_attributes(
         "FIELDS": ".fields",
         "TickBatch": ".fields",
         "Tick": ".fields",
+        "TickConsumer": ".batching",
         "RunData": ".results",
         "TickCollector": ".results",
         "run": ".results",

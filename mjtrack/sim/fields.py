@@ -476,6 +476,11 @@ class TickBatch:
                 cols[f"{method}/M"] = Ms
         return cls(np.array([r.k for r in recs]), np.array([r.t for r in recs]), cols, _offsets([x.a.size for x in g]))
 
+    def without_covariances(self) -> TickBatch:
+        """This batch without M and the shadow estimators' M (the same arrays otherwise)."""
+        cols = {n: v for n, v in self.columns.items() if n != "M" and not n.endswith("/M")}
+        return TickBatch(self.k, self.t, cols, self.link_offsets)
+
     @classmethod
     def concat(cls, batches: Sequence[TickBatch]) -> TickBatch:
         """Consecutive batches as one (the fields all of them have)."""

@@ -49,6 +49,7 @@ from ..core.network import Connectivity, Graph, NeighbourList, proximity_graph
 from ..core.safety import SafetyLayer, safety_layer
 from ..core.sensing import Detector, PositionSensor
 from ..files import STOP_SIGNALS, stop_signals_held
+from .batching import BatchFeed, TickConsumer
 from .plants import Plant, PlantState, make_plant
 from .provenance import versions
 from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
@@ -416,6 +417,7 @@ class Simulation:
         self.ticks_done, completed, wall, reason = 0, False, float("nan"), "not started"
         stop: list[int] = []  # the stop signal noted, if one came (see deferred_stop_signals)
         started: list[Consumer] = []
+        feed: BatchFeed | None = None
         bar = None
         t0 = time.perf_counter()
         # From the first start to the last finish a first stop signal is only noted: the loop stops at the next
@@ -426,6 +428,11 @@ class Simulation:
                 for c in consumers:
                     c.start(parts.header)
                     started.append(c)
+                # The consumers that take batches of ticks get one batching between them (and the summary
+                # its team metrics from it): each tick's metrics are computed once, not once a consumer.
+                takers = [c for c in started if isinstance(c, TickConsumer)]
+                feed = BatchFeed(parts.header, [summary, *takers]) if takers else None
+                each = [c for c in started if not (feed and c in feed.takers)]  # (the consumers given every record)
                 if progress:  # (the command line's display: a bar on a terminal, plain lines elsewhere)
                     from ..progress import Progress, sig
 
@@ -440,8 +447,10 @@ class Simulation:
                 # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
                 with np.errstate(over="ignore", invalid="ignore"):
                     for rec in self.steps(parts):
-                        for c in consumers:
+                        for c in each:
                             c(rec)
+                        if feed is not None:
+                            feed.add(rec)
                         self.ticks_done += 1
                         if bar is not None:
                             bar.update(self.ticks_done * T)
@@ -464,6 +473,11 @@ class Simulation:
                 why = None if completed else reason
                 self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), why)
                 errors = []
+                if feed is not None:  # the ticks since the last batch, to every taker before it finishes
+                    try:
+                        feed.flush()
+                    except Exception as e:
+                        errors.append(e)
                 for c in started:
                     try:
                         c.finish(self.end)

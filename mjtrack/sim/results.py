@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..core.network import LinkSet
+from .batching import TickConsumer
 from .fields import TickBatch
 from .loop import Simulation
-from .records import RunEnd, RunHeader, StepRecord
+from .records import RunEnd, RunHeader
 from .scenario import Scenario
 
 if TYPE_CHECKING:
@@ -80,37 +80,24 @@ class RunData:
         )
 
 
-class TickCollector:
+class TickCollector(TickConsumer):
     """A consumer keeping every tick in memory (batched as it goes), for
     :class:`RunData`. covariances: keep M (K, N, 4, 4) as well."""
 
-    chunk = 64
+    batch = 64
 
     def __init__(self, covariances: bool = False):
         self.covariances = covariances
 
-    def start(self, header: RunHeader) -> None:
-        self.header = header
-        self._initial = LinkSet(header.n, header.initial_i, header.initial_j)
-        self._params = header.scenario().potential_params()
-        self._recs: list[StepRecord] = []
+    def open(self, header: RunHeader) -> None:
         self._batches: list[TickBatch] = []
-        self._prev: tuple | None = None
 
-    def __call__(self, rec: StepRecord) -> None:
-        self._recs.append(rec)
-        if len(self._recs) >= self.chunk:
-            self._flush()
+    def ship(self, batch: TickBatch) -> None:
+        if not self.covariances and "M" in batch.fields:  # (a batch shared with a consumer that wanted M)
+            batch = batch.without_covariances()
+        self._batches.append(batch)
 
-    def _flush(self) -> None:
-        recs, self._recs = self._recs, []
-        if recs:
-            b = TickBatch.from_records(recs, self._initial, self._prev, self.header.T, self.covariances, self._params)
-            self._prev = (b.speed[-1], b.heading[-1])
-            self._batches.append(b)
-
-    def finish(self, end: RunEnd) -> None:
-        self._flush()
+    def close(self, end: RunEnd) -> None:
         self.end = end
         self.ticks = TickBatch.concat(self._batches)
         self._batches = []

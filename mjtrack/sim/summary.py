@@ -26,7 +26,7 @@ from ..core.metrics import (
     team_series,
 )
 from ..core.network import LinkSet
-from .fields import FAULT_TEAM, fault_columns
+from .fields import FAULT_TEAM, TickBatch, fault_columns
 from .records import RunEnd, RunHeader, StepRecord
 from .scenario import Scenario
 
@@ -377,6 +377,30 @@ class SummaryMetrics:
             self.safety_active += int(np.count_nonzero(rec.command.filtered))
         if len(self._buf) >= self._chunk:
             self._flush()
+
+    def take(self, batch: TickBatch) -> None:
+        """A batch of the loop's ticks (instead of their records: see
+        :class:`~mjtrack.sim.batching.BatchFeed`), whose team metrics were
+        computed once for every consumer; the same numbers as from the records."""
+        self._flush()  # (any records before, in order)
+        alive = batch.alive if "alive" in batch.fields else None
+        self.saturated += int(batch.saturated_count.sum())
+        self.safety_active += int(batch.safety_active_count.sum())
+        none = np.empty((len(batch), 0))
+        self._t.append(batch.t)
+        per_uav = {"error": none, "state_error": none, "nees": none}
+        team: dict[str, Any] = {f: per_uav[f] if f in per_uav else getattr(batch, f) for f in TeamSeries._fields}
+        self._parts.append(TeamSeries(**team))
+        self._faults.append(np.stack([getattr(batch, k) for k in FAULT_TEAM], axis=1))
+        self.speed_limited += int(
+            np.count_nonzero(speed_limited(batch.speed, batch.a_cmd, self._T, self._speed_limits, alive))
+        )
+        self._guard.append(
+            np.stack([batch.energy, batch.feedback_error_max, np.hypot(batch.target[:, 2], batch.target[:, 3])], axis=1)
+        )
+        for m, parts in self._shadows.items():
+            e = batch.estimator(m)
+            parts.append(np.stack([live_mean(x, alive) for x in (e.error, e.state_error, e.nees)], axis=1))
 
     def _flush(self) -> None:
         b, self._buf = self._buf, []
