@@ -30,7 +30,11 @@ __all__ = [
     "to_json",
     "STOP_SIGNALS",
     "stop_signals_held",
+    "RECOVERED_BY",
 ]
+
+#: The MCAP header's ``library`` of a log rebuilt by ``mjtrack recover`` (the only copy of a killed run).
+RECOVERED_BY = "mjtrack recover"
 
 #: The signals a run stops on between ticks (see :func:`mjtrack.sim.loop.deferred_stop_signals`).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)

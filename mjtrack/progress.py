@@ -27,10 +27,21 @@ import shutil
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from typing import IO
 
-__all__ = ["Progress", "progress_mode", "sig", "duration", "active", "print_line", "MODES"]
+__all__ = [
+    "Progress",
+    "ProgressSettingWarning",
+    "progress_mode",
+    "line_interval",
+    "sig",
+    "duration",
+    "active",
+    "print_line",
+    "MODES",
+]
 
 MODES = ("bar", "lines", "off")
 REFRESH_S = 0.2  # bar: redraw interval, s
@@ -64,6 +75,36 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(before=_before_fork, after_in_parent=_after_fork_in_parent, after_in_child=_after_fork_in_child)
 
 
+class ProgressSettingWarning(UserWarning):
+    """A progress setting in the environment that is not understood (then not used)."""
+
+
+_warned: set[str] = set()  # the settings warned of (once a process: a command may show several progresses)
+
+
+def _warn_once(msg: str) -> None:
+    if msg not in _warned:
+        _warned.add(msg)
+        warnings.warn(msg, ProgressSettingWarning, stacklevel=4)
+
+
+def line_interval() -> float:
+    """Seconds between two lines in ``lines`` mode: ``MJTRACK_PROGRESS_EVERY`` if
+    it is a number of seconds > 0, else :data:`LINE_EVERY_S` (with a warning if it
+    is set to anything else: 0 would print a line on every update)."""
+    env = os.environ.get("MJTRACK_PROGRESS_EVERY", "").strip()
+    if not env:
+        return LINE_EVERY_S
+    try:
+        every = float(env)
+    except ValueError:
+        every = math.nan
+    if not (math.isfinite(every) and every > 0):
+        _warn_once(f"MJTRACK_PROGRESS_EVERY={env!r} is not a number of seconds > 0: a line every {LINE_EVERY_S:g} s")
+        return LINE_EVERY_S
+    return every
+
+
 def progress_mode(wanted: bool = True, stream: IO[str] | None = None) -> str:
     """``bar``, ``lines`` or ``off`` for a command: ``off`` unless ``wanted``
     (``--no-progress``), else ``MJTRACK_PROGRESS`` if set, else ``bar`` on a
@@ -73,6 +114,8 @@ def progress_mode(wanted: bool = True, stream: IO[str] | None = None) -> str:
     env = os.environ.get("MJTRACK_PROGRESS", "").strip().lower()
     if env in MODES:
         return env
+    if env:
+        _warn_once(f"MJTRACK_PROGRESS={env!r} is not one of {', '.join(MODES)}: ignored")
     stream = stream or sys.stderr
     try:
         return "bar" if stream.isatty() else "lines"
@@ -154,8 +197,7 @@ class Progress:
         self.counts = counts or (lambda done, total: f"{done:g}/{total:g}")
         self.stream = stream or sys.stderr
         self.mode = mode or progress_mode(True, self.stream)
-        env_every = os.environ.get("MJTRACK_PROGRESS_EVERY", "")
-        self.every = float(every if every is not None else env_every or LINE_EVERY_S)
+        self.every = float(every) if every is not None else line_interval()
         self.done, self.note = 0.0, ""
         self.t0 = time.perf_counter()
         self._first: tuple[float, float] | None = None  # (time, done) of the first update that moved

@@ -313,6 +313,19 @@ def test_a_run_into_an_earlier_runs_directory_leaves_nothing_of_it(tmp_path, cap
     rc, _, err = run_cli([*args, "--out", out], capsys)
     assert_one_line_error(rc, err)
     assert "an earlier run's log, cut short: recover it first" in err and (out / "run.mcap.partial").exists()
+    # recovered (mjtrack recover writes run.mcap beside the killed run's scenario.toml): also the only copy
+    from mcap.writer import Writer
+
+    from mjtrack.files import RECOVERED_BY
+
+    (out / "run.mcap.partial").unlink()
+    with open(out / "run.mcap", "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library=RECOVERED_BY)
+        w.finish()
+    rc, _, err = run_cli([*args, "--out", out], capsys)
+    assert_one_line_error(rc, err)
+    assert "a log rebuilt by mjtrack recover" in err and (out / "run.mcap").exists()
 
 
 def test_a_refused_run_leaves_no_directory_of_its_own(tmp_path, capsys):

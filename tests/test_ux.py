@@ -52,6 +52,25 @@ def test_progress_mode_follows_the_terminal_and_the_environment(monkeypatch):
     assert progress_mode(True, io.StringIO()) == "bar" and progress_mode(False, io.StringIO()) == "off"
 
 
+@pytest.mark.parametrize("every", ["0", "-1", "abc", "nan", "inf"])
+def test_a_progress_setting_not_understood_is_said_once_and_not_used(monkeypatch, every):
+    """MJTRACK_PROGRESS_EVERY=0 printed a line on every update (176095 lines for a
+    30 s run), a word was an internal error: now a warning, once, and the default."""
+    import mjtrack.progress as P
+
+    monkeypatch.setattr(P, "_warned", set())
+    monkeypatch.setenv("MJTRACK_PROGRESS_EVERY", every)
+    monkeypatch.setenv("MJTRACK_PROGRESS", "loud")
+    with pytest.warns(P.ProgressSettingWarning) as got:
+        for _ in range(3):
+            p = P.Progress("x", 1.0, stream=io.StringIO())
+            assert p.every == P.LINE_EVERY_S and p.mode == "lines"
+            p.close()
+    assert sorted(str(w.message).split("=")[0] for w in got) == ["MJTRACK_PROGRESS", "MJTRACK_PROGRESS_EVERY"]
+    monkeypatch.setenv("MJTRACK_PROGRESS_EVERY", "2.5")
+    assert P.line_interval() == 2.5
+
+
 def test_bar_draws_at_once_moves_on_its_own_and_stays_on_screen():
     out = io.StringIO()
     t0 = time.perf_counter()

@@ -354,7 +354,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
 
-    from ..files import atomic_output, partial_path
+    from ..files import RECOVERED_BY, atomic_output, partial_path
 
     src, dst = Path(src), Path(dst)
     _, f = _open(src)
@@ -397,7 +397,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds
     with atomic_output(dst, dst.with_name(dst.name + ".recovering")) as tmp, open(tmp, "wb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
-        w.start(profile="", library="mjtrack recover")
+        w.start(profile="", library=RECOVERED_BY)
         sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
         cid = {
             old: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), c.metadata)

@@ -9,7 +9,7 @@ from typing import Annotated, Any, TypeGuard
 
 import typer
 
-from ..files import atomic_write, partial_path, to_json
+from ..files import RECOVERED_BY, atomic_write, partial_path, to_json
 from .common import (
     AllowLargeOpt,
     CamOpt,
@@ -149,7 +149,12 @@ def _clear_earlier_run(out: Path) -> None:
         return
     cut = partial_path(out / "run.mcap")
     if cut.is_file():
-        fail(f"{cut}: an earlier run's log, cut short: recover it first (mjtrack recover {cut}) or remove it")
+        fail(
+            f"{cut}: an earlier run's log, cut short: recover it first (mjtrack recover {cut}), or remove it "
+            "(if it was recovered to another --out, which keeps it)"
+        )
+    if _recovered(out / "run.mcap"):
+        fail(f"{out / 'run.mcap'}: a log rebuilt by mjtrack recover (the only copy of a killed run): move or remove it")
     gone = []
     for name in RUN_OUTPUTS:
         for f in (out / name, partial_path(out / name)):
@@ -159,6 +164,19 @@ def _clear_earlier_run(out: Path) -> None:
                     gone.append(f.name)
     if gone:
         warn(f"{out}: removed an earlier run's {', '.join(gone)}")
+
+
+def _recovered(log: Path) -> bool:
+    """Whether ``log`` is an MCAP file that ``mjtrack recover`` wrote (its header's library says so)."""
+    from mcap.records import Header
+    from mcap.stream_reader import StreamReader
+
+    try:
+        with open(log, "rb") as f:
+            first = next(iter(StreamReader(f, skip_magic=False).records), None)
+    except Exception:  # (missing, unreadable, or not MCAP: not a recovered log)
+        return False
+    return isinstance(first, Header) and first.library == RECOVERED_BY
 
 
 def _run(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opts: Any, bar: RunProgress) -> Any:
