@@ -59,7 +59,8 @@ def test_message_encoder_equals_protobuf(rng, group, n):
 
 @pytest.mark.parametrize("group", sorted(SCHEMAS))
 @pytest.mark.parametrize("n", [0, 1, 4, 300])
-def test_encode_ticks_by_rows_equals_one_message_at_a_time(rng, group, n):
+@pytest.mark.parametrize("top", [0x80, 5000])  # varints of one byte each (one matrix for all ticks), and longer
+def test_encode_ticks_by_rows_equals_one_message_at_a_time(rng, group, n, top):
     """The per-field pass over K ticks (no offsets) gives each tick the bytes of encode()."""
     cls = SCHEMAS[group]
     enc = MessageEncoder(cls.DESCRIPTOR)
@@ -75,7 +76,7 @@ def test_encode_ticks_by_rows_equals_one_message_at_a_time(rng, group, n):
         elif f.type == f.TYPE_BOOL:
             cols[f.name] = rng.uniform(size=shape) < 0.5
         else:
-            cols[f.name] = rng.integers(0, 5000, shape)
+            cols[f.name] = rng.integers(0, top, shape)
     got = enc.encode_ticks(t, cols, None)
     want = [
         enc.encode({**{k: (c[i].ravel() if c.ndim > 1 else c[i]) for k, c in cols.items()}, "t": t[i]})

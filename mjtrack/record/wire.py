@@ -197,6 +197,12 @@ class MessageEncoder:
                     w = mat.shape[1]
                     buf = mat.tobytes()
                     per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
+                elif rows.dtype == bool or 0 <= int(rows.min()) <= int(rows.max()) < 0x80:  # a byte a value: one matrix
+                    head = np.frombuffer(key + _len(rows.shape[1]), np.uint8)
+                    mat = np.hstack([np.broadcast_to(head, (K, head.size)), rows.astype(np.uint8)])
+                    w = mat.shape[1]
+                    buf = mat.tobytes()
+                    per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
                 else:
                     data = [varints(r) for r in rows]
                     per_field.append([key + _len(len(d)) + d for d in data])

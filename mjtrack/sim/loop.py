@@ -447,10 +447,10 @@ class Simulation:
                 # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
                 with np.errstate(over="ignore", invalid="ignore"):
                     for rec in self.steps(parts):
+                        if feed is not None:  # (first, where the summary is: a consumer that stops the run
+                            feed.add(rec)  # from its own call has the batch takers hold its tick)
                         for c in each:
                             c(rec)
-                        if feed is not None:
-                            feed.add(rec)
                         self.ticks_done += 1
                         if bar is not None:
                             bar.update(self.ticks_done * T)
