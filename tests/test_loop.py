@@ -528,3 +528,43 @@ def test_the_batch_consumers_share_one_batching_and_the_summary_is_the_same(monk
     assert sum(ticks) == sim.n_ticks
     for name, col in without.ticks.columns.items():
         np.testing.assert_array_equal(alone.ticks.columns[name], col, err_msg=name)
+
+
+def test_each_batch_consumer_keeps_its_own_batch_size_records_and_ticks():
+    """Beside one that asks for 10 ticks, a TickConsumer of 100 still ships 100 at a
+    time (the loop's batches are the smallest asked for, gathered up to each size);
+    one that overrides __call__ gets every record there; and one that fails on a
+    batch does not cost the others theirs (each gets every tick, as with its own)."""
+    from mjtrack.sim.batching import TickConsumer
+    from mjtrack.sim.loop import Simulation
+    from mjtrack.sim.results import TickCollector
+
+    class Sizes(TickConsumer):
+        def __init__(self, batch, fail_at=None):
+            self.batch, self.fail_at = batch, fail_at
+
+        def open(self, header):
+            self.sizes = []
+
+        def ship(self, batch):
+            self.sizes.append(len(batch))
+            if len(self.sizes) == self.fail_at:
+                raise RuntimeError("a sink failed")
+
+        def close(self, end):
+            self.closed = True
+
+    class Records(Sizes):
+        def __call__(self, rec):
+            self.records = getattr(self, "records", 0) + 1
+
+    s = load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 25.0})  # 250 ticks
+    big, small, own = Sizes(100), Sizes(10), Records(25)
+    Simulation(s, "kinematic").run([big, small, own])
+    assert big.sizes == [100, 100, 50] and small.sizes == [10] * 25
+    assert own.records == 250 and own.sizes == [] and own.closed
+    boom, col = Sizes(10, fail_at=3), TickCollector()
+    sim = Simulation(s, "kinematic")
+    with pytest.raises(RuntimeError, match="a sink failed"):
+        sim.run([boom, col])
+    assert len(col.ticks) == 30 and boom.closed  # (the failing batch's ticks included, then both finished)

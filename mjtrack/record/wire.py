@@ -197,7 +197,8 @@ class MessageEncoder:
                     w = mat.shape[1]
                     buf = mat.tobytes()
                     per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
-                elif rows.dtype == bool or 0 <= int(rows.min()) <= int(rows.max()) < 0x80:  # a byte a value: one matrix
+                elif rows.dtype == bool or (rows.dtype.kind in "iu" and rows.min() >= 0 and rows.max() < 0x80):
+                    # (a byte a value: one matrix for every tick)
                     head = np.frombuffer(key + _len(rows.shape[1]), np.uint8)
                     mat = np.hstack([np.broadcast_to(head, (K, head.size)), rows.astype(np.uint8)])
                     w = mat.shape[1]

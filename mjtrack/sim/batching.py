@@ -62,11 +62,13 @@ class Batcher:
 
 class TickConsumer:
     """A simulation consumer that takes the run as :class:`TickBatch` es of
-    about :attr:`batch` ticks (see the module doc); subclasses implement
-    :meth:`open` (with the run's header), :meth:`ship` (each batch) and
-    :meth:`close` (with its end). :attr:`covariances`: whether its batches
+    :attr:`batch` ticks or a few more (see the module doc); subclasses
+    implement :meth:`open` (with the run's header), :meth:`ship` (each batch)
+    and :meth:`close` (with its end). :attr:`covariances`: whether its batches
     need M; a batch shared with other consumers may have M anyway, and a
-    consumer must not change a batch it was given."""
+    consumer must not change a batch it was given. A subclass that overrides
+    ``__call__`` gets every record there, as any consumer, and batches them
+    itself (the loop does not share its batches with it)."""
 
     batch = 25
     covariances = True
@@ -74,6 +76,7 @@ class TickConsumer:
     def start(self, header: RunHeader) -> None:
         self.header = header
         self._batcher = Batcher(header, self.batch, self.covariances)
+        self._taken: list[TickBatch] = []  # the loop's batches not yet shipped (fewer than ``batch`` ticks)
         self.open(header)
 
     def __call__(self, rec: StepRecord) -> None:
@@ -83,14 +86,30 @@ class TickConsumer:
             self.ship(batch)
 
     def take(self, batch: TickBatch) -> None:
-        """A batch of the loop's (the records it holds never reach :meth:`__call__`)."""
-        self.ship(batch)
+        """A batch of the loop's (the records it holds never reach :meth:`__call__`),
+        shipped once this consumer holds ``batch`` ticks (the loop's batches are the
+        smallest any of its takers asks for)."""
+        self._taken.append(batch)
+        if sum(len(b) for b in self._taken) >= self.batch:
+            self._ship_taken()
+
+    def _ship_taken(self) -> None:
+        taken, self._taken = self._taken, []
+        if taken:
+            self.ship(TickBatch.concat(taken))
 
     def finish(self, end: RunEnd) -> None:
+        self._ship_taken()
         batch = self._batcher.flush()
         if batch is not None:
             self.ship(batch)
         self.close(end)
+
+    @classmethod
+    def takes_batches(cls, consumer: Any) -> bool:
+        """Whether the loop may hand ``consumer`` its shared batches: a TickConsumer
+        whose ``__call__`` is this class's (one that overrides it wants the records)."""
+        return isinstance(consumer, cls) and type(consumer).__call__ is cls.__call__
 
     # -- for subclasses -------------------------------------------------------
     def open(self, header: RunHeader) -> None:
@@ -116,12 +135,23 @@ class BatchFeed:
     def add(self, rec: StepRecord) -> None:
         batch = self._batcher.add(rec)
         if batch is not None:
-            for t in self.takers:
-                t.take(batch)
+            self._hand(batch)
 
     def flush(self) -> None:
         """Hand over the records kept so far (at the run's end, before the consumers finish)."""
         batch = self._batcher.flush()
         if batch is not None:
-            for t in self.takers:
+            self._hand(batch)
+
+    def _hand(self, batch: TickBatch) -> None:
+        """``batch`` to every taker, also after one of them failed on it (each
+        gets every tick, as a consumer with its own records would); then the
+        first failure is raised."""
+        failed: Exception | None = None
+        for t in self.takers:
+            try:
                 t.take(batch)
+            except Exception as e:
+                failed = failed or e
+        if failed is not None:
+            raise failed

@@ -430,7 +430,7 @@ class Simulation:
                     started.append(c)
                 # The consumers that take batches of ticks get one batching between them (and the summary
                 # its team metrics from it): each tick's metrics are computed once, not once a consumer.
-                takers = [c for c in started if isinstance(c, TickConsumer)]
+                takers = [c for c in started if TickConsumer.takes_batches(c)]
                 feed = BatchFeed(parts.header, [summary, *takers]) if takers else None
                 each = [c for c in started if not (feed and c in feed.takers)]  # (the consumers given every record)
                 if progress:  # (the command line's display: a bar on a terminal, plain lines elsewhere)
@@ -473,11 +473,14 @@ class Simulation:
                 why = None if completed else reason
                 self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), why)
                 errors = []
+                held: BaseException | None = None  # (a second Ctrl-C as the last batch is handed over)
                 if feed is not None:  # the ticks since the last batch, to every taker before it finishes
                     try:
                         feed.flush()
                     except Exception as e:
                         errors.append(e)
+                    except BaseException as e:  # the consumers still finish, then it is raised
+                        held = e
                 for c in started:
                     try:
                         c.finish(self.end)
@@ -485,6 +488,8 @@ class Simulation:
                         errors.append(e)
                 if summary in started:  # (a consumer that failed to start leaves no series to take)
                     self.team_series: TeamSeries = summary.series
+                if held is not None:
+                    raise held
                 if errors and completed:
                     raise errors[0]
                 if stop and completed:  # a signal as the files were finished: every tick ran, the files are whole
