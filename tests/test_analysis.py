@@ -151,6 +151,21 @@ def test_link_breaking_at_a_known_tick(tmp_path):
     assert (m["min_links"], m["max_links"]) == (4, 6)
 
 
+def test_convergence_is_judged_on_the_ticks_that_have_an_error():
+    """A tick with no live UAV (NaN) neither breaks nor makes convergence: it comes at
+    the first defined tick after the last one above the threshold, and never on NaN alone."""
+    from mjtrack.analysis.metrics import convergence_time
+
+    t, nan = np.arange(6.0), np.nan
+    assert convergence_time(t, [5, 0.5, 0.2, 0.1, 0.1, 0.1], 1.0) == 1.0
+    assert convergence_time(t, [0.5] * 6, 1.0) == 0.0
+    assert convergence_time(t, [5, nan, nan, 0.5, 0.4, 0.3], 1.0) == 3.0  # (not the NaN tick 1)
+    assert convergence_time(t, [nan, 0.5, 0.5, 0.5, 0.5, 0.5], 1.0) == 1.0
+    assert np.isnan(convergence_time(t, [nan] * 6, 1.0))  # (it was "converged at 0")
+    assert np.isnan(convergence_time(t, [5, 5, nan, nan, nan, nan], 1.0))  # (it was 2.0: every UAV dead)
+    assert np.isnan(convergence_time(t, [0.5, 0.5, 0.5, 0.5, 0.5, 5], 1.0))
+
+
 def test_constant_error(tmp_path):
     synthetic_log(tmp_path / "x.mcap", lambda t: square(200.0), error_m=2.5)
     m = run_metrics(load_run(tmp_path / "x.mcap"))

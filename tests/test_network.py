@@ -151,6 +151,35 @@ def test_warm_started_lambda2_equals_dense_solves_over_a_moving_team(rng):
     assert conn.cold_starts <= 3  # the warm start did the work
 
 
+@pytest.mark.parametrize("layout", ["grid", "random", "chain"])
+def test_the_first_lambda2_starts_from_the_positions(rng, layout):
+    """Given the positions, the first solve starts LOBPCG from their smooth modes
+    (x, y, x y) instead of a cold shift-invert solve: the same lambda_2 as a dense
+    eigen-solve, with no cold start on a grid or a random team, also over the live
+    UAVs; a long chain, where LOBPCG does not get there, still falls back cold."""
+    from mjtrack.core.network import DENSE_LAMBDA2_MAX_N, Connectivity
+
+    if layout == "grid":
+        q = 150.0 * np.stack(np.meshgrid(np.arange(20), np.arange(20)), -1).reshape(-1, 2).astype(float)
+    elif layout == "random":
+        q = rng.uniform(0, 1600, (200, 2))
+    else:
+        q = np.stack([100.0 * np.arange(300), rng.normal(0, 5, 300)], axis=1)
+    n = q.shape[0]
+    assert n > DENSE_LAMBDA2_MAX_N
+    g = proximity_graph(q, 350.0)
+    conn = Connectivity()
+    assert conn(g, q=q) == pytest.approx(_dense_lambda2(g), rel=1e-9, abs=1e-12)
+    assert conn.cold_starts == (1 if layout == "chain" else 0)
+    alive = np.ones(n, bool)
+    alive[rng.choice(n, 5, replace=False)] = False
+    if layout != "chain":  # (a chain with failures falls apart)
+        live = Connectivity()
+        g = proximity_graph(q, 350.0, alive)
+        assert live(g, alive, q) == pytest.approx(_dense_lambda2(restricted(g, alive)), rel=1e-9, abs=1e-12)
+        assert live.cold_starts == 0
+
+
 def test_warm_started_lambda2_over_the_live_uavs(rng):
     """With failed UAVs, lambda_2 over the live ones: warm-started tick after
     tick too (it was a cold solve every sample, 11 ms at N = 1024), equal to

@@ -36,11 +36,12 @@ def convergence_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float:
     """First time after which ``err`` stays below ``threshold`` (NaN if it never
     does), judged on the ticks where it is defined: a tick with no live UAV
     (NaN) neither breaks nor makes convergence."""
-    above = np.flatnonzero(np.asarray(err) >= threshold)
-    if above.size == 0:
-        return float(t[0])
-    k = above[-1] + 1
-    return float(t[k]) if k < t.size else float("nan")
+    err = np.asarray(err)
+    above = np.flatnonzero(err >= threshold)
+    after = np.flatnonzero(np.isfinite(err))  # the ticks that can make convergence
+    if above.size:
+        after = after[after > above[-1]]
+    return float(t[after[0]]) if after.size else float("nan")
 
 
 def _nees(e: np.ndarray, M: np.ndarray) -> np.ndarray:

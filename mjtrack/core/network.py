@@ -440,10 +440,14 @@ class Connectivity:
     estimate (residual^2 / gap / value) is at most ``rtol``, and the value is
     that vector's exact Rayleigh quotient (an upper bound on lambda_2). A
     solve whose estimate is still above 10 ``rtol`` after ``maxiter``
-    iterations, and the first one, start cold from shift-invert Lanczos
-    (the method of :func:`algebraic_connectivity`), which also supplies the
-    vectors: a long chain's lambda_2 (1e-4 and below) goes that way, where
-    LOBPCG without a preconditioner converges too slowly to be worth it.
+    iterations start cold from shift-invert Lanczos (the method of
+    :func:`algebraic_connectivity`), which also supplies the vectors: a long
+    chain's lambda_2 (1e-4 and below) goes that way, where LOBPCG without a
+    preconditioner converges too slowly to be worth it. The first solve,
+    given the positions ``q``, starts from them (x, y and x y, centred: the
+    slowest modes of a geometric graph vary smoothly across it), and cold
+    only if that does not converge (at N = 1024: 25 iterations, 5 ms, against
+    26 ms cold on the 150 m grid; 14, 10 ms against 140 ms on the 60 m one).
     """
 
     def __init__(self, block: int = 3, rtol: float = 1e-10, maxiter: int = 60) -> None:
@@ -458,24 +462,33 @@ class Connectivity:
         self._failed = 0  # warm solves in a row that fell back cold
         self._skip = 0  # solves left to start cold without trying warm
 
-    def __call__(self, graph: Graph, nodes: np.ndarray | None = None) -> float:
-        """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`)."""
+    def __call__(self, graph: Graph, nodes: np.ndarray | None = None, q: np.ndarray | None = None) -> float:
+        """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`);
+        q: (N, 2) the agents' positions, m, to start the first solve from (see the class doc)."""
         key = (graph.n, graph.a.tobytes(), graph.b.tobytes(), None if nodes is None else nodes.tobytes())
         if key != self._key:
             if nodes is not None:  # a team with failed UAVs: over the live ones (warm again from the next sample)
                 graph = restricted(graph, nodes)
+                q = None if q is None else q[nodes]
             if graph.n <= max(DENSE_LAMBDA2_MAX_N, self.block + 2):
                 value = algebraic_connectivity(graph)
             else:
-                value = self._warm(graph)
+                value = self._warm(graph, q)
             self._key, self._value = key, value
         return self._value
 
-    def _warm(self, graph: Graph) -> float:
+    def _warm(self, graph: Graph, q: np.ndarray | None = None) -> float:
         from . import kernels
 
         n = graph.n
         start = self._X if self._X is not None and self._X.shape[1] == n else None
+        seeded = start is None and q is not None and not self._skip
+        if seeded:  # the first solve (or the team's size changed): from the positions' smooth modes
+            assert q is not None
+            x, y = (q - q.mean(axis=0)).T
+            L = max(float(np.abs(q - q.mean(axis=0)).max()), 1.0)
+            modes = [x, y, x * y / L, (x * x - y * y) / L]  # (_FIEDLER_MAX_BLOCK of them)
+            start = np.ascontiguousarray(modes[: self.block])
         if self._skip:  # (backing off: see below)
             self._skip -= 1
             start = None
@@ -489,9 +502,11 @@ class Connectivity:
                 return max(value, 0.0)
             # A graph whose warm solve runs out of iterations (a long chain, a sparse grid's clustered
             # lambda_2) is likely to again next tick: the next 1, 2, 4, ... 32 solves start cold at once
-            # rather than spend maxiter iterations first, and then it is tried again.
-            self._failed += 1
-            self._skip = min(2 ** (self._failed - 1), 32)
+            # rather than spend maxiter iterations first, and then it is tried again. (A seed that did
+            # not converge is no such sign: the warm starts come from the cold solve's vectors.)
+            if not seeded:
+                self._failed += 1
+                self._skip = min(2 ** (self._failed - 1), 32)
         from scipy.sparse.linalg import eigsh
 
         self.cold_starts += 1

@@ -371,7 +371,7 @@ class Simulation:
                 )
             w_target = sampler()
             # (over the live UAVs only when some have failed: otherwise the warm-started solve)
-            lam2 = connectivity(graph, live) if k % self.lambda2_every == 0 else nan
+            lam2 = connectivity(graph, live, truth.q) if k % self.lambda2_every == 0 else nan
             out = (
                 {m: sh.update(z, rho, graph, boxes.get(m), detected) for m, sh in shadows.items()} if shadows else None
             )
