@@ -304,7 +304,7 @@ def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch,
     """``Simulation.run(progress=True)`` draws the command line's display (plain
     lines off a terminal) in simulated seconds, and the run's numbers are the same."""
     monkeypatch.setenv("MJTRACK_PROGRESS", "lines")
-    monkeypatch.setenv("MJTRACK_PROGRESS_EVERY", "0")
+    monkeypatch.setenv("MJTRACK_PROGRESS_EVERY", "1e-9")  # (a line on every update)
     s = mjtrack.load_scenario(EXAMPLES[0])
     quiet = mjtrack.Simulation(s, "kinematic", duration_s=3.0).run()
     capsys.readouterr()
