@@ -861,6 +861,52 @@ def _damaged_copy(log: Path, dst: Path, chunk: int) -> None:
     dst.write_bytes(bytes(data))
 
 
+def test_recover_trims_to_the_ticks_every_per_tick_topic_holds_shadows_included(tmp_path, capsys):
+    """A cut log whose shadow estimator's topic holds one tick fewer than the
+    others: the rebuilt log keeps the ticks every per-tick topic has (the shadow
+    topics were left out of that count), so it reads back whole, no tick dropped."""
+    import warnings
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EX1).with_overrides({"run.duration_s": 5.0, "estimation.shadow": ["local"]})
+    (tmp_path / "run").mkdir()
+    mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path / "run", ("mcap",))])
+    part = tmp_path / "run.mcap.partial"
+    with open(tmp_path / "run" / "run.mcap", "rb") as f, open(part, "wb") as out:
+        r = make_reader(f)
+        last = max(m.log_time for _, c, m in r.iter_messages(topics=["/estimators/local"]))
+        w = Writer(out)
+        w.start()
+        ids: dict = {}
+        for schema, channel, m in r.iter_messages(log_time_order=False):
+            if channel.topic == "/estimators/local" and m.log_time == last:
+                continue  # (cut: the shadow's last tick did not reach the disk)
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid, channel.metadata)
+            w.add_message(ids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        for md in r.iter_metadata():
+            if md.name != "mjtrack.end":
+                w.add_metadata(md.name, md.metadata)
+        for a in r.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()
+    rc, out, err = run_cli(["recover", part], capsys)
+    assert rc == 0 and "recovered 49 ticks" in out, (out, err)
+    from mjtrack.analysis.runlog import load_run
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = load_run(tmp_path / "run.mcap")
+    assert len(run.t) == 49 and run.ticks.estimator("local").error.shape[0] == 49
+    said = [str(w.message) for w in caught]
+    assert not [m for m in said if "ticks" in m and "cut short" not in m and "completed" not in m], said
+
+
 def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
     """A bit flipped inside a chunk (where zstd alone often decodes it to other
     numbers): ``recover`` keeps the ticks before the damaged chunk, copies none

@@ -92,6 +92,20 @@ def test_a_run_repeats_alone(serial):
     assert row["seed"] == run_seed(s.run.seed, int(row["seed_index"]))
 
 
+def test_a_repeat_asks_for_allow_large_only_where_the_run_alone_needs_it(monkeypatch):
+    """A sweep of many small runs needs --allow-large, each run alone does not: the
+    row's repeat command has the flag only where that run alone would be refused."""
+    from mjtrack.experiments import sweep as S
+
+    monkeypatch.setattr(S, "_run_metrics", lambda s, spec: {})  # (not the runs themselves)
+    rows = {}
+    for duration in (12.0, 3e6):  # 3e6 s: weeks of simulated time, refused alone without the flag
+        sw = Sweep(mjtrack.load_scenario(EXAMPLES[0]), seeds=1, plants=("kinematic",), duration_s=duration)
+        rows[duration] = S.run_one(sw.specs()[0])
+    assert rows[12.0]["status"] == "ok" and "--allow-large" not in rows[12.0]["repeat"]
+    assert rows[3e6]["repeat"].endswith(" --duration 3000000 --allow-large"), rows[3e6]["repeat"]
+
+
 def test_failing_run_is_reported_and_others_complete(tmp_path, monkeypatch):
     bad_seed = run_seed(1, 1)
     real = Simulation.run

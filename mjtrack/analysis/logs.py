@@ -337,7 +337,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     """Rebuild an indexed MCAP ``dst`` from a log cut short (``run.mcap.partial``):
     every record up to the end that reached the disk, or up to the first
     damaged chunk (its CRC checked: a changed byte is not copied as data),
-    the numeric topics trimmed to the ticks every one of them holds, and an
+    the per-tick topics (the shadow estimators' too) trimmed to the ticks every one of them holds, and an
     ``mjtrack.end`` record saying the run did not complete (unless the log
     has one).
 
@@ -387,11 +387,13 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
         raise LogError(f"{src}: a complete, undamaged log (every chunk's CRC checked): nothing to recover")
     if not any(m.name == "mjtrack" for m in meta):
         raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
-    times: dict[int, list[int]] = {cid: [] for cid, ch in channels.items() if ch.topic in NUMERIC_TOPICS}
+    # the per-tick topics, the shadow estimators' too (a tick is kept only if every one of them holds it)
+    times: dict[int, list[int]] = {cid: [] for cid, ch in channels.items() if topic_group(ch.topic)}
     for m in messages:
         if m.channel_id in times:
             times[m.channel_id].append(m.log_time)
-    ticks = min(len(v) for v in times.values()) if len(times) == len(NUMERIC_TOPICS) else 0
+    main = {channels[cid].topic for cid in times} >= set(NUMERIC_TOPICS)
+    ticks = min(len(v) for v in times.values()) if main else 0
     if ticks == 0:
         raise LogError(f"{src}: no complete tick reached the disk: nothing to recover")
     t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds

@@ -181,6 +181,8 @@ def run_one(spec: RunSpec) -> dict:
     t0 = time.perf_counter()
     try:
         s = parse_scenario(tomllib.loads(spec.scenario_toml), source=spec.scenario_file)
+        if _too_large_alone(s, spec):  # (the repeat is refused as the sweep was without the flag)
+            row["repeat"] += " --allow-large"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FaultWarning)  # (said once, by the sweep: see Sweep)
             if spec.kind == "fidelity":
@@ -198,6 +200,20 @@ def run_one(spec: RunSpec) -> dict:
     row["run_wall_s"] = time.perf_counter() - t0
     row["worker_pid"] = os.getpid()
     return row
+
+
+def _too_large_alone(s: Scenario, spec: RunSpec) -> bool:
+    """Whether ``spec``'s run alone is one the command line refuses without
+    ``--allow-large`` (a sweep that needed the flag may be made of runs that do not)."""
+    from ..sim.budget import Budget, estimate, problems
+
+    plant = "mujoco" if spec.kind == "fidelity" else spec.plant
+    b = estimate(s, plant, False, duration_s=spec.duration_s)
+    if spec.kind == "fidelity":  # (its five runs, one after another)
+        from .fidelity import FIDELITY_RUNS
+
+        b = Budget(b.memory_bytes, b.wall_s * len(FIDELITY_RUNS), b.log_bytes * len(FIDELITY_RUNS))
+    return bool(problems(b, None, False))
 
 
 def _run_metrics(s: Scenario, spec: RunSpec) -> dict:
