@@ -778,16 +778,37 @@ def _recorder_ratio(s, plant: str, reps: int) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         Simulation(s, plant, duration_s=min(2.0, s.run.duration_s)).run([Recorders(tmp)])  # warm imports, kernels
-        bare, rec = [], []
+        bare, rec, loop_cpu, worker_cpu = [], [], [], []
         for _ in range(reps):
             t0 = time.perf_counter()
             Simulation(s, plant).run()
             bare.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            c0, w0, t0 = time.thread_time(), os.times(), time.perf_counter()
             Simulation(s, plant).run([Recorders(tmp)])
             rec.append(time.perf_counter() - t0)
+            loop_cpu.append(time.thread_time() - c0)
+            _reap_workers()  # (a worker's CPU counts once it has been waited for)
+            w1 = os.times()
+            worker_cpu.append(w1.children_user + w1.children_system - w0.children_user - w0.children_system)
     b, r = statistics.median(bare), statistics.median(rec)
-    return {"bare_s": b, "recorded_s": r, "speed": b / r, "added": (r - b) / b}
+    return {
+        "bare_s": b,
+        "recorded_s": r,
+        "speed": b / r,
+        "added": (r - b) / b,
+        "loop_cpu_s": statistics.median(loop_cpu),  # the simulation's own thread, recorders' batches included
+        "worker_cpu_s": statistics.median(worker_cpu),  # the recorder workers', start to exit
+    }
+
+
+def _reap_workers(timeout_s: float = 5.0) -> None:
+    """Wait for the recorder workers of the last run to exit (they finish their files first, then exit
+    on their own; see ``mjtrack.record.workers``), so that their CPU is in ``os.times().children_*``."""
+    from ..record import workers
+
+    for proc in list(workers._EXITING):
+        proc.join(timeout_s)
+    workers._reap()
 
 
 def _swarm(duration_s: float, plant: str) -> dict:
@@ -1006,7 +1027,8 @@ def bench_scale(quick: bool = False) -> None:
     ex1 = _recorder_ratio(load_scenario(EXAMPLE1), "mujoco", 3 if quick else 7)
     print(
         f"   MCAP + Rerun, Example 1 (60 s, MuJoCo): {ex1['bare_s']:.3f} s without, {ex1['recorded_s']:.3f} s with: "
-        f"they add {ex1['added']:.2f}x; goal <= 0.4x ({_goal(ex1['added'] <= 0.4)})"
+        f"they add {ex1['added']:.2f}x; goal <= 0.4x ({_goal(ex1['added'] <= 0.4)}); CPU: the loop's thread "
+        f"{ex1['loop_cpu_s']:.3f} s, the recorder worker {ex1['worker_cpu_s']:.3f} s (the run waits for the slower)"
     )
     for n, d in ((4, 60.0), (1024, 3.0)):
         w = _mcap_writers(n, d, 3)
