@@ -338,6 +338,7 @@ def test_export_tables(real, tmp_path):
     assert json.loads((tmp_path / "csv" / "provenance.json").read_text()) == made
     assert not (tmp_path / "parquet" / "provenance.json").exists()
     assert (made["completed"], made["ticks"], made["end_reason"]) == (True, 200, None)
+    assert made["planned_ticks"] == 200 and "n_ticks" not in made  # (one name for each count)
     # a log cut short says so in its tables' provenance (they stop where it does)
     data = (real["kinematic"] / "run.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -347,7 +348,7 @@ def test_export_tables(real, tmp_path):
         assert main(["export", str(cut), "--out", str(tmp_path / "cut")]) == 0
     made = json.loads((tmp_path / "cut" / "provenance.json").read_text())
     assert made["completed"] is False and "cut short" in made["end_reason"]
-    assert made["ticks"] == len(pd.read_csv(tmp_path / "cut" / "team.csv")) < 200
+    assert made["ticks"] == len(pd.read_csv(tmp_path / "cut" / "team.csv")) < made["planned_ticks"] == 200
     partial = tmp_path / "p" / "run.mcap.partial"  # a run cut short: its tables by default in run_tables/
     partial.parent.mkdir()
     partial.write_bytes(cut.read_bytes())

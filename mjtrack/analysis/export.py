@@ -23,13 +23,15 @@ TABLES = ("uavs", "target", "team", "links")
 def provenance(run: RunData) -> dict[str, Any]:
     """What produced the run: its log's metadata (scenario, seed, plant, versions,
     ...), the scenario text that ran, the log it was read from, and how the
-    run ended: ``completed``, the ``ticks`` the tables hold and, for a run
-    that did not complete, ``end_reason`` (a log cut short has no end record:
-    its tables stop where the log does)."""
+    run ended: ``completed``, the ``ticks`` the tables hold (beside
+    ``planned_ticks``, the log's ``n_ticks``: the run as its scenario planned it)
+    and, for a run that did not complete, ``end_reason`` (a log cut short has no
+    end record: its tables stop where the log does)."""
     md: dict[str, Any] = dict(run.header.metadata())
     for key in ("versions", "initial_links", "shadows"):  # (JSON in the log's string metadata)
         md[key] = json.loads(md[key])
     md.pop("initial_links")
+    md["planned_ticks"] = int(md.pop("n_ticks"))  # (the log's name for it read as the ticks run: said plainly)
     end = run.end
     reason = None if end.completed else end.reason
     return {
