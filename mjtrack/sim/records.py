@@ -51,7 +51,9 @@ class StepRecord(NamedTuple):
     graph: proximity graph G(q) at t; initial: G_0.
     z: (N, 2) measurements, m; rho: (N,) measurement variances, m^2.
     x_hat: (N, 4) posterior estimates; M: (N, 4, 4) posterior covariances.
-    command: controller output applied over [t, t + T).
+    command: the controller's output at t (after the safety layer): applied over
+        [t, t + T), or with ``control.command_delay_ticks`` = d over [t + d T, t + (d + 1) T)
+        (the plant gets the command of d ticks before; a, w = 0 over the first d ticks).
     target_accel: (2,) target acceleration w(k) over [t, t + T), m/s^2.
     lambda2: algebraic connectivity of ``graph`` (NaN on ticks where it is not sampled).
     shadows: the shadow estimators' (x_hat, M) by method (``estimation.shadow``),
