@@ -14,6 +14,7 @@ import colorsys
 import numpy as np
 
 __all__ = [
+    "literal_text",
     "uav_colours",
     "TARGET_RGBA",
     "INITIAL_LINK_RGBA",
@@ -45,3 +46,21 @@ def uav_colours(n: int) -> np.ndarray:
     frac = (0.6 + np.arange(n) / max(n, 1)) % 1.0  # UAV 0 at 0.6 of the band: blue
     hues = lo + (hi - lo) * frac
     return np.array([[*colorsys.hsv_to_rgb(h, 0.75, 0.95), 1.0] for h in hues]).reshape(n, 4)
+
+
+def literal_text(fig) -> None:
+    """Show as written every text of the matplotlib figure ``fig`` that is not
+    valid mathtext: a name the user gave (a scenario, a variant, a folder) with a
+    ``$`` in it would otherwise stop the figure from drawing (matplotlib reads
+    ``$...$`` as TeX). The figures' own labels keep their mathtext. Call before saving."""
+    from matplotlib.mathtext import MathTextParser
+    from matplotlib.text import Text
+
+    parser = MathTextParser("path")
+    for t in fig.findobj(Text):
+        s = t.get_text()
+        if "$" in s and t.get_parse_math():
+            try:
+                parser.parse(s)
+            except ValueError:
+                t.set_parse_math(False)

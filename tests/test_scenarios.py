@@ -120,6 +120,18 @@ BAD = [
         "sweep.grid.control.b: ",
         "at least 1 item",
     ),
+    (  # (MuJoCo refuses a moving body below its mjMINVAL: it was an internal error, exit 1)
+        "featherweight_uav",
+        GOOD + "\n[mujoco]\nuav_mass_kg = 1e-300\n",
+        "mujoco.uav_mass_kg",
+        "greater than or equal to 0.000001",
+    ),
+    (  # (1e-300: a division by zero; below 1e-16, silently imprecise numbers)
+        "sigma_eps_round_off",
+        GOOD.replace("sigma_eps = 0.1", "sigma_eps = 1e-18", 1),
+        "control.sigma_eps",
+        "greater than or equal to 0.000000001",
+    ),
     (  # (a fixed-length list too short: the list's key, not ".3", and what was given)
         "short_list",
         GOOD.replace(
@@ -144,6 +156,15 @@ def test_bad_scenario_gives_one_line_error(tmp_path, capsys, name, text, key, re
     err = capsys.readouterr().err.strip()
     assert rc == 2
     assert err.count("\n") == 0 and err.startswith("error: ") and key in err and "Traceback" not in err
+
+
+def test_a_grid_with_more_columns_than_uavs_is_as_wide_as_its_uavs():
+    """3 UAVs in a grid of 100000 columns are 120 m across: not refused as reaching 6e6 m."""
+    s = load_scenario(ROOT / "scenarios" / "grid16.toml").with_overrides(
+        {"uavs.grid": {"count": 3, "spacing_m": 60.0, "columns": 100000}}
+    )
+    q = s.uavs.grid.positions()
+    assert np.ptp(q[:, 0]) == 120.0 and np.ptp(q[:, 1]) == 0.0
 
 
 def test_missing_file_and_bad_override(tmp_path, capsys):

@@ -558,3 +558,12 @@ def test_claims_against_a_number_with_a_list_valued_key_beside_it(tmp_path):
     res = run_sweep(Sweep(s, 1, grid, ["kinematic"], duration_s=11.0), tmp_path, engine="serial", progress=False)
     assert res["failed"] == 0 and len(res["rows"]) == 4
     assert (tmp_path / "claims.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("command", ["sweep", "fidelity"])
+def test_seeds_beyond_the_limit_are_refused_at_once(tmp_path, capsys, command):
+    """--seeds 99999999999999: every run was listed before any was sized, so memory
+    grew for minutes without a word; now refused in one line, as sweep.seeds is."""
+    rc = main([command, str(EXAMPLES[0]), "--duration", "1", "--seeds", "99999999999999", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err == "error: --seeds: must be 1 to 100000, got 99999999999999", err

@@ -526,3 +526,26 @@ def test_the_printouts_per_cents_are_never_100_for_less(tmp_path, capsys):
     assert "inputs saturated 99.5%" in text and "100%" not in text, text
     assert re.search(r"safety filter active +> 99\.9% of UAV-ticks", text), text
     assert "> 99.9% of messages delivered" in text and "< 0.1% detections" in text, text
+
+
+def test_a_dollar_in_a_users_name_is_drawn_as_written(tmp_path):
+    """matplotlib reads $...$ as TeX: a scenario named 'cost $\\foo$' stopped every
+    figure with an internal error. Texts that are not valid mathtext are drawn as
+    written; the figures' own mathtext labels stay math."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjtrack.style import literal_text
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1], label="variant $\\bar$ x")
+    ax.set_title("cost $\\foo$ x")
+    ax.set_ylabel(r"$\lambda_2$")
+    ax.legend()
+    literal_text(fig)
+    fig.savefig(tmp_path / "f.png")  # (raised ValueError: Unknown symbol: \foo)
+    assert not ax.title.get_parse_math() and ax.yaxis.label.get_parse_math()
+    assert not ax.get_legend().get_texts()[0].get_parse_math()
+    plt.close(fig)

@@ -21,7 +21,7 @@ import numpy as np
 from ..core.metrics import STATE_DIM, nees_bands
 from ..files import atomic_output
 from ..sim.results import RunData
-from ..style import uav_colours
+from ..style import literal_text, uav_colours
 
 __all__ = ["run_figures", "comparison_figures", "coinciding", "FIGURES"]
 
@@ -44,6 +44,7 @@ def _plt():
 
 def _save(fig, out: Path, name: str) -> list[Path]:
     plt = _plt()
+    literal_text(fig)  # (a $ in a run's name or folder)
     paths = []
     for ext in ("png", "svg"):
         p = out / f"{name}.{ext}"

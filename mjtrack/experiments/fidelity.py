@@ -32,6 +32,7 @@ from ..sim.loop import Simulation, spawn_streams
 from ..sim.plants import make_plant
 from ..sim.plants.kinematic import IdealPlantWarning
 from ..sim.records import RunEnd, RunHeader, StepRecord
+from ..style import literal_text
 
 if TYPE_CHECKING:
     from .sweep import Sweep
@@ -254,6 +255,7 @@ def plot_fidelity(ol: dict, path: str | Path) -> Path:
     ax[1, 1].set(xlabel="t [s]", ylabel="position divergence [m]", title="Position divergence per UAV")
     for a in ax.flat:
         a.grid(alpha=0.3)
+    literal_text(fig)
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
@@ -547,6 +549,7 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
         fontsize=10,
         transform=info.transAxes,
     )
+    literal_text(fig)  # (a $ in the scenario's name)
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)

@@ -57,7 +57,7 @@ from ..sim.loop import (
     stop_signals_held,
     warn_of_faults_beyond,
 )
-from ..sim.scenario import Scenario, ScenarioError, parse_scenario
+from ..sim.scenario import MAX_SEEDS, Scenario, ScenarioError, parse_scenario
 from ..sim.tomltext import toml_value
 
 __all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES", "KINDS"]
@@ -287,8 +287,8 @@ class Sweep:
         self.sets = dict(parse_override(o, "--set") for o in sets)
         if kind == "fidelity":
             plants = ("mujoco",)
-        if seeds < 1:
-            raise ScenarioError("--seeds", "", f"must be >= 1, got {seeds}")
+        if not 1 <= seeds <= MAX_SEEDS:  # (the runs are listed before any is sized: a huge count ate memory)
+            raise ScenarioError("--seeds", "", f"must be 1 to {MAX_SEEDS}, got {seeds}")
         if not plants:
             raise ScenarioError("--plant", "", f"no plant given, choose from {', '.join(PLANTS)}")
         for p in plants:

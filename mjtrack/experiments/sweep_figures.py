@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..files import atomic_output
+from ..style import literal_text
 
 if TYPE_CHECKING:
     from .sweep import Sweep
@@ -195,6 +196,7 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
 def _save(fig: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
+    literal_text(fig)  # (a $ in a name, a variant or a grid value)
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

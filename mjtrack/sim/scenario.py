@@ -61,6 +61,8 @@ class ScenarioError(ValueError):
 #: Largest magnitude of any number in a scenario: a coordinate of 1e6 m is 1000 km,
 #: far beyond any team's range, and keeps products and squares well inside float64.
 MAX_MAGNITUDE = 1e6
+#: The most seeds a sweep or a study runs per grid point (``sweep.seeds``, ``--seeds``).
+MAX_SEEDS = 100_000
 #: Smallest measurement noise sigma_0, m (below it the variance underflows or the gain's denominator is singular).
 SIGMA0_MIN_M = 1e-3
 #: Smallest bound of a truncated Gaussian, in standard deviations (its rejection sampler then accepts >= 11 %).
@@ -196,7 +198,9 @@ class ControlSection(_Section):
     barrier condition h' >= -``safety_gamma_per_s`` h).
     """
 
-    sigma_eps: PositiveFloat = 0.1  # eps of the sigma-norm (Olfati-Saber 2006)
+    #: eps of the sigma-norm (Olfati-Saber 2006); at least 1e-9: below, sqrt(1 + eps d^2) - 1 loses its
+    #: digits to round-off at these distances (1e-18 moved the closest pair of a 10 s run by 1 m)
+    sigma_eps: Annotated[float, Field(strict=True, ge=1e-9, le=MAX_MAGNITUDE, allow_inf_nan=False)] = 0.1
     repulsion_gain_mps2: NonNegFloat = 20.0  # alpha_1
     attraction_gain_mps2: NonNegFloat = 20.0  # alpha_2
     c1: PositiveFloat = 0.04  # position feedback gain, 1/s^2
@@ -402,7 +406,7 @@ class SweepSection(_Section):
 
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = {}
     variants: list[SweepVariant] = []
-    seeds: Annotated[int, Field(strict=True, gt=0, le=100_000)] | None = None
+    seeds: Annotated[int, Field(strict=True, gt=0, le=MAX_SEEDS)] | None = None
     plants: Annotated[list[Literal["mujoco", "kinematic"]], Field(min_length=1)] | None = None
     duration_s: Annotated[float, Field(strict=True, gt=0, le=1e9, allow_inf_nan=False)] | None = None
 
@@ -424,12 +428,13 @@ class MujocoSection(_Section):
 
     integrator: Literal["implicitfast", "implicit", "euler", "rk4"] = "implicitfast"
     altitude_m: PositiveFloat = 100.0
-    uav_mass_kg: PositiveFloat = 18.0
+    #: (at least a milligram: MuJoCo refuses a moving body lighter than its mjMINVAL)
+    uav_mass_kg: Annotated[float, Field(strict=True, ge=1e-6, le=MAX_MAGNITUDE, allow_inf_nan=False)] = 18.0
     speed_servo_tau_s: PositiveFloat = 0.02
     yaw_servo_tau_s: PositiveFloat = 0.02
     drag_coefficient_nspm: NonNegFloat = 0.9
     thrust_margin: PositiveFloat = 1.5
-    target_mass_kg: PositiveFloat = 1500.0
+    target_mass_kg: Annotated[float, Field(strict=True, ge=1e-6, le=MAX_MAGNITUDE, allow_inf_nan=False)] = 1500.0
     target_servo_tau_s: PositiveFloat = 0.02
     #: "servo": the turn rate is servoed directly (the fidelity reference, close to
     #: Eq. (10)); "bank_to_turn": a coordinated turn, w = g tan(phi) / V_air, from a
@@ -742,7 +747,8 @@ def _check(s: Scenario) -> None:
     if uav.grid is not None:
         g = uav.grid
         corner = g.centre_m or g.origin_m or (0.0, 0.0)
-        far = max(abs(corner[0]), abs(corner[1])) + g.spacing_m * max(g.shape)
+        cols, rows = g.shape
+        far = max(abs(corner[0]), abs(corner[1])) + g.spacing_m * max(min(cols, g.count), rows)
         if far > MAX_MAGNITUDE:
             fail("uavs.grid", f"reaches {far:.3g} m from the origin, beyond the {MAX_MAGNITUDE:g} m of a scenario")
     if s.sensing.sigma0_m < SIGMA0_MIN_M:
