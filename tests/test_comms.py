@@ -643,3 +643,12 @@ def test_the_n_a_after_10_s_says_why(tmp_path, capsys):
     args = ["run", str(EXAMPLES[0]), "--duration", "10.2", "--set", "timing.sensor_period_s=0.3"]
     assert main([*args, "--plant", "kinematic", "--no-progress"]) == 0
     assert "n/a (no tick after 10 s; final " in capsys.readouterr().out
+
+
+def test_a_team_failed_from_the_start_says_n_a_not_nan():
+    """Every UAV failed at t = 0: no energy to bound, and the verdict says so in words (it read 'H = nan')."""
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"run.duration_s": 2.0, "faults.uav_failures": [{"uav": i, "t_s": 0.0} for i in range(4)]}
+    )
+    out = mjtrack.Simulation(s, "kinematic").run()
+    assert "nan" not in out["guarantee_verdict"] and "n/a (no UAV alive)" in out["guarantee_verdict"]

@@ -150,8 +150,9 @@ def summarize_guarantees(
             "guarantee_energy_max": _late_max(energy),  # (NaN once every UAV has failed)
             "guarantee_energy_ok": bool(e0 < cstar),
         }
-        if not e0 < cstar:
-            reasons.append(f"the initial energy H(x0, v0) = {e0:.4g} is not below c* = {cstar:.4g}")
+        if not e0 < cstar:  # (NaN: no UAV alive at t = 0, no energy to bound)
+            h0 = f"{e0:.4g}" if math.isfinite(e0) else "n/a (no UAV alive)"
+            reasons.append(f"the initial energy H(x0, v0) = {h0} is not below c* = {cstar:.4g}")
     complete = header.initial_i.size == n * (n - 1) // 2
     out["guarantee_initial_graph_complete"] = bool(complete)
     if not complete:
