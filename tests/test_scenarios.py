@@ -329,3 +329,37 @@ def test_a_servo_faster_than_the_physics_step_is_refused_by_the_mujoco_plant_onl
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and err.startswith(f"error: {path}: mujoco.yaw_servo_tau_s: must be at least"), err
     assert not (tmp_path / "sw" / "runs").exists() and not (tmp_path / "fi" / "fidelity.json").exists()
+
+
+def _layout_by_all_pairs(count, side_m, min_spacing_m, origin_m, seed):
+    """Dart throwing tested against every placed point (the O(count^2) reference)."""
+    rng = np.random.default_rng([seed, 0x6C61796F7574])
+    pts, tries = np.empty((count, 2)), 0
+    placed = 0
+    while placed < count:
+        if tries > 200 * count + 1000:
+            raise ValueError("cannot place")
+        tries += 1
+        c = rng.uniform(0.0, side_m, 2)
+        if placed and np.min(np.sum((pts[:placed] - c) ** 2, axis=1)) < min_spacing_m**2:
+            continue
+        pts[placed] = c
+        placed += 1
+    return pts + np.asarray(origin_m)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [(8, 600.0, 150.0, (0.0, 0.0), 3), (300, 3000.0, 100.0, (5.0, -7.0), 1), (500, 3000.0, 100.0, (0.0, 0.0), 9),
+     (40, 400.0, 51.0, (-3.0, 2.0), 4), (1, 10.0, 100.0, (0.0, 0.0), 0)],
+)  # fmt: skip
+def test_a_random_layout_is_the_dart_throwing_of_every_pair(args):
+    """The cell-hashed dart throwing (linear in the count: it was 11.7 s for 10 000
+    UAVs) keeps and rejects the same candidates as testing every placed point, so a
+    scenario's layout is the same to the bit; and one that cannot fit fails as before."""
+    from mjtrack.sim.scenario import _random_layout
+
+    _random_layout.cache_clear()
+    np.testing.assert_array_equal(_random_layout(*args), _layout_by_all_pairs(*args))
+    with pytest.raises(ValueError, match="cannot place 500 UAVs 100 m apart"):
+        _random_layout(500, 1000.0, 100.0, (0.0, 0.0), 1)

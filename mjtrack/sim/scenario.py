@@ -300,20 +300,33 @@ class RandomLayout(_Section):
 def _random_layout(
     count: int, side_m: float, min_spacing_m: float, origin_m: tuple[float, float], seed: int
 ) -> np.ndarray:
-    """See :class:`RandomLayout` (cached: dart throwing is O(count^2))."""
+    """See :class:`RandomLayout` (cached). Dart throwing: a candidate is kept unless
+    it falls within ``min_spacing_m`` of one placed before. Only the placed points
+    in the cells around it (cells of that size, two either way: a point further
+    off is further than the spacing, whatever the rounding of its cell) are tested,
+    so a layout takes time linear in ``count`` (it was quadratic: 11.7 s for
+    10 000 UAVs); the decisions, and so the positions, are the same."""
     rng = np.random.default_rng([seed, 0x6C61796F7574])  # ("layout"): apart from the run's streams
     pts = np.empty((count, 2))
     placed, tries, d2 = 0, 0, min_spacing_m**2
+    cells: dict[tuple[int, int], list[tuple[float, float]]] = {}
     while placed < count:
         if tries > 200 * count + 1000:
             raise ValueError(
                 f"cannot place {count} UAVs {min_spacing_m:g} m apart in a {side_m:g} m square (placed {placed})"
             )
         tries += 1
-        c = rng.uniform(0.0, side_m, 2)
-        if placed and np.min(np.sum((pts[:placed] - c) ** 2, axis=1)) < d2:
+        cx, cy = rng.uniform(0.0, side_m, 2).tolist()
+        i, j = math.floor(cx / min_spacing_m), math.floor(cy / min_spacing_m)
+        if any(
+            (px - cx) ** 2 + (py - cy) ** 2 < d2
+            for di in range(-2, 3)
+            for dj in range(-2, 3)
+            for px, py in cells.get((i + di, j + dj), ())
+        ):
             continue
-        pts[placed] = c
+        cells.setdefault((i, j), []).append((cx, cy))
+        pts[placed] = cx, cy
         placed += 1
     pts += np.asarray(origin_m)
     pts.flags.writeable = False
