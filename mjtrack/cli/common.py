@@ -213,7 +213,7 @@ def check_budget(
     path that cannot be a directory fails for that reason, not for the free
     space of whatever lies above it. A refused run leaves no directory of its
     own making behind."""
-    from ..sim.budget import Budget, estimate, problems
+    from ..sim.budget import estimate, problems
 
     created: list[Path] = []
     if out is not None:
@@ -222,9 +222,7 @@ def check_budget(
             created.append(missing)
             missing = missing.parent
         prepare_out(out)
-    b = estimate(s, plant, recorders, video=video)
-    if runs > 1:  # a sweep: runs share the workers, each holds its own memory
-        b = Budget(b.memory_bytes * min(runs, workers), b.wall_s * runs / max(1, workers), b.log_bytes * runs)
+    b = estimate(s, plant, recorders, video=video).of_runs(runs, workers)
     issues = problems(b, out, allow_large)
     if issues:
         for d in created:  # (deepest first; each is still empty)

@@ -485,8 +485,9 @@ class Connectivity:
         seeded = start is None and q is not None and not self._skip
         if seeded:  # the first solve (or the team's size changed): from the positions' smooth modes
             assert q is not None
-            x, y = (q - q.mean(axis=0)).T
-            L = max(float(np.abs(q - q.mean(axis=0)).max()), 1.0)
+            c = q - q.mean(axis=0)
+            x, y = c.T
+            L = max(float(np.abs(c).max()), 1.0)
             modes = [x, y, x * y / L, (x * x - y * y) / L]  # (_FIEDLER_MAX_BLOCK of them)
             start = np.ascontiguousarray(modes[: self.block])
         if self._skip:  # (backing off: see below)

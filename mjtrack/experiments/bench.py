@@ -774,6 +774,7 @@ def _recorder_ratio(s, plant: str, reps: int) -> dict:
     import statistics
     import tempfile
 
+    from ..record import workers
     from ..record.workers import Recorders
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -787,7 +788,7 @@ def _recorder_ratio(s, plant: str, reps: int) -> dict:
             Simulation(s, plant).run([Recorders(tmp)])
             rec.append(time.perf_counter() - t0)
             loop_cpu.append(time.thread_time() - c0)
-            _reap_workers()  # (a worker's CPU counts once it has been waited for)
+            workers._reap(5.0)  # (a worker's CPU counts once it has been waited for)
             w1 = os.times()
             worker_cpu.append(w1.children_user + w1.children_system - w0.children_user - w0.children_system)
     b, r = statistics.median(bare), statistics.median(rec)
@@ -799,16 +800,6 @@ def _recorder_ratio(s, plant: str, reps: int) -> dict:
         "loop_cpu_s": statistics.median(loop_cpu),  # the simulation's own thread, recorders' batches included
         "worker_cpu_s": statistics.median(worker_cpu),  # the recorder workers', start to exit
     }
-
-
-def _reap_workers(timeout_s: float = 5.0) -> None:
-    """Wait for the recorder workers of the last run to exit (they finish their files first, then exit
-    on their own; see ``mjtrack.record.workers``), so that their CPU is in ``os.times().children_*``."""
-    from ..record import workers
-
-    for proc in list(workers._EXITING):
-        proc.join(timeout_s)
-    workers._reap()
 
 
 def _swarm(duration_s: float, plant: str) -> dict:

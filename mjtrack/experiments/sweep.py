@@ -205,14 +205,13 @@ def run_one(spec: RunSpec) -> dict:
 def _too_large_alone(s: Scenario, spec: RunSpec) -> bool:
     """Whether ``spec``'s run alone is one the command line refuses without
     ``--allow-large`` (a sweep that needed the flag may be made of runs that do not)."""
-    from ..sim.budget import Budget, estimate, problems
+    from ..sim.budget import estimate, problems
 
-    plant = "mujoco" if spec.kind == "fidelity" else spec.plant
-    b = estimate(s, plant, False, duration_s=spec.duration_s)
-    if spec.kind == "fidelity":  # (its five runs, one after another)
+    b = estimate(s, "mujoco" if spec.kind == "fidelity" else spec.plant, False, duration_s=spec.duration_s)
+    if spec.kind == "fidelity":  # (its five runs, one after another, as the command checks them)
         from .fidelity import FIDELITY_RUNS
 
-        b = Budget(b.memory_bytes, b.wall_s * len(FIDELITY_RUNS), b.log_bytes * len(FIDELITY_RUNS))
+        b = b.of_runs(len(FIDELITY_RUNS))
     return bool(problems(b, None, False))
 
 

@@ -192,18 +192,9 @@ class MessageEncoder:
                 if not rows.shape[1]:
                     continue
                 if kind == "f8":
-                    head = np.frombuffer(key + _len(8 * rows.shape[1]), np.uint8)
-                    mat = np.hstack([np.broadcast_to(head, (K, head.size)), rows.astype(_F8).view(np.uint8)])
-                    w = mat.shape[1]
-                    buf = mat.tobytes()
-                    per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
+                    per_field.append(_packed_rows(key, rows.astype(_F8).view(np.uint8)))
                 elif rows.dtype == bool or (rows.dtype.kind in "iu" and rows.min() >= 0 and rows.max() < 0x80):
-                    # (a byte a value: one matrix for every tick)
-                    head = np.frombuffer(key + _len(rows.shape[1]), np.uint8)
-                    mat = np.hstack([np.broadcast_to(head, (K, head.size)), rows.astype(np.uint8)])
-                    w = mat.shape[1]
-                    buf = mat.tobytes()
-                    per_field.append([buf[k * w : (k + 1) * w] for k in range(K)])
+                    per_field.append(_packed_rows(key, rows.astype(np.uint8)))  # (a varint of one byte a value)
                 else:
                     data = [varints(r) for r in rows]
                     per_field.append([key + _len(len(d)) + d for d in data])
@@ -213,6 +204,15 @@ class MessageEncoder:
             else:
                 per_field.append([key + varint(int(x)) for x in col.ravel().tolist()])
         return [b"".join(p) for p in zip(*per_field)] if per_field else [b""] * K
+
+
+def _packed_rows(key: bytes, data: np.ndarray) -> list[bytes]:
+    """A packed field ``key`` per row of ``data`` (K, W) uint8, its values' bytes
+    (fixed width: doubles, or varints of one byte each), as one byte matrix."""
+    head = np.frombuffer(key + _len(data.shape[1]), np.uint8)
+    mat = np.hstack([np.broadcast_to(head, (data.shape[0], head.size)), data])
+    w, buf = mat.shape[1], mat.tobytes()
+    return [buf[k * w : (k + 1) * w] for k in range(data.shape[0])]
 
 
 class DoubleSlots:

@@ -228,9 +228,12 @@ def _close_left_open() -> None:
         r._terminate()
 
 
-def _reap() -> None:
-    """Join the workers of earlier runs that have exited (no waiting)."""
+def _reap(wait_s: float = 0.0) -> None:
+    """Join the workers of earlier runs that have exited, waiting up to ``wait_s``
+    for each still exiting (0: none; the benchmark waits, to count their CPU)."""
     for proc in list(_EXITING):
+        if wait_s:
+            proc.join(wait_s)
         if not proc.is_alive():  # (is_alive reaps an exited child)
             proc.join()
             _EXITING.remove(proc)

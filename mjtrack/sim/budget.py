@@ -63,6 +63,15 @@ class Budget:
     wall_s: float
     log_bytes: float
 
+    def of_runs(self, runs: int, workers: int = 1) -> Budget:
+        """The budget of ``runs`` such runs shared out among ``workers`` processes
+        (a sweep, a study): each worker holds one run's memory at a time."""
+        if runs <= 1:
+            return self
+        return Budget(
+            self.memory_bytes * min(runs, workers), self.wall_s * runs / max(1, workers), self.log_bytes * runs
+        )
+
 
 def estimate(
     scenario: Scenario,

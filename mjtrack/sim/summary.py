@@ -384,61 +384,68 @@ class SummaryMetrics:
         :class:`~mjtrack.sim.batching.BatchFeed`), whose team metrics were
         computed once for every consumer; the same numbers as from the records."""
         self._flush()  # (any records before, in order)
-        alive = batch.alive if "alive" in batch.fields else None
         self.saturated += int(batch.saturated_count.sum())
         self.safety_active += int(batch.safety_active_count.sum())
-        none = np.empty((len(batch), 0))
-        self._t.append(batch.t)
-        per_uav = {"error": none, "state_error": none, "nees": none}
-        team: dict[str, Any] = {f: per_uav[f] if f in per_uav else getattr(batch, f) for f in TeamSeries._fields}
-        self._parts.append(TeamSeries(**team))
-        self._faults.append(np.stack([getattr(batch, k) for k in FAULT_TEAM], axis=1))
-        self.speed_limited += int(
-            np.count_nonzero(speed_limited(batch.speed, batch.a_cmd, self._T, self._speed_limits, alive))
-        )
-        self._guard.append(
-            np.stack([batch.energy, batch.feedback_error_max, np.hypot(batch.target[:, 2], batch.target[:, 3])], axis=1)
-        )
-        for m, parts in self._shadows.items():
-            e = batch.estimator(m)
-            parts.append(np.stack([live_mean(x, alive) for x in (e.error, e.state_error, e.nees)], axis=1))
+        team = TeamSeries(*(getattr(batch, f) for f in TeamSeries._fields))
+        self._keep(
+            batch.t, team, {k: getattr(batch, k) for k in FAULT_TEAM}, batch.speed, batch.a_cmd, batch.energy,
+            batch.feedback_error_max, batch.target, {m: batch.estimator(m) for m in self._shadows},
+            batch.alive if "alive" in batch.fields else None,
+        )  # fmt: skip
 
     def _flush(self) -> None:
+        """The team metrics of the records buffered (computed here: no batch consumer in the run)."""
         b, self._buf = self._buf, []
-        if b:
-            self._t.append(np.array([r.t for r in b]))
-            alive = np.stack([r.faults.alive for r in b if r.faults is not None]) if b[0].faults else None
-            q, target, x_hat = (np.stack(c) for c in zip(*((r.truth.q, r.truth.target, r.x_hat) for r in b)))
-            graphs = [r.graph for r in b]
-            ts = team_series(
-                q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive
+        if not b:
+            return
+        alive = np.stack([r.faults.alive for r in b if r.faults is not None]) if b[0].faults else None
+        q, target, x_hat = (np.stack(c) for c in zip(*((r.truth.q, r.truth.target, r.x_hat) for r in b)))
+        graphs = [r.graph for r in b]
+        team = team_series(
+            q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive
+        )
+        prm = self._params
+        shadows = {
+            m: estimate_series(
+                np.stack([r.shadows[m][0] for r in b if r.shadows]),
+                np.stack([r.shadows[m][1] for r in b if r.shadows]),
+                target,
             )
-            f = fault_columns(b, self.header.n, per_link=False)
-            self._faults.append(np.stack([f[k] for k in FAULT_TEAM], axis=1))
-            none = np.empty((len(b), 0))  # O(ticks) kept, not O(ticks x N)
-            self._parts.append(ts._replace(error=none, state_error=none, nees=none))
-            vel = np.stack([r.truth.p for r in b])
-            speed, a = np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b])
-            self.speed_limited += int(np.count_nonzero(speed_limited(speed, a, self._T, self._speed_limits, alive)))
-            prm = self._params
-            self._guard.append(
-                np.stack(
-                    [
-                        energy_series(q, vel, graphs, self._initial, prm, alive),
-                        feedback_error_max(x_hat, target, prm.c1, prm.c2, alive),  # b' over the live UAVs
-                        np.hypot(target[:, 2], target[:, 3]),
-                    ],
-                    axis=1,
-                )
-            )
-            for m, parts in self._shadows.items():
-                e = estimate_series(
-                    np.stack([r.shadows[m][0] for r in b if r.shadows]),
-                    np.stack([r.shadows[m][1] for r in b if r.shadows]),
-                    target,
-                )
-                means = [live_mean(x, alive) for x in (e.error, e.state_error, e.nees)]  # (over the live UAVs)
-                parts.append(np.stack(means, axis=1))
+            for m in self._shadows
+        }
+        self._keep(
+            np.array([r.t for r in b]), team, fault_columns(b, self.header.n, per_link=False),
+            np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b]),
+            energy_series(q, np.stack([r.truth.p for r in b]), graphs, self._initial, prm, alive),
+            feedback_error_max(x_hat, target, prm.c1, prm.c2, alive),  # b' over the live UAVs
+            target, shadows, alive,
+        )  # fmt: skip
+
+    def _keep(
+        self,
+        t: np.ndarray,
+        team: TeamSeries,
+        faults: dict[str, np.ndarray],
+        speed: np.ndarray,
+        a_cmd: np.ndarray,
+        energy: np.ndarray,
+        fe_max: np.ndarray,
+        target: np.ndarray,
+        shadows: dict[str, Any],
+        alive: np.ndarray | None,
+    ) -> None:
+        """Keep the (K,) series of K ticks (from records or a batch): t (K,) s; the
+        team's series; the fault columns; speed, a_cmd (K, N); the energy and b'
+        (K,); target (K, 4); each shadow's per-UAV error, state_error and nees
+        (K, N); alive (K, N) or None."""
+        none = np.empty((t.size, 0))  # O(ticks) kept, not O(ticks x N)
+        self._t.append(t)
+        self._parts.append(team._replace(error=none, state_error=none, nees=none))
+        self._faults.append(np.stack([faults[k] for k in FAULT_TEAM], axis=1))
+        self.speed_limited += int(np.count_nonzero(speed_limited(speed, a_cmd, self._T, self._speed_limits, alive)))
+        self._guard.append(np.stack([energy, fe_max, np.hypot(target[:, 2], target[:, 3])], axis=1))
+        for m, e in shadows.items():  # (the team means over the live UAVs)
+            self._shadows[m].append(np.stack([live_mean(x, alive) for x in (e.error, e.state_error, e.nees)], axis=1))
 
     def finish(self, end: RunEnd) -> None:
         self._flush()
