@@ -396,6 +396,91 @@ def test_fiedler_lobpcg_equals_a_dense_eigen_solve(rng, block):
             assert lam2 == pytest.approx(ref2, rel=1e-9), layout
 
 
+def _graph_of(a, b, n):
+    from mjtrack.core.network import Graph
+
+    deg = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+    return Graph(n, a, b, np.zeros((a.size, 2)), np.ones(a.size), deg)
+
+
+def test_the_preconditioner_is_the_inverse_of_the_shifted_laplacian(rng, monkeypatch):
+    """The LDL^T preconditioner of fiedler: with nothing dropped, T applied to a
+    block equals a dense solve of (L_G + sigma I) (the permutation, both
+    triangular solves and D taken right); incomplete (the default drop
+    tolerance), T is still symmetric positive definite, as LOBPCG needs."""
+    from mjtrack.core import network
+
+    n = 150
+    a, b, *_ = kernels.pairs_within(rng.uniform(0, 1600, (n, 2)), R)
+    g, sigma = _graph_of(a, b, n), 0.05
+    A = _dense_laplacian(a, b, n) + sigma * np.eye(n)
+    B = rng.normal(size=(kernels.FIEDLER_MAX_BLOCK, n))
+    incomplete = network.ldl_preconditioner(g, sigma)
+    monkeypatch.setattr(network, "PRECONDITIONER_DROP_TOL", 0.0)
+    exact = network.ldl_preconditioner(g, sigma)
+    assert exact is not None and incomplete is not None
+    assert incomplete.Li.size < exact.Li.size  # (something was dropped)
+    TB = B.copy()
+    kernels._precondition(*exact, TB, 0, B.shape[0])
+    assert np.allclose(TB, np.linalg.solve(A, B.T).T, rtol=1e-10, atol=1e-12)
+    T = np.eye(n)
+    for r in range(0, n, kernels.FIEDLER_MAX_BLOCK):  # T column by column, from the identity's rows
+        kernels._precondition(*incomplete, T, r, min(r + kernels.FIEDLER_MAX_BLOCK, n))
+    assert np.allclose(T, T.T, atol=1e-12) and np.linalg.eigvalsh(0.5 * (T + T.T)).min() > 0
+
+
+def test_preconditioned_fiedler_equals_a_dense_eigen_solve(rng):
+    """fiedler with a preconditioner, the factor of the graph itself and the
+    factor of another graph (stale: links moved), from random starts and from
+    its own block: lambda_2 to 1e-9 relative of numpy's dense eigvalsh, in
+    fewer iterations than without one; a factor of another team size is refused."""
+    from mjtrack.core import network
+
+    n = 120
+    for layout, q in _layouts(rng, n):
+        a, b, *_ = kernels.pairs_within(q, R)
+        ref = np.linalg.eigvalsh(_dense_laplacian(a, b, n))[1]
+        if ref < 1e-9:  # (not connected: no solve, with or without a factor)
+            continue
+        moved = q + rng.normal(0.0, 15.0, q.shape)
+        a2, b2, *_ = kernels.pairs_within(moved, R)
+        ref2 = np.linalg.eigvalsh(_dense_laplacian(a2, b2, n))[1]
+        own = network.ldl_preconditioner(_graph_of(a, b, n), 0.1 * ref)
+        assert own is not None
+        X0 = rng.normal(size=(3, n))
+        ok, lam, X, it, bound = kernels.fiedler(a, b, n, X0, 1e-11, 5000, own)
+        *_, it_plain, _ = kernels.fiedler(a, b, n, X0, 1e-11, 5000)
+        assert ok and bound <= 1e-10 and lam == pytest.approx(ref, rel=1e-9), layout
+        assert it <= it_plain, layout
+        if ref2 > 1e-9:  # the next graph, with this one's (stale) factor and block
+            ok2, lam2, *_ = kernels.fiedler(a2, b2, n, X, 1e-11, 5000, own)
+            assert ok2 and lam2 == pytest.approx(ref2, rel=1e-9), layout
+    with pytest.raises(ValueError, match="factor"):
+        path = np.arange(n - 2)
+        kernels.fiedler(a, b, n, X0, 1e-8, 10, network.ldl_preconditioner(_graph_of(path, path + 1, n - 1), 0.1))
+
+
+def test_connectivity_without_its_preconditioner(rng, monkeypatch):
+    """Where the factor cannot be built (SuperLU fails, or an incomplete D has
+    lost its sign), Connectivity solves unpreconditioned: the same lambda_2."""
+    import scipy.sparse.linalg
+
+    from mjtrack.core import network
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("Factor is exactly singular")
+
+    monkeypatch.setattr(scipy.sparse.linalg, "spilu", fail)
+    n = 150
+    conn = network.Connectivity()
+    for k in range(4):
+        q = rng.uniform(0, 1600, (n, 2))
+        g = network.proximity_graph(q, R)
+        ref = np.linalg.eigvalsh(_dense_laplacian(g.a, g.b, n))[1]
+        assert conn(g, q=q) == pytest.approx(max(ref, 0.0), rel=1e-9, abs=1e-9), k
+    assert conn.factor_builds >= 1 and conn._factor is None
+
+
 def test_fiedler_of_a_path_and_bad_blocks():
     """A path graph's lambda_2 = 2 (1 - cos(pi / n)); the connectivity test
     alone with no block; a block of the wrong shape is refused; the block

@@ -155,8 +155,9 @@ def test_warm_started_lambda2_equals_dense_solves_over_a_moving_team(rng):
 def test_the_first_lambda2_starts_from_the_positions(rng, layout):
     """Given the positions, the first solve starts LOBPCG from their smooth modes
     (x, y, x y) instead of a cold shift-invert solve: the same lambda_2 as a dense
-    eigen-solve, with no cold start on a grid or a random team, also over the live
-    UAVs; a long chain, where LOBPCG does not get there, still falls back cold."""
+    eigen-solve, with no cold start, also over the live UAVs; on a long chain too
+    (lambda_2 about 1e-4), where the plain iteration did not get there: the
+    preconditioner (a factor of this graph's Laplacian) does."""
     from mjtrack.core.network import DENSE_LAMBDA2_MAX_N, Connectivity
 
     if layout == "grid":
@@ -170,7 +171,8 @@ def test_the_first_lambda2_starts_from_the_positions(rng, layout):
     g = proximity_graph(q, 350.0)
     conn = Connectivity()
     assert conn(g, q=q) == pytest.approx(_dense_lambda2(g), rel=1e-9, abs=1e-12)
-    assert conn.cold_starts == (1 if layout == "chain" else 0)
+    assert conn.cold_starts == 0
+    assert conn.factor_builds == 1  # (each of these is sparse enough to be preconditioned)
     alive = np.ones(n, bool)
     alive[rng.choice(n, 5, replace=False)] = False
     if layout != "chain":  # (a chain with failures falls apart)
@@ -206,10 +208,13 @@ def test_warm_started_lambda2_over_the_live_uavs(rng):
 
 
 def test_warm_lambda2_of_a_long_chain_is_exact_too(rng):
-    """A jittered chain of 300 (lambda_2 about 2e-4), moving tick to tick: the
-    warm start's test is relative to lambda_2 (an absolute residual of 1e-5
-    passed values 3e-4 off), and a graph whose warm solves run out of
-    iterations backs off to cold starts instead of paying for both."""
+    """A jittered chain of 300 (lambda_2 about 2e-4), drawn afresh every tick:
+    the warm start's test is relative to lambda_2 (an absolute residual of
+    1e-5 passed values 3e-4 off). Without a preconditioner such a chain ran
+    out of iterations and went cold; with one every solve after the first
+    (cold: no positions given) is warm, and the factor is rebuilt as it goes
+    stale (a factor of this tick's chain: 3 iterations; of one drawn 2 ticks
+    before: about 28), so the solves average well under maxiter."""
     from mjtrack.core.network import Connectivity
 
     n = 300
@@ -221,7 +226,8 @@ def test_warm_lambda2_of_a_long_chain_is_exact_too(rng):
         ref = _dense_lambda2(g)
         assert ref < 1e-3
         assert conn(g) == pytest.approx(ref, rel=1e-9, abs=1e-15), k
-    assert conn.iterations < 40 * conn.maxiter / 4  # (not maxiter wasted on every tick before its cold start)
+    assert conn.cold_starts == 1
+    assert conn.factor_builds >= 5 and conn.iterations < 40 * conn.maxiter / 2
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -62,6 +62,7 @@ __all__ = [
     "MessagePass",
     "fiedler",
     "FIEDLER_MAX_BLOCK",
+    "LDLFactor",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -1548,14 +1549,24 @@ FIEDLER_MAX_BLOCK = 4
 @_jit
 def _adjacency(a: np.ndarray, b: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The links (a, b) as compressed rows: agent i's neighbours are
-    nbr[start[i]:start[i + 1]]. start (n + 1,), nbr (2L,) int64: the links
-    both ways, ordered by their first agent (:func:`_counting_sort`)."""
-    src, nbr = _counting_sort(np.concatenate((a, b)), np.concatenate((b, a)), n)
+    nbr[start[i]:start[i + 1]], in link order. start (n + 1,), nbr (2L,)
+    int64. One counting pass and one filling pass over the links (a radix
+    sort of the links both ways, as before, cost 3x as much: 150 us at N =
+    1024, sparse)."""
     start = np.zeros(n + 1, np.int64)
-    for e in range(src.size):
-        start[src[e] + 1] += 1
+    for e in range(a.size):
+        start[a[e] + 1] += 1
+        start[b[e] + 1] += 1
     for i in range(n):
         start[i + 1] += start[i]
+    fill = start[:n].copy()
+    nbr = np.empty(2 * a.size, np.int64)
+    for e in range(a.size):
+        i, j = a[e], b[e]
+        nbr[fill[i]] = j
+        fill[i] += 1
+        nbr[fill[j]] = i
+        fill[j] += 1
     return start, nbr
 
 
@@ -1581,28 +1592,110 @@ def _is_connected(start: np.ndarray, nbr: np.ndarray, n: int) -> bool:
 @_jit
 def _laplacian_times(start: np.ndarray, nbr: np.ndarray, X: np.ndarray, Y: np.ndarray) -> None:
     """Y = (L X^T)^T for the rows of X (k, n), k <= FIEDLER_MAX_BLOCK: L = Delta - A
-    (Section 2), one pass over the compressed rows."""
+    (Section 2), one pass over the compressed rows. Two sets of sums, the
+    even and the odd neighbours: one set is a chain of dependent additions
+    (4 cycles each), two let a row's loads run twice as fast."""
     k, n = X.shape
     XT = np.zeros((n, FIEDLER_MAX_BLOCK))  # (agent-major: one load a neighbour)
     for i in range(n):
         for c in range(k):
             XT[i, c] = X[c, i]
     for i in range(n):
-        d = float(start[i + 1] - start[i])
+        e0, e1 = start[i], start[i + 1]
+        d = float(e1 - e0)
         s0, s1, s2, s3 = d * XT[i, 0], d * XT[i, 1], d * XT[i, 2], d * XT[i, 3]
-        for e in range(start[i], start[i + 1]):
-            j = nbr[e]
+        t0 = t1 = t2 = t3 = 0.0
+        for e in range(e0, e1 - 1, 2):
+            j, jj = nbr[e], nbr[e + 1]
             s0 -= XT[j, 0]
             s1 -= XT[j, 1]
             s2 -= XT[j, 2]
             s3 -= XT[j, 3]
-        Y[0, i] = s0
+            t0 -= XT[jj, 0]
+            t1 -= XT[jj, 1]
+            t2 -= XT[jj, 2]
+            t3 -= XT[jj, 3]
+        if (e1 - e0) % 2:
+            j = nbr[e1 - 1]
+            s0 -= XT[j, 0]
+            s1 -= XT[j, 1]
+            s2 -= XT[j, 2]
+            s3 -= XT[j, 3]
+        Y[0, i] = s0 + t0
         if k > 1:
-            Y[1, i] = s1
+            Y[1, i] = s1 + t1
         if k > 2:
-            Y[2, i] = s2
+            Y[2, i] = s2 + t2
         if k > 3:
-            Y[3, i] = s3
+            Y[3, i] = s3 + t3
+
+
+@_jit_inline
+def _row_sub4(
+    W: np.ndarray, j: int, ptr: np.ndarray, idx: np.ndarray, val: np.ndarray
+) -> tuple[float, float, float, float]:
+    """W[j] - sum over e in ptr[j]:ptr[j + 1] of val[e] W[idx[e]] (four
+    columns), with two sets of sums (as :func:`_laplacian_times`)."""
+    e0, e1 = ptr[j], ptr[j + 1]
+    s0, s1, s2, s3 = W[j, 0], W[j, 1], W[j, 2], W[j, 3]
+    t0 = t1 = t2 = t3 = 0.0
+    for e in range(e0, e1 - 1, 2):
+        i, x, ii, xx = idx[e], val[e], idx[e + 1], val[e + 1]
+        s0 -= x * W[i, 0]
+        s1 -= x * W[i, 1]
+        s2 -= x * W[i, 2]
+        s3 -= x * W[i, 3]
+        t0 -= xx * W[ii, 0]
+        t1 -= xx * W[ii, 1]
+        t2 -= xx * W[ii, 2]
+        t3 -= xx * W[ii, 3]
+    if (e1 - e0) % 2:
+        i, x = idx[e1 - 1], val[e1 - 1]
+        s0 -= x * W[i, 0]
+        s1 -= x * W[i, 1]
+        s2 -= x * W[i, 2]
+        s3 -= x * W[i, 3]
+    return s0 + t0, s1 + t1, s2 + t2, s3 + t3
+
+
+@_jit
+def _precondition(
+    perm: np.ndarray,
+    Lp: np.ndarray,
+    Li: np.ndarray,
+    Lx: np.ndarray,
+    Rp: np.ndarray,
+    Rj: np.ndarray,
+    Rx: np.ndarray,
+    dinv: np.ndarray,
+    S: np.ndarray,
+    r0: int,
+    r1: int,
+) -> None:
+    """Rows r0..r1 of S (up to FIEDLER_MAX_BLOCK of them) replaced by T S^T,
+    T = P^T L^-T D^-1 L^-1 P: the inverse of a factor L D L^T of P (L_G +
+    sigma I) P^T (:class:`LDLFactor`: L unit lower triangular, its strict
+    part by columns Lp, Li, Lx and by rows Rp, Rj, Rx; dinv = 1 / diag(D);
+    perm the symmetric permutation). Symmetric positive definite by
+    construction (D > 0), as LOBPCG's preconditioner must be, exact or
+    incomplete. Both triangular solves gather (w_j from the entries of row j
+    of L, then of L^T, which is column j of L), four vectors at a time (one
+    load a neighbour, as :func:`_laplacian_times`)."""
+    n = S.shape[1]
+    W = np.zeros((n, FIEDLER_MAX_BLOCK))
+    for c in range(r1 - r0):
+        for i in range(n):
+            W[perm[i], c] = S[r0 + c, i]
+    for j in range(n):  # w <- L^-1 w, in order: row j's entries are of earlier rows, already solved
+        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, Rp, Rj, Rx)
+    for j in range(n):
+        d = dinv[j]
+        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = W[j, 0] * d, W[j, 1] * d, W[j, 2] * d, W[j, 3] * d
+    for j in range(n - 1, -1, -1):  # w <- L^-T w, backwards: column j's entries are of later rows
+        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, Lp, Li, Lx)
+    for c in range(r1 - r0):
+        for i in range(n):
+            S[r0 + c, i] = W[perm[i], c]
 
 
 @_jit
@@ -1635,18 +1728,57 @@ def _centred_unit_rows(V: np.ndarray, AV: np.ndarray, r0: int, r1: int, with_ima
     return out
 
 
+def _jit_reassoc(f: F) -> F:
+    """:func:`_jit` free to reorder a sum (``fastmath`` reassoc, contract): a
+    dot product vectorises, 4-8x faster. For sums whose order does not
+    matter beyond rounding (the same binary gives the same bits)."""
+    return cast(F, numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})(f))
+
+
+@_jit_reassoc
+def _gram(S: np.ndarray, AS: np.ndarray, m: int, G: np.ndarray, H: np.ndarray) -> None:
+    """G = S S^T and H = S (L S)^T over the rows S[:m] (AS = L's images),
+    into G[:m, :m] and H[:m, :m], each symmetric by construction (the upper
+    triangle computed). Dot products of n, not BLAS: OpenBLAS ran these
+    (m x n) (n x m) products on both cores, and its threads' wake-ups cost
+    more than the products (47 against 27 us, single-threaded)."""
+    n = S.shape[1]
+    for p in range(m):
+        for q in range(p, m):
+            g = 0.0
+            h = 0.0
+            for i in range(n):
+                g += S[p, i] * S[q, i]
+                h += S[p, i] * AS[q, i]
+            G[p, q] = G[q, p] = g
+            H[p, q] = H[q, p] = h
+
+
 @_jit
-def _rayleigh_ritz(S: np.ndarray, AS: np.ndarray, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The k lowest Ritz pairs of L in the span of S[:m] (unit rows, not
-    orthogonal; AS = their images): coefficients C (m, k), values (k,).
-    The basis is orthonormalised through its Gram matrix's eigenvectors,
-    directions with an eigenvalue under 1e-12 of the largest dropped (a
-    search direction that has become dependent on the others as the
-    iteration converges)."""
-    Sm = S[:m]
-    G = Sm @ Sm.T
-    H = Sm @ AS[:m].T
-    g, U = np.linalg.eigh(0.5 * (G + G.T))
+def _combine(C: np.ndarray, S: np.ndarray, r0: int, r1: int, out: np.ndarray, add: bool) -> None:
+    """out[c] (+)= sum over p in [r0, r1) of C[p, c] S[p]: the rows of
+    out (k, n) as combinations of rows of S (C (m, k)); added to out's
+    rows if ``add``. Row by row, so that the inner loop over n vectorises."""
+    n = S.shape[1]
+    for c in range(out.shape[0]):
+        if not add:
+            for i in range(n):
+                out[c, i] = 0.0
+        for p in range(r0, r1):
+            w = C[p, c]
+            for i in range(n):
+                out[c, i] += w * S[p, i]
+
+
+@_jit
+def _rayleigh_ritz(G: np.ndarray, H: np.ndarray, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k lowest Ritz pairs of L in the span of m unit rows (not
+    orthogonal) with Gram matrix G[:m, :m] and H[:m, :m] = their products
+    with L's images (:func:`_gram`): coefficients C (m, k), values (k,).
+    The basis is orthonormalised through G's eigenvectors, directions with
+    an eigenvalue under 1e-12 of the largest dropped (a search direction
+    that has become dependent on the others as the iteration converges)."""
+    g, U = np.linalg.eigh(np.ascontiguousarray(G[:m, :m]))
     kept = 0
     for p in range(m):
         kept += g[p] > 1e-12 * g[m - 1]
@@ -1656,7 +1788,7 @@ def _rayleigh_ritz(S: np.ndarray, AS: np.ndarray, m: int, k: int) -> tuple[np.nd
         if g[p] > 1e-12 * g[m - 1]:
             B[:, c] = U[:, p] / math.sqrt(g[p])
             c += 1
-    Hr = B.T @ (0.5 * (H + H.T)) @ B
+    Hr = B.T @ np.ascontiguousarray(H[:m, :m]) @ B
     vals, Y = np.linalg.eigh(0.5 * (Hr + Hr.T))
     return B @ np.ascontiguousarray(Y[:, :k]), vals[:k].copy()
 
@@ -1683,21 +1815,35 @@ def _error_bound(res2: float, theta: np.ndarray) -> float:
 
 @_jit
 def _lobpcg(
-    start: np.ndarray, nbr: np.ndarray, X0: np.ndarray, rtol: float, maxiter: int
+    start: np.ndarray,
+    nbr: np.ndarray,
+    X0: np.ndarray,
+    rtol: float,
+    maxiter: int,
+    perm: np.ndarray,
+    Lp: np.ndarray,
+    Li: np.ndarray,
+    Lx: np.ndarray,
+    Rp: np.ndarray,
+    Rj: np.ndarray,
+    Rx: np.ndarray,
+    dinv: np.ndarray,
 ) -> tuple[float, np.ndarray, int, float]:
     k, n = X0.shape
     S = np.empty((3 * k, n))  # the search basis [X; W; P]: the block, its residuals, the last step
     AS = np.empty((3 * k, n))  # L times each
+    G, H = np.empty((3 * k, 3 * k)), np.empty((3 * k, 3 * k))  # the basis' Gram matrices (_gram)
+    X, AX, P, AP = np.empty((k, n)), np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     S[:k] = X0
     if not np.isfinite(X0).all() or _centred_unit_rows(S, AS, 0, k, False) < k:
         return math.nan, X0, -1, math.inf
     _laplacian_times(start, nbr, S[:k], AS[:k])
-    C, theta = _rayleigh_ritz(S, AS, k, k)
+    _gram(S, AS, k, G, H)
+    C, theta = _rayleigh_ritz(G, H, k, k)
     if C.shape[1] < k:  # (rows dependent once centred: no block to start from)
         return math.nan, X0, -1, math.inf
-    Ct = np.ascontiguousarray(C.T)
-    X, AX = Ct @ S[:k], Ct @ AS[:k]
-    P, AP = np.empty((k, n)), np.empty((k, n))
+    _combine(C, S, 0, k, X, False)
+    _combine(C, AS, 0, k, AX, False)
     n_p, it = 0, 0
     while True:
         res2 = 0.0  # the residual of the lowest pair decides: lambda_2 is its Ritz value
@@ -1712,18 +1858,22 @@ def _lobpcg(
             break
         it += 1
         S[:k], AS[:k] = X, AX
+        if perm.size:  # the residuals preconditioned (Knyazev's W = T R)
+            _precondition(perm, Lp, Li, Lx, Rp, Rj, Rx, dinv, S, k, 2 * k)
         m = _centred_unit_rows(S, AS, k, 2 * k, False)
         _laplacian_times(start, nbr, S[k:m], AS[k:m])
         if n_p:
             S[m : m + n_p], AS[m : m + n_p] = P, AP
             m = _centred_unit_rows(S, AS, m, m + n_p, True)
-        C, theta = _rayleigh_ritz(S, AS, m, k)
+        _gram(S, AS, m, G, H)
+        C, theta = _rayleigh_ritz(G, H, m, k)
         if C.shape[1] < k:  # (cannot happen with X in the basis, orthonormal: said, not looped on)
             return math.nan, X, it, math.inf
-        Ct = np.ascontiguousarray(C.T)
-        X, AX = Ct @ S[:m], Ct @ AS[:m]
-        Cp = np.ascontiguousarray(Ct[:, k:m])  # the step: the new block's part outside the old
-        P, AP = Cp @ S[k:m], Cp @ AS[k:m]
+        _combine(C, S, k, m, P, False)  # the step: the new block's part outside the old
+        _combine(C, AS, k, m, AP, False)
+        X[:], AX[:] = P, AP  # and the new block, the step plus its part in the old
+        _combine(C, S, 0, k, X, True)
+        _combine(C, AS, 0, k, AX, True)
         n_p = k
     # The value returned is the exact Rayleigh quotient of the lowest vector
     # (centred, unit, its product taken afresh): an upper bound on lambda_2,
@@ -1741,8 +1891,43 @@ def _lobpcg(
     return lam, X, it, _error_bound(res2, theta)
 
 
+class LDLFactor(NamedTuple):
+    """A factor P (L_G + sigma I) P^T ~ L D L^T of a graph Laplacian L_G, the
+    preconditioner T = P^T L^-T D^-1 L^-1 P of :func:`fiedler` (symmetric
+    positive definite for any L with D > 0; an exact factor makes T the
+    shifted inverse, an incomplete one an approximation of it).
+
+    Attributes:
+        perm: (n,) int64, row i of L_G is row perm[i] of the factored matrix.
+        Lp, Li, Lx: L's strictly lower part in compressed columns: (n + 1,)
+            int64 column starts, (nnz,) int64 row indices, (nnz,) values
+            (the unit diagonal is implied).
+        Rp, Rj, Rx: the same entries in compressed rows (row starts, column
+            indices, values): both triangular solves then gather.
+        dinv: (n,) 1 / diag(D), all positive.
+    """
+
+    perm: np.ndarray
+    Lp: np.ndarray
+    Li: np.ndarray
+    Lx: np.ndarray
+    Rp: np.ndarray
+    Rj: np.ndarray
+    Rx: np.ndarray
+    dinv: np.ndarray
+
+
+_NO_FACTOR = LDLFactor(*(np.empty(0, np.int64),) * 3, np.empty(0), *(np.empty(0, np.int64),) * 2, *(np.empty(0),) * 2)
+
+
 def fiedler(
-    a: np.ndarray, b: np.ndarray, n: int, X: np.ndarray | None, rtol: float, maxiter: int
+    a: np.ndarray,
+    b: np.ndarray,
+    n: int,
+    X: np.ndarray | None,
+    rtol: float,
+    maxiter: int,
+    factor: LDLFactor | None = None,
 ) -> tuple[bool, float, np.ndarray, int, float]:
     """lambda_2 of the graph of the links (a, b) over n agents by LOBPCG
     (Knyazev 2001) in the complement of the constant vector, started from
@@ -1753,7 +1938,11 @@ def fiedler(
     :func:`_error_bound`), is at most rtol, or after maxiter iterations.
     The test is relative because lambda_2 is: a long chain's is 1e-4 or
     less, where an absolute residual test passed values wrong in the fourth
-    digit. Returns (connected, lambda_2, the new block
+    digit. With a ``factor`` (:class:`LDLFactor`, of this graph's Laplacian
+    or of an earlier one's: any symmetric positive definite T is valid, a
+    closer one converges sooner) the residuals are preconditioned by it:
+    with the factor of a graph tens of ticks old, 2-5 iterations where the
+    plain iteration needs 10-30 (Connectivity). Returns (connected, lambda_2, the new block
     (k, n), iterations, the estimate; inf where the start block has no k
     independent centred rows or is not finite); a graph that is not
     connected returns (False, 0.0, X, 0, 0.0) without iterating, and so does
@@ -1766,5 +1955,10 @@ def fiedler(
         return True, math.nan, np.empty((0, n)), 0, math.nan
     if not 1 <= X.shape[0] <= FIEDLER_MAX_BLOCK or X.shape[1] != n:
         raise ValueError(f"the block is {X.shape}, wanted (k <= {FIEDLER_MAX_BLOCK}, {n})")
-    lam, Xn, it, bound = _lobpcg(start, nbr, np.ascontiguousarray(X, dtype=float), float(rtol), int(maxiter))
+    f = _NO_FACTOR if factor is None else factor
+    if factor is not None and not (f.perm.shape == f.dinv.shape == (n,) and f.Lp.shape == (n + 1,)):
+        raise ValueError(f"the factor is of {f.perm.shape[0]} agents and {f.Lp.shape[0] - 1} columns, wanted {n}")
+    lam, Xn, it, bound = _lobpcg(
+        start, nbr, np.ascontiguousarray(X, dtype=float), float(rtol), int(maxiter), *f
+    )  # fmt: skip
     return True, float(lam), Xn, int(it), float(bound)

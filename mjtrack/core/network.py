@@ -23,6 +23,8 @@ import numpy as np
 if TYPE_CHECKING:  # (scipy is imported where it is used: small teams' runs never load it, 0.2-0.4 s)
     from scipy import sparse
 
+    from . import kernels
+
 __all__ = [
     "Graph",
     "proximity_graph",
@@ -423,6 +425,61 @@ DENSE_LAMBDA2_MAX_N = 64
 #: (not imported from there: that loads numba, which small teams never need).
 _FIEDLER_MAX_BLOCK = 4
 
+#: The preconditioner's factor is incomplete: SuperLU's ILU drops what is
+#: below this (relative) in a column. At N = 1024 on the 150 m grid it keeps
+#: half the exact factor's entries (22 000 of 46 000) for 7 iterations a sample
+#: against 6, and the 60 m grid's exact factor (142 000) cost twice its
+#: incomplete one's solve (measured: ``python -m mjtrack.bench --only 12``).
+PRECONDITIONER_DROP_TOL = 1e-2
+
+#: Graphs of a mean degree above this go unpreconditioned: their plain
+#: iteration converges in about as few iterations as the preconditioned one
+#: (N = 1024: the 60 m grid, degree 92-131, 14 against 7) while the factor's
+#: solve costs twice the Laplacian product, so each sample cost 2x as much
+#: (8.4 against 3.9 ms); on the 150 m grid (degree 19) 7 iterations against
+#: 35, 2.8 against 5.3 ms (one run, alternating), and a long chain's (degree
+#: 2-4), which the plain iteration did not get to at all, converges warm.
+PRECONDITION_MAX_DEGREE = 40.0
+
+#: The preconditioner is rebuilt (from the graph of the sample at hand) once the
+#: solves since the last build have needed this many iterations more than the
+#: first of them did: a build costs about as much as this many iterations at
+#: N = 1024 (5-10 ms), so a stale factor is paid for at most twice. Counted in
+#: iterations, not timed, so that a run repeats exactly.
+REFACTOR_AFTER_EXTRA_ITERATIONS = 40
+
+
+def ldl_preconditioner(graph: Graph, shift: float) -> kernels.LDLFactor | None:
+    """An incomplete L D L^T factor of L_G + shift I (SuperLU's ILU with a
+    symmetric fill-reducing order and diagonal pivots, dropping below
+    :data:`PRECONDITIONER_DROP_TOL`), as :func:`.kernels.fiedler`'s
+    preconditioner; None where it has no positive D (an ILU of a
+    near-singular matrix can lose it) or SuperLU fails: the solve goes
+    unpreconditioned. shift > 0 makes the Laplacian definite."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spilu
+
+    from . import kernels
+
+    A = (laplacian(graph) + shift * sparse.identity(graph.n, format="csr")).tocsc()
+    try:
+        f = spilu(
+            A, drop_tol=PRECONDITIONER_DROP_TOL, fill_factor=10, permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0, options={"SymmetricMode": True},
+        )  # fmt: skip
+    except RuntimeError:  # ("Factor is exactly singular")
+        return None
+    d = f.U.diagonal()
+    if not np.array_equal(f.perm_r, f.perm_c) or not (np.isfinite(d).all() and (d > 0).all()):
+        return None
+    L = sparse.tril(f.L, -1, format="csc")  # (the unit diagonal is implied)
+    R = L.tocsr()
+    i64 = np.int64
+    return kernels.LDLFactor(
+        f.perm_c.astype(i64), L.indptr.astype(i64), L.indices.astype(i64), L.data.astype(float),
+        R.indptr.astype(i64), R.indices.astype(i64), R.data.astype(float), 1.0 / d,
+    )  # fmt: skip
+
 
 class Connectivity:
     """lambda_2 of a run's successive graphs, exact where sampled, cheap tick to tick.
@@ -433,34 +490,52 @@ class Connectivity:
     connected one, LOBPCG (compiled: :func:`.kernels.fiedler`) runs on the
     Laplacian in the complement of the constant vector, started from the
     last solve's ``block`` lowest eigenvectors. While the links stay the
-    same it needs no iteration; as a team moves and a few links change
-    every tick, tens of iterations at N = 1024 (``python -m mjtrack.bench
+    same it needs no iteration. As a team moves, a few links change every
+    tick; on a graph of mean degree up to ``precondition_max_degree`` the
+    residuals are then preconditioned by an incomplete factor of an earlier
+    sample's shifted Laplacian (:func:`ldl_preconditioner`), rebuilt once it
+    has cost :data:`REFACTOR_AFTER_EXTRA_ITERATIONS` iterations more than it
+    did fresh: at N = 1024 on the 150 m grid about 6 iterations a sample
+    where the plain iteration needs about 25-35 (``python -m mjtrack.bench
     --only 12`` prints them, and the time against a cold shift-invert
     Lanczos solve). It stops when the lowest Ritz value's relative error
     estimate (residual^2 / gap / value) is at most ``rtol``, and the value is
     that vector's exact Rayleigh quotient (an upper bound on lambda_2). A
     solve whose estimate is still above 10 ``rtol`` after ``maxiter``
-    iterations start cold from shift-invert Lanczos (the method of
-    :func:`algebraic_connectivity`), which also supplies the vectors: a long
-    chain's lambda_2 (1e-4 and below) goes that way, where LOBPCG without a
-    preconditioner converges too slowly to be worth it. The first solve,
-    given the positions ``q``, starts from them (x, y and x y, centred: the
-    slowest modes of a geometric graph vary smoothly across it), and cold
-    only if that does not converge (at N = 1024: 25 iterations, 5 ms, against
-    26 ms cold on the 150 m grid; 14, 10 ms against 140 ms on the 60 m one).
+    iterations starts cold from shift-invert Lanczos (the method of
+    :func:`algebraic_connectivity`), which also supplies the vectors, and the
+    solves after it back off (start cold at once) for a while. The first
+    solve, given the positions ``q``, starts from them (x, y and x y,
+    centred: the slowest modes of a geometric graph vary smoothly across
+    it), and cold only if that does not converge (at N = 1024 unpreconditioned: 25
+    iterations, 5 ms, against 26 ms cold on the 150 m grid; 14, 10 ms against
+    140 ms on the 60 m one). The preconditioner changes lambda_2 only in the
+    digits below ``rtol``; which factor a sample gets depends on iteration
+    counts alone, so a run repeats exactly.
     """
 
-    def __init__(self, block: int = 3, rtol: float = 1e-10, maxiter: int = 60) -> None:
+    def __init__(
+        self, block: int = 3, rtol: float = 1e-10, maxiter: int = 60, precondition_max_degree: float | None = None
+    ) -> None:
+        """precondition_max_degree: :data:`PRECONDITION_MAX_DEGREE` unless given (0: never precondition)."""
         if not 1 <= block <= _FIEDLER_MAX_BLOCK:
             raise ValueError(f"block must be 1 to {_FIEDLER_MAX_BLOCK}, got {block}")
+        self.precondition_max_degree = (
+            PRECONDITION_MAX_DEGREE if precondition_max_degree is None else float(precondition_max_degree)
+        )
         self._key: tuple[Any, ...] | None = None
         self._value = float("nan")
         self.block, self.rtol, self.maxiter = block, rtol, maxiter
         self._X: np.ndarray | None = None  # (block, N) the last solve's eigenvectors, a row each
         self.cold_starts = 0
         self.iterations = 0  # LOBPCG iterations over all warm solves
+        self.factor_builds = 0  # preconditioners built (ldl_preconditioner)
         self._failed = 0  # warm solves in a row that fell back cold
         self._skip = 0  # solves left to start cold without trying warm
+        self._factor: kernels.LDLFactor | None = None
+        self._factor_n = -1  # the team size the factor is of (-1: none built)
+        self._fresh = -1  # iterations of the first solve with this factor (-1: none yet)
+        self._extra = 0  # iterations beyond _fresh, summed over the solves since the factor's build
 
     def __call__(self, graph: Graph, nodes: np.ndarray | None = None, q: np.ndarray | None = None) -> float:
         """lambda_2 of ``graph`` (over ``nodes`` only, if given: see :func:`algebraic_connectivity`);
@@ -493,14 +568,30 @@ class Connectivity:
         if self._skip:  # (backing off: see below)
             self._skip -= 1
             start = None
-        connected, value, X, iterations, bound = kernels.fiedler(graph.a, graph.b, n, start, self.rtol, self.maxiter)
+        factor = None
+        if start is not None and 2 * graph.n_links <= self.precondition_max_degree * n:
+            if self._factor_n != n or self._extra >= REFACTOR_AFTER_EXTRA_ITERATIONS:
+                if not kernels.fiedler(graph.a, graph.b, n, None, self.rtol, 0)[0]:
+                    return 0.0  # (not connected: lambda_2 = 0, and no factor built for it)
+                self._factor, self._factor_n = ldl_preconditioner(graph, self._shift(graph, start)), n
+                self._fresh, self._extra = -1, 0
+                self.factor_builds += 1
+            factor = self._factor
+        connected, value, X, iterations, bound = kernels.fiedler(
+            graph.a, graph.b, n, start, self.rtol, self.maxiter, factor
+        )  # fmt: skip
         if not connected:
             return 0.0
         if start is not None:
             self.iterations += iterations
+            if factor is not None:
+                if self._fresh < 0:
+                    self._fresh = iterations
+                self._extra += max(iterations - self._fresh, 0)
             if bound <= 10.0 * self.rtol:
                 self._X, self._failed = X, 0
                 return max(value, 0.0)
+            self._extra = REFACTOR_AFTER_EXTRA_ITERATIONS  # (a fresh factor for the next warm solve)
             # A graph whose warm solve runs out of iterations (a long chain, a sparse grid's clustered
             # lambda_2) is likely to again next tick: the next 1, 2, 4, ... 32 solves start cold at once
             # rather than spend maxiter iterations first, and then it is tried again. (A seed that did
@@ -515,3 +606,15 @@ class Connectivity:
         order = np.argsort(vals)
         self._X = np.ascontiguousarray(vecs[:, order[1:]].T)  # (the lowest is the constant vector, lambda_1 = 0)
         return float(max(vals[order[1]], 0.0))
+
+    def _shift(self, graph: Graph, start: np.ndarray) -> float:
+        """The preconditioner's shift sigma: a tenth of lambda_2, as far as it is
+        known before this solve (the last sample's value, or the start rows'
+        lowest Rayleigh quotient, an upper bound on it), so that L_G + sigma I
+        is definite and its inverse still separates lambda_2 from the rest."""
+        if self._X is not None and self._X.shape[1] == graph.n and self._value > 0.0:
+            return 0.1 * self._value
+        X = start - start.mean(axis=1, keepdims=True)
+        LX = (laplacian(graph) @ X.T).T
+        rq = np.einsum("ij,ij->i", X, LX) / np.maximum(np.einsum("ij,ij->i", X, X), 1e-300)
+        return 0.1 * max(float(rq.min()), 1e-12)

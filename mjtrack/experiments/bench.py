@@ -730,25 +730,37 @@ def _neighbour_list_cost(s, ticks: int = 200) -> dict:
 
 def _lambda2_costs(s, ticks: int = 30) -> dict:
     """lambda_2 of every graph of ``ticks`` ticks of scenario s (kinematic):
-    warm-started (Connectivity) against a cold shift-invert solve
-    (algebraic_connectivity), their largest relative difference. The warm
-    times are of the graphs whose links changed since the tick before, the
-    solves: Connectivity returns its last value for the others (a grid's
-    first ticks), and timing those gave a median of 0.02 ms."""
+    warm-started (Connectivity, with its default preconditioning, and
+    without any, alternating pass by pass, best of 3 passes each) against a
+    cold shift-invert solve (algebraic_connectivity), their largest relative
+    difference. The warm times are of the graphs whose links changed since
+    the tick before, the solves: Connectivity returns its last value for the
+    others (a grid's first ticks), and timing those gave a median of 0.02 ms."""
     from ..core.network import Connectivity, algebraic_connectivity
 
     graphs = [r.graph for r in Simulation(s, "kinematic", duration_s=ticks * s.timing.sensor_period_s).steps()]
-    conn = Connectivity()
-    conn(graphs[0])  # the first sample starts cold
-    warm, cold, diff = [], [], 0.0
-    for prev, g in itertools.pairwise(graphs):
-        t0 = time.perf_counter()
-        a = conn(g)
-        if not (np.array_equal(prev.a, g.a) and np.array_equal(prev.b, g.b)):
-            warm.append(time.perf_counter() - t0)
+    changed = [
+        k for k, (prev, g) in enumerate(itertools.pairwise(graphs), 1)
+        if not (np.array_equal(prev.a, g.a) and np.array_equal(prev.b, g.b))
+    ]  # fmt: skip
+    runs: dict[str, list[Connectivity]] = {"pre": [], "plain": []}
+    times: dict[str, list[np.ndarray]] = {"pre": [], "plain": []}
+    for _ in range(3):
+        for kind in ("pre", "plain"):
+            conn = Connectivity() if kind == "pre" else Connectivity(precondition_max_degree=0.0)
+            conn(graphs[0])  # the first sample starts cold
+            t = np.zeros(len(graphs))
+            for k, g in enumerate(graphs[1:], 1):
+                t0 = time.perf_counter()
+                conn(g)
+                t[k] = time.perf_counter() - t0
+            runs[kind].append(conn)
+            times[kind].append(t[changed])
+    best = {kind: np.min(np.stack(ts), axis=0) for kind, ts in times.items()}  # (each tick's best of its 3 passes)
+    cold, diff = [], 0.0
     for g in graphs[1::6]:
         t0 = time.perf_counter()
-        b = algebraic_connectivity(g)
+        algebraic_connectivity(g)
         cold.append(time.perf_counter() - t0)
     conn2 = Connectivity()
     conn2(graphs[0])
@@ -757,14 +769,19 @@ def _lambda2_costs(s, ticks: int = 30) -> dict:
         if k % 6 == 1:
             b = algebraic_connectivity(g)
             diff = max(diff, abs(a - b) / max(abs(b), 1e-12))
+    pre, plain = runs["pre"][0], runs["plain"][0]
+    nan = math.nan
     return {
-        "solves": len(warm),
-        "iterations": conn.iterations / len(warm) if warm else math.nan,
-        "warm_ms": float(np.median(warm)) * 1e3 if warm else math.nan,
-        "warm_mean_ms": float(np.mean(warm)) * 1e3 if warm else math.nan,
+        "solves": len(changed),
+        "iterations": pre.iterations / len(changed) if changed else nan,
+        "plain_iterations": plain.iterations / len(changed) if changed else nan,
+        "factor_builds": pre.factor_builds,
+        "warm_ms": float(np.median(best["pre"])) * 1e3 if changed else nan,
+        "warm_mean_ms": float(np.mean(best["pre"])) * 1e3 if changed else nan,
+        "plain_ms": float(np.median(best["plain"])) * 1e3 if changed else nan,
         "cold_ms": float(np.median(cold)) * 1e3,
         "max_rel_diff": diff,
-        "cold_starts": conn.cold_starts - 1,
+        "cold_starts": pre.cold_starts - 1,
     }
 
 
@@ -1004,11 +1021,12 @@ def bench_scale(quick: bool = False) -> None:
         lam = _lambda2_costs(s, 30 if quick else 100)
         print(
             f"   lambda_2 at N = 1024, {name}, every tick: warm-started {lam['warm_ms']:.2f} ms (median of the "
-            f"{lam['solves']} ticks whose links changed, {lam['iterations']:.1f} LOBPCG iterations on average; "
-            f"mean {lam['warm_mean_ms']:.2f}), cold shift-invert {lam['cold_ms']:.1f} ms, largest relative "
-            f"difference {lam['max_rel_diff']:.1e}, {lam['cold_starts']} cold restarts; goal: cheap enough for "
-            f"every tick, taken as a sample <= 1 ms (a tenth of a tick at 10x real time) "
-            f"({_goal(lam['warm_ms'] <= 1.0)})"
+            f"{lam['solves']} ticks whose links changed, {lam['iterations']:.1f} LOBPCG iterations on average, "
+            f"{lam['factor_builds']} preconditioners built; mean {lam['warm_mean_ms']:.2f}), without the "
+            f"preconditioner {lam['plain_ms']:.2f} ms ({lam['plain_iterations']:.1f} iterations), cold "
+            f"shift-invert {lam['cold_ms']:.1f} ms, largest relative difference {lam['max_rel_diff']:.1e}, "
+            f"{lam['cold_starts']} cold restarts; goal: cheap enough for every tick, taken as a sample <= 1 ms "
+            f"(a tenth of a tick at 10x real time) ({_goal(lam['warm_ms'] <= 1.0)})"
         )
     rec = _recorder_ratio(team_scenario(1024, 5.0 if quick else 20.0), "mujoco", 1 if quick else 2)
     print(
