@@ -333,7 +333,10 @@ def test_export_tables(real, tmp_path):
     import pyarrow.parquet as pq
 
     made = json.loads(pq.read_schema(tmp_path / "parquet" / "links.parquet").metadata[b"mjtrack"])
-    assert (made["seed"], made["plant"], made["scenario"]) == ("1", "kinematic", "paper_example2")
+    assert (made["seed"], made["plant"], made["scenario"]) == (1, "kinematic", "paper_example2")
+    # (numbers as numbers: the log's metadata is strings, and "seed": "1" failed a check of seed == 1)
+    assert (made["n_uav"], made["sensor_period_s"], made["comm_range_m"]) == (4, 0.1, 350.0)
+    assert isinstance(made["lambda2_every_ticks"], int) and isinstance(made["shadows"], list)
     assert made["versions"]["mjtrack"] == mjtrack.__version__ and "[run]" in made["scenario_toml"]
     assert json.loads((tmp_path / "csv" / "provenance.json").read_text()) == made
     assert not (tmp_path / "parquet" / "provenance.json").exists()
@@ -356,6 +359,32 @@ def test_export_tables(real, tmp_path):
         warnings.simplefilter("ignore")
         assert main(["export", str(partial)]) == 0
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["run.mcap.partial", "run_tables"]
+
+
+def test_a_failed_uavs_nees_and_the_shadow_estimators_table(tmp_path):
+    """A UAV that fails at 4 s: analyze's per-UAV NEES after 10 s is null for it
+    (its stale estimate is no filter's NEES; the team's mean_nees already
+    leaves it out), the others' equal the log's NEES averaged over their
+    ticks (read with the mcap library's own reader); export writes the shadow
+    estimators' table beside the four others."""
+    from mcap.reader import make_reader
+
+    out = tmp_path / "f"
+    args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "12", "--no-rerun", "--out", str(out)]
+    args += ["--set", "faults.uav_failures=[{uav=2,t_s=4.0}]", "--set", 'estimation.shadow=["local"]']
+    assert main(args) == 0
+    assert main(["analyze", str(out / "run.mcap"), "--out", str(tmp_path / "an")]) == 0
+    per_uav = json.loads((tmp_path / "an" / "metrics.json").read_text())["nees_mean_per_uav"]
+    assert per_uav[2] is None and all(isinstance(v, float) for k, v in enumerate(per_uav) if k != 2)
+    run = mjtrack.load_run(out / "run.mcap")
+    late = run.t >= 10.0
+    assert per_uav[0] == pytest.approx(float(np.mean(run.nees[late, 0])), rel=1e-12)
+    with (out / "run.mcap").open("rb") as f:  # (the log does hold the failed UAV's stale estimate's NEES)
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert "/estimators/local" in topics
+    assert main(["export", str(out / "run.mcap"), "--out", str(tmp_path / "x")]) == 0
+    est = pd.read_csv(tmp_path / "x" / "estimators.csv")
+    assert len(est) > 0 and set(est["method"]) == {"local"}
 
 
 def test_an_export_stopped_halfway_leaves_the_earlier_set_whole(real, tmp_path, monkeypatch):

@@ -27,11 +27,8 @@ def provenance(run: RunData) -> dict[str, Any]:
     ``planned_ticks``, the log's ``n_ticks``: the run as its scenario planned it)
     and, for a run that did not complete, ``end_reason`` (a log cut short has no
     end record: its tables stop where the log does)."""
-    md: dict[str, Any] = dict(run.header.metadata())
-    for key in ("versions", "initial_links", "shadows"):  # (JSON in the log's string metadata)
-        md[key] = json.loads(md[key])
-    md.pop("initial_links")
-    md["planned_ticks"] = int(md.pop("n_ticks"))  # (the log's name for it read as the ticks run: said plainly)
+    md = run.header.provenance()  # (typed: the log's metadata is strings, "seed": "3")
+    md["planned_ticks"] = md.pop("n_ticks")  # (the log's name for it read as the ticks run: said plainly)
     end = run.end
     reason = None if end.completed else end.reason
     return {
@@ -45,8 +42,9 @@ def provenance(run: RunData) -> dict[str, Any]:
 
 
 def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
-    """uavs, target, team and links tables as CSV or Parquet (see the module doc
-    for their provenance). The set replaces an earlier export's of the same
+    """uavs, target, team and links tables as CSV or Parquet, and estimators
+    where the run had shadow estimators (see the module doc for their
+    provenance). The set replaces an earlier export's of the same
     format whole (:func:`~mjtrack.files.atomic_outputs`: an export stopped
     halfway left the new uavs and target tables beside the old team and links
     tables and the old provenance)."""
@@ -54,9 +52,10 @@ def export_tables(run: RunData, out: Path, fmt: str) -> list[Path]:
         raise ValueError(f"--format: {fmt!r}: choose csv or parquet")
     out.mkdir(parents=True, exist_ok=True)
     made = json.dumps(provenance(run), indent=2)
-    paths = [out / f"{table}.{fmt}" for table in TABLES] + ([out / "provenance.json"] if fmt == "csv" else [])
+    tables = TABLES + (("estimators",) if run.header.shadows else ())
+    paths = [out / f"{table}.{fmt}" for table in tables] + ([out / "provenance.json"] if fmt == "csv" else [])
     with atomic_outputs(paths) as tmps:
-        for table, tmp in zip(TABLES, tmps):
+        for table, tmp in zip(tables, tmps):
             df = run.frame(table)
             if fmt == "csv":
                 df.to_csv(tmp, index=False)

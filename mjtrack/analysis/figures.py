@@ -227,7 +227,11 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     lam = run.lambda2[ok]
     # each sample holds until the next, the last one to the end of the run (a step ends at its last point)
     t_lam = np.append(t[ok], t[-1]) if lam.size else t[ok]
-    ax.step(t_lam, np.append(lam, lam[-1:]), where="post", color="tab:purple", lw=1.6, label=r"$\lambda_2$")
+    every = h.lambda2_every
+    label = r"$\lambda_2$" if every == 1 else rf"$\lambda_2$, sampled every {every} ticks (dots; held between)"
+    ax.step(t_lam, np.append(lam, lam[-1:]), where="post", color="tab:purple", lw=1.6, label=label)
+    if every > 1:  # (a held sample is not a measured constant: the samples are marked)
+        ax.plot(t[ok], lam, "o", color="tab:purple", ms=3.5)
     ax.axhline(0, color="red", lw=1.0, ls=":", label=r"$\lambda_2 = 0$: the team splits")
     top = float(lam.max()) if lam.size else 1.0
     ax.set_ylim(-0.05 * top, top * 1.15 + 1e-9)

@@ -141,10 +141,13 @@ def run_metrics(run: RunData) -> dict[str, Any]:
             "rms_error_after_convergence_per_uav_m": [float(x) for x in rms_uav],
             "max_uav_error_after_10s_m": float(np.nanmax(late_err)) if np.isfinite(late_err).any() else float("nan"),
         }
-        if "nees" in run.fields:
-            per_uav = (
-                np.nanmean(np.where(late[:, None], run.nees, np.nan), axis=0) if late.any() else np.full(h.n, np.nan)
-            )
+        if "nees" in run.fields:  # (also while alive only, as the team's mean_nees is)
+            live_late = late[:, None] & run.alive if "alive" in run.fields else late[:, None]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # (a UAV dead from 10 s on: NaN, said as null)
+                per_uav = (
+                    np.nanmean(np.where(live_late, run.nees, np.nan), axis=0) if late.any() else np.full(h.n, np.nan)
+                )
             out["nees_mean_per_uav"] = [float(x) for x in per_uav]
     ok = claims(out, sigma0, h.R)
     out |= {f"claim_{k}": v for k, v in ok.items()}

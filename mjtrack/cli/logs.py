@@ -228,7 +228,7 @@ def analyze(
         e10 = f"n/a ({no_late_error(m)})" if e10 is None else f"{readable(e10).strip()} m"
         lines.append(
             f"{m['log']}: {m['scenario']} / {m['plant']} / seed {m['seed']}, {m['n_ticks']} ticks"
-            f"{'' if m['completed'] else ' (log incomplete)'}; mean error after 10 s {e10}; {verdict}"
+            f"{'' if m['completed'] else ' (the run did not complete)'}; mean error after 10 s {e10}; {verdict}"
         )
         lines += detail_lines(m)
     lines.append(

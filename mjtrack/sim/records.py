@@ -175,6 +175,20 @@ class RunHeader:
             "git_revision": self.versions.get("git_revision", ""),
         }
 
+    def provenance(self) -> dict[str, Any]:
+        """:meth:`metadata`, less G_0's links, with each value of its JSON type
+        (numbers as numbers, the versions a mapping, the shadows a list): what
+        an export says produced its tables."""
+        md: dict[str, Any] = self.metadata()
+        del md["initial_links"]
+        md |= {
+            "seed": self.seed, "n_uav": self.n, "sensor_period_s": self.T, "n_ticks": self.n_ticks,
+            "lambda2_every_ticks": self.lambda2_every, "altitude_m": self.altitude_m, "comm_range_m": self.R,
+            "safety_distance_m": self.r, "repulsion_distance_m": self.r_a, "versions": dict(self.versions),
+            "shadows": list(self.shadows),
+        }  # fmt: skip
+        return md
+
     @classmethod
     def from_metadata(
         cls,
