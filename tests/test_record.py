@@ -333,7 +333,7 @@ def test_render_from_log(recorded, tmp_path):
     n = render_ticks(
         iter_batches(out / "run.mcap"),
         read_header(out / "run.mcap"),
-        VideoOptions(width=96, height=64, fps=5, camera="group"),
+        VideoOptions(width=160, height=120, fps=5, camera="group"),
         tmp_path / "re.mp4",
         tmp_path / "re.png",
         workers=1,

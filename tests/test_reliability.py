@@ -284,6 +284,43 @@ def test_bad_output_directories(tmp_path, capsys):
         assert why in err and "--allow-large" not in err, err
 
 
+def test_a_run_whose_video_cannot_be_made_says_so_before_it_starts(tmp_path, capsys):
+    """run --video with a directory where run.mp4, run.png or run.mp4.partial go:
+    one line naming it before the first tick (the whole run rendered into
+    run.mp4.partial, then the error named the .partial and the video was left
+    there); a frame size the text boxes cannot fit is refused."""
+    for name in ("run.mp4", "run.png", "run.mp4.partial"):
+        out = tmp_path / name.replace(".", "_")
+        (out / name).mkdir(parents=True)
+        args = ["run", EX1, "--plant", "kinematic", "--duration", "2", "--video", "--no-rerun", "--out", out]
+        rc, _, err = run_cli(args, capsys)
+        assert_one_line_error(rc, err)
+        assert f"{out / name}: a directory is in the way" in err, err
+        assert not (out / "run.mcap").exists() and not (out / "run.mcap.partial").exists()
+    for res in ("400x16", "16x1080", "158x120"):
+        args = ["run", EX1, "--plant", "kinematic", "--video", "--resolution", res, "--out", tmp_path / "r"]
+        rc, _, err = run_cli(args, capsys)
+        assert_one_line_error(rc, err)
+        assert "at least 160x120" in err, err
+
+
+@pytest.mark.video
+def test_a_video_that_fails_at_its_first_frame_stops_the_run(tmp_path):
+    """A render backend that cannot start (MUJOCO_GL=bogus): the run stops as
+    soon as the video's error is known, not after simulating all of it, with
+    one line that gives the reason (it was three worker tracebacks and "a
+    render worker stopped (EOFError)"); the log says how it ended."""
+    out = tmp_path / "v"
+    args = [sys.executable, "-m", "mjtrack", "run", str(EX1), "--plant", "kinematic", "--duration", "60"]
+    args += ["--video", "--no-rerun", "--no-progress", "--out", str(out)]
+    p = subprocess.run(args, capture_output=True, text=True, env=dict(os.environ, MUJOCO_GL="bogus"), timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    line = p.stderr.strip()
+    assert "\n" not in line and "video failed" in line and "MUJOCO_GL" in line and "render worker" not in line, line
+    run = mjtrack.load_run(out / "run.mcap")
+    assert not run.end.completed and "video failed" in run.end.reason and len(run.t) < 600
+
+
 def test_a_run_into_an_earlier_runs_directory_leaves_nothing_of_it(tmp_path, capsys):
     """A MuJoCo run with its logs, then a kinematic run without them into the
     same DIR: the earlier log, Rerun file and model.xml are gone (they would

@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except OSError as e:  # an output that cannot be written: a full disk, a read-only or vanished directory
         what = f"{e.filename}: " if e.filename else ""
+        if e.filename and e.filename2:  # (a rename: both names, the target is usually the one in the way)
+            what = f"{e.filename} -> {e.filename2}: "
         typer.echo(f"error: {what}{e.strerror or e}", err=True)
         return 2
     except Exception as e:

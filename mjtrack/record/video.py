@@ -39,6 +39,8 @@ __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "render_ticks", "CA
 
 
 CAMERAS = ("overview", "group", "topdown")
+#: The smallest frame: the status line alone is about 30 px high, and the scene needs room beside it.
+MIN_WIDTH, MIN_HEIGHT = 160, 120
 
 
 @dataclass(frozen=True)
@@ -58,8 +60,11 @@ class VideoOptions:
     def check(self) -> None:
         if self.camera not in CAMERAS:
             raise ValueError(f"camera: unknown camera {self.camera!r}, choose one of: {', '.join(CAMERAS)}")
-        if self.width < 16 or self.height < 16 or self.width % 2 or self.height % 2:
-            raise ValueError(f"resolution: {self.width}x{self.height}: width and height must be even and >= 16")
+        if self.width < MIN_WIDTH or self.height < MIN_HEIGHT or self.width % 2 or self.height % 2:
+            raise ValueError(
+                f"resolution: {self.width}x{self.height}: width and height must be even and at least "
+                f"{MIN_WIDTH}x{MIN_HEIGHT} (the text boxes need room; at 400x16 they filled the frame)"
+            )
         if self.width > 1920 or self.height > 1080:
             raise ValueError(f"resolution: {self.width}x{self.height} exceeds the offscreen buffer 1920x1080")
         if not 1 <= self.fps <= 240:
@@ -77,10 +82,10 @@ def _render_worker(rank: int, workers: int, tick_conn, frame_conn, header, opts)
     identical) but draws only its share; llvmpipe gets one thread per worker,
     which scales better than one renderer spreading a frame over both cores.
     """
-    from .frames import FrameRenderer, frame_states
-
     ignore_stop_signals()  # the parent decides when to stop
     try:
+        from .frames import FrameRenderer, frame_states  # (imports mujoco: a bad MUJOCO_GL fails here, said below)
+
         fr = FrameRenderer(header, opts)
         for f, st in enumerate(frame_states(_iter_conn(tick_conn), opts.fps)):
             if f % workers == rank:
@@ -263,7 +268,10 @@ class VideoPipeline:
             c.close()
         if self.error is not None:
             raise VideoError(self.error)
-        os.replace(self.tmp, self.path)
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:  # (a directory in the way since the run started: the video is whole, under .partial)
+            raise VideoError(f"{self.path}: {e.strerror or e} (the finished video is left as {self.tmp})") from None
         if self.still is not None and self.last is not None:
             from PIL import Image, PngImagePlugin
 
@@ -354,6 +362,9 @@ class VideoRecorder(TickConsumer):
         for p in [self.path] + ([self.still] if self.still else []):
             if not p.parent.is_dir():  # say so now, not as a render worker that stopped
                 raise FileNotFoundError(errno.ENOENT, "the video's directory does not exist", str(p.parent))
+            for q in (p, partial_path(p)):  # (now, not after the whole run has rendered into its .partial)
+                if q.is_dir():
+                    raise IsADirectoryError(errno.EISDIR, "a directory is in the way", str(q))
         self.batch, self.workers = batch, workers
         self.frames = 0
 
@@ -365,16 +376,21 @@ class VideoRecorder(TickConsumer):
         self._pipe = VideoPipeline(header, self.opts, self.path, self.still, self.workers, self.on_frame)
 
     def ship(self, ticks: TickBatch) -> None:
+        if self._pipe.error is not None:  # the video cannot be made: stop the run now, not after all of it
+            raise self._failed(self._pipe.error)
         self._pipe.feed(ticks)
 
     def close(self, end: RunEnd) -> None:
         try:
             self.frames = self._pipe.close()
         except VideoError as e:
-            from .workers import RecorderError
+            raise self._failed(str(e)) from None
 
-            part = self._pipe.tmp
-            raise RecorderError(f"video failed: {e}", [part] if part.exists() else []) from None
+    def _failed(self, why: str) -> Exception:
+        from .workers import RecorderError
+
+        part = self._pipe.tmp
+        return RecorderError(f"video failed: {why}", [part] if part.exists() else [])
 
 
 def worker_main(argv: list[str]) -> None:
