@@ -421,11 +421,11 @@ def test_the_preconditioner_is_the_inverse_of_the_shifted_laplacian(rng, monkeyp
     assert exact is not None and incomplete is not None
     assert incomplete.Li.size < exact.Li.size  # (something was dropped)
     TB = B.copy()
-    kernels._precondition(*exact, TB, 0, B.shape[0])
+    kernels._precondition(exact, TB, 0, B.shape[0])
     assert np.allclose(TB, np.linalg.solve(A, B.T).T, rtol=1e-10, atol=1e-12)
     T = np.eye(n)
     for r in range(0, n, kernels.FIEDLER_MAX_BLOCK):  # T column by column, from the identity's rows
-        kernels._precondition(*incomplete, T, r, min(r + kernels.FIEDLER_MAX_BLOCK, n))
+        kernels._precondition(incomplete, T, r, min(r + kernels.FIEDLER_MAX_BLOCK, n))
     assert np.allclose(T, T.T, atol=1e-12) and np.linalg.eigvalsh(0.5 * (T + T.T)).min() > 0
 
 

@@ -1630,6 +1630,35 @@ def _laplacian_times(start: np.ndarray, nbr: np.ndarray, X: np.ndarray, Y: np.nd
             Y[3, i] = s3 + t3
 
 
+class LDLFactor(NamedTuple):
+    """A factor P (L_G + sigma I) P^T ~ L D L^T of a graph Laplacian L_G, the
+    preconditioner T = P^T L^-T D^-1 L^-1 P of :func:`fiedler` (symmetric
+    positive definite for any L with D > 0; an exact factor makes T the
+    shifted inverse, an incomplete one an approximation of it).
+
+    Attributes:
+        perm: (n,) int64, row i of L_G is row perm[i] of the factored matrix.
+        Lp, Li, Lx: L's strictly lower part in compressed columns: (n + 1,)
+            int64 column starts, (nnz,) int64 row indices, (nnz,) values
+            (the unit diagonal is implied).
+        Rp, Rj, Rx: the same entries in compressed rows (row starts, column
+            indices, values): both triangular solves then gather.
+        dinv: (n,) 1 / diag(D), all positive.
+    """
+
+    perm: np.ndarray
+    Lp: np.ndarray
+    Li: np.ndarray
+    Lx: np.ndarray
+    Rp: np.ndarray
+    Rj: np.ndarray
+    Rx: np.ndarray
+    dinv: np.ndarray
+
+
+_NO_FACTOR = LDLFactor(*(np.empty(0, np.int64),) * 3, np.empty(0), *(np.empty(0, np.int64),) * 2, *(np.empty(0),) * 2)
+
+
 @_jit_inline
 def _row_sub4(
     W: np.ndarray, j: int, ptr: np.ndarray, idx: np.ndarray, val: np.ndarray
@@ -1659,40 +1688,27 @@ def _row_sub4(
 
 
 @_jit
-def _precondition(
-    perm: np.ndarray,
-    Lp: np.ndarray,
-    Li: np.ndarray,
-    Lx: np.ndarray,
-    Rp: np.ndarray,
-    Rj: np.ndarray,
-    Rx: np.ndarray,
-    dinv: np.ndarray,
-    S: np.ndarray,
-    r0: int,
-    r1: int,
-) -> None:
+def _precondition(f: LDLFactor, S: np.ndarray, r0: int, r1: int) -> None:
     """Rows r0..r1 of S (up to FIEDLER_MAX_BLOCK of them) replaced by T S^T,
     T = P^T L^-T D^-1 L^-1 P: the inverse of a factor L D L^T of P (L_G +
-    sigma I) P^T (:class:`LDLFactor`: L unit lower triangular, its strict
-    part by columns Lp, Li, Lx and by rows Rp, Rj, Rx; dinv = 1 / diag(D);
-    perm the symmetric permutation). Symmetric positive definite by
+    sigma I) P^T (f, :class:`LDLFactor`: L unit lower triangular, its strict
+    part by columns and by rows; 1 / diag(D); the symmetric permutation). Symmetric positive definite by
     construction (D > 0), as LOBPCG's preconditioner must be, exact or
     incomplete. Both triangular solves gather (w_j from the entries of row j
     of L, then of L^T, which is column j of L), four vectors at a time (one
     load a neighbour, as :func:`_laplacian_times`)."""
-    n = S.shape[1]
+    n, perm = S.shape[1], f.perm
     W = np.zeros((n, FIEDLER_MAX_BLOCK))
     for c in range(r1 - r0):
         for i in range(n):
             W[perm[i], c] = S[r0 + c, i]
     for j in range(n):  # w <- L^-1 w, in order: row j's entries are of earlier rows, already solved
-        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, Rp, Rj, Rx)
+        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, f.Rp, f.Rj, f.Rx)
     for j in range(n):
-        d = dinv[j]
+        d = f.dinv[j]
         W[j, 0], W[j, 1], W[j, 2], W[j, 3] = W[j, 0] * d, W[j, 1] * d, W[j, 2] * d, W[j, 3] * d
     for j in range(n - 1, -1, -1):  # w <- L^-T w, backwards: column j's entries are of later rows
-        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, Lp, Li, Lx)
+        W[j, 0], W[j, 1], W[j, 2], W[j, 3] = _row_sub4(W, j, f.Lp, f.Li, f.Lx)
     for c in range(r1 - r0):
         for i in range(n):
             S[r0 + c, i] = W[perm[i], c]
@@ -1820,14 +1836,7 @@ def _lobpcg(
     X0: np.ndarray,
     rtol: float,
     maxiter: int,
-    perm: np.ndarray,
-    Lp: np.ndarray,
-    Li: np.ndarray,
-    Lx: np.ndarray,
-    Rp: np.ndarray,
-    Rj: np.ndarray,
-    Rx: np.ndarray,
-    dinv: np.ndarray,
+    factor: LDLFactor,
 ) -> tuple[float, np.ndarray, int, float]:
     k, n = X0.shape
     S = np.empty((3 * k, n))  # the search basis [X; W; P]: the block, its residuals, the last step
@@ -1858,8 +1867,8 @@ def _lobpcg(
             break
         it += 1
         S[:k], AS[:k] = X, AX
-        if perm.size:  # the residuals preconditioned (Knyazev's W = T R)
-            _precondition(perm, Lp, Li, Lx, Rp, Rj, Rx, dinv, S, k, 2 * k)
+        if factor.perm.size:  # the residuals preconditioned (Knyazev's W = T R)
+            _precondition(factor, S, k, 2 * k)
         m = _centred_unit_rows(S, AS, k, 2 * k, False)
         _laplacian_times(start, nbr, S[k:m], AS[k:m])
         if n_p:
@@ -1889,35 +1898,6 @@ def _lobpcg(
         res2 += (Ax[0, i] - lam * x[0, i]) ** 2
     theta[0] = lam
     return lam, X, it, _error_bound(res2, theta)
-
-
-class LDLFactor(NamedTuple):
-    """A factor P (L_G + sigma I) P^T ~ L D L^T of a graph Laplacian L_G, the
-    preconditioner T = P^T L^-T D^-1 L^-1 P of :func:`fiedler` (symmetric
-    positive definite for any L with D > 0; an exact factor makes T the
-    shifted inverse, an incomplete one an approximation of it).
-
-    Attributes:
-        perm: (n,) int64, row i of L_G is row perm[i] of the factored matrix.
-        Lp, Li, Lx: L's strictly lower part in compressed columns: (n + 1,)
-            int64 column starts, (nnz,) int64 row indices, (nnz,) values
-            (the unit diagonal is implied).
-        Rp, Rj, Rx: the same entries in compressed rows (row starts, column
-            indices, values): both triangular solves then gather.
-        dinv: (n,) 1 / diag(D), all positive.
-    """
-
-    perm: np.ndarray
-    Lp: np.ndarray
-    Li: np.ndarray
-    Lx: np.ndarray
-    Rp: np.ndarray
-    Rj: np.ndarray
-    Rx: np.ndarray
-    dinv: np.ndarray
-
-
-_NO_FACTOR = LDLFactor(*(np.empty(0, np.int64),) * 3, np.empty(0), *(np.empty(0, np.int64),) * 2, *(np.empty(0),) * 2)
 
 
 def fiedler(
@@ -1958,7 +1938,5 @@ def fiedler(
     f = _NO_FACTOR if factor is None else factor
     if factor is not None and not (f.perm.shape == f.dinv.shape == (n,) and f.Lp.shape == (n + 1,)):
         raise ValueError(f"the factor is of {f.perm.shape[0]} agents and {f.Lp.shape[0] - 1} columns, wanted {n}")
-    lam, Xn, it, bound = _lobpcg(
-        start, nbr, np.ascontiguousarray(X, dtype=float), float(rtol), int(maxiter), *f
-    )  # fmt: skip
+    lam, Xn, it, bound = _lobpcg(start, nbr, np.ascontiguousarray(X, dtype=float), float(rtol), int(maxiter), f)
     return True, float(lam), Xn, int(it), float(bound)
