@@ -482,6 +482,8 @@ def test_faults_that_the_run_ends_before_are_warned_of():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Simulation(late, "kinematic", duration_s=5.1)  # each happens in the last tick: no warning
+    with pytest.warns(UserWarning, match="control.command_delay_ticks: 50 ticks is not less than the run's 50"):
+        Simulation(s.with_overrides({"control.command_delay_ticks": 50}), "kinematic", duration_s=5.0)
     brief = s.with_overrides({"faults.link_failures": [{"a": 0, "b": 1, "t_s": 0.05, "duration_s": 0.01}]})
     with pytest.warns(UserWarning, match=r"faults.link_failures.0.duration_s: 0.01 s from 0.05 s covers no tick"):
         Simulation(brief, "kinematic", duration_s=2.0)  # (down over the ticks in [0.05, 0.06): none)

@@ -1,6 +1,7 @@
 """Imperfect physics on the MuJoCo plant: wind, the bank-to-turn airframe, mass spread."""
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -233,6 +234,61 @@ def test_mass_spread_is_seeded_per_uav_and_the_autopilot_stays_nominal(example1)
     assert np.all(np.abs(plant.model.body_mass[ix.uav_body] / 18.0 - 1) <= 0.2)
 
 
+def test_turbulent_airspeed_stays_in_range_where_no_warning_is_given():
+    """The warning's threshold against the plant: the shipped windy scenario
+    (no warning) holds airspeed within control.speed_limits_mps but for the
+    servo's lag (0.5 m/s); with a 20 m scale length (warned of) it leaves
+    them by more."""
+    v_min, v_max = load_scenario_windy().control.speed_limits_mps
+    for L, inside in ((262.0, True), (20.0, False)):
+        s = load_scenario_windy().with_overrides({"run.duration_s": 30.0, "wind.scale_length_m": L})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            speed = np.array([r.truth.speed for r in Simulation(s, "mujoco").steps()])
+        out = np.maximum(v_min - speed, speed - v_max).max()
+        assert (out <= 0.5) == inside, (L, out)
+
+
+def test_the_autopilot_holds_top_airspeed_against_strong_drag_in_a_tailwind(example1):
+    """MuJoCo's damping acts on the ground velocity, so in a tailwind the
+    actuator must also cancel c W: with c = 60 N s/m and a 20 m/s wind along
+    the first UAV's heading it held 28.98 of a 30 m/s set-point (its force
+    limit allowed for c v_max only); both UAVs now reach it."""
+    s = _pair(example1, **{"mujoco.drag_coefficient_nspm": 60.0, "wind.speed_mps": 20.0, "wind.direction_rad": 0.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (no other warning is wanted here: a strong wind, said as such)
+        plant = MujocoPlant(s)
+    st = _fly(plant, 100, np.full(2, 5.0), np.zeros(2))  # full throttle to the 30 m/s limit
+    np.testing.assert_allclose(st.speed, 30.0, atol=0.02)
+
+
+def test_mass_spread_reaches_the_dynamics(example1):
+    """The drawn masses are the ones MuJoCo integrates: the mass matrix
+    (mj_fullM) holds them on the UAVs' slides, and the same force accelerates
+    each UAV by F / m_i (the UAVs are simple bodies, whose mass-matrix block
+    is a constant of the compiled model: every UAV accelerated as one of 18 kg)."""
+    import mujoco
+
+    plant = MujocoPlant(example1.with_overrides({"mujoco.mass_spread": 0.5}))
+    plant.reset(spawn_streams(1))
+    m, d, ix = plant.model, plant.data, plant.scene.index
+    mass = m.body_mass[ix.uav_body].copy()
+    assert np.ptp(mass) > 2.0  # (drawn apart)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    dof_x = ix.uav_dof[:, 0]
+    np.testing.assert_allclose(M[dof_x, dof_x], mass + m.dof_armature[dof_x], rtol=1e-12)
+    d.qvel[:] = 0.0
+    d.ctrl[:] = 0.0
+    d.qfrc_applied[:] = 0.0
+    d.qfrc_applied[dof_x] = 100.0
+    m.dof_damping[dof_x] = 0.0  # (no drag, no servo: the applied force alone)
+    m.actuator_gainprm[:] = 0.0
+    m.actuator_biasprm[:] = 0.0
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(d.qacc[dof_x], 100.0 / (mass + m.dof_armature[dof_x]), rtol=1e-9)
+
+
 def test_windy_runs_are_deterministic_and_the_wind_stream_is_its_own():
     s = mjtrack.load_scenario(WINDY).with_overrides({"run.duration_s": 10.0, "mujoco.mass_spread": 0.1})
     a, b = _records(s), _records(s)
@@ -330,6 +386,10 @@ def test_videos_bank_the_airframes_of_a_bank_to_turn_run():
                 assert left_wing[2] == pytest.approx(-np.sin(phi[i]), abs=1e-9)  # a left turn dips the left wing
 
 
+def load_scenario_windy():
+    return mjtrack.load_scenario(WINDY)
+
+
 def test_settings_that_cannot_work_or_do_nothing_are_warned_of(example1):
     """A wind the UAVs cannot fly against, and airframe or turbulence values that
     the chosen airframe or air ignore, are warned of once, naming the key; the
@@ -349,6 +409,11 @@ def test_settings_that_cannot_work_or_do_nothing_are_warned_of(example1):
     calm = example1.with_overrides({"wind.turbulence": "dryden", "wind.turbulence_intensity_mps": 0.0})
     with pytest.warns(SettingWarning, match='wind.turbulence: "dryden" has no effect with wind.turbulence_intensity'):
         MujocoPlant(calm)
+    # gusts that change faster than the autopilot's margin can follow (the shipped 262 m scale length: 3.6
+    # m/s^2 a tick against 5.1; 20 m: 12.4, and the clipped commands took airspeed 3.7 m/s out of range)
+    for over in ({"wind.scale_length_m": 20.0}, {"wind.turbulence_intensity_mps": 10.0}):
+        with pytest.warns(SettingWarning, match="its commands are clipped and airspeed leaves control.speed_limits"):
+            MujocoPlant(load_scenario_windy().with_overrides(over))
     import tomllib
 
     from mjtrack.sim.scenario import load_scenario, parse_scenario

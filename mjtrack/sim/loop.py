@@ -503,9 +503,17 @@ class FaultWarning(UserWarning):
 
 def warn_of_faults_beyond(s: Scenario, n_ticks: int) -> None:
     """Warn (:class:`FaultWarning`: the command line prints a ``warning:`` line) of
-    faults that a run of ``n_ticks`` ends before: valid, but surely not what
-    was meant (the run then has no fault of that kind, or no message at all)."""
+    faults that a run of ``n_ticks`` ends before, and of a command delay as
+    long as the run: valid, but surely not what was meant (the run then has
+    no fault of that kind, no message or no command at all)."""
     T, end = s.timing.sensor_period_s, n_ticks * s.timing.sensor_period_s
+    if s.control.command_delay_ticks >= n_ticks:
+        warnings.warn(
+            f"{s.source}: control.command_delay_ticks: {s.control.command_delay_ticks} ticks is not less than the "
+            f"run's {n_ticks}: no command reaches the UAVs before it ends (they fly straight on)",
+            FaultWarning,
+            stacklevel=3,
+        )
     if s.comms_faulty and s.comms.latency_ticks >= n_ticks:
         warnings.warn(
             f"{s.source}: comms.latency_ticks: {s.comms.latency_ticks} ticks is not less than the run's {n_ticks}: "

@@ -224,10 +224,13 @@ def summarize_guarantees(
     out["guarantee_perfect_network"] = not scenario.imperfect
     if scenario.imperfect:
         reasons.append("the network or the sensors are imperfect (the analysis has every message and measurement)")
-    physical = header.plant == "mujoco" and (scenario.wind.active or scenario.mujoco.airframe != "servo")
+    mj = scenario.mujoco
+    physical = header.plant == "mujoco" and (scenario.wind.active or mj.airframe != "servo" or mj.mass_spread > 0)
     out["guarantee_ideal_airframe"] = not physical
     if physical:
-        reasons.append("wind or the bank-to-turn airframe move the UAVs off the kinematics of Eq. (10)")
+        reasons.append(
+            "wind, the bank-to-turn airframe or the airframes' mass spread move the UAVs off the kinematics of Eq. (10)"
+        )
     out["guarantee_applies"] = not reasons
     out["guarantee_verdict"] = (
         "the paper's Proposition 3 applies to this run"

@@ -91,8 +91,9 @@ __all__ = ["MujocoPlant", "SettingWarning", "warn_of_settings"]
 
 def warn_of_settings(scenario: Any) -> None:
     """Warn (:class:`SettingWarning`; once per message, so once in a sweep) of a
-    wind the UAVs cannot fly against, and of airframe and turbulence values
-    changed from their defaults where they have no effect."""
+    wind the UAVs cannot fly against, of gusts faster than the autopilot can
+    follow, and of airframe and turbulence values changed from their
+    defaults where they have no effect."""
     from ..scenario import MujocoSection, WindSection  # (the plants package is imported by the scenario's)
 
     src, wind, mj = scenario.source, scenario.wind, scenario.mujoco
@@ -104,6 +105,26 @@ def warn_of_settings(scenario: Any) -> None:
             SettingWarning,
             stacklevel=3,
         )
+    if wind.turbulence != "none" and wind.turbulence_intensity_mps > 0:
+        # The autopilot follows the gusts with what its control range has beyond the largest command (the
+        # scene's thrust margin): a frozen field with exp(-r / L) correlation changes by sigma sqrt(2 (1 -
+        # exp(-d / L))) over the d = (v_max + wind) T a UAV flies in a tick. Beyond that margin the commands
+        # are clipped and airspeed leaves control.speed_limits_mps (L = 20 m: by up to 3.7 m/s, unreported).
+        ctl, T = scenario.control, scenario.timing.sensor_period_s
+        (a_lo, a_hi), (w_lo, w_hi) = ctl.accel_limits_mps2, ctl.turn_rate_limits_rps
+        u_max = math.hypot(max(abs(a_lo), abs(a_hi)), v_max * max(abs(w_lo), abs(w_hi)))
+        margin = (mj.thrust_margin - 1.0) * u_max
+        sigma, L = wind.turbulence_intensity_mps, wind.scale_length_m
+        step = sigma * math.sqrt(2.0 * -math.expm1(-(v_max + wind.speed_mps) * T / L))  # m/s a tick, 1 sigma
+        if step / T > margin:
+            warnings.warn(
+                f"{src}: wind.turbulence_intensity_mps, wind.scale_length_m: gusts of {sigma:g} m/s over {L:g} m "
+                f"change the air by {step:.2g} m/s a tick (1 sigma; {step / T:.3g} m/s^2 to follow), beyond the "
+                f"autopilot's {margin:.3g} m/s^2 beside its largest command (mujoco.thrust_margin: "
+                f"{mj.thrust_margin:g}): its commands are clipped and airspeed leaves control.speed_limits_mps",
+                SettingWarning,
+                stacklevel=3,
+            )
     if wind.turbulence == "dryden" and wind.turbulence_intensity_mps == 0:
         warnings.warn(
             f'{src}: wind.turbulence: "dryden" has no effect with wind.turbulence_intensity_mps = 0 (no gusts)',
@@ -197,6 +218,11 @@ class MujocoPlant:
             m.body_inertia[self._body] = self._inertia0 * (1.0 + u[:, :1])
             m.dof_damping[self._dof_xy] = self._drag0 * (1.0 + u[:, 1:])
             self._dc = self._drag0[:, :1] * u[:, 1:]
+            # The UAVs are MuJoCo "simple bodies": their block of the mass matrix is a constant of the model,
+            # set at compile time, so the new masses reach the dynamics only through mj_setConst (the
+            # documented way for domain randomisation; without it only the drag changed: every UAV
+            # accelerated as one of the nominal mass). It costs O(N nv): 0.6 s a reset at N = 1024.
+            mujoco.mj_setConst(m, self.data)
         if wind.active:
             assert rng is not None
             self.air = WindField(

@@ -187,7 +187,13 @@ def _configure_uav(root: ET.Element, scenario) -> None:
     for j in (JOINT_X, JOINT_Y):
         _el(root, "joint", j).set("damping", _nums(c))  # linear aerodynamic drag, N s/m
     kv = m / mj.speed_servo_tau_s
-    f_max = mj.thrust_margin * m * u_max + c * v_max
+    # The force for the largest command on the heaviest airframe, and for the drag at the largest ground
+    # speed: MuJoCo's damping acts on the ground velocity, so a tailwind (and its gusts, to 3 sigma) adds
+    # to it (without, drag 60 N s/m in a 20 m/s tailwind held 29 m/s of a 30 m/s set-point, silently).
+    wind = scenario.wind
+    gusts = 3.0 * wind.turbulence_intensity_mps if wind.turbulence != "none" else 0.0
+    heavy = 1.0 + mj.mass_spread
+    f_max = mj.thrust_margin * m * heavy * u_max + c * heavy * (v_max + wind.speed_mps + gusts)
     for name in (UAV_ACT_X, UAV_ACT_Y):
         a = _el(root, "general", name)
         a.set("gainprm", _nums(kv + c))  # feed-forward of drag at the set-point
