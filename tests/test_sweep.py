@@ -567,3 +567,65 @@ def test_seeds_beyond_the_limit_are_refused_at_once(tmp_path, capsys, command):
     rc = main([command, str(EXAMPLES[0]), "--duration", "1", "--seeds", "99999999999999", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err == "error: --seeds: must be 1 to 100000, got 99999999999999", err
+
+
+def test_a_grid_key_under_another_grid_keys_table_is_refused():
+    """--grid estimation.consensus_gain=0,0.5 --grid estimation={consensus_gain=0.1}: both rows were
+    labelled 0 and 0.5 and both ran 0.1. Now refused, naming both keys, in either order."""
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    for grid in (
+        [("estimation.consensus_gain", [0.0, 0.5]), ("estimation", [{"consensus_gain": 0.1}])],
+        [("estimation", [{"consensus_gain": 0.1}]), ("estimation.consensus_gain", [0.0, 0.5])],
+    ):
+        with pytest.raises(ScenarioError, match="grid: estimation.consensus_gain: the grid also sets estimation"):
+            Sweep(s, 1, grid, ["kinematic"])
+    # (siblings are fine)
+    Sweep(s, 1, [("estimation.consensus_gain", [0.0]), ("estimation.process_noise_q", [1.0])], ["kinematic"])
+
+
+def test_a_table_valued_grid_key_beside_a_number(tmp_path):
+    """A table value (uavs.grid = {...}) beside the numeric key: claims.png groups by its
+    text and the box plots label it k=v (it failed after every run: "internal: TypeError:
+    unhashable type: 'dict'")."""
+    from conftest import ROOT
+
+    s = mjtrack.load_scenario(ROOT / "scenarios" / "grid16.toml")
+    grid = [("estimation.consensus_gain", [0.0, 0.5]),
+            ("uavs.grid", [{"count": 4, "spacing_m": 150.0}, {"count": 6, "spacing_m": 150.0}])]  # fmt: skip
+    res = run_sweep(Sweep(s, 1, grid, ["kinematic"], duration_s=3.0), tmp_path, engine="serial", progress=False)
+    assert res["failed"] == 0 and len(res["rows"]) == 4
+    assert (tmp_path / "claims.png").stat().st_size > 10_000 and (tmp_path / "boxplots.png").stat().st_size > 10_000
+    from mjtrack.experiments.sweep_figures import _label
+
+    assert _label({"variant": "", "param.uavs.grid": {"count": 4, "spacing_m": 150.0}}, ["param.uavs.grid"]) == (
+        "grid=count=4 spacing_m=150.0"
+    )
+
+
+def test_a_random_layout_that_does_not_fit_one_runs_seed_is_refused_at_once():
+    """The layout is drawn from each run's seed: one that cannot be placed at seed
+    index 0 (14 UAVs 100 m apart in 400 m: the base seed's fits) failed its runs
+    halfway through the sweep; now refused before any runs, naming the seed index."""
+    s = mjtrack.load_scenario(EXAMPLES[0])
+    tight = {"count": 14, "side_m": 400.0, "min_spacing_m": 100.0, "centre_m": [0.0, 0.0]}
+    base = s.with_overrides({"uavs.positions_m": None, "uavs.random": tight})  # (the base seed's layout fits)
+    failing = []
+    for i in range(3):
+        try:
+            base.uavs.random.positions(run_seed(base.run.seed, i))
+        except ValueError:
+            failing.append(i)
+    assert failing, "the case needs a seed index whose layout does not fit"
+    with pytest.raises(ScenarioError, match=f"uavs.random: cannot place 14 UAVs .*seed index {failing[0]}"):
+        Sweep(base, 3, [], ["kinematic"])
+
+
+def test_the_time_budget_counts_the_cores_not_the_workers():
+    """3 workers on 2 cores take the time of 2 (a sweep refused with --workers 2
+    passed with --workers 3); each worker still holds its own run's memory."""
+    from mjtrack.sim.budget import Budget
+
+    b = Budget(1e8, 10.0, 0.0)
+    assert b.of_runs(12, 3, cores=2).wall_s == b.of_runs(12, 2).wall_s == 60.0
+    assert b.of_runs(12, 3, cores=2).memory_bytes == 3e8
+    assert b.of_runs(12, 3).wall_s == 40.0  # (a cluster's cores: as many as its workers)

@@ -206,8 +206,11 @@ def check_budget(
     runs: int = 1,
     workers: int = 1,
     video: tuple[int, int, int] | None = None,
+    cores: int | None = None,
 ) -> None:
-    """Refuse a run that cannot fit, and a huge one without ``--allow-large``.
+    """Refuse a run that cannot fit, and a huge one without ``--allow-large``
+    (``runs`` of them by ``workers`` processes on ``cores`` cores: see
+    :meth:`~mjtrack.sim.budget.Budget.of_runs`).
 
     The output directory ``out`` is created first (:func:`prepare_out`): a
     path that cannot be a directory fails for that reason, not for the free
@@ -222,7 +225,7 @@ def check_budget(
             created.append(missing)
             missing = missing.parent
         prepare_out(out)
-    b = estimate(s, plant, recorders, video=video).of_runs(runs, workers)
+    b = estimate(s, plant, recorders, video=video).of_runs(runs, workers, cores)
     issues = problems(b, out, allow_large)
     if issues:
         for d in created:  # (deepest first; each is still empty)

@@ -190,8 +190,9 @@ def _fidelity_study(
     check_plants(sw.point_scenarios, ["mujoco"])
     largest, _ = costliest(sw.point_scenarios, ["mujoco"])
     check_budget(
-        largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers
-    )
+        largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers,
+        cores=None if engine == "ray" else os.cpu_count() or 1,
+    )  # fmt: skip
     res = _stoppable(run_sweep, sw, out, engine, workers, None, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows
@@ -336,7 +337,8 @@ def sweep(
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     check_plants(sw.point_scenarios, sw.plants)
     largest, plant = costliest(sw.point_scenarios, sw.plants)
-    check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers)
+    cores = None if engine == "ray" else os.cpu_count() or 1  # (a Ray cluster's cores are not this machine's)
+    check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers, cores=cores)
     res = _stoppable(run_sweep, sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows

@@ -318,8 +318,14 @@ class Sweep:
                 raise ScenarioError(
                     scenario.source, f"{where}: run.duration_s", "--duration (sweep.duration_s) sets every run's"
                 )
-        # A value set first and then replaced by a later one (--set, then a variant's, then the grid's) would
-        # be recorded as if it ran: refused, naming both.
+        # A value set first and then replaced by a later one (--set, then a variant's, then the grid's, or one
+        # grid key's by another's table above it) would be recorded as if it ran: refused, naming both.
+        for g1, g2 in itertools.permutations(keys, 2):
+            if _replaces(g1, g2):
+                raise ScenarioError(
+                    scenario.source, f"grid: {g2}",
+                    f"the grid also sets {g1}, a table above it: one of the two would be recorded but not run",
+                )  # fmt: skip
         for n, o in self.variants:
             for k in o:
                 late = next((g for g in keys if _replaces(g, k)), None)
@@ -357,6 +363,20 @@ class Sweep:
         for ps in self.point_scenarios:  # (once here: the runs, in the workers, keep quiet about it)
             warn_of_faults_beyond(ps, ps.n_ticks)
         self.base_seed = scenario.run.seed
+        # A random layout is drawn from each run's seed: placed now for every one (about 50 us a UAV), so that
+        # one that does not fit is a line before anything runs, not a failed run halfway (the scenario's own
+        # check placed its base seed's only).
+        for (name, params), ps in zip(self.points, self.point_scenarios):
+            layout = ps.uavs.random
+            if layout is None or layout.seed is not None:
+                continue
+            for i in range(seeds):
+                try:
+                    layout.positions(run_seed(self.base_seed, i))
+                except ValueError as e:
+                    where = ", ".join([f"variant {name}"] * bool(name) + [f"{k}={v!r}" for k, v in params.items()])
+                    at = f"the grid point {where}, " if where else ""
+                    raise ScenarioError(src, "uavs.random", f"{e} ({at}seed index {i})") from None
         self.scenario_file = src
 
     @classmethod

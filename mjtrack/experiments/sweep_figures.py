@@ -21,11 +21,22 @@ __all__ = ["plot_sweep", "plot_claims"]
 ERROR_CEILING_M = 1e100
 
 
+def _value_text(v: Any) -> Any:
+    """A grid value as a label and a group key: a list as its text, a table as
+    ``k=v`` pairs (``count=4 spacing_m=150``: a dict is no group key, and its
+    repr made tick labels too long to draw); anything else as it is."""
+    if isinstance(v, dict):
+        return " ".join(f"{k}={_value_text(x)}" for k, x in v.items())
+    if isinstance(v, list | tuple | np.ndarray):
+        return str(list(v))
+    return v
+
+
 def _label(row, params) -> str:
     """Short grid-point label: its variant, then the last part of each key
     (``flocking, count=16``; ``consensus_gain=0.5``)."""
     variant = [str(row["variant"])] if str(row.get("variant", "") or "") else []
-    return ", ".join(variant + [f"{p.rsplit('.', 1)[-1]}={row[p]}" for p in params]) or "base"
+    return ", ".join(variant + [f"{p.rsplit('.', 1)[-1]}={_value_text(row[p])}" for p in params]) or "base"
 
 
 def _legend(ax: Any, entries: int) -> None:
@@ -99,7 +110,11 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     for ax, (m, unit) in zip(
         axes, (("mean_error_after_10s_m", "m"), ("min_pair_distance_m", "m"), ("max_initial_link_distance_m", "m"))
     ):
-        ax.boxplot([g[m].astype(float).to_numpy() for _, g in groups], tick_labels=labels)
+        data = [g[m].astype(float).to_numpy() for _, g in groups]
+        ax.boxplot(data, tick_labels=labels)
+        if not any(np.isfinite(d).any() for d in data):  # (an empty panel, said: e.g. runs shorter than 10 s)
+            why = "no run lasted past 10 s" if m == "mean_error_after_10s_m" else "no run had a value"
+            ax.text(0.5, 0.5, f"no data: {why}", transform=ax.transAxes, ha="center", va="center", color="0.4")
         ax.set_title(m.removesuffix("_m").replace("_", " "))
         ax.set_ylabel(unit)
         ax.tick_params(axis="x", labelsize=7, labelrotation=60 if many else 25)
@@ -131,8 +146,8 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
     x_col = f"param.{x_key}"
     others = [c for c in agg.columns if c.startswith("param.") and c != x_col]
     agg = agg.copy()
-    for c in others:  # list values (e.g. control.accel_limits_mps2 = [-3, 3]) are no group keys: their text is
-        agg[c] = agg[c].map(lambda v: str(list(v)) if isinstance(v, list | tuple | np.ndarray) else v)
+    for c in others:  # list and table values (control.accel_limits_mps2 = [-3, 3], uavs.grid = {...}) are no
+        agg[c] = agg[c].map(_value_text)  # group keys: their text is
     fig, axes = plt.subplots(1, len(CLAIMS), figsize=(4.2 * len(CLAIMS), 4.2), sharey=True, constrained_layout=True)
     series = (
         agg.groupby(["variant", *others], sort=False, dropna=False) if others else agg.groupby("variant", sort=False)

@@ -45,7 +45,10 @@ LONG_RUN_S = 3600.0
 #: Beyond this estimated size of its recordings a run needs --allow-large.
 LARGE_LOG_BYTES = 10e9
 
-_BASE_MEMORY = 400e6  # the interpreter, numpy, scipy, MuJoCo and the recorders' workers
+#: the interpreter, numpy, MuJoCo and the recorders' worker (peak RSS of Example 1 on MuJoCo: 78 MB, 184 MB
+#: with its recorders; a large team also loads scipy and numba). It was 400 MB, which a sweep multiplies by
+#: its workers: 64 workers of Example 1 asked for 26 GB where each used about 71 MB.
+_BASE_MEMORY = 200e6
 _PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
 _PER_TICK_S = (0.15e-3, 3e-6)  # the loop's own work a tick: fixed, per UAV
 _PER_PHYSICS_STEP_S = (5e-6, 0.5e-6)  # the MuJoCo plant's mj_step: fixed, per UAV
@@ -63,14 +66,16 @@ class Budget:
     wall_s: float
     log_bytes: float
 
-    def of_runs(self, runs: int, workers: int = 1) -> Budget:
+    def of_runs(self, runs: int, workers: int = 1, cores: int | None = None) -> Budget:
         """The budget of ``runs`` such runs shared out among ``workers`` processes
-        (a sweep, a study): each worker holds one run's memory at a time."""
+        (a sweep, a study) on ``cores`` cores (None: as many as workers): each
+        worker holds one run's memory at a time, and at most ``cores`` of them
+        run at once (3 workers on 2 cores took the time of 2: a sweep that
+        --workers 2 was refused for passed with --workers 3)."""
         if runs <= 1:
             return self
-        return Budget(
-            self.memory_bytes * min(runs, workers), self.wall_s * runs / max(1, workers), self.log_bytes * runs
-        )
+        parallel = max(1, min(workers, cores) if cores is not None else workers)
+        return Budget(self.memory_bytes * min(runs, workers), self.wall_s * runs / parallel, self.log_bytes * runs)
 
 
 def estimate(
