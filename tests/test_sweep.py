@@ -542,12 +542,11 @@ def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsy
 
     t0 = time.perf_counter()
     args = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--plant", "kinematic", "--engine", "ray"]
-    assert main([*args, "--address", "127.0.0.1:1", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert main([*args, "--address", "127.0.0.1:1", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --address: 127.0.0.1:1: no Ray cluster answers there (") and "\n" not in err
     assert time.perf_counter() - t0 < 30
-    assert not list(tmp_path.iterdir())  # (said before anything is written into --out)
-    assert not list(tmp_path.iterdir())  # (said before anything is written into --out)
+    assert not list(tmp_path.iterdir())  # (said before anything is written: not even an empty --out was left)
 
 
 def test_claims_against_a_number_with_a_list_valued_key_beside_it(tmp_path):

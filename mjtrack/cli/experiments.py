@@ -323,7 +323,7 @@ def sweep(
     Re-running into the same DIR skips runs already finished. Every row of
     results.parquet says how to repeat that run alone with mjtrack run.
     """
-    from ..experiments.sweep import ENGINES, Sweep, parse_grid, run_sweep
+    from ..experiments.sweep import ENGINES, Sweep, _probe_ray, parse_grid, run_sweep
 
     if engine not in ENGINES:
         fail(f"--engine: unknown engine {engine!r}, choose one of: {', '.join(ENGINES)}")
@@ -335,6 +335,8 @@ def sweep(
     plants = [p.strip() for p in plant.split(",") if p.strip()] if plant is not None else None
     sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration, sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
+    if engine == "ray" and address:  # (before check_budget makes --out: a refusal leaves no directory)
+        _probe_ray(address)
     check_plants(sw.point_scenarios, sw.plants)
     largest, plant = costliest(sw.point_scenarios, sw.plants)
     cores = None if engine == "ray" else os.cpu_count() or 1  # (a Ray cluster's cores are not this machine's)
