@@ -549,3 +549,34 @@ def test_a_dollar_in_a_users_name_is_drawn_as_written(tmp_path):
     assert not ax.title.get_parse_math() and ax.yaxis.label.get_parse_math()
     assert not ax.get_legend().get_texts()[0].get_parse_math()
     plt.close(fig)
+
+
+def test_the_run_prints_all_four_claims_and_when_a_safety_claim_first_failed(capsys):
+    """grid16 (16 UAVs, the paper's controller) comes closer than r: the summary and
+    the printout say so with the first time and the count of ticks, both against a
+    brute-force pair distance of every tick; the two claims judged after 10 s are
+    printed with their verdicts and the values they are judged on (the run printed
+    the whole run's centre-target mean without a verdict, and summary.json had no
+    claims: analyze alone said group_follows_target FAIL)."""
+    from mjtrack.core.metrics import claims
+    from mjtrack.sim import Simulation
+
+    s = mjtrack.load_scenario(ROOT / "scenarios" / "grid16.toml")
+    steps = list(Simulation(s, "kinematic", duration_s=20.0).steps())
+    t = np.array([r.t for r in steps])
+    d = np.array([np.min(np.hypot(*(r.truth.q[:, None] - r.truth.q[None]).transpose(2, 0, 1))
+                         + np.diag(np.full(s.n_uav, np.inf))) for r in steps])  # fmt: skip
+    close = d <= s.network.safety_distance_m
+    assert close.any()
+    m = Simulation(s, "kinematic", duration_s=20.0).run()
+    assert m["first_closer_than_r_time_s"] == pytest.approx(t[close][0]) and m["ticks_closer_than_r"] == close.sum()
+    assert m["claim_no_pair_closer_than_r"] is False and m["first_initial_link_beyond_R_time_s"] is None
+    assert {k: m[f"claim_{k}"] for k in ("links_kept", "bounded_error", "group_follows_target")} == {
+        k: v for k, v in claims(m, s.sensing.sigma0_m, s.network.comm_range_m).items() if k != "no_pair_closer_than_r"
+    }
+    assert main(["run", str(ROOT / "scenarios" / "grid16.toml"), "--plant", "kinematic", "--duration", "20"]) == 0
+    out = capsys.readouterr().out
+    assert f"(> r = 50 m: NO, first at {t[close][0]:.1f} s, {close.sum()} ticks)" in out, out
+    assert "max mean error after 10 s" in out and "(<= 3 sigma_0 = 30 m: " in out
+    late = f"{m['mean_centre_target_distance_after_10s_m']:8.1f} m   (<= R = 350 m: "
+    assert "centre-target after 10 s (mean)" in out and late in out, out

@@ -261,6 +261,22 @@ def _yes(b: object) -> str:
     return "yes" if b else "NO"
 
 
+def _claim_line(what: str, value: Any, bound: str, holds: bool | None) -> str:
+    """One of the paper's claims judged after 10 s: its value and verdict, or n/a (a run that ends by then)."""
+    if holds is None or not _num(value):
+        return f"  {what:<34}     n/a (no tick after 10 s)"
+    text = f"{value:8.1f}" if abs(value) < 1e6 else readable(value)  # (a diverged filter's 1e209 m, in 8.3g)
+    return f"  {what:<34}{text} m   ({bound}: {_yes(holds)})"
+
+
+def _since(m: dict[str, Any], what: str) -> str:
+    """ ", first at 5.6 s, 136 ticks" for a safety claim that failed (when, and for how long)."""
+    t = m.get(f"first_{what}_time_s")
+    if not _num(t) or not math.isfinite(t):
+        return ""
+    return f", first at {t:.1f} s, {m[f'ticks_{what}']} ticks"
+
+
 def print_summary(
     m: dict[str, Any],
     R: float,
@@ -283,18 +299,25 @@ def print_summary(
             if _num(e10)
             else f"n/a ({no_late_error(m)}" + (f"; final {readable(final).strip()} m)" if _num(final) else ")")
         ),
+        _claim_line(
+            "max mean error after 10 s", m.get("max_mean_error_after_10s_m"),
+            f"<= 3 sigma_0 = {3 * m['sigma0_m']:g} m", m.get("claim_bounded_error"),
+        ),
         (
             f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
-            f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])})"
+            f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])}{_since(m, 'closer_than_r')})"
             if _num(m["min_pair_distance_m"]) and math.isfinite(m["min_pair_distance_m"])
             else "  min pair distance                      n/a (never two live UAVs)"
         ),
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "
-        f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])})",
+        f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])}{_since(m, 'initial_link_beyond_R')})",
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",
-        f"  mean centre-target distance       {m['mean_centre_target_distance_m']:8.1f} m",
+        _claim_line(
+            "centre-target after 10 s (mean)", m.get("mean_centre_target_distance_after_10s_m"),
+            f"<= R = {R:g} m", m.get("claim_group_follows_target"),
+        ),
         *detail_lines(m),
-    ]
+    ]  # fmt: skip
     if m.get("mujoco_warnings"):
         lines.append(f"  MuJoCo warnings: {m['mujoco_warnings']}")
     if out is not None:

@@ -17,6 +17,7 @@ from ..core.guarantees import energy_bound, energy_series, feedback_error_max, s
 from ..core.metrics import (
     ERROR_SETTLE_TIME_S,
     TeamSeries,
+    claims,
     estimate_series,
     live_mean,
     mean_and_stderr,
@@ -218,7 +219,7 @@ def summarize_guarantees(
     if header.controller != "paper":
         reasons.append(f"the team flies the {header.controller} controller, not the paper's Eq. (15)")
     if safety_active_fraction:
-        reasons.append(f"the safety layer changed {100 * safety_active_fraction:.1f} % of the commands")
+        reasons.append(f"the safety layer changed {percent(safety_active_fraction)} % of the commands")
     if c.command_delay_ticks:
         reasons.append(f"commands are applied {c.command_delay_ticks} ticks late")
     out["guarantee_perfect_network"] = not scenario.imperfect
@@ -262,6 +263,12 @@ def summarize_faults(n: int, team: Any) -> dict[str, Any]:
         "uavs_failed": int(n - alive[-1]),
         "detection_ratio": float(np.sum(team.detections) / live) if live else float("nan"),
     }
+
+
+def _first(t: np.ndarray, when: np.ndarray) -> float | None:
+    """The time of the first tick where ``when`` (K,) holds; None if none (it never failed)."""
+    k = np.flatnonzero(when)
+    return float(t[k[0]]) if k.size else None
 
 
 def summarize(
@@ -316,6 +323,12 @@ def summarize(
         "initial_links": int(header.initial_i.size),
         "initial_links_kept": bool(max_link <= header.R),
         "safety_distance_kept": bool(min_d[k_min] > header.r),
+        # when each safety claim first failed, and for how long (the minimum's time alone hid that grid16's
+        # pairs were closer than r from 5.6 s on, in 136 of 200 ticks)
+        "first_closer_than_r_time_s": _first(t, min_d <= header.r),
+        "ticks_closer_than_r": int(np.sum(min_d <= header.r)),
+        "first_initial_link_beyond_R_time_s": _first(t, np.asarray(team.max_initial_link_distance) > header.R),
+        "ticks_initial_link_beyond_R": int(np.sum(np.asarray(team.max_initial_link_distance) > header.R)),
         "min_lambda2": float(np.nanmin(lam)) if np.isfinite(lam).any() else float("nan"),
         "lambda2_every_ticks": header.lambda2_every,
         # (over the ticks with a live UAV: NaN where the whole team has failed)
@@ -340,6 +353,10 @@ def summarize(
         out["safety_active_fraction"],
         None if speed_limited_count is None else speed_limited_count / live_ticks,
     )
+    sc = scenario or header.scenario()
+    out["sigma0_m"] = sc.sensing.sigma0_m
+    verdicts = claims(out, sc.sensing.sigma0_m, header.R)  # (the paper's four, as analyze judges them)
+    out |= {f"claim_{k}": v for k, v in verdicts.items()}
     if end.plant_warnings is not None:
         out["mujoco_warnings"] = end.warning_count
     out.update({f"version_{k}": v for k, v in header.versions.items()})
