@@ -654,3 +654,20 @@ def test_a_team_failed_from_the_start_says_n_a_not_nan():
     )
     out = mjtrack.Simulation(s, "kinematic").run()
     assert "nan" not in out["guarantee_verdict"] and "n/a (no UAV alive)" in out["guarantee_verdict"]
+
+
+def test_the_reported_age_is_of_the_messages_the_run_uses():
+    """A centralized filter shares no estimates: the age the run reports is the held
+    states' (it was the unused estimate channel's, 0), the same as with the state
+    channel alone faulted; the draws, and so the deliveries, are the same."""
+    from mjtrack.sim import Simulation
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"run.seed": 5, "estimation.method": "centralized", "comms.packet_loss": 0.5, "comms.stale_state": "hold",
+         "comms.max_age_ticks": 6}
+    )  # fmt: skip
+    both = Simulation(s, "kinematic", duration_s=20.0).run()
+    state = Simulation(s.with_overrides({"comms.channels": ["state"]}), "kinematic", duration_s=20.0).run()
+    assert both["mean_message_age_ticks"] > 0.5
+    assert both["mean_message_age_ticks"] == state["mean_message_age_ticks"]
+    assert both["message_delivery_ratio"] == state["message_delivery_ratio"]

@@ -201,6 +201,11 @@ class Network:
         self.latency, self.stale, self.max_age = int(latency_ticks), stale, int(max_age_ticks)
         self.channels = tuple(c for c in CHANNELS if c in channels)  # (fixed order: the records' age is the first's)
         self.blocks = [(name, ch, slice(4 * b, 4 * b + 4)) for b, (name, ch) in enumerate(blocks)]
+        # The records' age: of the first faulted channel that carries a block (a run whose estimators share
+        # no estimates sends none: its age was the unused estimate channel's, 0, beside held states 0.9 old).
+        self._age_channel = next((c for c in self.channels if any(ch == c for _, ch, _ in self.blocks)), None)
+        if self._age_channel is None and self.channels:
+            self._age_channel = self.channels[0]
         self.failures = list(link_failures)
         self.hold = any(stale[c] == "hold" for c in self.channels)
         # Gilbert-Elliott: P(G -> B) and P(B -> G) per tick (always Bad at a loss rate of 1)
@@ -232,7 +237,7 @@ class Network:
             self._kernel = kernels.link_exchange
             fade = fade_start_m is not None
             self._fp = np.array([self.loss, lam, fade_start_m if fade else 0.0, self.R, self.T])
-            first = int(self.stale[self.channels[0]] == "hold") if self.channels else 0  # (the records' age)
+            first = int(self.stale[self._age_channel] == "hold") if self._age_channel else 0  # (the records' age)
             used = {self.stale[c] for c in self.channels}
             self._ip = np.array(
                 [n, 0, 0, self._H, self.max_age, ge, fade, self.latency > 0, first, "drop" in used, "hold" in used,
@@ -360,8 +365,9 @@ class Network:
                 x[:, 0] += lead * x[:, 2]
                 x[:, 1] += lead * x[:, 3]
             boxes[name] = Inbox(self.n, recv.take(idx), j, x, age)
-        # For the records: the age of what each receiver uses on the first faulted channel.
-        idx, age, _ = views[self.stale[self.channels[0]]]
+        # For the records: the age of what each receiver uses on the first faulted channel in use.
+        assert self._age_channel is not None  # (a Network has a faulted channel)
+        idx, age, _ = views[self.stale[self._age_channel]]
         edge_age = np.full(recv.size, np.nan)
         edge_age[idx] = age
         return Exchange(delivered, edge_age, boxes)

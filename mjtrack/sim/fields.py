@@ -185,7 +185,8 @@ FIELDS: tuple[Field, ...] = (
         (),
         "ticks",
         "derived",
-        "mean age of the neighbour messages used, estimate channel if faulted, else state (NaN: none)",
+        "mean age of the neighbour messages used: the estimate channel if it is faulted and carries estimates, "
+        "else the state channel (NaN: none)",
     ),
     Field(
         "energy",
