@@ -6,12 +6,16 @@ has free, a log larger than the disk's free space) and asks for an explicit
 10 GB). The coefficients are deliberately generous upper estimates from the
 benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
 
-* kinematic plant: about 50 kB per UAV; 0.15 ms plus 3 us per UAV a tick;
+* kinematic plant: about 50 kB per UAV; 0.5 ms plus 4 us per UAV a tick, and
+  10 us more for each of a team's first 64 UAVs (the dense per-agent paths of
+  small teams). Measured 2026-12-21 evening, load average 1.8: 0.34-0.5 ms at
+  N = 4, 0.61-0.72 at 16, 1.09 at 64, 2.55 at 256, 3.41 at 1024 (the
+  coefficients before, 0.15 ms plus 3 us, were 1.9-3.4x low up to 256 UAVs);
 * MuJoCo plant: the composed scene holds about 1 MB per UAV; a tick costs
   the kinematic plant's loop plus, for each physics step in it, 5 us plus
-  0.5 us per UAV (at the default 20 steps a tick 0.25 ms plus 13 us per UAV:
-  N = 1024, 11 ms measured; at 100 000 steps a tick, a 1 us physics step, 4
-  UAVs took 0.68 s a tick);
+  0.6 us per UAV (at the default 20 steps a tick 0.1 ms plus 12 us per UAV:
+  N = 1024, 17.9 ms measured in that state, 11 ms on a quiet day; at 100 000
+  steps a tick, a 1 us physics step, 4 UAVs took 0.68 s a tick);
 * either plant, 0.1 us a tick per link (the neighbour search, the filter's
   and the controller's pair terms: 62-75 ns measured on dense 1024-UAV
   grids), for the initial graph's links with its mean degree grown 1.5x (a
@@ -50,8 +54,10 @@ LARGE_LOG_BYTES = 10e9
 #: its workers: 64 workers of Example 1 asked for 26 GB where each used about 71 MB.
 _BASE_MEMORY = 200e6
 _PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
-_PER_TICK_S = (0.15e-3, 3e-6)  # the loop's own work a tick: fixed, per UAV
-_PER_PHYSICS_STEP_S = (5e-6, 0.5e-6)  # the MuJoCo plant's mj_step: fixed, per UAV
+_PER_TICK_S = (0.5e-3, 4e-6)  # the loop's own work a tick: fixed, per UAV
+#: and per UAV of a team's first 64: such teams run the dense per-agent numpy paths (DENSE_MAX_N)
+_PER_SMALL_TEAM_UAV_S = 10e-6
+_PER_PHYSICS_STEP_S = (5e-6, 0.6e-6)  # the MuJoCo plant's mj_step: fixed, per UAV
 _PER_LINK_S = 0.1e-6
 _LOG_BYTES_PER_UAV_TICK = 1000.0
 _FRAME_S, _FRAME_PER_UAV_S, _FRAME_BYTES, _FRAME_PIXELS = 60e-3, 1.3e-3, 10e3, 640 * 480
@@ -97,7 +103,7 @@ def estimate(
     )
     memory = _BASE_MEMORY + n * _PER_UAV_MEMORY[kind] + links * 100.0 + per_pair * n * n
     base, per_uav = _PER_TICK_S
-    per_tick = base + per_uav * n + _PER_LINK_S * expected_links(scenario)
+    per_tick = base + per_uav * n + _PER_SMALL_TEAM_UAV_S * min(n, 64) + _PER_LINK_S * expected_links(scenario)
     if kind == "mujoco":
         step, step_per_uav = _PER_PHYSICS_STEP_S
         per_tick += scenario.substeps * (step + step_per_uav * n)
