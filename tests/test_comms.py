@@ -671,3 +671,21 @@ def test_the_reported_age_is_of_the_messages_the_run_uses():
     assert both["mean_message_age_ticks"] > 0.5
     assert both["mean_message_age_ticks"] == state["mean_message_age_ticks"]
     assert both["message_delivery_ratio"] == state["message_delivery_ratio"]
+
+
+def test_held_estimates_with_only_the_icf_sharing_them_are_warned_of():
+    """The ICF uses only this tick's messages: comms.stale_estimate = "hold" does nothing where
+    it is the only estimator sharing estimates (said once, naming the key), and is quiet beside a KCF."""
+    import warnings
+
+    from mjtrack.sim import Simulation
+    from mjtrack.sim.scenario import SettingWarning
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {"estimation.method": "icf", "comms.packet_loss": 0.4, "comms.stale_estimate": "hold"}
+    )
+    with pytest.warns(SettingWarning, match="comms.stale_estimate: has no effect with the ICF"):
+        Simulation(s, "kinematic", duration_s=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SettingWarning)
+        Simulation(s.with_overrides({"estimation.shadow": ["kcf"]}), "kinematic", duration_s=1.0)

@@ -643,7 +643,7 @@ def warn_idle(source: str, idle: list[tuple[Any, Any, str, str, str]]) -> None:
 
 
 def warn_of_idle_controls(s: Scenario) -> None:
-    """The controller's and the safety layer's keys that the chosen methods do not use."""
+    """The controller's, the safety layer's and the network's keys that the chosen methods do not use."""
     idle: list[tuple[Any, Any, str, str, str]] = []
     if s.control.method == "flocking":  # (no attraction: Olfati-Saber's flocking keeps no link)
         idle.append((s.control, ControlSection, "control", "attraction_gain_mps2", 'control.method = "flocking"'))
@@ -652,6 +652,10 @@ def warn_of_idle_controls(s: Scenario) -> None:
                  for k in ("safety_horizon_s", "safety_margin_m", "safety_gamma_per_s")]  # fmt: skip
     elif s.control.safety == "lookahead":
         idle.append((s.control, ControlSection, "control", "safety_gamma_per_s", 'control.safety = "lookahead"'))
+    # Held estimates where only the ICF shares them: its consensus rounds use this tick's messages alone.
+    methods = {s.estimation.method, *s.estimation.shadow}
+    if s.comms_faulty and "estimate" in s.comms.channels and "icf" in methods and "kcf" not in methods:
+        idle.append((s.comms, CommsSection, "comms", "stale_estimate", "the ICF, the only estimator sharing estimates"))
     warn_idle(s.source, idle)
 
 
