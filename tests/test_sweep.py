@@ -138,6 +138,13 @@ def test_resume_skips_finished_runs(tmp_path):
     assert not list(tmp_path.rglob("*.partial"))
     with pytest.raises(ScenarioError, match="different sweep"):
         run_sweep(small_sweep(3), tmp_path, engine="serial", progress=False)
+    # --duration equal to the scenario's own is the same sweep as none: it resumes (it was refused)
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"run.duration_s": 12.0})
+    grid = parse_grid(["estimation.consensus_gain=0,0.5"])
+    out = tmp_path / "own"
+    run_sweep(Sweep(s, 1, grid, ["kinematic"]), out, engine="serial", progress=False)
+    same = run_sweep(Sweep(s, 1, grid, ["kinematic"], duration_s=12.0), out, engine="serial", progress=False)
+    assert (same["done"], same["skipped"]) == (0, 2)
 
 
 def test_grid_values_may_be_lists():

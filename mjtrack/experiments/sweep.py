@@ -297,6 +297,11 @@ class Sweep:
         self.scenario, self.seeds, self.grid, self.plants = scenario, int(seeds), list(grid), list(plants)
         for key, vals in self.grid:  # (a recipe's grid: the command line's is checked as it is parsed)
             _refuse_repeats(vals, scenario.source, f"sweep.grid.{key}")
+        # --duration equal to the scenario's own is the same sweep as none (its key, and so its resume);
+        # the refusal of a grid over run.duration_s below still goes by what was given
+        given = duration_s
+        if duration_s is not None and float(duration_s) == scenario.run.duration_s:
+            duration_s = None
         self.duration_s = duration_s
         self.variants = [(str(n), dict(o)) for n, o in variants]
         names = [n for n, _ in self.variants]
@@ -314,7 +319,7 @@ class Sweep:
                 raise ScenarioError(
                     scenario.source, f"{where}: run.seed", "each run's seed comes from --seeds (sweep.seeds)"
                 )
-            if k == "run.duration_s" and duration_s is not None:
+            if k == "run.duration_s" and given is not None:
                 raise ScenarioError(
                     scenario.source, f"{where}: run.duration_s", "--duration (sweep.duration_s) sets every run's"
                 )
