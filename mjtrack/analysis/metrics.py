@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..core.guarantees import energy_series, feedback_error_max, speed_limited
-from ..core.metrics import CLAIMS, ERROR_SETTLE_TIME_S, STATE_DIM, claims
+from ..core.metrics import CLAIMS, ERROR_SETTLE_TIME_S, STATE_DIM
 from ..core.network import LinkSet, proximity_graph
 from ..files import json_safe
 from ..sim.results import RunData
@@ -149,7 +149,6 @@ def run_metrics(run: RunData) -> dict[str, Any]:
                     np.nanmean(np.where(live_late, run.nees, np.nan), axis=0) if late.any() else np.full(h.n, np.nan)
                 )
             out["nees_mean_per_uav"] = [float(x) for x in per_uav]
-    ok = claims(out, sigma0, h.R)
-    out |= {f"claim_{k}": v for k, v in ok.items()}
-    out["claims"] = {k: {"holds": ok[k], "claim": CLAIMS[k]} for k in CLAIMS}
+    # (summarize judged the claims, on keys that the lines above leave as they were)
+    out["claims"] = {k: {"holds": out[f"claim_{k}"], "claim": CLAIMS[k]} for k in CLAIMS}
     return json_safe(out)

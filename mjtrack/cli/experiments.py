@@ -191,7 +191,7 @@ def _fidelity_study(
     largest, _ = costliest(sw.point_scenarios, ["mujoco"])
     check_budget(
         largest, "mujoco", False, out, allow_large, runs=len(sw.specs()) * len(FIDELITY_RUNS), workers=n_workers,
-        cores=None if engine == "ray" else os.cpu_count() or 1,
+        cores=_cores(engine),
     )  # fmt: skip
     res = _stoppable(run_sweep, sw, out, engine, workers, None, progress=progress_mode(progress))
     rows = res["rows"]
@@ -247,6 +247,12 @@ def _stoppable(run_sweep: Any, sw: Any, out: Path, *args: Any, **kw: Any) -> dic
             128 + e.signum,
         )
     return res
+
+
+def _cores(engine: str) -> int | None:
+    """The cores a study's runs share for its time budget: this machine's, or None
+    for Ray (a cluster's cores are not this machine's: as many as its workers)."""
+    return None if engine == "ray" else os.cpu_count() or 1
 
 
 def _wrote(out: Path, *names: str) -> str:
@@ -323,7 +329,7 @@ def sweep(
     Re-running into the same DIR skips runs already finished. Every row of
     results.parquet says how to repeat that run alone with mjtrack run.
     """
-    from ..experiments.sweep import ENGINES, Sweep, _probe_ray, parse_grid, run_sweep
+    from ..experiments.sweep import ENGINES, Sweep, parse_grid, probe_ray, run_sweep
 
     if engine not in ENGINES:
         fail(f"--engine: unknown engine {engine!r}, choose one of: {', '.join(ENGINES)}")
@@ -336,11 +342,10 @@ def sweep(
     sw = Sweep.from_recipe(s, seeds, parse_grid(grid) if grid else None, plants, duration, sets=set_ or ())
     n_workers = 1 if engine == "serial" else workers or os.cpu_count() or 1
     if engine == "ray" and address:  # (before check_budget makes --out: a refusal leaves no directory)
-        _probe_ray(address)
+        probe_ray(address)
     check_plants(sw.point_scenarios, sw.plants)
     largest, plant = costliest(sw.point_scenarios, sw.plants)
-    cores = None if engine == "ray" else os.cpu_count() or 1  # (a Ray cluster's cores are not this machine's)
-    check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers, cores=cores)
+    check_budget(largest, plant, False, out, allow_large, runs=len(sw.specs()), workers=n_workers, cores=_cores(engine))
     res = _stoppable(run_sweep, sw, out, engine, workers, address, progress=progress_mode(progress))
     rows = res["rows"]
     failed = rows[rows["status"] != "ok"] if len(rows) else rows

@@ -203,9 +203,8 @@ class Network:
         self.blocks = [(name, ch, slice(4 * b, 4 * b + 4)) for b, (name, ch) in enumerate(blocks)]
         # The records' age: of the first faulted channel that carries a block (a run whose estimators share
         # no estimates sends none: its age was the unused estimate channel's, 0, beside held states 0.9 old).
-        self._age_channel = next((c for c in self.channels if any(ch == c for _, ch, _ in self.blocks)), None)
-        if self._age_channel is None and self.channels:
-            self._age_channel = self.channels[0]
+        carried = [c for c in self.channels if any(ch == c for _, ch, _ in self.blocks)]
+        self._age_channel: str | None = (carried + list(self.channels) + [None])[0]
         self.failures = list(link_failures)
         self.hold = any(stale[c] == "hold" for c in self.channels)
         # Gilbert-Elliott: P(G -> B) and P(B -> G) per tick (always Bad at a loss rate of 1)

@@ -522,7 +522,7 @@ class _Pool:
         self.ex.shutdown(cancel_futures=cancel_futures)
 
 
-def _probe_ray(address: str) -> None:
+def probe_ray(address: str) -> None:
     """Refuse a HOST:PORT (or ray://HOST:PORT) where nothing listens, in one
     line and at once: Ray itself retries its connection for over 90 s before
     it gives up. ("auto" and other forms go to Ray as they are.)"""
@@ -602,7 +602,7 @@ def run_sweep(
     """
     out = Path(out)
     if engine == "ray" and address:  # (before anything is written into out)
-        _probe_ray(address)
+        probe_ray(address)
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     key_path = out / "sweep.json"

@@ -293,7 +293,8 @@ def summarize(
     centre = np.asarray(team.centre_target_distance, float)
     late = t >= ERROR_SETTLE_TIME_S
     k_min = int(np.argmin(min_d))
-    max_link = float(np.max(team.max_initial_link_distance))
+    link = np.asarray(team.max_initial_link_distance, float)
+    max_link = float(np.max(link))
     K, T, wall = t.size, header.T, end.wall_time_s
     alive = getattr(team, "uavs_alive", None)  # (K,) UAVs alive per tick (absent: a log without faults)
     live_ticks = max(float(np.sum(alive)) if alive is not None else float(header.n * K), 1.0)
@@ -327,8 +328,8 @@ def summarize(
         # pairs were closer than r from 5.6 s on, in 136 of 200 ticks)
         "first_closer_than_r_time_s": _first(t, min_d <= header.r),
         "ticks_closer_than_r": int(np.sum(min_d <= header.r)),
-        "first_initial_link_beyond_R_time_s": _first(t, np.asarray(team.max_initial_link_distance) > header.R),
-        "ticks_initial_link_beyond_R": int(np.sum(np.asarray(team.max_initial_link_distance) > header.R)),
+        "first_initial_link_beyond_R_time_s": _first(t, link > header.R),
+        "ticks_initial_link_beyond_R": int(np.sum(link > header.R)),
         "min_lambda2": float(np.nanmin(lam)) if np.isfinite(lam).any() else float("nan"),
         "lambda2_every_ticks": header.lambda2_every,
         # (over the ticks with a live UAV: NaN where the whole team has failed)
@@ -342,8 +343,9 @@ def summarize(
     for method, s in (shadows or {}).items():
         pre = f"shadow_{method}_"
         out |= summarize_estimate(t, header.n, s.mean_error, s.mean_state_error, s.mean_nees, pre, alive)
+    sc = scenario or header.scenario()  # (parsed from the header's text where not given: once)
     out |= summarize_guarantees(
-        scenario or header.scenario(),
+        sc,
         header,
         t,
         getattr(team, "energy", None),
@@ -353,7 +355,6 @@ def summarize(
         out["safety_active_fraction"],
         None if speed_limited_count is None else speed_limited_count / live_ticks,
     )
-    sc = scenario or header.scenario()
     out["sigma0_m"] = sc.sensing.sigma0_m
     verdicts = claims(out, sc.sensing.sigma0_m, header.R)  # (the paper's four, as analyze judges them)
     out |= {f"claim_{k}": v for k, v in verdicts.items()}

@@ -84,7 +84,7 @@ import numpy as np
 from ...core.wind import WindField
 from ..scenario import SettingWarning, warn_idle
 from . import PlantState
-from .scene import KEYFRAME, G, build_scene
+from .scene import KEYFRAME, G, build_scene, largest_command_mps2
 
 __all__ = ["MujocoPlant", "SettingWarning", "warn_of_settings"]
 
@@ -110,10 +110,8 @@ def warn_of_settings(scenario: Any) -> None:
         # scene's thrust margin): a frozen field with exp(-r / L) correlation changes by sigma sqrt(2 (1 -
         # exp(-d / L))) over the d = (v_max + wind) T a UAV flies in a tick. Beyond that margin the commands
         # are clipped and airspeed leaves control.speed_limits_mps (L = 20 m: by up to 3.7 m/s, unreported).
-        ctl, T = scenario.control, scenario.timing.sensor_period_s
-        (a_lo, a_hi), (w_lo, w_hi) = ctl.accel_limits_mps2, ctl.turn_rate_limits_rps
-        u_max = math.hypot(max(abs(a_lo), abs(a_hi)), v_max * max(abs(w_lo), abs(w_hi)))
-        margin = (mj.thrust_margin - 1.0) * u_max
+        T = scenario.timing.sensor_period_s
+        margin = (mj.thrust_margin - 1.0) * largest_command_mps2(scenario)
         sigma, L = wind.turbulence_intensity_mps, wind.scale_length_m
         step = sigma * math.sqrt(2.0 * -math.expm1(-(v_max + wind.speed_mps) * T / L))  # m/s a tick, 1 sigma
         if step / T > margin:

@@ -171,16 +171,23 @@ def _nums(*x: float) -> str:
     return " ".join(repr(float(v)) for v in x)
 
 
+def largest_command_mps2(scenario) -> float:
+    """The largest planar acceleration Eq. (11) can ask for under the scenario's
+    limits, m/s^2: hypot(|a|_max, v_max |w|_max). The autopilot's control range
+    is mujoco.thrust_margin times it."""
+    ctl = scenario.control
+    (a_lo, a_hi), (w_lo, w_hi) = ctl.accel_limits_mps2, ctl.turn_rate_limits_rps
+    return math.hypot(max(abs(a_lo), abs(a_hi)), ctl.speed_limits_mps[1] * max(abs(w_lo), abs(w_hi)))
+
+
 def _configure_uav(root: ET.Element, scenario) -> None:
     """Set models/uav.xml's mass, inertia, drag, gains and ranges (the tree of
     the file, in place) from the scenario's [mujoco] and [control] sections."""
     mj, ctl = scenario.mujoco, scenario.control
     m, c = mj.uav_mass_kg, mj.drag_coefficient_nspm
-    a_lo, a_hi = ctl.accel_limits_mps2
     w_lo, w_hi = ctl.turn_rate_limits_rps
     v_max = ctl.speed_limits_mps[1]
-    # Largest planar acceleration Eq. (11) can ask for under the limits.
-    u_max = math.hypot(max(abs(a_lo), abs(a_hi)), v_max * max(abs(w_lo), abs(w_hi)))
+    u_max = largest_command_mps2(scenario)
     body = _el(root, "body", UAV_BODY)
     body.set("pos", _nums(0.0, 0.0, mj.altitude_m))
     inertia = _scale_inertial(body, m, _UAV_REFERENCE_MASS_KG)
