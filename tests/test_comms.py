@@ -363,6 +363,15 @@ def test_a_failed_uav_leaves_the_graph_and_the_claims():
     pairs = [(a, b) for a in live_ids for b in live_ids if a < b]
     closest = min(np.linalg.norm(run.q[k0:, a] - run.q[k0:, b], axis=1).min() for a, b in pairs)
     assert run.min_pair_distance[k0:].min() == pytest.approx(closest)
+    # ... and how close they came to the failed one, which flies on: measured apart, pair by pair here
+    near = np.min([np.linalg.norm(run.q[:, a] - run.q[:, 2], axis=1) for a in live_ids], axis=0)  # (K,)
+    assert np.isnan(run.min_failed_distance[:k0]).all()
+    np.testing.assert_allclose(run.min_failed_distance[k0:], near[k0:], rtol=1e-12)
+    m, k = run.summary, k0 + int(np.argmin(near[k0:]))
+    assert m["min_distance_to_failed_m"] == pytest.approx(near[k]) and m["min_distance_to_failed_time_s"] == run.t[k]
+    below = near[k0:] <= h.r
+    assert m["ticks_closer_than_r_to_failed"] == int(below.sum())
+    assert m["first_closer_than_r_to_failed_time_s"] == (run.t[k0 + int(np.argmax(below))] if below.any() else None)
     # lambda_2 of the live team (with the silent UAV counted it would be 0: an isolated vertex)
     tk = run.ticks[-1]
     Lap = np.zeros((3, 3))
@@ -408,6 +417,27 @@ def test_faults_are_deterministic_and_leave_the_other_streams_alone():
     np.testing.assert_allclose(noise(a)[seen], noise(clean)[seen], rtol=1e-9)  # nor the sensors'
 
 
+def test_closest_to_failed_against_brute_force_on_both_sides_of_its_tree():
+    """closest_to_failed: numpy pairs up to CLOSEST_TO_FAILED_DENSE_MAX_PAIRS, a k-d tree beyond, against the
+    distance of every live-failed pair; NaN on a tick with nobody failed or nobody alive."""
+    from mjtrack.core import metrics
+
+    rng = np.random.default_rng(5)
+    for n, p_fail in ((6, 0.3), (40, 0.5), (700, 0.2)):  # 700 x 0.2: ~78 000 pairs, past the switch
+        q = rng.uniform(-2000.0, 2000.0, (5, n, 2))
+        alive = rng.random((5, n)) > p_fail
+        alive[0], alive[1] = True, False  # nobody failed; nobody alive
+        alive[2, :] = True
+        alive[2, 3] = False  # one failed
+        got = metrics.closest_to_failed(q, alive)
+        assert np.isnan(got[:2]).all()
+        for k in range(2, 5):
+            live, dead = q[k, alive[k]], q[k, ~alive[k]]
+            ref = np.sqrt(((live[:, None, :] - dead[None, :, :]) ** 2).sum(-1)).min()
+            assert got[k] == pytest.approx(ref, rel=1e-12), (n, k)
+    assert (alive[3:].sum(axis=1) * (~alive[3:]).sum(axis=1) > metrics.CLOSEST_TO_FAILED_DENSE_MAX_PAIRS).all()
+
+
 def test_the_faults_are_logged_and_read_back(tmp_path):
     from mjtrack.cli import main
 
@@ -417,10 +447,12 @@ def test_the_faults_are_logged_and_read_back(tmp_path):
     assert main([*args, *(x for s in sets for x in ("--set", s))]) == 0
     log = mjtrack.load_run(out / "run.mcap")
     mem = _runs({"comms.packet_loss": 0.5, "comms.latency_ticks": 1, "faults.uav_failures": [{"uav": 1, "t_s": 8.0}]})
-    for name in ("alive", "detected", "link_delivered", "link_age", "delivery_ratio", "message_age", "uavs_alive"):
+    names = ("alive", "detected", "link_delivered", "link_age", "delivery_ratio", "message_age", "uavs_alive")
+    for name in (*names, "min_failed_distance"):
         np.testing.assert_array_equal(getattr(log, name), getattr(mem, name), err_msg=name)
     m = mjtrack.run_metrics(log)
-    for key in ("message_delivery_ratio", "mean_message_age_ticks", "uavs_failed", "detection_ratio"):
+    keys = ("message_delivery_ratio", "mean_message_age_ticks", "uavs_failed", "detection_ratio")
+    for key in (*keys, "min_distance_to_failed_m", "ticks_closer_than_r_to_failed"):
         assert m[key] == pytest.approx(mem.summary[key]), key
     assert 0.4 < m["message_delivery_ratio"] < 0.6 and m["uavs_failed"] == 1
     # the packets counted from the log's links (each link's 0, 1 or 2 directions delivered), not a mean of the

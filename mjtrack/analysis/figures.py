@@ -118,6 +118,9 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     # (under the pairs' lines: drawn over them, it hid the pairs that run at the closest distance, as
     # Example 1's four sides do from 30 s, 119.0-119.7 m, whose dashed G_0 lines seemed to stop there)
     ax.plot(t, run.min_pair_distance, color="k", lw=2.4, alpha=0.55, zorder=1.9, label="closest pair")
+    if "min_failed_distance" in run.fields and np.isfinite(run.min_failed_distance).any():
+        # (a failed UAV flies on outside G(q): the closest pair above does not see it)
+        ax.plot(t, run.min_failed_distance, color="k", lw=1.8, ls="-.", zorder=2.0, label="closest to a failed UAV")
     ax.axhline(h.R, color="tab:blue", lw=1.2, ls=":", label=f"R = {h.R:g} m (range)")
     ax.axhline(h.r, color="red", lw=1.2, ls=":", label=f"r = {h.r:g} m (safety)")
     ax.set(xlabel="time (s)", ylabel="distance (m)", title=f"Inter-UAV distances: {_title(run)}")

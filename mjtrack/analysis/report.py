@@ -54,6 +54,7 @@ _SHOWN = [
     ("message_delivery_ratio", "messages delivered"),
     ("mean_message_age_ticks", "mean message age (ticks)"),
     ("uavs_failed", "UAVs failed"),
+    ("min_distance_to_failed_m", "closest approach to a failed UAV (m)"),
     ("detection_ratio", "target detections"),
     ("sim_time_s", "simulated (s)"),
     ("wall_time_s", "wall time of the loop (s)"),
@@ -136,6 +137,8 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "message_delivery_ratio": "Fraction of the messages sent over links that arrived (1 on a perfect network).",
         "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh): each tick's "
         "mean over the messages it used, averaged over the ticks.",
+        "min_distance_to_failed_m": "How close a live UAV came to a failed one, which flies on, silent, outside "
+        f"the communication graph (the min pair distance does not count it); below r = {r_} it flew into it.",
         "detection_ratio": "Fraction of UAV-ticks at which the UAV measured the target (1: every UAV, every tick).",
         "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {r_}.",
         "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {R_} "

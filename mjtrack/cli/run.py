@@ -277,6 +277,19 @@ def _since(m: dict[str, Any], what: str) -> str:
     return f", first at {t:.1f} s, {m[f'ticks_{what}']} ticks"
 
 
+def _failed_line(m: dict[str, Any], r: float) -> list[str]:
+    """How close a live UAV came to a failed one, which flies on outside G(q)
+    (the closest pair above does not see it); nothing in a run without a failure."""
+    d = m.get("min_distance_to_failed_m")
+    if not _num(d):
+        return []
+    kept = d > r
+    return [
+        f"  closest to a failed UAV           {d:8.1f} m   "
+        f"(> r = {r:g} m: {_yes(kept)}{_since(m, 'closer_than_r_to_failed')})"
+    ]
+
+
 def print_summary(
     m: dict[str, Any],
     R: float,
@@ -309,6 +322,7 @@ def print_summary(
             if _num(m["min_pair_distance_m"]) and math.isfinite(m["min_pair_distance_m"])
             else "  min pair distance                      n/a (never two live UAVs)"
         ),
+        *_failed_line(m, r),
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "
         f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])}{_since(m, 'initial_link_beyond_R')})",
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",

@@ -25,6 +25,7 @@ __all__ = [
     "EstimateSeries",
     "team_series",
     "team_tick",
+    "closest_to_failed",
     "estimate_series",
     "nees_band",
     "nees_bands",
@@ -396,6 +397,34 @@ def team_tick(
     UAVs not failed, the team the metrics are over (None: all)."""
     live = None if alive is None else np.asarray(alive, bool)[None]
     return team_series(q[None], target[None], x_hat[None], M[None], [graph], initial, [lambda2], live).at(0)
+
+
+#: Live x failed pairs a tick beyond which :func:`closest_to_failed` searches a k-d tree.
+CLOSEST_TO_FAILED_DENSE_MAX_PAIRS = 1 << 16
+
+
+def closest_to_failed(q: FloatArray, alive: np.ndarray) -> FloatArray:
+    """How close a live UAV came to a failed one at each of K ticks: q (K, N, 2)
+    m, alive (K, N) bool -> (K,) m, the least ||q_i - q_j|| over i alive and j
+    failed; NaN at a tick with no failed UAV (or none alive).
+
+    A failed UAV keeps flying, silent (its airframe is still there), but it
+    leaves G(q), so the closest pair of the team (over G(q)'s live UAVs) does
+    not see it: this is the number that says whether a live UAV flew into it.
+    """
+    K = q.shape[0]
+    out = np.full(K, np.nan)
+    for k in np.flatnonzero(alive.any(axis=1) & ~alive.all(axis=1)):  # (the ticks after a failure only)
+        live, failed = q[k, alive[k]], q[k, ~alive[k]]
+        if live.shape[0] * failed.shape[0] <= CLOSEST_TO_FAILED_DENSE_MAX_PAIRS:
+            dx = live[:, 0, None] - failed[None, :, 0]
+            dy = live[:, 1, None] - failed[None, :, 1]
+            out[k] = math.sqrt(float(np.min(dx * dx + dy * dy)))
+        else:  # (hundreds failed in a large team: a tree of the failed, queried by the live)
+            from scipy.spatial import cKDTree
+
+            out[k] = float(cKDTree(failed).query(live, k=1)[0].min())
+    return out
 
 
 #: The paper's claims, as tests on one run's summary (and its scenario).

@@ -18,6 +18,7 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     plots/distance/max_initial_link     Scalars  largest initial-link length, m
     plots/lambda2, plots/n_links, plots/centre_target_distance
     plots/network/delivery_ratio, plots/network/message_age   (runs with faults)
+    plots/distance/min_failed           Scalars  closest approach of a live UAV to a failed one, m (runs with faults)
 
 Everything is buffered and sent column-wise (``send_columns``) every
 ``flush_ticks`` ticks (200, fewer in large teams: every batch from N = 512)
@@ -269,7 +270,11 @@ class RerunSink:
             ("plots/centre_target_distance", tm.centre_target_distance),
             *((f"plots/error/{m}", b.estimator(m).mean_error) for m in b.methods),  # the shadow estimators
             *(
-                (("plots/network/delivery_ratio", b.delivery_ratio), ("plots/network/message_age", b.message_age))
+                (
+                    ("plots/network/delivery_ratio", b.delivery_ratio),
+                    ("plots/network/message_age", b.message_age),
+                    ("plots/distance/min_failed", b.min_failed_distance),
+                )
                 if faults
                 else ()
             ),

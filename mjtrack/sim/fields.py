@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from ..core.guarantees import PotentialParams, energy_series, feedback_error_max
-from ..core.metrics import estimate_series, team_series
+from ..core.metrics import closest_to_failed, estimate_series, team_series
 from ..core.network import LinkSet
 
 if TYPE_CHECKING:
@@ -177,6 +177,14 @@ FIELDS: tuple[Field, ...] = (
     Field("saturated_count", "team", (), "", "derived", "UAVs with an active input limit", dtype="u4"),
     Field("safety_active_count", "team", (), "", "derived", "UAVs whose command the safety layer replaced", dtype="u4"),
     Field("uavs_alive", "team", (), "", "derived", "UAVs not failed", dtype="u4"),
+    Field(
+        "min_failed_distance",
+        "team",
+        (),
+        "m",
+        "derived",
+        "closest approach of a live UAV to a failed one, which flies on outside G(q) (NaN: none failed)",
+    ),
     Field("detections", "team", (), "", "derived", "UAVs that measured the target", dtype="u4"),
     Field("delivery_ratio", "team", (), "", "derived", "packets sent this tick that get through (NaN: none sent)"),
     Field(
@@ -261,7 +269,7 @@ ESTIMATOR_MESSAGE = "EstimatorState"
 
 
 #: The team's fault fields, which every run has (see :func:`fault_columns`).
-FAULT_TEAM = ("uavs_alive", "detections", "delivery_ratio", "message_age")
+FAULT_TEAM = ("uavs_alive", "min_failed_distance", "detections", "delivery_ratio", "message_age")
 
 
 def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> dict[str, np.ndarray]:
@@ -275,6 +283,7 @@ def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> 
     if faults[0] is None:
         return {
             "uavs_alive": np.full(len(recs), n),
+            "min_failed_distance": np.full(len(recs), np.nan),
             "detections": np.full(len(recs), n),
             "delivery_ratio": no_links + 1.0,
             "message_age": no_links,
@@ -299,6 +308,7 @@ def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> 
         "alive": alive,
         "detected": detected,
         "uavs_alive": alive.sum(axis=1),
+        "min_failed_distance": closest_to_failed(np.stack([r.truth.q for r in recs]), alive),
         "detections": detected.sum(axis=1),
         "delivery_ratio": ratio,
         "message_age": age,

@@ -241,10 +241,13 @@ def summarize_guarantees(
     return out
 
 
-def summarize_faults(n: int, team: Any) -> dict[str, Any]:
+def summarize_faults(n: int, team: Any, t: np.ndarray | None = None, r: float = math.nan) -> dict[str, Any]:
     """The network's and the faults' summary keys from the per-tick team
-    fields (``uavs_alive``, ``detections``, ``delivery_ratio``,
-    ``message_age``; a log older than them gives the paper's perfect values)."""
+    fields (``uavs_alive``, ``min_failed_distance``, ``detections``,
+    ``delivery_ratio``, ``message_age``; a log older than them gives the
+    paper's perfect values): t (K,) s the ticks' times and r the safety
+    distance, m, for how close the live UAVs came to a failed one (None where
+    no UAV failed)."""
     alive = getattr(team, "uavs_alive", None)
     if alive is None or not len(alive):
         return {"message_delivery_ratio": 1.0, "mean_message_age_ticks": 0.0, "uavs_failed": 0, "detection_ratio": 1.0}
@@ -254,7 +257,7 @@ def summarize_faults(n: int, team: Any) -> dict[str, Any]:
     sent = 2.0 * np.asarray(team.n_links, float)
     sending = np.isfinite(ratio) & (sent > 0)
     live = float(np.sum(alive))
-    return {
+    out: dict[str, Any] = {
         "message_delivery_ratio": float(np.sum(ratio[sending] * sent[sending]) / np.sum(sent[sending]))
         if sending.any()
         else float("nan"),
@@ -263,6 +266,19 @@ def summarize_faults(n: int, team: Any) -> dict[str, Any]:
         "uavs_failed": int(n - alive[-1]),
         "detection_ratio": float(np.sum(team.detections) / live) if live else float("nan"),
     }
+    near = getattr(team, "min_failed_distance", None)  # (a log written before it: not known)
+    if near is not None and t is not None:
+        # a failed UAV flies on outside G(q): the team's closest pair does not see it, this does
+        near = np.asarray(near, float)
+        seen = np.isfinite(near)
+        k = int(np.nanargmin(near)) if seen.any() else -1
+        out |= {
+            "min_distance_to_failed_m": float(near[k]) if seen.any() else None,
+            "min_distance_to_failed_time_s": float(np.asarray(t, float)[k]) if seen.any() else None,
+            "first_closer_than_r_to_failed_time_s": _first(np.asarray(t, float), seen & (near <= r)),
+            "ticks_closer_than_r_to_failed": int(np.sum(near[seen] <= r)),
+        }
+    return out
 
 
 def _first(t: np.ndarray, when: np.ndarray) -> float | None:
@@ -338,7 +354,7 @@ def summarize(
         "max_centre_target_distance_m": _late_max(centre),
         "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
         "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
-        **summarize_faults(header.n, team),
+        **summarize_faults(header.n, team, t, header.r),
     }
     for method, s in (shadows or {}).items():
         pre = f"shadow_{method}_"
@@ -387,7 +403,7 @@ class SummaryMetrics:
         self._t: list[np.ndarray] = []
         self._parts: list[TeamSeries] = []
         self._shadows: dict[str, list[np.ndarray]] = {m: [] for m in header.shadows}  # (K, 3) per chunk
-        self._faults: list[np.ndarray] = []  # (K, 4) per chunk: FAULT_TEAM
+        self._faults: list[np.ndarray] = []  # (K, 5) per chunk: FAULT_TEAM
         self.saturated = self.safety_active = self.speed_limited = 0
         self._T, self._speed_limits = header.T, self.scenario.control.speed_limits_mps
         self.end: RunEnd | None = None
