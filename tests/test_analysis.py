@@ -445,6 +445,16 @@ def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
     other.write_text("hello")
     assert main(["analyze", str(other), "--out", str(tmp_path / "c")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    assert main(["analyze", str(empty), "--out", str(tmp_path / "d")]) == 2
+    assert "empty.mcap: an empty file (0 bytes)" in capsys.readouterr().err
+    for n in (5, 300, 1000):  # cut in its first bytes: said so (it said "not an mjtrack run log")
+        head = tmp_path / f"head{n}.mcap"
+        head.write_bytes(data[:n])
+        assert main(["analyze", str(head), "--out", str(tmp_path / f"e{n}")]) == 2
+        err = capsys.readouterr().err
+        assert f"head{n}.mcap: cut short or damaged at its start ({n} bytes), before the run's header" in err, err
 
 
 @pytest.mark.parametrize(

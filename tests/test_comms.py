@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT
@@ -321,7 +319,7 @@ def test_losing_every_estimate_message_is_no_consensus(stale):
     np.testing.assert_array_equal(lossy.x_hat, alone.x_hat)
     np.testing.assert_array_equal(lossy.q, alone.q)
     assert lossy.summary["message_delivery_ratio"] == 0.0
-    assert np.isnan(lossy.summary["mean_message_age_ticks"])
+    assert lossy.summary["mean_message_age_ticks"] is None  # (NaN: as summary.json says it)
 
 
 def test_no_detection_is_prediction_alone():
@@ -450,6 +448,8 @@ def test_the_faults_are_logged_and_read_back(tmp_path):
     names = ("alive", "detected", "link_delivered", "link_age", "delivery_ratio", "message_age", "uavs_alive")
     for name in (*names, "min_failed_distance"):
         np.testing.assert_array_equal(getattr(log, name), getattr(mem, name), err_msg=name)
+    for name in log.fields:  # (the same types too: link_delivered was uint32 in memory, int64 from the log)
+        assert getattr(log, name).dtype == getattr(mem, name).dtype, name
     m = mjtrack.run_metrics(log)
     keys = ("message_delivery_ratio", "mean_message_age_ticks", "uavs_failed", "detection_ratio")
     for key in (*keys, "min_distance_to_failed_m", "ticks_closer_than_r_to_failed"):
@@ -652,8 +652,8 @@ def test_ticks_with_no_live_uav_count_for_nothing():
     assert run.summary["nees_inside_band_fraction"] == pytest.approx(expect)
     assert np.isnan(run.ticks.feedback_error_max[~run.alive.any(1)]).all()
     gone = _runs({"faults.uav_failures": fail(1.0)}, 12.0, scenario=EXAMPLES[0])
-    assert math.isnan(gone.summary["nees_mean"]) and math.isnan(gone.summary["nees_inside_band_fraction"])
-    assert math.isnan(gone.summary["guarantee_b_prime_after_10s"])
+    assert gone.summary["nees_mean"] is None and gone.summary["nees_inside_band_fraction"] is None
+    assert gone.summary["guarantee_b_prime_after_10s"] is None
 
 
 def test_the_n_a_after_10_s_says_why(tmp_path, capsys):

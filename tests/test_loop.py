@@ -1,6 +1,7 @@
 """The closed loop: determinism, the paper's claims on both plants, the CLI outputs."""
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -347,12 +348,40 @@ def test_numpy_integers_are_seeds():
     assert a["final_mean_error_m"] == b["final_mean_error_m"] and a["min_pair_distance_m"] == b["min_pair_distance_m"]
 
 
+def test_the_summary_in_memory_is_summary_json_and_run_metrics(tmp_path):
+    """A run shorter than 10 s has no error after 10 s: mjtrack.run's summary, summary.json and
+    run_metrics of the log say it alike (None), and agree on every other key (the times aside)."""
+    from mjtrack.cli import main
+
+    assert main(["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "6", "--out", str(tmp_path)]) == 0
+    res = mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=6.0)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    again = mjtrack.run_metrics(tmp_path / "run.mcap")  # (a path: read whole, as load_run reads it)
+    assert res.summary["mean_error_after_10s_m"] is None and res.summary["nees_mean"] is None
+    timing = {"wall_time_s", "real_time_factor"}
+    for k, v in res.summary.items():
+        if k not in timing:
+            assert written[k] == v, k
+            assert again[k] == pytest.approx(v, rel=1e-12) if isinstance(v, float) else again[k] == v, k
+
+
+def test_bad_arguments_to_run_and_run_metrics_say_what_they_need(tmp_path):
+    from mjtrack.record import Recorders
+
+    with pytest.raises(TypeError, match=r"run\(consumers=...\) takes a list or tuple of consumers, got Recorders"):
+        mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=1.0, consumers=Recorders(tmp_path))
+    with pytest.raises(TypeError, match="run_metrics needs a RunData .* or a log's path, got 3"):
+        mjtrack.run_metrics(3)
+
+
 def test_a_lone_uav_has_no_closest_pair():
     """One UAV: no pair, so no closest pair nor a time of it (it said [0, 0] at t = 0)."""
     s = load_scenario(EXAMPLES[0]).with_overrides({"uavs.positions_m": [[0.0, 0.0]]})
     summary = mjtrack.run(s, plant="kinematic", duration_s=2.0).summary
-    assert summary["min_pair"] is None and summary["min_pair_distance_time_s"] != summary["min_pair_distance_time_s"]
-    assert summary["min_pair_distance_m"] == float("inf")
+    assert summary["min_pair"] is None and summary["min_pair_distance_time_s"] is None
+    assert summary["min_pair_distance_m"] is None  # (inf: none, as summary.json says it)
+    raw = mjtrack.Simulation(s, plant="kinematic", duration_s=2.0).run()  # (the loop's own dict: the numbers)
+    assert raw["min_pair_distance_m"] == float("inf") and math.isnan(raw["min_pair_distance_time_s"])
 
 
 def test_the_logs_scenario_is_the_one_that_ran(tmp_path):

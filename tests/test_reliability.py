@@ -882,7 +882,7 @@ def test_a_recovery_that_fails_leaves_the_partial_log_as_it_was(tmp_path, capsys
     part.unlink()
     rc, _, err = run_cli(["recover", tmp_path / "run" / "run.mcap"], capsys)  # a complete log: said, nothing written
     assert_one_line_error(rc, err)
-    assert "a complete, undamaged log (every chunk's CRC checked): nothing to recover" in err
+    assert "a complete, undamaged log (every chunk's CRC and the index's checked): nothing to recover" in err
     assert not list((tmp_path / "run").glob("*.recovered.mcap"))
 
 
@@ -987,6 +987,52 @@ def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
         assert "start.mcap: unreadable at its start: CRCValidationError" in err and "mjtrack recover" in err, err
     with pytest.raises(mjtrack.analysis.LogError, match="unreadable at its start"):
         mjtrack.analysis.load_run(tmp_path / "start.mcap")
+
+
+def test_a_log_damaged_in_its_index_alone_reads_and_recovers_whole(tmp_path, capsys):
+    """Bytes changed in the summary section (its copy of the schemas, here a field's name), every data chunk
+    sound: the index is not trusted (its CRC), the log reads record by record with a warning, every tick as
+    the sound log's, and ``recover`` rebuilds it whole (it said "a complete, undamaged log", while reading it
+    said "unreadable", each sending the user to the other). Read back with the ``mcap`` package's reader."""
+    import warnings
+
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from mjtrack.record import Recorders
+
+    s = mjtrack.load_scenario(EX1).with_overrides({"run.duration_s": 6.0})
+    (tmp_path / "run").mkdir()
+    mjtrack.Simulation(s, "kinematic").run([Recorders(tmp_path / "run", ("mcap",))])
+    log = tmp_path / "run" / "run.mcap"
+    data = bytearray(log.read_bytes())
+    with open(log, "rb") as f:
+        footer = make_reader(f).get_summary()
+    assert footer is not None
+    start = int.from_bytes(data[-8 - 20 : -8 - 12], "little")  # the footer's summary_start
+    at = data.index(b"centre_target_distance", start)  # (in the summary's copy of the TeamMetrics schema)
+    data[at + 8 : at + 10] = b"\x7f\x7f"
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    sound = mjtrack.load_run(log)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = mjtrack.load_run(bad)
+    assert any("its index is damaged (the summary section's CRC does not match)" in str(w.message) for w in caught)
+    assert got.end is not None and got.end.completed
+    for name in sound.fields:
+        np.testing.assert_array_equal(getattr(got, name), getattr(sound, name), err_msg=name)
+    rc, out, err = run_cli(["recover", bad], capsys)
+    assert rc == 0 and f"recovered {len(sound.t)} ticks" in out, (out, err)
+    assert "the summary section (the index) is damaged" in err
+    with open(tmp_path / "bad.recovered.mcap", "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        n = sum(1 for _ in r.iter_messages())
+    with open(log, "rb") as f:
+        assert n == sum(1 for _ in make_reader(f).iter_messages())
+    back = mjtrack.load_run(tmp_path / "bad.recovered.mcap")
+    assert back.end.completed  # (its own end record: the run was not killed)
+    np.testing.assert_array_equal(back.mean_error, sound.mean_error)
 
 
 # -- numerical divergence ------------------------------------------------------------------------------------

@@ -57,27 +57,67 @@ class LogError(Exception):
     """A log that cannot be read (one line: file and reason)."""
 
 
-def _reader(f: IO[bytes]) -> tuple[Any, bool]:
-    """(reader, indexed): the indexed (seeking) reader if the file has its
-    summary, else None (a log cut short has no footer: see _stream_messages)."""
+_FOOTER = struct.Struct("<BQQQI")  # the Footer record: opcode, length, summary_start, summary_offset_start, summary_crc
+_MAGIC_LEN = 8
+
+
+def _footer(f: IO[bytes]) -> tuple[int, int] | None:
+    """(summary_start, summary_crc) of the log's Footer record, or None where
+    the file does not end in one (cut short before its summary was written)."""
+    size = f.seek(0, os.SEEK_END)
+    at = size - _MAGIC_LEN - _FOOTER.size
+    if at < _MAGIC_LEN:
+        return None
+    f.seek(at)
+    opcode, length, start, _offsets, crc = _FOOTER.unpack(f.read(_FOOTER.size))
+    if opcode != 0x02 or length != _FOOTER.size - 9 or not start <= at:
+        return None
+    return start, crc
+
+
+def summary_damaged(f: IO[bytes]) -> bool:
+    """Whether the log's summary section (its index, and its copies of the
+    schemas and channels) has changed since it was written: the footer's
+    summary CRC (the MCAP spec: CRC32 of the summary's bytes through the
+    footer's summary_offset_start), which mcap's readers do not check; a
+    changed byte there would be read as a schema or an offset. False for a log
+    without a footer, a summary or its CRC (0)."""
+    import zlib
+
+    footer = _footer(f)
+    if footer is None or not footer[0] or not footer[1]:
+        return False
+    start, crc = footer
+    size = f.seek(0, os.SEEK_END)
+    f.seek(start)
+    return zlib.crc32(f.read(size - _MAGIC_LEN - 4 - start)) != crc
+
+
+def _reader(f: IO[bytes]) -> tuple[Any, str | None]:
+    """(reader, None): the indexed (seeking) reader if the file has its summary
+    and the summary is sound; else (None, why not: cut short, or its index
+    damaged), for reading record by record (see _stream_messages)."""
     from mcap.reader import SeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
+    why = "no index (the run was cut short?)"
     try:
         # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
         r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         if r.get_summary() is not None:
-            return r, True
+            if not summary_damaged(f):
+                return r, None
+            why = "its index is damaged (the summary section's CRC does not match)"
     except Exception:  # mcap raises assorted errors on a truncated footer
         pass
     f.seek(0)
-    return None, False
+    return None, why
 
 
 def _stream_messages(f: IO[bytes], topics: set[str]) -> Iterator[tuple[Any, Any, Any, Any]]:
     """(schema, channel, message, decoded) for ``topics``, record by record
     from the start of the file (what reached the disk before a hard kill)."""
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, DataEnd, Message, Schema
     from mcap.stream_reader import StreamReader
     from mcap_protobuf.decoder import DecoderFactory
 
@@ -86,6 +126,8 @@ def _stream_messages(f: IO[bytes], topics: set[str]) -> Iterator[tuple[Any, Any,
     channels: dict[int, Any] = {}
     decoders: dict[int, Any] = {}
     for rec in StreamReader(f, validate_crcs=True).records:
+        if isinstance(rec, DataEnd):  # (the summary after it repeats the schemas and channels: maybe damaged)
+            return
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
@@ -117,7 +159,7 @@ def _open(path: str | Path) -> tuple[Path, IO[bytes]]:
     magic = f.read(8)
     if magic[:5] != b"\x89MCAP":
         f.close()
-        raise LogError(f"{path}: not an MCAP file")
+        raise LogError(f"{path}: {'an empty file (0 bytes)' if not magic else 'not an MCAP file'}")
     f.seek(0)
     return path, f
 
@@ -130,9 +172,10 @@ def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str
     path, f = _open(path)
     meta: dict[str, dict[str, str]] = {}
     att: dict[str, bytes] = {}
+    cut: int | None = None  # (the file's size, where its records ended before the header's did)
     with f:
-        r, indexed = _reader(f)
-        if indexed:
+        r, unindexed = _reader(f)
+        if unindexed is None:
             try:
                 for m in r.iter_metadata():
                     meta[m.name] = dict(m.metadata)
@@ -156,14 +199,16 @@ def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str
                         att[rec.name] = bytes(rec.data)
                     if not whole and "mjtrack" in meta and "scenario.toml" in att:
                         break
-            except Exception:  # a damaged record: keep what was read
-                pass
+            except Exception:  # a damaged record, or the end of a file cut short: keep what was read
+                cut = f.seek(0, os.SEEK_END)
             f.seek(0)
             try:
                 first = next(_stream_messages(f, {"/uavs/links"}), None)
             except Exception:
                 first = None
     if "mjtrack" not in meta or "scenario.toml" not in att:
+        if cut is not None:  # (the records ended before the header's: a log cut short in its first bytes)
+            raise LogError(f"{path}: cut short or damaged at its start ({cut} bytes), before the run's header records")
         raise LogError(f"{path}: not an mjtrack run log (no 'mjtrack' metadata or scenario attachment)")
     return meta, att, first
 
@@ -193,11 +238,10 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
     damaged record."""
     path, f = _open(path)
     with f:
-        r, indexed = _reader(f)
+        r, unindexed = _reader(f)
+        indexed = unindexed is None
         if not indexed:
-            warnings.warn(
-                f"{path}: no index (the run was cut short?): reading up to the last complete chunk", stacklevel=3
-            )
+            warnings.warn(f"{path}: {unindexed}: reading up to the last complete chunk", stacklevel=3)
         t = 0.0
         try:
             it = (
@@ -325,12 +369,14 @@ def iter_ticks(path: str | Path) -> Iterator[Any]:
 
 
 class Recovered(NamedTuple):
-    """What :func:`recover_log` rebuilt: the ticks, and why it stopped before
-    the end of the file if the file is damaged there (None: it was only cut
-    short, as a killed run leaves it)."""
+    """What :func:`recover_log` rebuilt: the ticks; the damage found (None: the
+    file was only cut short, as a killed run leaves it); and whether ticks
+    were lost to it (damage in the data section: what follows it is not read;
+    damage in the index alone loses nothing)."""
 
     ticks: int
     damage: str | None
+    lost: bool = False
 
 
 def recover_log(src: str | Path, dst: str | Path) -> Recovered:
@@ -339,7 +385,12 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     damaged chunk (its CRC checked: a changed byte is not copied as data),
     the per-tick topics (the shadow estimators' too) trimmed to the ticks every one of them holds, and an
     ``mjtrack.end`` record saying the run did not complete (unless the log
-    has one).
+    has one). A complete log whose summary section (its index) is damaged is
+    rebuilt from its data section, which holds every record.
+
+    Two passes over ``src``, so that memory does not grow with the log: the
+    first reads the header's records and each tick's time, the second copies
+    the messages up to the last whole tick.
 
     ``src`` is left as it is until ``dst`` is complete: ``dst`` is written
     through ``DST.recovering``, not ``DST.partial``, which for the default
@@ -347,11 +398,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     would have destroyed the only copy). Then ``src``, if it is ``dst``'s
     ``.partial`` and was only cut short, is removed: ``dst`` supersedes it.
     A damaged ``src`` is kept (it holds the records after the damage)."""
-    import struct
-
-    from mcap.exceptions import EndOfFile
-    from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
 
     from ..files import RECOVERED_BY, atomic_output, partial_path
@@ -360,67 +407,88 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
     _, f = _open(src)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
-    messages: list[Any] = []
+    times: dict[int, list[int]] = {}  # channel -> its messages' log times (the per-tick topics)
     meta: list[Any] = []
     atts: list[Any] = []
-    damage: str | None = None
-    complete = False  # (the footer read: the whole file is sound)
     with f:
-        try:
-            for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
-                complete = complete or isinstance(rec, Footer)
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    messages.append(rec)
-                elif isinstance(rec, Metadata):
-                    meta.append(rec)
-                elif isinstance(rec, Attachment):
-                    atts.append(rec)
-        except (EndOfFile, struct.error):  # the end a killed run did not write
-            pass
-        except Exception as e:  # damage before the end: a chunk's CRC, its compressed bytes, a record's framing
-            damage = f"{type(e).__name__}: {e}".rstrip(": ")
-    if complete and damage is None and not src.name.endswith(".partial"):
-        raise LogError(f"{src}: a complete, undamaged log (every chunk's CRC checked): nothing to recover")
-    if not any(m.name == "mjtrack" for m in meta):
-        raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
-    # the per-tick topics, the shadow estimators' too (a tick is kept only if every one of them holds it)
-    times: dict[int, list[int]] = {cid: [] for cid, ch in channels.items() if topic_group(ch.topic)}
-    for m in messages:
-        if m.channel_id in times:
-            times[m.channel_id].append(m.log_time)
-    main = {channels[cid].topic for cid in times} >= set(NUMERIC_TOPICS)
-    ticks = min(len(v) for v in times.values()) if main else 0
-    if ticks == 0:
-        raise LogError(f"{src}: no complete tick reached the disk: nothing to recover")
-    t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds
-    with atomic_output(dst, dst.with_name(dst.name + ".recovering")) as tmp, open(tmp, "wb") as out:
-        w = Writer(out, compression=CompressionType.ZSTD)
-        w.start(profile="", library=RECOVERED_BY)
-        sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
-        cid = {
-            old: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), c.metadata)
-            for old, c in channels.items()
-        }
-        for m in messages:
-            if m.log_time <= t_last:
-                w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-        for a in atts:
-            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        names = {m.name for m in meta}
-        for m in meta:
-            w.add_metadata(m.name, m.metadata)
-        if "mjtrack.end" not in names:
-            w.add_metadata(
-                "mjtrack.end",
-                RunEnd(False, ticks, float("nan"), None, "recovered from a run that was killed").metadata(),
+        data_end = False  # (the data section read to its end: every record is there)
+        damage = None
+        for rec in _data_records(f):
+            if isinstance(rec, str):  # (the damage, where the data section is not whole)
+                damage = rec
+            elif isinstance(rec, DataEnd):
+                data_end = True
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+                if topic_group(rec.topic):
+                    times[rec.id] = []
+            elif isinstance(rec, Message):
+                if rec.channel_id in times:
+                    times[rec.channel_id].append(rec.log_time)
+            elif isinstance(rec, Metadata):
+                meta.append(rec)
+            elif isinstance(rec, Attachment):
+                atts.append(rec)
+        if data_end and damage is None and summary_damaged(f):
+            damage = "the summary section (the index) is damaged: its CRC does not match"
+        if data_end and damage is None and _footer(f) is not None and not src.name.endswith(".partial"):
+            raise LogError(
+                f"{src}: a complete, undamaged log (every chunk's CRC and the index's checked): nothing to recover"
             )
-        w.finish()
-        out.flush()
-        os.fsync(out.fileno())  # (on the disk before the rename and before its source is removed)
+        if not any(m.name == "mjtrack" for m in meta):
+            raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
+        # the per-tick topics, the shadow estimators' too (a tick is kept only if every one of them holds it)
+        main = {channels[cid].topic for cid in times} >= set(NUMERIC_TOPICS)
+        ticks = min(len(v) for v in times.values()) if main else 0
+        if ticks == 0:
+            raise LogError(f"{src}: no complete tick reached the disk: nothing to recover")
+        t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds
+        del times
+        with atomic_output(dst, dst.with_name(dst.name + ".recovering")) as tmp, open(tmp, "wb") as out:
+            w = Writer(out, compression=CompressionType.ZSTD)
+            w.start(profile="", library=RECOVERED_BY)
+            sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
+            cid = {
+                old: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), c.metadata)
+                for old, c in channels.items()
+            }
+            f.seek(0)
+            for rec in _data_records(f):  # (the same records again, up to the same damage)
+                if isinstance(rec, Message) and rec.log_time <= t_last and rec.channel_id in cid:
+                    w.add_message(cid[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            for a in atts:
+                w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+            names = {m.name for m in meta}
+            for m in meta:
+                w.add_metadata(m.name, m.metadata)
+            if "mjtrack.end" not in names:
+                why = "recovered from a run that was killed" if damage is None else f"recovered up to damage: {damage}"
+                w.add_metadata("mjtrack.end", RunEnd(False, ticks, float("nan"), None, why).metadata())
+            w.finish()
+            out.flush()
+            os.fsync(out.fileno())  # (on the disk before the rename and before its source is removed)
     if damage is None and src.resolve() == partial_path(dst).resolve():
         src.unlink()
-    return Recovered(ticks, damage)
+    return Recovered(ticks, damage, lost=damage is not None and not data_end)
+
+
+def _data_records(f: IO[bytes]) -> Iterator[Any]:
+    """The records of the log's data section in file order, from the start,
+    ending with its DataEnd record; where the section is damaged, the records
+    before the damage and then one string saying what it is; where the file
+    is cut short (a killed run), the records that reached the disk."""
+    from mcap.exceptions import EndOfFile
+    from mcap.records import DataEnd
+    from mcap.stream_reader import StreamReader
+
+    try:
+        for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+            yield rec
+            if isinstance(rec, DataEnd):  # (the summary section after it: checked by its CRC instead)
+                return
+    except (EndOfFile, struct.error):  # the end a killed run did not write
+        return
+    except Exception as e:  # damage before the end: a chunk's CRC, its compressed bytes, a record's framing
+        yield f"{type(e).__name__}: {e}".rstrip(": ")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from types import SimpleNamespace
 from typing import Any
@@ -59,16 +60,23 @@ def _nees(e: np.ndarray, M: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_metrics(run: RunData) -> dict[str, Any]:
-    """Everything ``summary.json`` reports, recomputed from the run's data,
-    plus the analysis metrics (convergence, RMS error, NEES, link counts,
-    claims). JSON-safe: non-finite numbers are None.
+def run_metrics(run: RunData | str | os.PathLike[str]) -> dict[str, Any]:
+    """Everything ``summary.json`` reports, recomputed from the run's data
+    (a :class:`RunData`, or a log's path, read whole), plus the analysis
+    metrics (convergence, RMS error, NEES, link counts, claims). JSON-safe:
+    non-finite numbers are None.
 
     Needs the topic /team/metrics (the summary); /uavs/state and
     /target/state add the per-UAV error and the NEES, and /target/state the
     guarantee's target-speed conditions (``guarantee_target_*``, and their
     reasons in the verdict: without it they are left out, with a warning).
     """
+    if isinstance(run, (str, os.PathLike)):
+        from .runlog import load_run
+
+        run = load_run(os.fspath(run))
+    if not isinstance(run, RunData):
+        raise TypeError(f"run_metrics needs a RunData (mjtrack.run, mjtrack.load_run) or a log's path, got {run!r}")
     h = run.header
     s = run.scenario
     team: Any = run.ticks

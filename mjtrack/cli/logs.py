@@ -285,7 +285,9 @@ def recover(
     """Rebuild an indexed run.mcap from what a killed run left on disk.
 
     The ticks that reached the disk are kept; the rebuilt log says
-    completed = false. Stock MCAP readers need the index this writes.
+    completed = false. Stock MCAP readers need the index this writes. A
+    complete log with a damaged chunk keeps the ticks before it; one whose
+    index alone is damaged is rebuilt whole.
     """
     from ..analysis.logs import LogError, check_log_path, recover_log
 
@@ -307,13 +309,19 @@ def recover(
     busy = f"{log}: a run is still writing into {log.parent}; recover its log once that run has stopped"
     try:
         with claimed(log.resolve().parent, busy):  # (a live run's .partial, or a link to one, is not a cut-short log)
-            ticks, damage = recover_log(log, out)
+            got = recover_log(log, out)
     except LogError as e:
         fail(str(e))
-    if damage is not None:
+    if got.lost:
         typer.echo(
-            f"warning: {log}: damaged before its end ({damage}): the ticks from there on are lost; {log.name} is kept",
+            f"warning: {log}: damaged before its end ({got.damage}): the ticks from there on are lost; "
+            f"{log.name} is kept",
+            err=True,
+        )
+    elif got.damage is not None:
+        typer.echo(
+            f"warning: {log}: {got.damage}; rebuilt from its records, no tick lost; {log.name} is kept",
             err=True,
         )
     gone = "" if log.exists() else f" (it replaces {log.name}, now removed)"
-    typer.echo(f"{log}: recovered {ticks} ticks\n  wrote {out}{gone}")
+    typer.echo(f"{log}: recovered {got.ticks} ticks\n  wrote {out}{gone}")

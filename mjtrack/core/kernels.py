@@ -560,7 +560,7 @@ def _link_outcomes(
     total = 0
     for k in range(K):
         total += links[k]
-    link_delivered = np.empty(total if per_link else 0, np.uint32)
+    link_delivered = np.empty(total if per_link else 0, np.int64)  # (int64, as the log reader gives u4 fields)
     link_age = np.empty(total if per_link else 0)
     e0 = o = 0
     for k in range(K):
@@ -594,7 +594,7 @@ def link_outcomes(
     links: (K,) L_k. Returns per tick the delivery ratio (packets delivered /
     2 L_k) and the mean age of the messages used (both NaN where none), and,
     with ``per_link``, per link (sum L_k,) the packets delivered of its two
-    (uint32, 0-2) and the older of its two messages' ages (NaN where either
+    (int64, 0-2) and the older of its two messages' ages (NaN where either
     end used none)."""
     out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = _link_outcomes(
         np.ascontiguousarray(delivered, dtype=np.bool_), np.ascontiguousarray(edge_age, dtype=float),

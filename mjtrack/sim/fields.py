@@ -293,7 +293,7 @@ def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> 
     ex = [f.exchange for f in faults if f is not None]
     if ex[0] is None:  # a perfect network
         ratio, age = no_links + 1.0, no_links
-        link_delivered = np.full(int(links.sum()) if per_link else 0, 2, np.uint32)
+        link_delivered = np.full(int(links.sum()) if per_link else 0, 2, np.int64)
         link_age = np.zeros(link_delivered.size)
     else:  # every tick's directed links at once, in one compiled pass (numba: loaded with the network's)
         from ..core.kernels import link_outcomes

@@ -30,8 +30,9 @@ __all__ = ["RunData", "TickCollector", "run"]
 @dataclass
 class RunData:
     """One run: ``header`` (what produced it), ``end`` (how it ended),
-    ``summary`` (the ``summary.json`` dict; None for a log, see
-    ``mjtrack.analysis.run_metrics``), ``ticks`` (all of its ticks) and
+    ``summary`` (the ``summary.json`` dict: a value that is not a finite
+    number is None there, as in ``mjtrack.analysis.run_metrics``; None for a
+    log, see that), ``ticks`` (all of its ticks) and
     ``path`` (its log, or None in memory).
 
     Every field of ``ticks`` is an attribute: ``t`` (K,), ``q``/``p`` (K, N, 2),
@@ -112,7 +113,13 @@ def run(
     consumers: tuple = (),
 ) -> RunData:
     """Run a scenario (object or file path) to its end; returns its :class:`RunData`
-    (with ``summary``). ``covariances=True`` keeps M (K, N, 4, 4) too."""
+    (with ``summary``, what ``summary.json`` holds: NaN and infinities are None,
+    as in :func:`mjtrack.analysis.run_metrics` of its log). ``covariances=True``
+    keeps M (K, N, 4, 4) too."""
+    from ..files import json_safe
+
+    if not isinstance(consumers, (list, tuple)):  # (one consumer given alone: it said "Value after * must be ...")
+        raise TypeError(f"run(consumers=...) takes a list or tuple of consumers, got {type(consumers).__name__}")
     col = TickCollector(covariances=covariances)
     summary = Simulation(scenario, plant, seed=seed, duration_s=duration_s).run([col, *consumers])
-    return RunData(col.header, col.end, col.ticks, summary)
+    return RunData(col.header, col.end, col.ticks, json_safe(summary))
