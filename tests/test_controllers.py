@@ -242,6 +242,29 @@ def test_the_filter_turns_two_head_on_uavs_apart():
     assert active.all() and np.abs(out.w).min() > 0.1  # both turn
 
 
+@pytest.mark.parametrize(("kind", "free"), [("lookahead", 240.0), ("cbf", 200.0)])
+def test_the_filter_says_when_no_command_keeps_every_barrier(kind, free):
+    """Two UAVs 30 m apart flying straight at each other: inside r already, no command keeps the r barrier, so
+    the layer flies the least bad and marks both unresolved; ``free`` m apart it can part them, and nothing is
+    marked. Each candidate of UAV 0 given as its nominal command: none is left alone (none clears)."""
+    for gap, stuck in ((30.0, True), (free, False)):
+        q = np.array([[0.0, 0.0], [gap, 0.0]])
+        theta = np.array([0.0, np.pi])
+        speed = np.full(2, 25.0)
+        p = speed[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+        ctl = _controller(q, b=0.0)
+        g = proximity_graph(q, 350.0)
+        cmd = ctl(q, p, speed, theta, np.tile([120.0, 0.0, 0.0, 0.0], (2, 1)), g)
+        out, active = _filter(kind)(q, p, speed, theta, cmd, g, ctl.initial_link_mask(g))
+        assert out.unresolved is not None and out.unresolved.tolist() == [stuck, stuck], (kind, gap)
+        if stuck:  # every candidate command of UAV 0, UAV 1 flying straight: all come within r of it
+            f = _filter(kind)
+            for a, w in zip(f.cand_a, f.cand_w):
+                one = cmd._replace(a=np.array([a, cmd.a[1]]), w=np.array([w, cmd.w[1]]))
+                again, _ = f(q, p, speed, theta, one, g, ctl.initial_link_mask(g))
+                assert again.unresolved is not None and again.unresolved[0], (kind, a, w)
+
+
 def _closest_approach(d, dv, H, samples=200_001):
     """min over t in [0, H] of |d + t dv| by dense sampling: not the closed form."""
     t = np.linspace(0.0, H, samples)[:, None]
@@ -463,6 +486,13 @@ def test_the_safety_layer_says_where_it_acted(tmp_path):
     logged = load_run(out / "run.mcap")
     np.testing.assert_array_equal(logged.ticks.safety_active, act)
     assert run_metrics(logged)["safety_active_fraction"] == pytest.approx(act.mean())
+    # ... and where it found no command that keeps every barrier (a subset of the UAV-ticks it looked at)
+    stuck = safe.ticks.safety_unresolved
+    assert not bare.ticks.safety_unresolved.any() and bare.summary["safety_unresolved_fraction"] == 0
+    np.testing.assert_array_equal(logged.ticks.safety_unresolved, stuck)
+    np.testing.assert_array_equal(safe.ticks.safety_unresolved_count, stuck.sum(axis=1))
+    assert safe.summary["safety_unresolved_fraction"] == pytest.approx(stuck.mean())
+    assert run_metrics(logged)["safety_unresolved_fraction"] == pytest.approx(stuck.mean())
 
 
 def test_a_command_delay_shifts_the_commands_the_plant_gets():

@@ -85,7 +85,7 @@ def test_a_log_of_mjtrack_0_1_still_reads():
     newer = {  # (0.2)
         *("state_error", "nees", "mean_state_error", "mean_nees", "energy", "feedback_error_max"),
         *("safety_active", "safety_active_count", "uavs_alive", "detections", "delivery_ratio", "message_age"),
-        "min_failed_distance",
+        *("min_failed_distance", "safety_unresolved", "safety_unresolved_count"),
     }
     assert set(log.fields) == {f.name for f in FIELDS if not f.optional} - newer
     for name in expected.files:

@@ -239,10 +239,10 @@ def test_link_outcomes_equal_a_per_tick_reference(rng):
         with np.errstate(invalid="ignore"):
             np.testing.assert_equal(ratio[k], d.sum() / (2.0 * L) if L else np.nan)
         np.testing.assert_equal(age[k], np.nanmean(e) if np.isfinite(e).any() else np.nan)
-        ref_ld.append(d[:L].astype(np.uint32) + d[L:])
+        ref_ld.append(d[:L].astype(np.int64) + d[L:])
         ref_la.append(np.maximum(e[:L], e[L:]))
     np.testing.assert_array_equal(ld, np.concatenate(ref_ld))
-    assert ld.dtype == np.uint32
+    assert ld.dtype == np.int64  # (as the log reader gives u4 fields)
     np.testing.assert_array_equal(la, np.concatenate(ref_la))
     r2, a2, ld2, la2 = kernels.link_outcomes(delivered, edge_age, links, per_link=False)
     np.testing.assert_array_equal(r2, ratio), np.testing.assert_array_equal(a2, age)
@@ -359,8 +359,14 @@ def test_compiled_safety_filter_equals_numpy(rng, n, kind):
             np.testing.assert_array_equal(out.a, ref.a, err_msg=name)
             np.testing.assert_array_equal(out.w, ref.w, err_msg=name)
             assert (out.a is cmd.a) == (ref.a is cmd.a), name  # silent: the very same arrays, either path
+            assert (out.unresolved is None) == (ref.unresolved is None), name
+            if ref.unresolved is not None:
+                np.testing.assert_array_equal(out.unresolved, ref.unresolved, err_msg=name)
+                if ref.unresolved.any():
+                    seen.add("unresolved")
             seen.add("silent" if ref.a is cmd.a else "filtered" if on.any() else "no better command")
     assert "silent" in seen and ("filtered" in seen or n == 2)  # (two UAVs: too few for random states to need it)
+    assert "unresolved" in seen or n == 2  # (the 100 m layout: commands that clear every barrier are few)
 
 
 def _dense_laplacian(a, b, n):

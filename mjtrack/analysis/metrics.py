@@ -109,6 +109,7 @@ def run_metrics(run: RunData | str | os.PathLike[str]) -> dict[str, Any]:
             stacklevel=2,
         )
     filtered = int(run.safety_active_count.sum()) if "safety_active_count" in run.fields else 0  # (0.2)
+    unresolved = int(run.safety_unresolved_count.sum()) if "safety_unresolved_count" in run.fields else 0
     limited = None
     if {"speed", "a_cmd"} <= set(run.fields):
         alive = run.alive if "alive" in run.fields else None
@@ -119,7 +120,9 @@ def run_metrics(run: RunData | str | os.PathLike[str]) -> dict[str, Any]:
             "guarantee_speed_limited_fraction and its part of the verdict are left out",
             stacklevel=2,
         )
-    out = summarize(h, run.end, run.t, team, int(run.saturated_count.sum()), shadows, speed, s, filtered, limited)
+    out = summarize(
+        h, run.end, run.t, team, int(run.saturated_count.sum()), shadows, speed, s, filtered, limited, unresolved
+    )
     sigma0 = s.sensing.sigma0_m
     thr = CONVERGENCE_THRESHOLD_SIGMA0 * sigma0
     tc = convergence_time(run.t, run.mean_error, thr)

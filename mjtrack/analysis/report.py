@@ -51,6 +51,7 @@ _SHOWN = [
     ("mean_centre_target_distance_m", "mean centre-target distance (m)"),
     ("saturated_fraction", "saturated input fraction"),
     ("safety_active_fraction", "safety filter active fraction"),
+    ("safety_unresolved_fraction", "... no command kept every barrier"),
     ("message_delivery_ratio", "messages delivered"),
     ("mean_message_age_ticks", "mean message age (ticks)"),
     ("uavs_failed", "UAVs failed"),
@@ -134,6 +135,8 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         "nees_verdict": "consistent if the mean NEES is within 1.96 standard errors of 4 (the standard error from "
         "the series' autocorrelation time); pessimistic below, optimistic above.",
         "safety_active_fraction": "Fraction of UAV-ticks at which the safety filter changed the controller's command.",
+        "safety_unresolved_fraction": "Fraction of UAV-ticks at which none of the commands the safety filter tried "
+        "kept every barrier (r and R, over its horizon): it flew the least bad one, with no guarantee.",
         "message_delivery_ratio": "Fraction of the messages sent over links that arrived (1 on a perfect network).",
         "mean_message_age_ticks": "Mean age of the neighbour information used, in ticks (0: all fresh): each tick's "
         "mean over the messages it used, averaged over the ticks.",

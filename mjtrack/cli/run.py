@@ -413,7 +413,11 @@ def detail_lines(m: dict[str, Any]) -> list[str]:
                 f"NEES {readable(m[pre + 'nees_mean']).strip()} ({m[pre + 'nees_verdict']})"
             )
     if m.get("safety", "none") != "none":
-        lines.append(f"  safety filter active              {_pct(m.get('safety_active_fraction')):>8} of UAV-ticks")
+        stuck = m.get("safety_unresolved_fraction")
+        lines.append(
+            f"  safety filter active              {_pct(m.get('safety_active_fraction')):>8} of UAV-ticks"
+            + (f"; no command kept every barrier in {_pct(stuck)}" if _num(stuck) and stuck > 0 else "")
+        )
     # (a metric with nothing to average is NaN in summary.json and None once read back: "n/a")
     delivery, age, failed, det = (m.get(k) for k in ("message_delivery_ratio", "mean_message_age_ticks",
                                                        "uavs_failed", "detection_ratio"))  # fmt: skip

@@ -114,6 +114,8 @@ class ControlCommand(NamedTuple):
     w: (N,) commanded turn rate, clipped to [w_min, w_max], rad/s.
     saturated: (N,) True where a or w was clipped.
     filtered: (N,) True where a safety layer replaced the command (None without one).
+    unresolved: (N,) True where the safety layer found no command that keeps
+    every barrier, and flew the least bad one (None: none such, or no layer).
     """
 
     u: np.ndarray
@@ -121,6 +123,7 @@ class ControlCommand(NamedTuple):
     w: np.ndarray
     saturated: np.ndarray
     filtered: np.ndarray | None = None
+    unresolved: np.ndarray | None = None
 
 
 class PotentialController:

@@ -829,7 +829,7 @@ def _lookahead(
     a_set: np.ndarray, w_set: np.ndarray, scale_a: float, scale_w: float,
     r_safe: float, R_safe: float, v_lo: float, v_hi: float, dt: float, steps: int, link_steps: int,
     H: float, H_link: float, close2: float, stretch: float, weight: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
     n, L = q.shape[0], ga.size
     n_a, n_w = a_set.size, w_set.size
     C = n_a * n_w  # candidate c = (a_set[c // n_w], w_set[c % n_w]), LookaheadFilter.cand_a and cand_w
@@ -860,9 +860,9 @@ def _lookahead(
         deg[ga[keep[k]] + 1] += 1
         deg[gb[keep[k]] + 1] += 1
     a_out, w_out = cmd_a.copy(), cmd_w.copy()
-    active = np.zeros(n, np.bool_)
+    active, unresolved = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
     if K == 0:
-        return a_out, w_out, active, False
+        return a_out, w_out, active, unresolved, False
     # 2. each at-risk link from both ends, grouped by UAV: first the links where it is a, then
     # where it is b, each in link order (the order in which the numpy path sums them)
     for i in range(n):
@@ -984,6 +984,7 @@ def _lookahead(
             if part[c] == 0.0:
                 best_score, best_c, best_total = gap[c], c, 0.0
                 break
+        unresolved[i] = best_c < 0  # (phase 1 tried every candidate: none clears every barrier)
         # Phase 2: the candidates tried before it, by branch and bound. A running sum over the links in
         # another order than the deciding one may round differently: one drops out only when its bound
         # beats the best by 1e-12 (relative), far beyond rounding, and the winner's score is its exact one.
@@ -1014,7 +1015,7 @@ def _lookahead(
         if best_total < bad:
             a_out[i], w_out[i] = a_set[best_c // n_w], w_set[best_c % n_w]
             active[i] = True
-    return a_out, w_out, active, any_bad
+    return a_out, w_out, active, unresolved, any_bad
 
 
 def lookahead_filter(
@@ -1044,7 +1045,7 @@ def lookahead_filter(
     close2: float,
     stretch: float,
     weight: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """The look-ahead barrier filter (:class:`.LookaheadFilter`) in one pass per
     UAV: the screen over the links (a, b), then each UAV's at-risk links
     against its nominal command and, where that breaks a barrier, against the
@@ -1062,10 +1063,11 @@ def lookahead_filter(
     screen's thresholds, the squared closest approach (m^2) and the link
     length (m) beyond which a link is at risk; weight: of the summed shortfall
     against the distance from nominal. Returns the filtered a, w (N,)
-    (copies), where the filter changed them (N,) bool, and whether any UAV's
-    nominal command broke a barrier. Equal, bit for bit, to the numpy path.
+    (copies), where the filter changed them (N,) bool, where no candidate
+    clears every barrier (N,) bool, and whether any UAV's nominal command
+    broke a barrier. Equal, bit for bit, to the numpy path.
     """
-    out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool] = _lookahead(
         np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(p, dtype=float),
         np.ascontiguousarray(speed, dtype=float), np.ascontiguousarray(theta, dtype=float),
         np.ascontiguousarray(cmd_a, dtype=float),
@@ -1355,7 +1357,7 @@ def _barrier(
     p: np.ndarray, speed: np.ndarray, theta: np.ndarray, cmd_a: np.ndarray, cmd_w: np.ndarray,
     ga: np.ndarray, gb: np.ndarray, dq: np.ndarray, initial: np.ndarray, cand_a: np.ndarray, cand_w: np.ndarray,
     lim: np.ndarray, fp: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:  # fmt: skip
     a_lo, a_hi, w_lo, w_hi, v_lo, v_hi = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5]
     scale_a, scale_w, weight, r_safe, R_safe, T, H, H_link, gamma, u_max = (
         fp[0],
@@ -1412,10 +1414,10 @@ def _barrier(
         R_link[KR], rows[1, KR, 0], rows[1, KR, 1], rows[1, KR, 2] = e, half[3, e], half[4, e], half[5, e]
         KR += ok[1, e]
     a_out, w_out = cmd_a.copy(), cmd_w.copy()
-    active = np.zeros(n, np.bool_)
+    active, unresolved = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
     K = Kr + KR
     if K == 0:
-        return a_out, w_out, active, False
+        return a_out, w_out, active, unresolved, False
     # 2. each UAV's rows in the numpy path's order: all rows from end a (n), then all from end b (-n)
     deg = np.zeros(n + 1, np.int64)
     for k in range(K):
@@ -1476,15 +1478,17 @@ def _barrier(
             nx, ny, bound = own[k, 0], own[k, 1], own[k, 2]
             for c in range(C):
                 total[c] += max((nx * cux[c] + ny * cuy[c]) - bound, 0.0)
-        best, best_score = 0, math.inf
+        best, best_score, least = 0, math.inf, math.inf
         for c in range(C):
             score = total[c] * weight + (abs(ca[c] - cmd_a[i]) / scale_a + abs(cw[c] - cmd_w[i]) / scale_w)
             if score < best_score:  # (strict: the first on ties, as argmin)
                 best, best_score = c, score
+            least = min(least, total[c])
+        unresolved[i] = least > 0.0  # (no candidate clears every half-plane)
         if total[best] < bad:
             a_out[i], w_out[i] = ca[best], cw[best]
             active[i] = True
-    return a_out, w_out, active, any_bad
+    return a_out, w_out, active, unresolved, any_bad
 
 
 def barrier_filter(
@@ -1510,7 +1514,7 @@ def barrier_filter(
     H_link: float,
     gamma: float,
     u_max: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """The closed-form barrier filter (:class:`.BarrierFilter`): one pass over
     the links (a, b) for their half-planes, then one per UAV with a row.
 
@@ -1523,11 +1527,12 @@ def barrier_filter(
     R_safe: r + margin and R - margin, m; period: the command period, s; H,
     H_link: the horizons of the r and R barriers, s; gamma: 1/s; u_max: the
     screen's bound (:meth:`.BarrierFilter.screen_bound`), m/s^2. Returns the filtered a, w (N,) (copies), where the
-    filter changed them (N,) bool, and whether any UAV's nominal command broke
-    a half-plane. Equal, bit for bit, to the numpy path.
+    filter changed them (N,) bool, where no candidate clears every
+    half-plane (N,) bool, and whether any UAV's nominal command broke a
+    half-plane. Equal, bit for bit, to the numpy path.
     """
     f64 = np.float64
-    out: tuple[np.ndarray, np.ndarray, np.ndarray, bool] = _barrier(
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool] = _barrier(
         np.ascontiguousarray(p, dtype=f64), np.ascontiguousarray(speed, dtype=f64),
         np.ascontiguousarray(theta, dtype=f64), np.ascontiguousarray(cmd_a, dtype=f64),
         np.ascontiguousarray(cmd_w, dtype=f64), a, b, np.ascontiguousarray(dq, dtype=f64),

@@ -125,7 +125,9 @@ class CommandSet:
         breaks its barriers by ``bad`` (N,), takes the candidate (ca, cw) ((C,)
         or (W, C)) with the smallest summed shortfall ``total`` (W, C), ties
         going to the one nearest the nominal (the first on exact ties), and
-        only where that shortfall is smaller than the nominal's."""
+        only where that shortfall is smaller than the nominal's. The command's
+        ``unresolved`` marks the UAVs of ``who`` that no candidate clears (every
+        total > 0): the layer's guarantee is void there, and the run counts it."""
         n = cmd.a.size
         dist = np.abs(ca - cmd.a[who, None]) / self._scale[0] + np.abs(cw - cmd.w[who, None]) / self._scale[1]
         best = np.argmin(total * self.SHORTFALL_WEIGHT + dist, axis=1)
@@ -137,7 +139,9 @@ class CommandSet:
         w[chosen] = np.broadcast_to(cw, total.shape)[rows[improve], best[improve]]
         active = np.zeros(n, bool)
         active[chosen] = True
-        return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+        unresolved = np.zeros(n, bool)
+        unresolved[who] = total.min(axis=1) > 0.0
+        return ControlCommand(cmd.u, a, w, cmd.saturated, active, unresolved), active
 
 
 class LookaheadFilter(CommandSet):
@@ -335,7 +339,7 @@ class LookaheadFilter(CommandSet):
         from . import kernels  # (numba: loaded by large teams only)
 
         close2, stretch = self.thresholds(speed)
-        a, w, active, changed = kernels.lookahead_filter(
+        a, w, active, unresolved, changed = kernels.lookahead_filter(
             q, p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, graph.dist,
             initial_mask,
             a_set=self.a_set, w_set=self.w_set, scale=(float(self._scale[0]), float(self._scale[1])),
@@ -345,7 +349,7 @@ class LookaheadFilter(CommandSet):
         )  # fmt: skip
         if not changed:  # no nominal command broke a barrier: the very same command
             return cmd, active
-        return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+        return ControlCommand(cmd.u, a, w, cmd.saturated, active, unresolved), active
 
     def _filter_numpy(
         self,
@@ -546,7 +550,7 @@ class BarrierFilter(CommandSet):
         """:meth:`__call__` through :func:`.kernels.barrier_filter` (large teams; q enters through graph.dq)."""
         from . import kernels  # (numba: loaded by large teams only)
 
-        a, w, active, changed = kernels.barrier_filter(
+        a, w, active, unresolved, changed = kernels.barrier_filter(
             p, speed, theta, cmd.a, cmd.w, graph.a, graph.b, graph.dq, initial_mask,
             cand_a=self.cand_a, cand_w=self.cand_w, limits=(*self.a_lim, *self.w_lim, *self.v_lim),
             scale=(float(self._scale[0]), float(self._scale[1])), weight=self.SHORTFALL_WEIGHT,
@@ -555,7 +559,7 @@ class BarrierFilter(CommandSet):
         )  # fmt: skip
         if not changed:
             return cmd, active
-        return ControlCommand(cmd.u, a, w, cmd.saturated, active), active
+        return ControlCommand(cmd.u, a, w, cmd.saturated, active, unresolved), active
 
     def _filter_numpy(
         self,

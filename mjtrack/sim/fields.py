@@ -150,6 +150,15 @@ FIELDS: tuple[Field, ...] = (
     Field(
         "safety_active", "uav", (), "", "commanded", "the safety layer replaced a_i, w_i (control.safety)", dtype="bool"
     ),
+    Field(
+        "safety_unresolved",
+        "uav",
+        (),
+        "",
+        "commanded",
+        "no command the safety layer tried keeps every barrier: it flew the least bad",
+        dtype="bool",
+    ),
     Field("alive", "uav", (), "", "realised", "not failed (faults.uav_failures)", dtype="bool", optional=True),
     Field(
         "detected",
@@ -176,6 +185,15 @@ FIELDS: tuple[Field, ...] = (
     Field("centre_target_distance", "team", (), "m", "derived", "distance of the team's centre from the target"),
     Field("saturated_count", "team", (), "", "derived", "UAVs with an active input limit", dtype="u4"),
     Field("safety_active_count", "team", (), "", "derived", "UAVs whose command the safety layer replaced", dtype="u4"),
+    Field(
+        "safety_unresolved_count",
+        "team",
+        (),
+        "",
+        "derived",
+        "UAVs for which the safety layer found no command that keeps every barrier",
+        dtype="u4",
+    ),
     Field("uavs_alive", "team", (), "", "derived", "UAVs not failed", dtype="u4"),
     Field(
         "min_failed_distance",
@@ -426,6 +444,7 @@ class TickBatch:
         saturated = np.stack([c.saturated for c in cmd])
         no_filter = np.zeros(saturated.shape[1], bool)
         safety_active = np.stack([no_filter if c.filtered is None else c.filtered for c in cmd])
+        unresolved = np.stack([no_filter if c.unresolved is None else c.unresolved for c in cmd])
         cols = {
             "q": q,
             "p": np.stack([s.p for s in st]),
@@ -446,6 +465,7 @@ class TickBatch:
             "degree": np.stack([x.degree for x in g]),
             "saturated": saturated,
             "safety_active": safety_active,
+            "safety_unresolved": unresolved,
             "target": target,
             "target_accel": np.stack([r.target_accel for r in recs]),
             "mean_error": team.mean_error,
@@ -459,6 +479,7 @@ class TickBatch:
             "centre_target_distance": team.centre_target_distance,
             "saturated_count": saturated.sum(axis=1),
             "safety_active_count": safety_active.sum(axis=1),
+            "safety_unresolved_count": unresolved.sum(axis=1),
             **fault_columns(recs, saturated.shape[1]),
             "link_i": i,
             "link_j": j,

@@ -368,6 +368,7 @@ class Simulation:
                     np.where(live, cmd.w, 0.0),
                     cmd.saturated & live,
                     None if cmd.filtered is None else cmd.filtered & live,
+                    None if cmd.unresolved is None else cmd.unresolved & live,
                 )
             w_target = sampler()
             # (over the live UAVs only when some have failed: otherwise the warm-started solve)

@@ -298,6 +298,7 @@ def summarize(
     scenario: Scenario | None = None,
     safety_active_count: int = 0,
     speed_limited_count: int | None = None,
+    safety_unresolved_count: int = 0,
 ) -> dict[str, Any]:
     """The ``summary.json`` dict of a run from its per-tick team series (and
     the shadow estimators' per-tick team means, by method: objects with
@@ -354,6 +355,8 @@ def summarize(
         "max_centre_target_distance_m": _late_max(centre),
         "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
         "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
+        # ... and those where it found no command keeping every barrier (it flew the least bad: no guarantee)
+        "safety_unresolved_fraction": safety_unresolved_count / live_ticks,
         **summarize_faults(header.n, team, t, header.r),
     }
     for method, s in (shadows or {}).items():
@@ -404,7 +407,7 @@ class SummaryMetrics:
         self._parts: list[TeamSeries] = []
         self._shadows: dict[str, list[np.ndarray]] = {m: [] for m in header.shadows}  # (K, 3) per chunk
         self._faults: list[np.ndarray] = []  # (K, 5) per chunk: FAULT_TEAM
-        self.saturated = self.safety_active = self.speed_limited = 0
+        self.saturated = self.safety_active = self.safety_unresolved = self.speed_limited = 0
         self._T, self._speed_limits = header.T, self.scenario.control.speed_limits_mps
         self.end: RunEnd | None = None
 
@@ -413,6 +416,8 @@ class SummaryMetrics:
         self.saturated += int(np.count_nonzero(rec.command.saturated))
         if rec.command.filtered is not None:
             self.safety_active += int(np.count_nonzero(rec.command.filtered))
+        if rec.command.unresolved is not None:
+            self.safety_unresolved += int(np.count_nonzero(rec.command.unresolved))
         if len(self._buf) >= self._chunk:
             self._flush()
 
@@ -423,6 +428,7 @@ class SummaryMetrics:
         self._flush()  # (any records before, in order)
         self.saturated += int(batch.saturated_count.sum())
         self.safety_active += int(batch.safety_active_count.sum())
+        self.safety_unresolved += int(batch.safety_unresolved_count.sum())
         team = TeamSeries(*(getattr(batch, f) for f in TeamSeries._fields))
         self._keep(
             batch.t, team, {k: getattr(batch, k) for k in FAULT_TEAM}, batch.speed, batch.a_cmd, batch.energy,
@@ -539,4 +545,5 @@ class SummaryMetrics:
             self.scenario,
             self.safety_active,
             self.speed_limited,
+            self.safety_unresolved,
         )
