@@ -193,6 +193,26 @@ def test_overrides_make_new_validated_scenarios(example1):
         example1.with_overrides({"network.attraction_distance_m": 400.0})
 
 
+def test_an_override_of_one_layout_replaces_the_others(example1):
+    """The team's layout (positions, grid or random) and a layout's origin or centre are alternatives: setting
+    one drops the others (``--set`` cannot remove a key, so a scenario of positions could not become a grid);
+    setting two is refused as in a file."""
+    grid = example1.with_overrides({"uavs.grid": {"count": 9, "spacing_m": 150.0}})
+    assert grid.uavs.positions_m is None and grid.uav_positions().shape == (9, 2)
+    centred = grid.with_overrides(["uavs.grid.centre_m=[1000.0, 0.0]"])
+    np.testing.assert_allclose(centred.uav_positions().mean(axis=0), [1000.0, 0.0])
+    back = centred.with_overrides({"uavs.positions_m": [[0.0, 0.0], [100.0, 0.0]]})
+    assert back.uavs.grid is None and back.uav_positions().shape == (2, 2)
+    rand = example1.with_overrides({"uavs.random": {"count": 5, "side_m": 1000.0}})
+    dense = rand.with_overrides({"uavs.random.mean_spacing_m": 300.0})
+    assert dense.uavs.random is not None and dense.uavs.random.side_m is None
+    with pytest.raises(ScenarioError, match="give exactly one of uavs.positions_m, uavs.grid and uavs.random"):
+        example1.with_overrides(
+            {"uavs.grid": {"count": 9, "spacing_m": 150.0}, "uavs.random": {"count": 5, "side_m": 1000.0}}
+        )
+    assert example1.uavs.positions_m is not None  # (the original unchanged)
+
+
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_defaults_round_trip_through_toml(path, tmp_path):
     s = load_scenario(path)

@@ -955,12 +955,42 @@ def parse_override(text: str, source: str = "<overrides>") -> tuple[str, Any]:
     return k.strip(), _parse_value(v.strip())
 
 
+#: Keys of which a scenario gives one: an override of one drops the others, so that ``--set
+#: uavs.grid='{count = 64, spacing_m = 150}'`` turns a scenario of listed positions into a grid (it was
+#: refused as giving two layouts, and ``--set`` cannot remove a key). Overrides of two of a group are
+#: kept and refused as the scenario file would be.
+ALTERNATIVES: tuple[tuple[str, ...], ...] = (
+    ("uavs.positions_m", "uavs.grid", "uavs.random"),
+    ("uavs.grid.origin_m", "uavs.grid.centre_m"),
+    ("uavs.random.origin_m", "uavs.random.centre_m"),
+    ("uavs.random.side_m", "uavs.random.mean_spacing_m"),
+)
+
+
+def _drop_alternatives(raw: dict, keys: list[str]) -> None:
+    """Remove from ``raw`` the alternatives (:data:`ALTERNATIVES`) of the one that ``keys`` set."""
+    for group in ALTERNATIVES:
+        named = {alt for alt in group for key in keys if key == alt or key.startswith(alt + ".")}
+        if len(named) != 1:
+            continue
+        for alt in group:
+            if alt not in named:
+                *path, last = alt.split(".")
+                node: Any = raw
+                for part in path:
+                    node = node.get(part) if isinstance(node, dict) else None
+                if isinstance(node, dict):
+                    node.pop(last, None)
+
+
 def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, source: str = "<overrides>") -> dict:
     """Return a deep copy of ``raw`` with dotted keys set.
 
     ``overrides`` is a mapping ``{"a.b": value}`` or a list of ``"a.b=value"``
     strings whose values are parsed as TOML (``3``, ``0.5``, ``[1, 2]``,
-    ``"text"``; anything unparsable is taken as a string).
+    ``"text"``; anything unparsable is taken as a string). A key of which a
+    scenario gives one of several (:data:`ALTERNATIVES`: the team's layout,
+    a layout's origin or centre) replaces the others.
     """
     import copy
 
@@ -980,6 +1010,7 @@ def apply_overrides(raw: dict, overrides: dict[str, Any] | list[str] | str, sour
     for key, _ in items:
         if not isinstance(key, str):
             raise ScenarioError(source, repr(key), "an override's key is a dotted string (e.g. control.b)")
+    _drop_alternatives(out, [key for key, _ in items])
     for key, value in items:
         parts = key.split(".")
         if not all(parts):
