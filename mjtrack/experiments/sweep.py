@@ -777,6 +777,9 @@ KEY_METRICS = (
     "min_lambda2",
     "mean_centre_target_distance_m",
     "saturated_fraction",
+    "safety_active_fraction",
+    "safety_unresolved_fraction",  # (where the safety layer found no command keeping every barrier)
+    "min_distance_to_failed_m",  # (NaN in a run where no UAV failed)
 )
 
 
