@@ -631,7 +631,7 @@ def test_a_team_whose_every_uav_fails_runs_and_says_n_a(tmp_path, capsys):
         warnings.simplefilter("error", RuntimeWarning)
         rc = main(["run", str(f), "--plant", "kinematic", "--no-progress"])
     out = capsys.readouterr().out
-    assert rc == 0 and "min pair distance                      n/a (never two live UAVs)" in out, out
+    assert rc == 0 and "min pair distance                      n/a   (never two live UAVs)" in out, out
 
 
 def test_ticks_with_no_live_uav_count_for_nothing():
@@ -668,15 +668,19 @@ def test_the_n_a_after_10_s_says_why(tmp_path, capsys):
         "[faults]\nuav_failures = [{uav = 0, t_s = 1.0}, {uav = 1, t_s = 1.0}]\n"
     )
     assert main(["run", str(f), "--plant", "kinematic", "--no-progress", "--out", str(tmp_path / "o")]) == 0
-    assert "after 10 s  n/a (no UAV alive after 10 s)\n" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "mean estimation error after 10 s       n/a   (no UAV alive after 10 s)\n" in out, out
+    # (the claims judged after 10 s say the same: they said "no tick after 10 s")
+    assert "max mean error after 10 s              n/a   (no UAV alive after 10 s)\n" in out, out
+    assert "centre-target after 10 s (mean)        n/a   (no UAV alive after 10 s)\n" in out, out
     assert main(["analyze", str(tmp_path / "o" / "run.mcap"), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
     assert "mean error after 10 s n/a (no UAV alive after 10 s)" in capsys.readouterr().out
     assert main(["run", str(EXAMPLES[0]), "--duration", "5", "--plant", "kinematic", "--no-progress"]) == 0
-    assert "n/a (no tick after 10 s; final " in capsys.readouterr().out
+    assert "n/a   (no tick after 10 s; final " in capsys.readouterr().out
     # 10.2 s of 0.3 s ticks: 34 ticks, the last at 9.9 s (longer than 10 s, but no tick after it)
     args = ["run", str(EXAMPLES[0]), "--duration", "10.2", "--set", "timing.sensor_period_s=0.3"]
     assert main([*args, "--plant", "kinematic", "--no-progress"]) == 0
-    assert "n/a (no tick after 10 s; final " in capsys.readouterr().out
+    assert "n/a   (no tick after 10 s; final " in capsys.readouterr().out
 
 
 def test_a_team_failed_from_the_start_says_n_a_not_nan():

@@ -387,6 +387,12 @@ def test_a_variants_key_that_the_grid_sets_is_refused(tmp_path, capsys):
     wide = {"count": 2, "spacing_m": 300.0, "centre_m": [0.0, 0.0]}
     sw = Sweep(s, 1, [("uavs.grid.count", [4])], variants=[("v", {"uavs.grid": wide})])
     assert sw.point_scenarios[0].n_uav == 4 and sw.point_scenarios[0].uavs.grid.spacing_m == 300.0
+    # an alternative replaces as a table above does (a --set centre_m dropped by a grid of origin_m: the rows
+    # would list both, and their repeat command be refused as giving both)
+    with pytest.raises(ScenarioError, match="uavs.grid.centre_m: the sweep's grid sets uavs.grid.origin_m"):
+        Sweep(s, 1, [("uavs.grid.origin_m", [[0.0, 0.0]])], sets=["uavs.grid.centre_m=[5000.0, 5000.0]"])
+    with pytest.raises(ScenarioError, match="variant v: uavs.grid.count: the grid sets uavs.positions_m"):
+        Sweep(s, 1, [("uavs.positions_m", [[[0.0, 0.0], [200.0, 0.0]]])], variants=[("v", {"uavs.grid.count": 4})])
 
 
 def test_a_damaged_sweep_json_and_a_scenario_named_another_way(tmp_path, capsys, monkeypatch):

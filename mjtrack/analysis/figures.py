@@ -277,6 +277,8 @@ def coinciding(curves: list[np.ndarray], rtol: float = 0.005) -> list[tuple[int,
             if not m or o.shape[1:] != c.shape[1:]:
                 continue
             o, c_ = o[:m], c[:m]
+            if not np.isfinite(o).any():  # (nothing drawn: a team failed throughout, say; nanmax would warn)
+                continue
             scale = max(float(np.nanmax(o) - np.nanmin(o)), float(np.nanmax(np.abs(o))), 1e-12)
             diff = float(np.nanmax(np.abs(o - c_))) if np.isfinite(o - c_).any() else 0.0
             if diff <= rtol * scale:

@@ -100,14 +100,14 @@ def _reader(f: IO[bytes]) -> tuple[Any, str | None]:
     from mcap.reader import SeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
-    why = "no index (the run was cut short?)"
+    why = "no index (the run was cut short?): reading up to the last complete chunk"
     try:
         # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
         r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         if r.get_summary() is not None:
             if not summary_damaged(f):
                 return r, None
-            why = "its index is damaged (the summary section's CRC does not match)"
+            why = "its index is damaged (the summary section's CRC does not match): reading its records in order"
     except Exception:  # mcap raises assorted errors on a truncated footer
         pass
     f.seek(0)
@@ -241,7 +241,7 @@ def iter_messages(path: str | Path, topics: Iterable[str]) -> Iterator[tuple[str
         r, unindexed = _reader(f)
         indexed = unindexed is None
         if not indexed:
-            warnings.warn(f"{path}: {unindexed}: reading up to the last complete chunk", stacklevel=3)
+            warnings.warn(f"{path}: {unindexed}", stacklevel=3)
         t = 0.0
         try:
             it = (

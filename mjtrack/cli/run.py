@@ -261,10 +261,11 @@ def _yes(b: object) -> str:
     return "yes" if b else "NO"
 
 
-def _claim_line(what: str, value: Any, bound: str, holds: bool | None) -> str:
-    """One of the paper's claims judged after 10 s: its value and verdict, or n/a (a run that ends by then)."""
+def _claim_line(what: str, value: Any, bound: str, holds: bool | None, why: str) -> str:
+    """One of the paper's claims judged after 10 s: its value and verdict, or n/a and ``why``
+    (a run that ends by then, or one with no UAV alive then: see :func:`no_late_error`)."""
     if holds is None or not _num(value):
-        return f"  {what:<34}     n/a (no tick after 10 s)"
+        return f"  {what:<34}{'n/a':>8}   ({why})"
     text = f"{value:8.1f}" if abs(value) < 1e6 else readable(value)  # (a diverged filter's 1e209 m, in 8.3g)
     return f"  {what:<34}{text} m   ({bound}: {_yes(holds)})"
 
@@ -310,17 +311,17 @@ def print_summary(
         + (
             f"{readable(e10)} m   (final {readable(final).strip()} m)"
             if _num(e10)
-            else f"n/a ({no_late_error(m)}" + (f"; final {readable(final).strip()} m)" if _num(final) else ")")
+            else f"{'n/a':>8}   ({no_late_error(m)}" + (f"; final {readable(final).strip()} m)" if _num(final) else ")")
         ),
         _claim_line(
             "max mean error after 10 s", m.get("max_mean_error_after_10s_m"),
-            f"<= 3 sigma_0 = {3 * m['sigma0_m']:g} m", m.get("claim_bounded_error"),
+            f"<= 3 sigma_0 = {3 * m['sigma0_m']:g} m", m.get("claim_bounded_error"), no_late_error(m),
         ),
         (
             f"  min pair distance                 {m['min_pair_distance_m']:8.1f} m   "
             f"(> r = {r:g} m: {_yes(m['safety_distance_kept'])}{_since(m, 'closer_than_r')})"
             if _num(m["min_pair_distance_m"]) and math.isfinite(m["min_pair_distance_m"])
-            else "  min pair distance                      n/a (never two live UAVs)"
+            else f"  {'min pair distance':<34}{'n/a':>8}   (never two live UAVs)"
         ),
         *_failed_line(m, r),
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "
@@ -328,7 +329,7 @@ def print_summary(
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",
         _claim_line(
             "centre-target after 10 s (mean)", m.get("mean_centre_target_distance_after_10s_m"),
-            f"<= R = {R:g} m", m.get("claim_group_follows_target"),
+            f"<= R = {R:g} m", m.get("claim_group_follows_target"), no_late_error(m),
         ),
         *detail_lines(m),
     ]  # fmt: skip
