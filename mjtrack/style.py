@@ -22,6 +22,7 @@ __all__ = [
     "ESTIMATE_ALPHA",
     "LOST_LINK_RGBA",
     "FAILED_UAV_RGBA",
+    "SAFETY_UNRESOLVED_RGBA",
     "UAV_HUES",
     "PANEL_RGBA",
 ]
@@ -32,6 +33,7 @@ OTHER_LINK_RGBA = (0.45, 0.45, 0.45, 0.8)  # links formed later: grey, thin
 ESTIMATE_ALPHA = 0.25  # fill of the 2-sigma ellipses
 LOST_LINK_RGBA = (1.0, 0.55, 0.0, 0.95)  # a link whose packet did not get through this tick (faults): orange
 FAILED_UAV_RGBA = (0.45, 0.45, 0.45, 1.0)  # a UAV that has failed (faults.uav_failures): grey
+SAFETY_UNRESOLVED_RGBA = (1.0, 0.9, 0.0, 1.0)  # a UAV whose safety layer found no command keeping every barrier
 PANEL_RGBA = (0.0, 0.0, 0.0, 0.6)  # background of the video's text boxes
 
 #: The hues UAVs take, as (first, last) on the colour circle in [0, 1):

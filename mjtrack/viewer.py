@@ -241,7 +241,7 @@ class _Window:
         if self._legend is None or self._legend[0] != (w, h):
             font = ImageFont.load_default(size=max(12, h // 40))
             rgba = panel_image(
-                [(t, k, c) for t, k, c in legend_entries(self.h.n, self.h.scenario().network_faulty)], font
+                list(legend_entries(self.h.n, self.h.scenario().network_faulty, self.h.safety != "none")), font
             ).astype(np.float32)
             a = rgba[..., 3:4] / 255.0
             rgb = (rgba[..., :3] * a + 40 * (1 - a)).astype(np.uint8)  # on the viewer's dark grey

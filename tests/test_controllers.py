@@ -265,6 +265,28 @@ def test_the_filter_says_when_no_command_keeps_every_barrier(kind, free):
                 assert again.unresolved is not None and again.unresolved[0], (kind, a, w)
 
 
+def test_rerun_rings_the_uavs_whose_safety_layer_gave_up(tmp_path):
+    """world/uavs/unresolved in run.rrd holds, at each tick, the positions of the UAVs marked
+    safety_unresolved there (read back with Rerun's own reader); a run without a layer logs no such entity."""
+    from test_record import _rrd_rows
+
+    from mjtrack.cli import main
+
+    grid = ROOT / "scenarios" / "grid16.toml"
+    args = ["run", str(grid), "--plant", "kinematic", "--duration", "30", "--no-mcap"]
+    assert main([*args, "--set", "control.safety=cbf", "--out", str(tmp_path / "cbf")]) == 0
+    mem = mjtrack.run(mjtrack.load_scenario(grid).with_overrides({"control.safety": "cbf"}), "kinematic", duration_s=30.0)
+    got = _rrd_rows(tmp_path / "cbf" / "run.rrd", "/world/uavs/unresolved", "Points2D:positions")
+    stuck = mem.safety_unresolved
+    assert stuck.any()
+    t_ns = np.round(mem.t * 1e9).astype(np.int64)
+    for k in [int(np.argmax(stuck.sum(axis=1))), 0, len(mem.t) - 1]:
+        pts = np.array(got.get(int(t_ns[k]), [])).reshape(-1, 2)
+        np.testing.assert_allclose(pts, mem.q[k][stuck[k]], rtol=1e-6)
+    assert main([*args, "--out", str(tmp_path / "bare")]) == 0
+    assert not _rrd_rows(tmp_path / "bare" / "run.rrd", "/world/uavs/unresolved", "Points2D:positions")
+
+
 def _closest_approach(d, dv, H, samples=200_001):
     """min over t in [0, H] of |d + t dv| by dense sampling: not the closed form."""
     t = np.linspace(0.0, H, samples)[:, None]

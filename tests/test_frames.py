@@ -267,6 +267,35 @@ def test_lost_links_are_dashed_and_failed_uavs_crossed_out():
     assert legend_rows > fr._legend.shape[0]
 
 
+def test_a_uav_whose_safety_layer_gave_up_is_ringed_in_yellow():
+    """Two UAVs 60 m apart flying head on with the barrier layer: no command keeps r, so both are marked
+    safety_unresolved and each gets a ring of _HALO_SEGMENTS strokes; the legend has a row for it; without
+    a layer nothing is ringed and the legend has no such row."""
+    from mjtrack.record.frames import _HALO_SEGMENTS
+    from mjtrack.style import SAFETY_UNRESOLVED_RGBA
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides(
+        {
+            "uavs.positions_m": [[0.0, 0.0], [60.0, 0.0]],
+            "uavs.initial_heading_rad": [0.0, 3.14159],
+            "control.safety": "cbf",
+        }
+    )
+    run = mjtrack.run(s, plant="kinematic", duration_s=0.5, covariances=True)
+    assert run.safety_unresolved[0].all()
+    fr = FrameRenderer(run.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+    first = next(iter(frame_states(list(run.ticks), 10)))
+    yellow = tuple(np.round(np.float32(SAFETY_UNRESOLVED_RGBA), 3))
+    assert _decor_colours(fr, first).count(yellow) == 2 * _HALO_SEGMENTS
+    rows = fr._legend.shape[0]
+    bare = mjtrack.run(
+        s.with_overrides({"control.safety": "none"}), plant="kinematic", duration_s=0.5, covariances=True
+    )
+    fr = FrameRenderer(bare.header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+    assert yellow not in _decor_colours(fr, next(iter(frame_states(list(bare.ticks), 10))))
+    assert fr._legend.shape[0] < rows
+
+
 def _labels(fr: FrameRenderer, f) -> list[str]:
     """The text labels of the scene the renderer holds for frame ``f``."""
     fr.frame(f, text=False)

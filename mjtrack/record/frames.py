@@ -49,6 +49,7 @@ from ..style import (
     LOST_LINK_RGBA,
     OTHER_LINK_RGBA,
     PANEL_RGBA,
+    SAFETY_UNRESOLVED_RGBA,
     TARGET_RGBA,
     uav_colours,
 )
@@ -73,6 +74,7 @@ __all__ = [
 MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
 _TRAIL_POINTS = 40  # trail knots kept per UAV (each is one line geom to draw)
 _RING_SEGMENTS = 24  # segments of the target's ring
+_HALO_SEGMENTS = 12  # segments of the ring around a UAV whose safety layer gave up
 _DASH_PX = 7.0  # on-screen length of a dash of a lost link, pixels
 _LABEL_CHAR_PX = 12.0  # width of a character of MuJoCo's label font, about, px
 _SCALE_LABEL_PX = 45.0  # the scale bar's label and its offset above the bar, px
@@ -417,6 +419,17 @@ class Overlays:
                 centre = np.array([*f.q[i], z + 1.0])
                 for d in (np.array([arm, arm, 0.0]), np.array([arm, -arm, 0.0])):
                     self._line(scn, centre - d, centre + d, FAILED_UAV_RGBA, 4.0)
+        # A yellow ring round a UAV whose safety layer found no command that keeps every barrier.
+        stuck = tk.safety_unresolved if tk.has("safety_unresolved") else None
+        if stuck is not None and stuck.any():
+            halo = 1.0 * MARKER_PX / ppm
+            phi = np.linspace(0.0, 2.0 * np.pi, _HALO_SEGMENTS + 1)
+            for i in stuck.nonzero()[0]:
+                ring = np.column_stack(
+                    [f.q[i, 0] + halo * np.cos(phi), f.q[i, 1] + halo * np.sin(phi), np.full(phi.size, z + 1.0)]
+                )
+                for k in range(_HALO_SEGMENTS):
+                    self._line(scn, ring[k], ring[k + 1], SAFETY_UNRESOLVED_RGBA, 2.5)
         # Trails (plus the segment to the current position) and the target's path.
         if self._trail:
             tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
@@ -529,9 +542,10 @@ def uavs_text(tk: Tick, n: int) -> str:
     return f"UAVs {n}" + ("" if live == n else f" ({live} alive)")
 
 
-def legend_entries(n: int, faults: bool = False) -> list[tuple[str, str, Any]]:
+def legend_entries(n: int, faults: bool = False, safety: bool = False) -> list[tuple[str, str, Any]]:
     """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it;
-    ``faults``: a run with network or UAV faults (lost links, failed UAVs)."""
+    ``faults``: a run with network or UAV faults (lost links, failed UAVs); ``safety``: a run
+    with a safety layer (the ring round a UAV for which it found no command keeping every barrier)."""
     cols = uav_colours(n)[: min(n, 5)]
     out = [
         ("initial link (G_0)", "line3", [INITIAL_LINK_RGBA]),
@@ -542,6 +556,8 @@ def legend_entries(n: int, faults: bool = False) -> list[tuple[str, str, Any]]:
     ]
     if faults:
         out += [("link lost this tick", "dashed", [LOST_LINK_RGBA]), ("failed UAV", "cross", [FAILED_UAV_RGBA])]
+    if safety:
+        out.append(("no command keeps r and R", "ring", [SAFETY_UNRESOLVED_RGBA]))
     return out
 
 
@@ -737,7 +753,7 @@ class FrameRenderer:
         self._font = ImageFont.load_default(size=base.font)
         if base.column:
             faults = self.h.scenario().network_faulty
-            entries = legend_entries(self.h.n, faults)
+            entries = legend_entries(self.h.n, faults, self.h.safety != "none")
             self._legend = panel_image([(t, k, c) for t, k, c in entries], self._font)
             sparse = self.h.lambda2_every > 1  # (lambda_2 sampled every few ticks: the widest shows a held sample)
             widest = status_lines(1e4, _Widest(self.h.n, faults, sparse), self.h.n, (9999.999, 1e4))  # type: ignore[arg-type]

@@ -10,6 +10,7 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     world/links/other       LineStrips2D  links formed later (grey, thin)
     world/links/lost        LineStrips2D  links whose packet did not get through this tick (orange; faults)
     world/uavs/failed       Points2D   failed UAVs (grey; faults)
+    world/uavs/unresolved   Points2D   yellow halo: the safety layer found no command keeping every barrier
     world/estimates         Points2D   each UAV's estimate of the target
     world/estimates/ellipses  LineStrips2D  their 2-sigma ellipses
     plots/error/mean, plots/error/uav   Scalars  estimation error, m
@@ -46,7 +47,15 @@ import rerun.blueprint as rrb
 
 from ..sim.fields import TickBatch
 from ..sim.records import RunEnd, RunHeader
-from ..style import FAILED_UAV_RGBA, INITIAL_LINK_RGBA, LOST_LINK_RGBA, OTHER_LINK_RGBA, TARGET_RGBA, uav_colours
+from ..style import (
+    FAILED_UAV_RGBA,
+    INITIAL_LINK_RGBA,
+    LOST_LINK_RGBA,
+    OTHER_LINK_RGBA,
+    SAFETY_UNRESOLVED_RGBA,
+    TARGET_RGBA,
+    uav_colours,
+)
 from .ellipse import cov_ellipses
 
 __all__ = ["RerunSink", "ENTITIES", "TIMELINE"]
@@ -175,6 +184,12 @@ class RerunSink:
         log("world/links/other", rr.LineStrips2D.from_fields(colors=[_u8(OTHER_LINK_RGBA)], radii=[1.0]), static=True)
         log("world/links/lost", rr.LineStrips2D.from_fields(colors=[_u8(LOST_LINK_RGBA)], radii=[1.5]), static=True)
         log("world/uavs/failed", rr.Points2D.from_fields(colors=[_u8(FAILED_UAV_RGBA)], radii=[9.0]), static=True)
+        if header.safety != "none":  # (under the UAV's own dot: a yellow halo round it)
+            log(
+                "world/uavs/unresolved",
+                rr.Points2D.from_fields(colors=[_u8(SAFETY_UNRESOLVED_RGBA)], radii=[12.0], draw_order=29.0),
+                static=True,
+            )
         log("plots/distance/R", rr.SeriesLines(colors=[[120, 120, 120]], names=["R (comm range)"]), static=True)
         log("plots/distance/r", rr.SeriesLines(colors=[[200, 40, 40]], names=["r (safety)"]), static=True)
         log("plots/error/mean", rr.SeriesLines(colors=[[20, 20, 20]], names=["mean"], widths=[2.5]), static=True)
@@ -236,6 +251,9 @@ class RerunSink:
             groups.append(("lost", ~through))
             failed = ~b.alive
             P.setdefault("world/uavs/failed", []).append((b.q[failed], failed.sum(axis=1)))
+        if self.h.safety != "none":
+            stuck = b.safety_unresolved
+            P.setdefault("world/uavs/unresolved", []).append((b.q[stuck], stuck.sum(axis=1)))
         q32 = b.q.astype(np.float32)  # (the links' ends gathered as Rerun stores them)
         for name, sel in groups:
             kk = tick_of_link[sel]
