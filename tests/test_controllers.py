@@ -265,6 +265,31 @@ def test_the_filter_says_when_no_command_keeps_every_barrier(kind, free):
                 assert again.unresolved is not None and again.unresolved[0], (kind, a, w)
 
 
+def test_a_log_without_the_unresolved_field_says_not_known():
+    """A log written before safety_unresolved_count (simulated: the column dropped) of a run with a layer:
+    run_metrics says its fraction is not known (None), not 0; without a layer it is 0 (nothing to resolve).
+    Likewise the closest approach to a failed UAV: None, not a count of 0, without min_failed_distance."""
+    from mjtrack.analysis.metrics import run_metrics
+    from mjtrack.sim.fields import TickBatch
+    from mjtrack.sim.results import RunData
+
+    def older(run, *names):
+        cols = {f: getattr(run.ticks, f) for f in run.ticks.fields if f not in names}
+        return RunData(run.header, run.end, TickBatch(run.ticks.k, run.ticks.t, cols, run.ticks.link_offsets))
+
+    s = mjtrack.load_scenario(ROOT / "scenarios" / "grid16.toml").with_overrides({"run.duration_s": 8.0})
+    safe = mjtrack.run(s.with_overrides({"control.safety": "cbf"}), plant="kinematic", covariances=True)
+    assert run_metrics(safe)["safety_unresolved_fraction"] == pytest.approx(safe.safety_unresolved.mean())
+    assert (
+        run_metrics(older(safe, "safety_unresolved", "safety_unresolved_count"))["safety_unresolved_fraction"] is None
+    )
+    bare = mjtrack.run(s, plant="kinematic", covariances=True)
+    assert run_metrics(older(bare, "safety_unresolved", "safety_unresolved_count"))["safety_unresolved_fraction"] == 0
+    m = run_metrics(older(bare, "min_failed_distance"))
+    assert m["ticks_closer_than_r_to_failed"] is None and m["min_distance_to_failed_m"] is None
+    assert run_metrics(bare)["ticks_closer_than_r_to_failed"] == 0  # (known: no UAV failed)
+
+
 def test_rerun_rings_the_uavs_whose_safety_layer_gave_up(tmp_path):
     """world/uavs/unresolved in run.rrd holds, at each tick, the positions of the UAVs marked
     safety_unresolved there (read back with Rerun's own reader); a run without a layer logs no such entity."""
@@ -275,7 +300,8 @@ def test_rerun_rings_the_uavs_whose_safety_layer_gave_up(tmp_path):
     grid = ROOT / "scenarios" / "grid16.toml"
     args = ["run", str(grid), "--plant", "kinematic", "--duration", "30", "--no-mcap"]
     assert main([*args, "--set", "control.safety=cbf", "--out", str(tmp_path / "cbf")]) == 0
-    mem = mjtrack.run(mjtrack.load_scenario(grid).with_overrides({"control.safety": "cbf"}), "kinematic", duration_s=30.0)
+    cbf = mjtrack.load_scenario(grid).with_overrides({"control.safety": "cbf"})
+    mem = mjtrack.run(cbf, "kinematic", duration_s=30.0)
     got = _rrd_rows(tmp_path / "cbf" / "run.rrd", "/world/uavs/unresolved", "Points2D:positions")
     stuck = mem.safety_unresolved
     assert stuck.any()

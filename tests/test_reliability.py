@@ -1033,6 +1033,27 @@ def test_a_log_damaged_in_its_index_alone_reads_and_recovers_whole(tmp_path, cap
     back = mjtrack.load_run(tmp_path / "bad.recovered.mcap")
     assert back.end.completed  # (its own end record: the run was not killed)
     np.testing.assert_array_equal(back.mean_error, sound.mean_error)
+    # damage that the mcap reader itself trips over (it raised before the CRC was looked at, and the
+    # warning said "cut short?"): the first byte of the summary whose change makes it raise
+    from mcap.reader import SeekingReader
+
+    for at in range(start, len(data) - 8):
+        hit = bytearray(log.read_bytes())
+        hit[at] ^= 0xFF
+        worse = tmp_path / "worse.mcap"
+        worse.write_bytes(bytes(hit))
+        try:
+            with open(worse, "rb") as f:
+                SeekingReader(f).get_summary()
+        except Exception:
+            break
+    else:
+        pytest.fail("no summary byte makes the mcap reader raise")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = mjtrack.load_run(worse)
+    assert any("its index is damaged" in str(w.message) for w in caught), [str(w.message) for w in caught]
+    np.testing.assert_array_equal(got.mean_error, sound.mean_error)
 
 
 # -- numerical divergence ------------------------------------------------------------------------------------

@@ -100,16 +100,18 @@ def _reader(f: IO[bytes]) -> tuple[Any, str | None]:
     from mcap.reader import SeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
-    why = "no index (the run was cut short?): reading up to the last complete chunk"
     try:
         # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
         r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
-        if r.get_summary() is not None:
-            if not summary_damaged(f):
-                return r, None
-            why = "its index is damaged (the summary section's CRC does not match): reading its records in order"
-    except Exception:  # mcap raises assorted errors on a truncated footer
+        if r.get_summary() is not None and not summary_damaged(f):
+            return r, None
+    except Exception:  # mcap raises assorted errors on a truncated footer, and on a damaged summary
         pass
+    why = (
+        "its index is damaged (the summary section's CRC does not match): reading its records in order"
+        if summary_damaged(f)
+        else "no index (the run was cut short?): reading up to the last complete chunk"
+    )
     f.seek(0)
     return None, why
 
@@ -188,11 +190,13 @@ def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str
                     f"(mjtrack recover {path} rebuilds what is readable)"
                 ) from None
         else:  # no summary: walk the records from the start, up to the damage
-            from mcap.records import Attachment, Metadata
+            from mcap.records import Attachment, DataEnd, Metadata
             from mcap.stream_reader import StreamReader
 
             try:
                 for rec in StreamReader(f, skip_magic=False).records:
+                    if isinstance(rec, DataEnd):  # (the summary after it: not trusted here, see _reader)
+                        break
                     if isinstance(rec, Metadata):
                         meta[rec.name] = dict(rec.metadata)
                     elif isinstance(rec, Attachment):
@@ -423,7 +427,7 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
                 if topic_group(rec.topic):
-                    times[rec.id] = []
+                    times.setdefault(rec.id, [])  # (a channel may be recorded again: its count goes on)
             elif isinstance(rec, Message):
                 if rec.channel_id in times:
                     times[rec.channel_id].append(rec.log_time)

@@ -109,7 +109,10 @@ def run_metrics(run: RunData | str | os.PathLike[str]) -> dict[str, Any]:
             stacklevel=2,
         )
     filtered = int(run.safety_active_count.sum()) if "safety_active_count" in run.fields else 0  # (0.2)
-    unresolved = int(run.safety_unresolved_count.sum()) if "safety_unresolved_count" in run.fields else 0
+    # (a log written before it: not known, where a layer flew; without one, none)
+    unresolved: int | None = int(run.safety_unresolved_count.sum()) if "safety_unresolved_count" in run.fields else None
+    if unresolved is None and h.safety == "none":
+        unresolved = 0
     limited = None
     if {"speed", "a_cmd"} <= set(run.fields):
         alive = run.alive if "alive" in run.fields else None

@@ -284,10 +284,10 @@ def recover(
 ) -> None:
     """Rebuild an indexed run.mcap from what a killed run left on disk.
 
-    The ticks that reached the disk are kept; the rebuilt log says
-    completed = false. Stock MCAP readers need the index this writes. A
-    complete log with a damaged chunk keeps the ticks before it; one whose
-    index alone is damaged is rebuilt whole.
+    The ticks that reached the disk are kept; the rebuilt log of a killed
+    run says completed = false. Stock MCAP readers need the index this
+    writes. A complete log with a damaged chunk keeps the ticks before it;
+    one whose index alone is damaged is rebuilt whole, with its own end.
     """
     from ..analysis.logs import LogError, check_log_path, recover_log
 

@@ -57,7 +57,7 @@ from ..sim.loop import (
     stop_signals_held,
     warn_of_faults_beyond,
 )
-from ..sim.scenario import ALTERNATIVES, MAX_SEEDS, Scenario, ScenarioError, parse_scenario
+from ..sim.scenario import ALTERNATIVES, MAX_SEEDS, Scenario, ScenarioError, parse_scenario, within
 from ..sim.tomltext import toml_value
 
 __all__ = ["Sweep", "RunSpec", "run_seed", "parse_grid", "run_one", "run_sweep", "aggregate", "ENGINES", "KINDS"]
@@ -242,19 +242,14 @@ def _toml_value(v: Any) -> str:
     return shlex.quote(toml_value(v))
 
 
-def _above(table: str, key: str) -> bool:
-    """Whether dotted ``key`` is ``table`` or inside it."""
-    return key == table or key.startswith(table + ".")
-
-
 def _replaces(late: str, early: str) -> bool:
     """Whether setting dotted key ``late`` after ``early`` replaces what ``early`` set
     (the same key, a table above it: ``uavs.grid`` replaces ``uavs.grid.count``, or
     one of its alternatives: ``uavs.grid`` replaces ``uavs.positions_m``, see
     :data:`~mjtrack.sim.scenario.ALTERNATIVES`)."""
-    if _above(late, early):
+    if within(early, late):
         return True
-    return any(_above(a, late) and _above(b, early) for g in ALTERNATIVES for a in g for b in g if a != b)
+    return any(within(late, a) and within(early, b) for g in ALTERNATIVES for a in g for b in g if a != b)
 
 
 class Sweep:
@@ -335,7 +330,7 @@ class Sweep:
         # A value set first and then replaced by a later one (--set, then a variant's, then the grid's, or one
         # grid key's by another's table above it) would be recorded as if it ran: refused, naming both.
         for g1, g2 in itertools.permutations(keys, 2):  # (two alternatives: both set, refused as in a file)
-            if _above(g1, g2):
+            if within(g2, g1):
                 raise ScenarioError(
                     scenario.source, f"grid: {g2}",
                     f"the grid also sets {g1}, a table above it: one of the two would be recorded but not run",

@@ -290,11 +290,14 @@ ESTIMATOR_MESSAGE = "EstimatorState"
 FAULT_TEAM = ("uavs_alive", "min_failed_distance", "detections", "delivery_ratio", "message_age")
 
 
-def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> dict[str, np.ndarray]:
+def fault_columns(
+    recs: Sequence[StepRecord], n: int, per_link: bool = True, q: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """The fault fields of K records: the team's always (a perfect run: every
     UAV alive and measuring, every packet through at age 0), the per-UAV and
     per-link ones only in a run with faults (the per-link ones only with
-    ``per_link``: the summary needs the team's alone)."""
+    ``per_link``: the summary needs the team's alone). q: (K, N, 2) the
+    records' positions where the caller has them stacked already."""
     links = np.array([r.graph.a.size for r in recs])
     no_links = np.where(links > 0, 0.0, np.nan)
     faults = [r.faults for r in recs]
@@ -326,7 +329,7 @@ def fault_columns(recs: Sequence[StepRecord], n: int, per_link: bool = True) -> 
         "alive": alive,
         "detected": detected,
         "uavs_alive": alive.sum(axis=1),
-        "min_failed_distance": closest_to_failed(np.stack([r.truth.q for r in recs]), alive),
+        "min_failed_distance": closest_to_failed(np.stack([r.truth.q for r in recs]) if q is None else q, alive),
         "detections": detected.sum(axis=1),
         "delivery_ratio": ratio,
         "message_age": age,
@@ -480,7 +483,7 @@ class TickBatch:
             "saturated_count": saturated.sum(axis=1),
             "safety_active_count": safety_active.sum(axis=1),
             "safety_unresolved_count": unresolved.sum(axis=1),
-            **fault_columns(recs, saturated.shape[1]),
+            **fault_columns(recs, saturated.shape[1], q=q),
             "link_i": i,
             "link_j": j,
             "link_dist": np.concatenate([x.dist for x in g]),

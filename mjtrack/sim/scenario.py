@@ -967,10 +967,15 @@ ALTERNATIVES: tuple[tuple[str, ...], ...] = (
 )
 
 
+def within(key: str, table: str) -> bool:
+    """Whether dotted ``key`` is ``table`` or a key inside it (``uavs.grid.count`` is within ``uavs.grid``)."""
+    return key == table or key.startswith(table + ".")
+
+
 def _drop_alternatives(raw: dict, keys: list[str]) -> None:
     """Remove from ``raw`` the alternatives (:data:`ALTERNATIVES`) of the one that ``keys`` set."""
     for group in ALTERNATIVES:
-        named = {alt for alt in group for key in keys if key == alt or key.startswith(alt + ".")}
+        named = {alt for alt in group for key in keys if within(key, alt)}
         if len(named) != 1:
             continue
         for alt in group:

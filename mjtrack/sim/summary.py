@@ -241,16 +241,32 @@ def summarize_guarantees(
     return out
 
 
+#: The summary's keys of the closest approach to a failed UAV (None where not known).
+_FAILED_KEYS = (
+    "min_distance_to_failed_m",
+    "min_distance_to_failed_time_s",
+    "first_closer_than_r_to_failed_time_s",
+    "ticks_closer_than_r_to_failed",
+)
+
+
 def summarize_faults(n: int, team: Any, t: np.ndarray | None = None, r: float = math.nan) -> dict[str, Any]:
     """The network's and the faults' summary keys from the per-tick team
     fields (``uavs_alive``, ``min_failed_distance``, ``detections``,
     ``delivery_ratio``, ``message_age``; a log older than them gives the
     paper's perfect values): t (K,) s the ticks' times and r the safety
     distance, m, for how close the live UAVs came to a failed one (None where
-    no UAV failed)."""
+    no UAV failed, or in a log older than ``min_failed_distance``)."""
+    unknown = dict.fromkeys(_FAILED_KEYS)
     alive = getattr(team, "uavs_alive", None)
     if alive is None or not len(alive):
-        return {"message_delivery_ratio": 1.0, "mean_message_age_ticks": 0.0, "uavs_failed": 0, "detection_ratio": 1.0}
+        return {
+            "message_delivery_ratio": 1.0,
+            "mean_message_age_ticks": 0.0,
+            "uavs_failed": 0,
+            "detection_ratio": 1.0,
+            **unknown,
+        }
     ratio, age = np.asarray(team.delivery_ratio, float), np.asarray(team.message_age, float)
     # the packets delivered over those sent: each tick's ratio weighted by its 2 L_k packets (a plain mean of
     # the ratios gave the ticks after a UAV failure, with fewer links, as much weight as the others)
@@ -266,6 +282,7 @@ def summarize_faults(n: int, team: Any, t: np.ndarray | None = None, r: float = 
         "uavs_failed": int(n - alive[-1]),
         "detection_ratio": float(np.sum(team.detections) / live) if live else float("nan"),
     }
+    out |= unknown
     near = getattr(team, "min_failed_distance", None)  # (a log written before it: not known)
     if near is not None and t is not None:
         # a failed UAV flies on outside G(q): the team's closest pair does not see it, this does
@@ -298,7 +315,7 @@ def summarize(
     scenario: Scenario | None = None,
     safety_active_count: int = 0,
     speed_limited_count: int | None = None,
-    safety_unresolved_count: int = 0,
+    safety_unresolved_count: int | None = 0,
 ) -> dict[str, Any]:
     """The ``summary.json`` dict of a run from its per-tick team series (and
     the shadow estimators' per-tick team means, by method: objects with
@@ -356,7 +373,7 @@ def summarize(
         "saturated_fraction": saturated_count / live_ticks,  # of the live UAV-ticks
         "safety_active_fraction": safety_active_count / live_ticks,  # UAV-ticks the safety layer changed
         # ... and those where it found no command keeping every barrier (it flew the least bad: no guarantee)
-        "safety_unresolved_fraction": safety_unresolved_count / live_ticks,
+        "safety_unresolved_fraction": None if safety_unresolved_count is None else safety_unresolved_count / live_ticks,
         **summarize_faults(header.n, team, t, header.r),
     }
     for method, s in (shadows or {}).items():
@@ -457,7 +474,7 @@ class SummaryMetrics:
             for m in self._shadows
         }
         self._keep(
-            np.array([r.t for r in b]), team, fault_columns(b, self.header.n, per_link=False),
+            np.array([r.t for r in b]), team, fault_columns(b, self.header.n, per_link=False, q=q),
             np.stack([r.truth.speed for r in b]), np.stack([r.command.a for r in b]),
             energy_series(q, np.stack([r.truth.p for r in b]), graphs, self._initial, prm, alive),
             feedback_error_max(x_hat, target, prm.c1, prm.c2, alive),  # b' over the live UAVs
