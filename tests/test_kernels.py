@@ -296,14 +296,44 @@ def test_compiled_kcf_predict_equals_numpy(rng, n, monkeypatch):
     np.testing.assert_array_equal(out[1], out[1].transpose(0, 2, 1))  # exactly symmetric
 
 
-def test_nees_kernel_equals_the_linear_solve(rng):
+def test_the_estimate_errors_kernel_equals_numpy(rng):
+    """kernels.estimate_errors against numpy: the nested-hypot errors to round-off, the NEES against a
+    linear solve (some covariances nearly singular); NaN where M is not positive definite, not a number
+    that looks right; a diverged filter's 1e170 m errors stay finite."""
     L = rng.normal(size=(7, 40, 4, 4))
     M = L @ L.transpose(0, 1, 3, 2) + 0.1 * np.eye(4)  # some nearly singular
-    eta = rng.normal(0, 10, (7, 40, 4))
+    target = rng.normal(0, 100, (7, 4))
+    x_hat = target[:, None, :] + rng.normal(0, 10, (7, 40, 4))
+    eta = x_hat - target[:, None, :]
+    err, state, nees = kernels.estimate_errors(x_hat, M, target)
+    np.testing.assert_allclose(err, np.hypot(eta[..., 0], eta[..., 1]), rtol=1e-15)
+    np.testing.assert_allclose(state, np.linalg.norm(eta, axis=2), rtol=1e-14)
     ref = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
-    np.testing.assert_allclose(kernels.nees(eta, M), ref, rtol=1e-9)
-    M[2, 3] = -np.eye(4)  # not positive definite: NaN, not a number that looks right
-    assert np.isnan(kernels.nees(eta, M)[2, 3]) and np.isfinite(np.delete(kernels.nees(eta, M)[2], 3)).all()
+    np.testing.assert_allclose(nees, ref, rtol=1e-9)
+    M[2, 3] = -np.eye(4)  # not positive definite
+    nees = kernels.estimate_errors(x_hat, M, target)[2]
+    assert np.isnan(nees[2, 3]) and np.isfinite(np.delete(nees[2], 3)).all()
+    x_hat[0, 0] = 1e170
+    assert np.isfinite(kernels.estimate_errors(x_hat, M, target)[1][0, 0])
+
+
+def test_feedback_error_max_kernel_equals_numpy(rng, monkeypatch):
+    """The compiled b' (large teams) against the numpy path: every UAV, some failed, a tick with none
+    alive (NaN), a NaN estimate (NaN, as max gives)."""
+    from mjtrack.core import guarantees
+
+    n = DENSE_MAX_N + 7
+    x_hat, target = rng.normal(0, 50, (6, n, 4)), rng.normal(0, 50, (6, 4))
+    alive = rng.random((6, n)) > 0.3
+    alive[4] = False
+    x_hat[5, 3, 2] = np.nan
+    for live in (None, alive):
+        got = guarantees.feedback_error_max(x_hat, target, 0.3, 0.7, live)
+        monkeypatch.setattr(guarantees, "DENSE_MAX_N", 10**9)  # the numpy path
+        ref = guarantees.feedback_error_max(x_hat, target, 0.3, 0.7, live)
+        monkeypatch.undo()
+        np.testing.assert_allclose(got, ref, rtol=1e-15)
+        assert np.isnan(got[5]) and (live is None or np.isnan(got[4]))
 
 
 def test_team_metrics_of_a_large_team_equal_the_numpy_path(rng, monkeypatch):

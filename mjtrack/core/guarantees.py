@@ -40,7 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .control import sigma_of_distance, varphi_a, varphi_c
-from .network import Graph, LinkSet
+from .network import DENSE_MAX_N, Graph, LinkSet
 
 __all__ = [
     "PotentialParams",
@@ -158,7 +158,11 @@ def feedback_error_max(
     """b' of each tick: the largest :func:`feedback_error` over the UAVs alive
     (alive (K, N) bool, None: all), m/s^2; x_hat (K, N, 4), target (K, 4) ->
     (K,). NaN on a tick with no UAV alive (as the energy is there: it was 0, a
-    bound that held vacuously)."""
+    bound that held vacuously). Large teams go through one compiled pass."""
+    if x_hat.shape[-2] > DENSE_MAX_N:  # (numba: loaded by large teams only)
+        from . import kernels
+
+        return kernels.feedback_error_max(x_hat, target, c1, c2, alive)
     fe = feedback_error(x_hat, target, c1, c2)
     if alive is None:
         out: np.ndarray = fe.max(axis=1)

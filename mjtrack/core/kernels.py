@@ -54,7 +54,8 @@ __all__ = [
     "link_outcomes",
     "kcf_local_update",
     "kcf_time_update",
-    "nees",
+    "estimate_errors",
+    "feedback_error_max",
     "lookahead_filter",
     "barrier_filter",
     "link_exchange",
@@ -713,47 +714,101 @@ def kcf_time_update(x_hat: np.ndarray, M: np.ndarray, A: np.ndarray, BQBt: np.nd
     return out
 
 
-@_jit
-def _nees(M: np.ndarray, eta: np.ndarray) -> np.ndarray:
-    n, d = eta.shape
-    out, L, y = np.empty(n), np.empty((d, d)), np.empty(d)
-    for p in range(n):
-        for r in range(d):  # Cholesky M_p = L L^T (NaN where M_p is not positive definite)
-            for c in range(r + 1):
-                s = M[p, r, c]
-                for k in range(c):
-                    s -= L[r, k] * L[c, k]
-                if r == c:
-                    L[r, r] = math.sqrt(s) if s > 0.0 else math.nan
-                else:
-                    L[r, c] = s / L[c, c]
-        acc = 0.0
-        for r in range(d):  # eta^T M^-1 eta = ||L^-1 eta||^2, by forward substitution
-            s = eta[p, r]
-            for k in range(r):
-                s -= L[r, k] * y[k]
-            y[r] = s / L[r, r]
-            acc += y[r] * y[r]
-        out[p] = acc
-    return out
-
-
-def nees(eta: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """Normalised estimation error squared eta^T M^-1 eta of every estimate:
-    eta (..., d) errors, M (..., d, d) their covariances (symmetric positive
-    definite; NaN where one is not). Returns (...). One Cholesky factor and
-    one forward substitution per estimate (np.linalg.solve's LU per 4 x 4
-    system costs 12x more at N = 1024)."""
-    d = eta.shape[-1]
-    out: np.ndarray = _nees(
-        np.ascontiguousarray(M, dtype=float).reshape(-1, d, d), np.ascontiguousarray(eta, dtype=float).reshape(-1, d)
-    )
-    return out.reshape(eta.shape[:-1])
-
-
 def _jit_inline(f: F) -> F:
     """A helper of a kernel, compiled into its callers (a call costs more than its work)."""
     return cast(F, numba.njit(cache=True, nogil=True, inline="always")(f))
+
+
+@_jit_inline
+def _nees4(M: np.ndarray, e0: float, e1: float, e2: float, e3: float) -> float:
+    """eta^T M^-1 eta of one estimate, M (4, 4): the Cholesky factor M = L L^T written
+    out (NaN where M is not positive definite), then ||L^-1 eta||^2 by forward
+    substitution (np.linalg.solve's LU per 4 x 4 system cost 12x more at N = 1024)."""
+    nan = math.nan
+    s = M[0, 0]
+    l00 = math.sqrt(s) if s > 0.0 else nan
+    l10, l20, l30 = M[1, 0] / l00, M[2, 0] / l00, M[3, 0] / l00
+    s = M[1, 1] - l10 * l10
+    l11 = math.sqrt(s) if s > 0.0 else nan
+    l21, l31 = (M[2, 1] - l20 * l10) / l11, (M[3, 1] - l30 * l10) / l11
+    s = M[2, 2] - l20 * l20 - l21 * l21
+    l22 = math.sqrt(s) if s > 0.0 else nan
+    l32 = (M[3, 2] - l30 * l20 - l31 * l21) / l22
+    s = M[3, 3] - l30 * l30 - l31 * l31 - l32 * l32
+    l33 = math.sqrt(s) if s > 0.0 else nan
+    y0 = e0 / l00
+    y1 = (e1 - l10 * y0) / l11
+    y2 = (e2 - l20 * y0 - l21 * y1) / l22
+    y3 = (e3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    out: float = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
+    return out
+
+
+@_jit
+def _estimate_errors(x_hat: np.ndarray, M: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    K, n = x_hat.shape[0], x_hat.shape[1]
+    err, state, nees_ = np.empty((K, n)), np.empty((K, n)), np.empty((K, n))
+    for k in range(K):
+        for p in range(n):
+            e0, e1 = x_hat[k, p, 0] - target[k, 0], x_hat[k, p, 1] - target[k, 1]
+            e2, e3 = x_hat[k, p, 2] - target[k, 2], x_hat[k, p, 3] - target[k, 3]
+            # the numpy path's nested hypot to round-off, as square roots (hypot's scaling cost 3x more)
+            # where the squares cannot overflow (a diverged filter's 1e170 m errors stay finite)
+            ep, ev = e0 * e0 + e1 * e1, e2 * e2 + e3 * e3
+            if ep + ev < 1e300:
+                err[k, p], state[k, p] = math.sqrt(ep), math.sqrt(ep + ev)
+            else:
+                err[k, p] = math.hypot(e0, e1)
+                state[k, p] = math.hypot(err[k, p], math.hypot(e2, e3))
+            nees_[k, p] = _nees4(M[k, p], e0, e1, e2, e3)
+    return err, state, nees_
+
+
+def estimate_errors(x_hat: np.ndarray, M: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The per-estimate errors of :func:`mjtrack.core.metrics.estimate_series`
+    in one pass: x_hat (K, N, 4) estimates, M (K, N, 4, 4) their covariances,
+    target (K, 4) the true states. Returns (K, N) each: the position error
+    ||q_hat - q_x|| (m), the full-state error (m, m/s) and the NEES (NaN where
+    M is not positive definite), the numpy path's numbers."""
+    f8 = np.ascontiguousarray
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] = _estimate_errors(
+        f8(x_hat, dtype=float), f8(M, dtype=float), f8(target, dtype=float)
+    )
+    return out
+
+
+@_jit
+def _feedback_error_max(x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float, alive: np.ndarray) -> np.ndarray:
+    K, n = x_hat.shape[0], x_hat.shape[1]
+    every = alive.size == 0
+    out = np.empty(K)
+    for k in range(K):
+        m, seen, nan = -math.inf, False, False
+        for p in range(n):
+            if every or alive[k, p]:
+                dx = c1 * (target[k, 0] - x_hat[k, p, 0]) + c2 * (target[k, 2] - x_hat[k, p, 2])
+                dy = c1 * (target[k, 1] - x_hat[k, p, 1]) + c2 * (target[k, 3] - x_hat[k, p, 3])
+                v2 = dx * dx + dy * dy  # (hypot's scaling only where the square could overflow)
+                v = math.sqrt(v2) if v2 < 1e300 else math.hypot(dx, dy)
+                seen = True
+                if v != v:
+                    nan = True
+                elif v > m:
+                    m = v
+        out[k] = math.nan if nan or not seen else m
+    return out
+
+
+def feedback_error_max(
+    x_hat: np.ndarray, target: np.ndarray, c1: float, c2: float, alive: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`mjtrack.core.guarantees.feedback_error_max` in one pass: x_hat (K, N, 4),
+    target (K, 4), alive (K, N) bool or None (all) -> (K,), the numpy path's numbers
+    (NaN at a tick with no UAV alive, or where one's error is NaN, as max gives)."""
+    f8 = np.ascontiguousarray
+    live = np.empty((0, 0), np.bool_) if alive is None else f8(alive, dtype=np.bool_)
+    out: np.ndarray = _feedback_error_max(f8(x_hat, dtype=float), f8(target, dtype=float), c1, c2, live)
+    return out
 
 
 @_jit_inline

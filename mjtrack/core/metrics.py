@@ -72,15 +72,15 @@ class EstimateSeries(NamedTuple):
 def estimate_series(x_hat: FloatArray, M: FloatArray, target: FloatArray) -> EstimateSeries:
     """:class:`EstimateSeries` of estimates x_hat (K, N, 4) with covariances
     M (K, N, 4, 4) of the true target states target (K, 4)."""
-    eta = x_hat - target[:, None, :]  # (K, N, 4)
-    err = np.hypot(eta[..., 0], eta[..., 1])
-    # (nested hypot, not the root of a sum of squares: a diverged filter's 1e170 m errors stay finite)
-    state = np.hypot(err, np.hypot(eta[..., 2], eta[..., 3]))
-    if x_hat.shape[1] > DENSE_MAX_N:  # a large team: one compiled Cholesky pass (numba: loaded by large teams only)
+    if x_hat.shape[1] > DENSE_MAX_N:  # a large team: one compiled pass (numba: loaded by large teams only)
         from . import kernels
 
-        nees = kernels.nees(eta, M)
+        err, state, nees = kernels.estimate_errors(x_hat, M, target)
     else:
+        eta = x_hat - target[:, None, :]  # (K, N, 4)
+        err = np.hypot(eta[..., 0], eta[..., 1])
+        # (nested hypot, not the root of a sum of squares: a diverged filter's 1e170 m errors stay finite)
+        state = np.hypot(err, np.hypot(eta[..., 2], eta[..., 3]))
         nees = np.einsum("kni,kni->kn", eta, np.linalg.solve(M, eta[..., None])[..., 0])
     with np.errstate(over="ignore"):  # (a diverged filter's NEES reaches the float range: its mean is inf, no warning)
         return EstimateSeries(err, err.mean(axis=1), state, state.mean(axis=1), nees, nees.mean(axis=1))
