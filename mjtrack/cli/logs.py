@@ -269,7 +269,9 @@ def recover(
     log: Annotated[
         Path,
         typer.Argument(
-            help="A run.mcap.partial left by a run that was killed.", show_default=False, metavar="RUN.mcap.partial"
+            help="A run.mcap.partial left by a run that was killed, or a damaged run.mcap.",
+            show_default=False,
+            metavar="RUN.mcap.partial",
         ),
     ],
     out: Annotated[
@@ -277,7 +279,7 @@ def recover(
         typer.Option(
             parser=out_path,
             metavar="FILE",
-            help="The rebuilt log (default: the same name without .partial).",
+            help="The rebuilt log (default: the same name without .partial; for a damaged X.mcap, X.recovered.mcap).",
             show_default=False,
         ),
     ] = None,
