@@ -372,6 +372,29 @@ def test_bad_arguments_to_run_and_run_metrics_say_what_they_need(tmp_path):
         mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=1.0, consumers=Recorders(tmp_path))
     with pytest.raises(TypeError, match="run_metrics needs a RunData .* or a log's path, got 3"):
         mjtrack.run_metrics(3)
+    # a bad seed or duration is the argument's, not the scenario file's (it read "grid16.toml: run.seed: ...")
+    from mjtrack.sim.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"paper_example1.toml with seed=30.0: run.seed: Input should be a valid"):
+        mjtrack.run(EXAMPLES[0], "kinematic", 30.0)
+    with pytest.raises(ScenarioError, match=r"with duration_s=-1.0: run.duration_s: Input should be greater than 0"):
+        mjtrack.run(EXAMPLES[0], "kinematic", duration_s=-1.0)
+
+
+def test_a_bad_duration_or_seed_option_names_the_option(capsys):
+    from mjtrack.cli import main
+
+    for args, said in (
+        (
+            ["--duration", "-1"],
+            "error: --duration: Input should be greater than 0, got -1.0 (it sets run.duration_s of",
+        ),
+        (["--duration", "0.05"], "error: --duration: must be a positive integer multiple of timing.sensor_period_s"),
+        (["--seed", "-1"], "error: --seed: Input should be greater than or equal to 0, got -1 (it sets run.seed of"),
+    ):
+        assert main(["run", str(EXAMPLES[0]), "--plant", "kinematic", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(said) and err.count("\n") == 1, err
 
 
 def test_a_lone_uav_has_no_closest_pair():

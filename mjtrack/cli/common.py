@@ -9,7 +9,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
-from ..sim.scenario import Scenario, load_scenario
+from ..sim.scenario import Scenario, ScenarioError, load_scenario
 
 app = typer.Typer(
     name="mjtrack",
@@ -107,13 +107,18 @@ def video_path(value: str | Path) -> Path:
 def load(
     scenario: Path, overrides: list[str] | None, duration: float | None = None, seed: int | None = None
 ) -> Scenario:
-    """The scenario file with ``--set`` overrides, ``--duration`` and ``--seed`` applied (validated)."""
+    """The scenario file with ``--set`` overrides, ``--duration`` and ``--seed`` applied (validated;
+    a bad ``--duration`` or ``--seed`` is said to be the option's, not the file's)."""
     extra = list(overrides or [])
-    if duration is not None:
-        extra.append(f"run.duration_s={duration!r}")
-    if seed is not None:
-        extra.append(f"run.seed={seed}")
-    return load_scenario(scenario, extra or None)
+    options = {"run.duration_s": ("--duration", duration), "run.seed": ("--seed", seed)}
+    extra += [f"{key}={value!r}" for key, (_, value) in options.items() if value is not None]
+    try:
+        return load_scenario(scenario, extra or None)
+    except ScenarioError as e:
+        option, value = options.get(e.key, ("", None))
+        if value is None:
+            raise
+        raise ScenarioError(option, "", f"{e.reason} (it sets {e.key} of {scenario})") from None
 
 
 def prepare_out(out: Path, option: str = "--out") -> Path:

@@ -53,7 +53,7 @@ from .batching import BatchFeed, TickConsumer
 from .plants import Plant, PlantState, make_plant
 from .provenance import versions
 from .records import Consumer, FaultTick, RunEnd, RunHeader, StepRecord
-from .scenario import Scenario, is_whole_ticks, warn_of_idle_controls
+from .scenario import Scenario, ScenarioError, is_whole_ticks, warn_of_idle_controls
 from .summary import SummaryMetrics
 
 __all__ = [
@@ -167,7 +167,13 @@ class Simulation:
             seed = int(seed)
         given = {"run.seed": seed, "run.duration_s": duration_s}
         if any(v is not None for v in given.values()):
-            scenario = scenario.with_overrides({k: v for k, v in given.items() if v is not None})
+            try:
+                scenario = scenario.with_overrides({k: v for k, v in given.items() if v is not None})
+            except ScenarioError as e:  # (the argument's value, not the file's: said so)
+                if e.key not in given:
+                    raise
+                arg = e.key.removeprefix("run.")
+                raise ScenarioError(f"{e.source} with {arg}={given[e.key]!r}", e.key, e.reason) from None
         self.seed = scenario.run.seed
         self.scenario = scenario
         T = scenario.timing.sensor_period_s
