@@ -100,16 +100,19 @@ def _reader(f: IO[bytes]) -> tuple[Any, str | None]:
     from mcap.reader import SeekingReader
     from mcap_protobuf.decoder import DecoderFactory
 
-    try:
-        # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
-        r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
-        if r.get_summary() is not None and not summary_damaged(f):
-            return r, None
-    except Exception:  # mcap raises assorted errors on a truncated footer, and on a damaged summary
-        pass
+    damaged = summary_damaged(f)  # (first: a damaged summary can make the reader raise, or mislead it)
+    f.seek(0)
+    if not damaged:
+        try:
+            # validate_crcs: a chunk whose bytes changed on the disk is an error, not wrong numbers
+            r = SeekingReader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+            if r.get_summary() is not None:
+                return r, None
+        except Exception:  # mcap raises assorted errors on a truncated footer
+            pass
     why = (
         "its index is damaged (the summary section's CRC does not match): reading its records in order"
-        if summary_damaged(f)
+        if damaged
         else "no index (the run was cut short?): reading up to the last complete chunk"
     )
     f.seek(0)

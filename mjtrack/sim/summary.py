@@ -286,13 +286,13 @@ def summarize_faults(n: int, team: Any, t: np.ndarray | None = None, r: float = 
     near = getattr(team, "min_failed_distance", None)  # (a log written before it: not known)
     if near is not None and t is not None:
         # a failed UAV flies on outside G(q): the team's closest pair does not see it, this does
-        near = np.asarray(near, float)
+        near, t = np.asarray(near, float), np.asarray(t, float)
         seen = np.isfinite(near)
         k = int(np.nanargmin(near)) if seen.any() else -1
         out |= {
             "min_distance_to_failed_m": float(near[k]) if seen.any() else None,
-            "min_distance_to_failed_time_s": float(np.asarray(t, float)[k]) if seen.any() else None,
-            "first_closer_than_r_to_failed_time_s": _first(np.asarray(t, float), seen & (near <= r)),
+            "min_distance_to_failed_time_s": float(t[k]) if seen.any() else None,
+            "first_closer_than_r_to_failed_time_s": _first(t, seen & (near <= r)),
             "ticks_closer_than_r_to_failed": int(np.sum(near[seen] <= r)),
         }
     return out
