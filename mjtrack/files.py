@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "as_path",
     "partial_path",
     "atomic_output",
     "atomic_outputs",
@@ -38,6 +39,14 @@ RECOVERED_BY = "mjtrack recover"
 
 #: The signals a run stops on between ticks (see :func:`mjtrack.sim.loop.deferred_stop_signals`).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def as_path(path: object, what: str) -> Path:
+    """``path`` (a str or os.PathLike) as a Path; anything else is a one-line
+    TypeError naming ``what`` (the API's argument), not pathlib's own."""
+    if isinstance(path, str | os.PathLike):
+        return Path(path)
+    raise TypeError(f"{what}: a file's path (a str or os.PathLike), got {type(path).__name__}")
 
 
 def partial_path(path: str | Path) -> Path:

@@ -1,5 +1,6 @@
 """Colours shared by every view of a run: the MuJoCo scene, the MCAP 3D
-scene, Rerun, the video, the live viewer and the figures (RGBA in [0, 1]).
+scene, Rerun, the video, the live viewer and the figures (RGBA in [0, 1]);
+and how every figure is saved (:func:`save_figure`).
 
 UAV i has ``uav_colours(N)[i]`` everywhere: saturated hues spread over the
 colour circle except the band around the target's red. Links are
@@ -10,6 +11,7 @@ links formed later), so no link is ever mistaken for a UAV, whatever N.
 from __future__ import annotations
 
 import colorsys
+from pathlib import Path
 
 import numpy as np
 
@@ -66,3 +68,31 @@ def literal_text(fig) -> None:
                 parser.parse(s)
             except ValueError:
                 t.set_parse_math(False)
+
+
+def save_figure(fig, path: Path, about: str, dpi: int = 120, close: bool = True) -> Path:
+    """Save the matplotlib figure ``fig`` to ``path`` (its suffix, ``.png`` or
+    ``.svg``, is the format), atomically (see :mod:`mjtrack.files`), and close it
+    (unless ``close`` is False: the same figure saved again in another format).
+
+    ``about`` (what produced it: the scenario, its SHA-256, the seed, the
+    versions) goes into the file's own metadata (PNG text chunks, SVG's
+    description), so a figure copied on its own still says what it shows. An
+    SVG has no date and fixed element ids: the same run gives the same bytes."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from . import __version__
+    from .files import atomic_output
+
+    literal_text(fig)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    software = f"mjtrack {__version__} (matplotlib {matplotlib.__version__})"
+    meta: dict[str, str | None] = {"Description": about, "Software": software}  # (PNG text chunks)
+    if fmt == "svg":  # (its Dublin Core fields; no date: the same run, the same bytes)
+        meta = {"Description": about, "Creator": software, "Date": None}
+    with atomic_output(path) as tmp, matplotlib.rc_context({"svg.hashsalt": "mjtrack"}):
+        fig.savefig(tmp, dpi=dpi, format=fmt, metadata=meta)
+    if close:
+        plt.close(fig)
+    return path

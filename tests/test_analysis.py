@@ -305,6 +305,17 @@ def test_analyze_cli_figures_and_report(real, tmp_path, capsys):
         assert "time (s)" in svg or "x (m)" in svg, f
     page = (out / "report.html").read_text()
     assert "paper_example2" in page and "PASS" in page and "trajectories.png" in page and "numpy" in page
+    # every figure says what produced it in its own metadata, and the same log gives the same bytes
+    header = load_run(real["mujoco"] / "run.mcap").header
+    assert header.scenario().sha256() in header.about() and "seed 1, mujoco plant" in header.about()
+    assert Image.open(out / "error.png").text["Description"] == header.about()
+    svg = (out / "error.svg").read_text()
+    assert f"<dc:description>{header.about()}</dc:description>" in svg and "<dc:date>" not in svg
+    again = tmp_path / "again"
+    assert main(["analyze", str(real["mujoco"] / "run.mcap"), "--out", str(again)]) == 0
+    for f in ("error.png", "error.svg", "trajectories.svg"):
+        assert (out / f).read_bytes() == (again / f).read_bytes(), f
+    assert m["analysis_versions"]["mjtrack"] == mjtrack.__version__  # (version_* are the log's)
 
 
 @pytest.mark.slow
@@ -320,6 +331,33 @@ def test_analyze_two_plants_side_by_side(real, tmp_path):
     # claims (claim, a column per run), metrics (metric, a column per run, how to read it) and
     # Proposition 3's conditions (condition, a column per run)
     assert (out / "report.html").read_text().count("<th>") == (1 + 2) + (1 + 2 + 1) + (1 + 2)
+
+
+def test_analyze_into_an_earlier_analysis_leaves_no_mixed_set(real, tmp_path, capsys, monkeypatch):
+    """An analysis clears an earlier one's outputs first: two logs after one
+    leave no single run's figures at the top, one after two no run0/ or
+    comparison, and one stopped halfway no earlier metrics.json or report
+    beside its new figures (it left another run's report looking whole)."""
+    from mjtrack.analysis import figures
+
+    out = tmp_path / "an"
+    mj, kin = str(real["mujoco"] / "run.mcap"), str(real["kinematic"] / "run.mcap")
+    assert main(["analyze", mj, "--out", str(out)]) == 0
+    (out / "notes.txt").write_text("mine")  # (not an analysis's: it stays)
+    assert main(["analyze", mj, kin, "--out", str(out)]) == 0
+    assert "removed an earlier analysis's" in capsys.readouterr().err
+    assert not (out / "trajectories.png").exists() and (out / "run1" / "trajectories.png").is_file()
+    assert main(["analyze", kin, "--out", str(out)]) == 0
+    assert not (out / "run0").exists() and not (out / "comparison_error.png").exists()
+    assert json.loads((out / "metrics.json").read_text())["plant"] == "kinematic"
+
+    def stopped(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "run_figures", stopped)
+    assert main(["analyze", mj, "--out", str(out)]) != 0
+    assert not (out / "metrics.json").exists() and not (out / "report.html").exists()
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 def test_export_tables(real, tmp_path):
@@ -455,6 +493,15 @@ def test_truncated_and_corrupt_logs(real, tmp_path, capsys):
         assert main(["analyze", str(head), "--out", str(tmp_path / f"e{n}")]) == 2
         err = capsys.readouterr().err
         assert f"head{n}.mcap: cut short or damaged at its start ({n} bytes), before the run's header" in err, err
+    from mcap.reader import make_reader
+
+    with open(real["mujoco"] / "run.mcap", "rb") as f:  # cut inside its first chunk: the header, but no tick
+        first = min(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    early = tmp_path / "early.mcap"
+    early.write_bytes(data[: first + 100])
+    assert main(["render", str(early), "--out", str(tmp_path / "early.mp4"), "--no-progress"]) == 2
+    err = capsys.readouterr().err  # (one line, the reason in it: it was two warnings and the error)
+    assert err.startswith(f"error: {early}: no complete tick in the log: nothing to render (") and err.count("\n") == 1
 
 
 @pytest.mark.parametrize(

@@ -1,5 +1,6 @@
 """The closed loop: determinism, the paper's claims on both plants, the CLI outputs."""
 
+import hashlib
 import json
 import math
 import os
@@ -125,6 +126,10 @@ def test_cli_run_writes_summary_with_required_keys(tmp_path, capsys):
         assert key in summary, key
     assert summary["seed"] == 4 and summary["plant"] == "kinematic" and summary["sim_time_s"] == 15.0
     ran = load_scenario(out / "scenario.toml")
+    # what ran, by its digest (the canonical TOML's: `mjtrack scenario FILE | sha256sum`), and what ran it
+    assert summary["scenario_sha256"] == ran.sha256() == hashlib.sha256(ran.to_toml().encode()).hexdigest()
+    assert summary["scenario_sha256"] != load_scenario(EXAMPLES[0]).sha256()  # (the --set and --seed changed it)
+    assert {"version_numba", "version_llvmlite", "version_platform", "version_cpu"} <= set(summary)
     assert ran.estimation.consensus_gain == 0.3 and ran.run.seed == 4
     assert not list(out.glob("*.partial"))
     assert "min pair distance" in capsys.readouterr().out
@@ -372,6 +377,9 @@ def test_bad_arguments_to_run_and_run_metrics_say_what_they_need(tmp_path):
         mjtrack.run(EXAMPLES[0], plant="kinematic", duration_s=1.0, consumers=Recorders(tmp_path))
     with pytest.raises(TypeError, match="run_metrics needs a RunData .* or a log's path, got 3"):
         mjtrack.run_metrics(3)
+    for load in (mjtrack.load_scenario, mjtrack.load_run):  # (pathlib's own said "expected str, bytes or ...")
+        with pytest.raises(TypeError, match=rf"{load.__name__}: a file's path \(a str or os.PathLike\), got int"):
+            load(3)
     # a bad seed or duration is the argument's, not the scenario file's (it read "grid16.toml: run.seed: ...")
     from mjtrack.sim.scenario import ScenarioError
 

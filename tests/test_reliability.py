@@ -284,6 +284,31 @@ def test_bad_output_directories(tmp_path, capsys):
         assert why in err and "--allow-large" not in err, err
 
 
+@pytest.mark.parametrize(
+    "command", ["run", "scenario", "sweep", "fidelity", "analyze", "render", "export", "recover", "view"]
+)
+def test_an_empty_file_argument_is_said_so(tmp_path, capsys, command):
+    """An empty path named as the scenario or the log: "an empty path" (a Path makes it '.', and the
+    scenario's loader said ".: is a directory, not a scenario file")."""
+    rc, _, err = run_cli([command, "", *(["--out", tmp_path / "o"] if command in ("sweep", "analyze") else [])], capsys)
+    assert_one_line_error(rc, err)
+    assert "an empty path; name a file" in err, err
+    with pytest.raises(mjtrack.ScenarioError, match="an empty path: give a scenario file"):
+        mjtrack.load_scenario("")
+
+
+def test_a_check_across_keys_says_which_set_it_met(capsys):
+    """A --set that breaks a check named for another key says so (it named only timing.sensor_period_s,
+    which the file may not even set); an error in the key set itself is as it was."""
+    rc, _, err = run_cli(["run", EX1, "--set", "timing.physics_timestep_s=0.03", "--duration", "1"], capsys)
+    assert_one_line_error(rc, err)
+    assert "timing.sensor_period_s: must be an integer multiple" in err, err
+    assert err.rstrip().endswith("(with --set timing.physics_timestep_s=0.03)"), err
+    rc, _, err = run_cli(["run", EX1, "--set", "control.b=x"], capsys)
+    assert_one_line_error(rc, err)
+    assert err.rstrip().endswith("control.b: Input should be a valid number, got 'x'"), err
+
+
 def test_a_run_whose_video_cannot_be_made_says_so_before_it_starts(tmp_path, capsys):
     """run --video with a directory where run.mp4, run.png or run.mp4.partial go:
     one line naming it before the first tick (the whole run rendered into
@@ -984,9 +1009,25 @@ def test_damage_in_the_middle_of_a_log_is_never_read_as_data(tmp_path, capsys):
     for cmd in (["analyze", tmp_path / "start.mcap", "--out", tmp_path / "an0"], ["render", tmp_path / "start.mcap"]):
         rc, _, err = run_cli(cmd, capsys)
         assert_one_line_error(rc, err)
-        assert "start.mcap: unreadable at its start: CRCValidationError" in err and "mjtrack recover" in err, err
+        assert "start.mcap: unreadable at its start: CRCValidationError" in err, err
+        assert "(damaged before its first tick)" in err and "mjtrack recover" not in err, err  # (it has nothing)
     with pytest.raises(mjtrack.analysis.LogError, match="unreadable at its start"):
         mjtrack.analysis.load_run(tmp_path / "start.mcap")
+    # recover says why it has nothing (it said "no complete tick reached the disk", of a file written whole)
+    rc, _, err = run_cli(["recover", tmp_path / "start.mcap"], capsys)
+    assert_one_line_error(rc, err)
+    assert "start.mcap: damaged before its first complete tick (" in err and "nothing to recover" in err, err
+    # a complete MCAP of another tool is not "a complete, undamaged log": not mjtrack's, as analyze says
+    from mcap.writer import Writer
+
+    with open(tmp_path / "other.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_message(w.register_channel("/x", "json", 0), 0, b"{}", 0)
+        w.finish()
+    rc, _, err = run_cli(["recover", tmp_path / "other.mcap"], capsys)
+    assert_one_line_error(rc, err)
+    assert "other.mcap: not an mjtrack run log" in err, err
 
 
 def test_a_log_damaged_in_its_index_alone_reads_and_recovers_whole(tmp_path, capsys):
@@ -1112,7 +1153,7 @@ def test_the_benchmark_refuses_a_section_it_does_not_have(capsys):
 def test_recover_of_a_directory_or_nothing_is_one_line(tmp_path, capsys):
     """An empty path ('.') or a directory: said before an output name is derived from it
     (it ended in "internal: ValueError: PosixPath('.') has an empty name")."""
-    for arg, why in (("", "is a directory, not a run log"), (tmp_path, "is a directory"), (tmp_path / "x", "no such")):
+    for arg, why in (("", "an empty path; name a file"), (tmp_path, "is a directory"), (tmp_path / "x", "no such")):
         rc, _, err = run_cli(["recover", arg], capsys)
         assert_one_line_error(rc, err)
         assert why in err and "internal" not in err, err

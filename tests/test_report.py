@@ -176,7 +176,7 @@ def captured(monkeypatch):
     """The matplotlib figures run_figures / comparison_figures make, by name (not closed)."""
     made = {}
 
-    def keep(fig, out, name):
+    def keep(fig, out, name, about):
         made[name] = fig
         return [Path(out) / f"{name}.png"]
 

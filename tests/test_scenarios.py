@@ -140,6 +140,12 @@ BAD = [
         "estimation.initial_covariance_diag: too few values",
         "got 3: [500.0, 500.0, 50.0]",
     ),
+    (  # (a TOML date as written: it was "got datetime.date(1979, 5, 27)")
+        "a_date",
+        GOOD.replace("sigma0_m = 10.0", "sigma0_m = 1979-05-27"),
+        "sensing.sigma0_m",
+        "Input should be a valid number, got 1979-05-27 (a TOML date)",
+    ),
 ]
 
 

@@ -74,9 +74,14 @@ def test_tables_and_figures(serial):
     assert agg["mean_error_after_10s_m.mean"][1] < agg["mean_error_after_10s_m.mean"][0]
     from PIL import Image
 
+    sha = mjtrack.load_scenario(EXAMPLES[0]).sha256()
     for f in ("error_bands.png", "boxplots.png"):
         px = np.asarray(Image.open(out / f).convert("L"), float)
         assert px.std() > 10, f
+        about = Image.open(out / f).text["Description"]  # (what produced it, in the file itself)
+        assert about.startswith(f"paper_example1 (scenario sha256 {sha}), a sweep: estimation.consensus_gain = 0, 0.5")
+        assert "3 seeds from 1" in about and "mjtrack " in about
+    assert df["scenario_sha256"].nunique() == len(df)  # (each row says what its run ran: grid point and seed)
 
 
 def test_a_run_repeats_alone(serial):
@@ -197,7 +202,11 @@ def test_a_grid_point_or_plant_given_twice_is_refused(tmp_path, capsys):
         (["--plant", "kinematic,kinematic"], "--plant: kinematic is given twice"),
         (["--plant", ","], "--plant: no plant given"),
         (["--grid", "run.seed=1,2"], "grid: run.seed: each run's seed comes from --seeds"),
-        (["--grid", "run.duration_s=3,4"], "grid: run.duration_s: --duration (sweep.duration_s) sets every run's"),
+        (
+            ["--grid", "run.duration_s=3,4"],
+            "grid: run.duration_s: --duration (sweep.duration_s) sets every run's duration: drop it to sweep the "
+            "durations",
+        ),
         (["--grid", "comms.packet_loss=0.5,0.5"], "--grid: comms.packet_loss: the value 0.5 is given twice"),
         (["--grid", "comms.packet_loss=0,1.5"], "(at the grid point comms.packet_loss=1.5)"),
         # a value a later layer replaces would be recorded as if it ran
@@ -560,6 +569,34 @@ def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsy
     assert err.startswith("error: --address: 127.0.0.1:1: no Ray cluster answers there (") and "\n" not in err
     assert time.perf_counter() - t0 < 30
     assert not list(tmp_path.iterdir())  # (said before anything is written: not even an empty --out was left)
+
+
+@pytest.mark.parametrize(
+    ("address", "why"),
+    [("nope", "expected HOST:PORT, ray://HOST:PORT or auto"), ("localhost:abc", "expected HOST:PORT"),
+     ("::1:6379", "an IPv6 host goes in brackets"), ("host:70000", "expected HOST:PORT")],
+)  # fmt: skip
+def test_a_malformed_ray_address_is_a_usage_error(tmp_path, capsys, address, why):
+    """Ray's own errors for these were "error: internal: ValueError: ...", exit 1, after sweep.json was written."""
+    args = ["sweep", str(EXAMPLES[0]), "--seeds", "1", "--plant", "kinematic", "--engine", "ray"]
+    assert main([*args, "--address", address, "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: --address: {address}: {why}") and "\n" not in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_an_engine_that_cannot_start_leaves_no_sweep_record(tmp_path, monkeypatch):
+    """The engine starts before sweep.json is written: a start that fails leaves nothing to resume."""
+    from mjtrack.experiments import sweep as sweep_mod
+
+    def no_engine(*a, **k):
+        raise ScenarioError("--engine", "ray", "Ray is not installed (pip install ray), use --engine local")
+
+    monkeypatch.setattr(sweep_mod, "_executor", no_engine)
+    sw = Sweep(mjtrack.load_scenario(EXAMPLES[0]), 1, plants=["kinematic"], duration_s=1.0)
+    with pytest.raises(ScenarioError, match="Ray is not installed"):
+        run_sweep(sw, tmp_path / "o", engine="ray", progress=False)
+    assert not (tmp_path / "o" / "sweep.json").exists() and not (tmp_path / "o" / "runs").exists()
 
 
 def test_claims_against_a_number_with_a_list_valued_key_beside_it(tmp_path):

@@ -19,14 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from ..core.metrics import STATE_DIM, nees_bands
-from ..files import atomic_output
 from ..sim.results import RunData
-from ..style import literal_text, uav_colours
+from ..style import save_figure, uav_colours
 
 __all__ = ["run_figures", "comparison_figures", "coinciding", "FIGURES"]
 
 #: The per-run figures; state_error and nees need the full-state fields (every log since mjtrack 0.2).
 FIGURES = ("trajectories", "distances", "estimates", "error", "state_error", "nees", "connectivity")
+#: The figures of several runs side by side (:func:`comparison_figures`).
+COMPARISON_FIGURES = ("comparison_error", "fidelity")
 #: Line colours of the estimators drawn beside the one that flew the team (shadows).
 _METHOD_COLOURS = {"kcf": "tab:blue", "centralized": "tab:green", "local": "tab:orange", "icf": "tab:purple"}
 _MAX_PAIRS = 120  # beyond this many pairs, distances shows initial links' envelope and the closest pair
@@ -42,16 +43,11 @@ def _plt():
     return plt
 
 
-def _save(fig, out: Path, name: str) -> list[Path]:
-    plt = _plt()
-    literal_text(fig)  # (a $ in a run's name or folder)
-    paths = []
-    for ext in ("png", "svg"):
-        p = out / f"{name}.{ext}"
-        with atomic_output(p) as tmp:
-            fig.savefig(tmp, dpi=120, format=ext)
-        paths.append(p)
-    plt.close(fig)
+def _save(fig, out: Path, name: str, about: str) -> list[Path]:
+    """``out/name.png`` and ``.svg``, ``about`` (what produced them) in their metadata."""
+    paths = [out / f"{name}.{ext}" for ext in ("png", "svg")]
+    save_figure(fig, paths[0], about, close=False)
+    save_figure(fig, paths[1], about)
     return paths
 
 
@@ -68,6 +64,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     h = run.header
     t, q, tg = run.t, run.q, run.target
     made = {}
+    about = h.about()
 
     # Fig. 5: trajectories.
     fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
@@ -84,7 +81,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    made["trajectories"] = _save(fig, out, "trajectories")[0]
+    made["trajectories"] = _save(fig, out, "trajectories", about)[0]
 
     # Fig. 6: inter-UAV distances.
     fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
@@ -131,7 +128,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             ax.set_xlim(float(t[0]), float(t[-1]))
     ax.grid(alpha=0.3)
     _legend_outside(ax)
-    made["distances"] = _save(fig, out, "distances")[0]
+    made["distances"] = _save(fig, out, "distances", about)[0]
 
     # Fig. 7: target and estimated trajectories.
     fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
@@ -151,7 +148,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    made["estimates"] = _save(fig, out, "estimates")[0]
+    made["estimates"] = _save(fig, out, "estimates", about)[0]
 
     # Fig. 8: estimation error.
     fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
@@ -171,7 +168,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     _legend_outside(ax)
-    made["error"] = _save(fig, out, "error")[0]
+    made["error"] = _save(fig, out, "error", about)[0]
 
     # Figs. 4 and 8 of the paper: the mean norm of the whole state error eta_i (position and velocity).
     if "mean_state_error" in run.fields:
@@ -186,7 +183,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         _legend_outside(ax)
-        made["state_error"] = _save(fig, out, "state_error")[0]
+        made["state_error"] = _save(fig, out, "state_error", about)[0]
 
     # Consistency: the team-average NEES against the chi-square band of a consistent filter.
     if "mean_nees" in run.fields and np.isfinite(run.mean_nees).any():
@@ -222,7 +219,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
         )
         ax.grid(alpha=0.3)
         _legend_outside(ax)
-        made["nees"] = _save(fig, out, "nees")[0]
+        made["nees"] = _save(fig, out, "nees", about)[0]
 
     # lambda_2 and link count: two panels, one axis each.
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, constrained_layout=True)
@@ -247,7 +244,7 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     ax2.set(xlabel="time (s)", ylabel="number of links")
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8, loc="lower right")
-    made["connectivity"] = _save(fig, out, "connectivity")[0]
+    made["connectivity"] = _save(fig, out, "connectivity", about)[0]
     return made
 
 
@@ -321,6 +318,7 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
     plants, a fidelity figure (UAV position divergence between the runs)."""
     plt = _plt()
     made = {}
+    about = "; ".join(r.header.about() for r in runs)
     fig, ax = plt.subplots(figsize=(9, 5), constrained_layout=True)
     on_top = coinciding([np.asarray(r.mean_error, float) for r in runs])
     styles = ["-", "--", ":", "-."]
@@ -333,7 +331,7 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
-    made["comparison_error"] = _save(fig, out, "comparison_error")[0]
+    made["comparison_error"] = _save(fig, out, "comparison_error", about)[0]
     # the first two runs, in the order given, of one scenario and seed on two plants (any of the runs)
     pair = next(
         (
@@ -365,5 +363,5 @@ def comparison_figures(runs: list[RunData], out: Path) -> dict[str, Path]:
         ax2.set(xlabel="time (s)", ylabel="mean UAV speed (m/s)")
         ax2.grid(alpha=0.3)
         ax2.legend(fontsize=8)
-        made["fidelity"] = _save(fig, out, "fidelity")[0]
+        made["fidelity"] = _save(fig, out, "fidelity", about)[0]
     return made

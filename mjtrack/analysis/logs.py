@@ -188,9 +188,8 @@ def read_meta(path: str | Path, whole: bool = False) -> tuple[dict[str, dict[str
                     att[a.name] = bytes(a.data)
                 first = next(iter(r.iter_decoded_messages(topics=["/uavs/links"])), None)
             except Exception as e:  # (a changed byte: mcap's CRC check, zstd, protobuf; as iter_messages says it)
-                raise LogError(
-                    f"{path}: unreadable at its start: {type(e).__name__}: {e} "
-                    f"(mjtrack recover {path} rebuilds what is readable)"
+                raise LogError(  # (no word of recover: it reads up to the first damage, here before any tick)
+                    f"{path}: unreadable at its start: {type(e).__name__}: {e} (damaged before its first tick)"
                 ) from None
         else:  # no summary: walk the records from the start, up to the damage
             from mcap.records import Attachment, DataEnd, Metadata
@@ -440,16 +439,18 @@ def recover_log(src: str | Path, dst: str | Path) -> Recovered:
                 atts.append(rec)
         if data_end and damage is None and summary_damaged(f):
             damage = "the summary section (the index) is damaged: its CRC does not match"
+        if not any(m.name == "mjtrack" for m in meta):
+            raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
         if data_end and damage is None and _footer(f) is not None and not src.name.endswith(".partial"):
             raise LogError(
                 f"{src}: a complete, undamaged log (every chunk's CRC and the index's checked): nothing to recover"
             )
-        if not any(m.name == "mjtrack" for m in meta):
-            raise LogError(f"{src}: not an mjtrack run log, or cut before its header was written")
         # the per-tick topics, the shadow estimators' too (a tick is kept only if every one of them holds it)
         main = {channels[cid].topic for cid in times} >= set(NUMERIC_TOPICS)
         ticks = min(len(v) for v in times.values()) if main else 0
         if ticks == 0:
+            if damage is not None:  # (the file may be whole: the damage came before its first tick)
+                raise LogError(f"{src}: damaged before its first complete tick ({damage}): nothing to recover")
             raise LogError(f"{src}: no complete tick reached the disk: nothing to recover")
         t_last = min(sorted(v)[ticks - 1] for v in times.values())  # the last tick every numeric topic holds
         del times

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import as_path
 from ..sim.fields import TickBatch
 from ..sim.records import RunEnd
 from ..sim.results import RunData
@@ -37,7 +38,7 @@ def load_run(path: str | Path, topics: Iterable[str] | None = None) -> RunData:
     warning (its ``end`` then says ``completed = False``); ticks missing a
     topic at the end are dropped so that every array has the same K.
     """
-    path = Path(path)
+    path = as_path(path, "load_run")
     header = read_header(path)
     known = log_topics(header)
     topics = (topics,) if isinstance(topics, str) else tuple(topics or known)  # (one topic, as a string)

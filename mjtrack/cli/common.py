@@ -61,10 +61,20 @@ def warn(message: str) -> None:
     print_line(f"warning: {message}")
 
 
+def file_path(value: str | Path) -> Path:
+    """A file argument's value as a path, refusing an empty one (which a Path would make '.', "a directory")."""
+    if not str(value).strip():
+        raise typer.BadParameter("an empty path; name a file")
+    return Path(value)
+
+
 ScenarioArg = Annotated[
     Path,
     typer.Argument(
-        help="Scenario TOML file, e.g. scenarios/paper_example1.toml.", show_default=False, metavar="SCENARIO"
+        help="Scenario TOML file, e.g. scenarios/paper_example1.toml.",
+        show_default=False,
+        metavar="SCENARIO",
+        parser=file_path,
     ),
 ]
 SetOpt = Annotated[
@@ -116,9 +126,13 @@ def load(
         return load_scenario(scenario, extra or None)
     except ScenarioError as e:
         option, value = options.get(e.key, ("", None))
-        if value is None:
-            raise
-        raise ScenarioError(option, "", f"{e.reason} (it sets {e.key} of {scenario})") from None
+        if value is not None:
+            raise ScenarioError(option, "", f"{e.reason} (it sets {e.key} of {scenario})") from None
+        sets = list(overrides or [])
+        if sets and e.source == str(scenario) and not any(o.partition("=")[0].strip() == e.key for o in sets):
+            # (a check across keys names one the file may not set, e.g. the period against the --set physics step)
+            raise ScenarioError(e.source, e.key, f"{e.reason} (with --set {', --set '.join(sets)})") from None
+        raise
 
 
 def prepare_out(out: Path, option: str = "--out") -> Path:

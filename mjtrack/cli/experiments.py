@@ -124,7 +124,10 @@ def fidelity(
 
         bar.update(note=f"now {FIDELITY_RUNS[0]}")
         report, ol = fidelity_report(s, progress=one_done)
-        plot_fidelity(ol, out / "fidelity.png")
+        from ..sim.provenance import about
+
+        why = f"seed {s.run.seed}, the MuJoCo plant against the kinematic one"
+        plot_fidelity(ol, out / "fidelity.png", about(s.run.name, s.sha256(), why))
         bar.update(note="done")
     made = {"sets": list(set_ or []), "scenario_toml": s.text}  # (what ran: fidelity.json alone repeats it)
     atomic_write(

@@ -17,6 +17,7 @@ from .common import (
     app,
     claimed,
     fail,
+    file_path,
     out_path,
     prepare_out,
     progress_mode,
@@ -29,7 +30,8 @@ from .progress import command_seconds, video_frames
 __all__ = ["render", "analyze", "export", "recover"]
 
 LogArg = Annotated[
-    Path, typer.Argument(help="A run.mcap written by mjtrack run.", show_default=False, metavar="RUN.mcap")
+    Path,
+    typer.Argument(help="A run.mcap written by mjtrack run.", show_default=False, metavar="RUN.mcap", parser=file_path),
 ]
 
 
@@ -95,10 +97,12 @@ def render(
             first = next(batches, None)  # a log with no complete tick fails here, before any output exists
         except LogError as e:
             fail(str(e))
-    for w in caught:
-        warn(str(w.message))
-    if first is None:
-        fail(f"{log}: no complete tick in the log: nothing to render")
+    said = [str(w.message) for w in caught]
+    if first is None:  # (one line: the reader's last warning says why)
+        why = f" ({said[-1].removeprefix(f'{log}: ')})" if said else ""
+        fail(f"{log}: no complete tick in the log: nothing to render{why}")
+    for m in said:
+        warn(m)
     if out is None:
         out = _beside(log, "_render.mp4")
     prepare_out(out.parent, "--out")
@@ -163,11 +167,41 @@ def render(
     )
 
 
+def _clear_earlier_analysis(out: Path) -> None:
+    """Remove an earlier ``analyze``'s outputs from ``out`` before this one writes
+    its own: its figures, metrics.json and report.html would otherwise stay beside
+    this analysis's (another run's figures in a report that looks whole, when this
+    one is stopped or has fewer runs). Only a directory an analysis wrote (its
+    metrics.json or report.html) is cleared, and in it only the names an analysis
+    writes (at the top and in its ``runK/``)."""
+    from ..analysis.figures import COMPARISON_FIGURES, FIGURES
+
+    if not ((out / "metrics.json").is_file() or (out / "report.html").is_file()):
+        return
+    figures = [f"{n}.{ext}" for n in (*FIGURES, *COMPARISON_FIGURES) for ext in ("png", "svg")]
+    names = [out / n for n in ("metrics.json", "report.html", *figures)]
+    runs = sorted(d for d in out.glob("run*") if d.is_dir() and d.name[3:].isdigit())
+    names += [d / n for d in runs for n in figures]
+    gone = 0
+    for f in names:
+        for g in (f, partial_path(f)):
+            if g.is_file():
+                g.unlink()
+                gone += 1
+    for d in runs:  # (emptied: an earlier analysis's; a directory with anything else in it stays)
+        if not any(d.iterdir()):
+            d.rmdir()
+    if gone:
+        warn(f"{out}: removed an earlier analysis's {gone} files (metrics.json, report.html, figures)")
+
+
 @app.command(short_help="Metrics, the paper's figures and report.html from logs.")
 def analyze(
     logs: Annotated[
         list[Path],
-        typer.Argument(help="run.mcap files written by mjtrack run.", show_default=False, metavar="RUN.mcap"),
+        typer.Argument(
+            help="run.mcap files written by mjtrack run.", show_default=False, metavar="RUN.mcap", parser=file_path
+        ),
     ],
     out: Annotated[
         Path,
@@ -203,6 +237,7 @@ def analyze(
             bar.update(k, note=f"reading {p.name}")
             runs += _load_logs([p])
         prepare_out(out)
+        _clear_earlier_analysis(out)
         metrics = [run_metrics(r) | {"log": str(r.path)} for r in runs]
         figures = []
         for k, r in enumerate(runs):
@@ -215,7 +250,10 @@ def analyze(
             comparison = comparison_figures(runs, out)
             doc = {"runs": metrics}
         bar.update(steps - 1, note="report.html")
-        atomic_write(out / "metrics.json", to_json(doc))
+        from ..sim.provenance import versions
+
+        # (the version_* keys are the run's, as its log recorded them; these computed the metrics)
+        atomic_write(out / "metrics.json", to_json(doc | {"analysis_versions": versions()}))
         report = write_report(runs, metrics, figures, comparison, out)
         bar.update(steps, note="done")
     from ..core.metrics import claim_word
@@ -272,6 +310,7 @@ def recover(
             help="A run.mcap.partial left by a run that was killed, or a damaged run.mcap.",
             show_default=False,
             metavar="RUN.mcap.partial",
+            parser=file_path,
         ),
     ],
     out: Annotated[

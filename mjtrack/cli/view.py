@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .common import ProgressOpt, SetOpt, app, fail, load, progress_mode, warn
+from .common import ProgressOpt, SetOpt, app, fail, file_path, load, progress_mode, warn
 
 __all__ = ["view"]
 
@@ -19,6 +19,7 @@ def view(
             help="A scenario TOML (run live) or a run.mcap written by mjtrack run (replayed).",
             show_default=False,
             metavar="SCENARIO|RUN.mcap",
+            parser=file_path,
         ),
     ],
     set_: SetOpt = None,

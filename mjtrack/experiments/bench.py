@@ -1253,6 +1253,14 @@ def bench_physics(sizes=(4, 1024), reps: int = 5) -> list[dict]:
     return rows
 
 
+def _sections(text: str) -> set[int]:
+    """``--only``'s value: section numbers, comma-separated."""
+    try:
+        return {int(x) for x in text.split(",")}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"section numbers separated by commas, e.g. 2,12; got {text!r}") from None
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(
         prog="python -m mjtrack.bench",
@@ -1262,7 +1270,7 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="N = 4 and 64 only, shorter runs")
     ap.add_argument(
         "--only",
-        type=lambda v: {int(x) for x in v.split(",")},
+        type=_sections,
         default=set(range(1, 15)),
         metavar="1,2,...",
         help="run only these sections (numbers as printed)",

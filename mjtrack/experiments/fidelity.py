@@ -27,12 +27,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..files import atomic_output, atomic_write, to_json
+from ..files import atomic_write, to_json
 from ..sim.loop import Simulation, spawn_streams
 from ..sim.plants import make_plant
 from ..sim.plants.kinematic import IdealPlantWarning
 from ..sim.records import RunEnd, RunHeader, StepRecord
-from ..style import literal_text
+from ..style import save_figure
 
 if TYPE_CHECKING:
     from .sweep import Sweep
@@ -229,8 +229,9 @@ def fidelity_report(
     return out, ol
 
 
-def plot_fidelity(ol: dict, path: str | Path) -> Path:
-    """Figure comparing the plants under the same commands, written atomically (PNG/SVG by suffix)."""
+def plot_fidelity(ol: dict, path: str | Path, about: str = "") -> Path:
+    """Figure comparing the plants under the same commands, written atomically (PNG/SVG by suffix);
+    ``about``: what produced it, for its metadata (:func:`~mjtrack.sim.provenance.about`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -255,11 +256,7 @@ def plot_fidelity(ol: dict, path: str | Path) -> Path:
     ax[1, 1].set(xlabel="t [s]", ylabel="position divergence [m]", title="Position divergence per UAV")
     for a in ax.flat:
         a.grid(alpha=0.3)
-    literal_text(fig)
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, Path(path), about, dpi=110)
 
 
 # ---------------------------------------------------------------- fidelity studies
@@ -549,11 +546,7 @@ def plot_study(agg: list[dict], sweep: Sweep, path: str | Path) -> Path:
         fontsize=10,
         transform=info.transAxes,
     )
-    literal_text(fig)  # (a $ in the scenario's name)
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, Path(path), sweep.about(), dpi=100)
 
 
 def format_study(agg: list[dict], sweep: Sweep) -> list[str]:

@@ -325,7 +325,9 @@ class Sweep:
                 )
             if k == "run.duration_s" and given is not None:
                 raise ScenarioError(
-                    scenario.source, f"{where}: run.duration_s", "--duration (sweep.duration_s) sets every run's"
+                    scenario.source,
+                    f"{where}: run.duration_s",
+                    "--duration (sweep.duration_s) sets every run's duration: drop it to sweep the durations",
                 )
         # A value set first and then replaced by a later one (--set, then a variant's, then the grid's, or one
         # grid key's by another's table above it) would be recorded as if it ran: refused, naming both.
@@ -427,6 +429,17 @@ class Sweep:
             **({"kind": self.kind} if self.kind != "run" else {}),
         }
 
+    def about(self) -> str:
+        """One line of what the sweep ran, for its figures' metadata (:func:`~mjtrack.sim.provenance.about`)."""
+        from ..sim.provenance import about
+
+        what = "a " + ("fidelity study" if self.kind == "fidelity" else "sweep")
+        grid = "; ".join(f"{k} = {', '.join(map(str, v))}" for k, v in self.grid) or "no grid"
+        variants = f", variants {', '.join(n for n, _ in self.variants)}" if self.variants else ""
+        seeds = f"{self.seeds} seeds from {self.base_seed}"
+        return about(self.scenario.run.name, self.scenario.sha256(), f"{what}: {grid}{variants}, {seeds}, "
+                     f"plants {', '.join(self.plants)}")  # fmt: skip
+
     def specs(self) -> list[RunSpec]:
         out = []
         for j, ((variant, params), over, s) in enumerate(zip(self.points, self.overrides, self.point_scenarios)):
@@ -527,14 +540,20 @@ class _Pool:
 
 
 def probe_ray(address: str) -> None:
-    """Refuse a HOST:PORT (or ray://HOST:PORT) where nothing listens, in one
-    line and at once: Ray itself retries its connection for over 90 s before
-    it gives up. ("auto" and other forms go to Ray as they are.)"""
+    """Refuse an address Ray cannot use, or a HOST:PORT (or ray://HOST:PORT)
+    where nothing listens, in one line and at once: Ray itself retries its
+    connection for over 90 s before it gives up, and its errors for a
+    malformed address are tracebacks. ``auto`` (the cluster this machine
+    runs) goes to Ray as it is."""
     import socket
 
+    if address == "auto":
+        return
     host, sep, port = address.removeprefix("ray://").rpartition(":")
-    if not sep or not port.isdigit() or (":" in host and not host.startswith("[")):
-        return  # (not HOST:PORT; a bare IPv6 address is Ray's to read)
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ScenarioError("--address", address, "expected HOST:PORT, ray://HOST:PORT or auto")
+    if ":" in host and not (host.startswith("[") and host.endswith("]")):
+        raise ScenarioError("--address", address, "an IPv6 host goes in brackets: [HOST]:PORT")
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=5.0).close()
     except socket.gaierror as e:
@@ -561,12 +580,19 @@ def _executor(engine: str, workers: int, address: str | None):
 
         if not ray.is_initialized():
             kw = {"address": address} if address else {"num_cpus": workers}
-            ray.init(
-                include_dashboard=False,
-                log_to_driver=False,
-                runtime_env={"env_vars": dict.fromkeys(_THREAD_VARS, "1")},
-                **kw,
-            )
+            try:
+                ray.init(
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    runtime_env={"env_vars": dict.fromkeys(_THREAD_VARS, "1")},
+                    **kw,
+                )
+            except (ConnectionError, ValueError) as e:  # (no cluster at "auto", or one Ray would not join)
+                where = address or "a local cluster"
+                said = str(e).strip()
+                raise ScenarioError(
+                    "--address" if address else "--engine", where, said.splitlines()[0] if said else type(e).__name__
+                ) from None
         remote = ray.remote(num_cpus=1)(run_one)
 
         class _Ray:
@@ -608,7 +634,6 @@ def run_sweep(
     if engine == "ray" and address:  # (before anything is written into out)
         probe_ray(address)
     runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
     key_path = out / "sweep.json"
     key = sweep.key()
     if key_path.exists():
@@ -631,11 +656,6 @@ def run_sweep(
                 "this directory holds a different sweep (scenario, --set, grid, "
                 "plants, seeds or duration differ): use another --out",
             )
-    else:  # with what started it (each run's row has the versions that ran it)
-        from ..sim.provenance import versions
-
-        sets = {"sets": sweep.sets} if sweep.sets else {}
-        atomic_write(key_path, json.dumps({**key, **sets, "versions": versions()}, indent=2) + "\n")
     specs = sweep.specs()
     todo = [s for s in specs if not _finished(runs_dir / f"{s.run_id}.json")]
     workers = workers or os.cpu_count() or 1
@@ -666,6 +686,18 @@ def run_sweep(
             bar.close("stopped")
             raise
         bar.update(note="")
+    try:  # (once the engine has started: one that cannot start leaves nothing in out)
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        if not key_path.exists():  # with what started it (each run's row has the versions that ran it)
+            from ..sim.provenance import versions
+
+            sets = {"sets": sweep.sets} if sweep.sets else {}
+            atomic_write(key_path, json.dumps({**key, **sets, "versions": versions()}, indent=2) + "\n")
+    except BaseException:
+        bar.close("stopped")
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
+        raise
     # SIGINT and SIGTERM stop the sweep between runs: the workers' runs in flight are abandoned, the
     # tables are written for the runs done, and SweepStopped says how many (a re-run resumes); a second
     # signal stops it at once, the tables as they were

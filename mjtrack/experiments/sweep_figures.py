@@ -8,8 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..files import atomic_output
-from ..style import literal_text
+from ..style import save_figure
 
 if TYPE_CHECKING:
     from .sweep import Sweep
@@ -97,7 +96,7 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
         ax.axhline(ERROR_CEILING_M, color="r", ls=":", lw=1, label=f"diverged: drawn at {ERROR_CEILING_M:g} m")
     ax.grid(alpha=0.3)
     _legend(ax, len(ax.get_legend_handles_labels()[1]))
-    _save(fig, out / "error_bands.png")
+    save_figure(fig, out / "error_bands.png", sweep.about(), dpi=110)
 
     many = len(groups) > 8  # (then a panel a row, as wide as its boxes need)
     fig, axes = plt.subplots(
@@ -124,7 +123,7 @@ def plot_sweep(rows, curves: dict, sweep: Sweep, out: Path) -> None:
     axes[2].axhline(R, color="k", ls="--", lw=1, label=f"R = {R:g} m")
     axes[1].legend(fontsize=8)
     axes[2].legend(fontsize=8)
-    _save(fig, out / "boxplots.png")
+    save_figure(fig, out / "boxplots.png", sweep.about(), dpi=110)
 
 
 def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
@@ -204,14 +203,5 @@ def plot_claims(agg, sweep: Sweep, out: Path) -> Path | None:
     _legend(axes[-1], len(axes[-1].get_legend_handles_labels()[1]))
     fig.suptitle(f"{sweep.scenario.run.name}: claims held against {x_key}")
     path = out / "claims.png"
-    _save(fig, path)
+    save_figure(fig, path, sweep.about(), dpi=110)
     return path
-
-
-def _save(fig: Any, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    literal_text(fig)  # (a $ in a name, a variant or a grid value)
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)

@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["versions"]
+__all__ = ["versions", "about"]
 
 
 def versions() -> dict[str, str]:
@@ -19,6 +19,17 @@ def versions() -> dict[str, str]:
     git revision of a source checkout (a copy; looked up once per process:
     the git calls cost tens of milliseconds)."""
     return dict(_versions())
+
+
+def about(name: str, sha256: str, details: str, recorded: dict[str, str] | None = None) -> str:
+    """One line of what produced an output that has no header of its own (a
+    figure's metadata): the scenario's name and SHA-256 (:meth:`.Scenario.sha256`),
+    ``details`` (seed, plant, a sweep's grid) and the versions (``recorded``:
+    those a log recorded; None: this process's)."""
+    v = versions() if recorded is None else recorded
+    libs = ", ".join(f"{k} {v[k]}" for k in ("mujoco", "numpy", "scipy", "numba") if k in v)
+    git = f" (git {v['git_revision']})" if "git_revision" in v else ""
+    return f"{name} (scenario sha256 {sha256}), {details}; mjtrack {v.get('mjtrack', '?')}{git}, {libs}"
 
 
 def _dist_version(module: str, *names: str) -> str:
@@ -102,6 +113,18 @@ def _revision(rev_parse: str, status: str) -> str | None:
 _git: tuple[subprocess.Popen[str], ...] | None = None
 
 
+def _cpu() -> str:
+    """The processor's model name (Linux's /proc/cpuinfo; else what ``platform`` knows)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 @functools.lru_cache(maxsize=1)
 def _versions() -> dict[str, str]:
     from .. import __version__
@@ -112,6 +135,11 @@ def _versions() -> dict[str, str]:
         "numpy": _dist_version("numpy", "numpy"),
         "scipy": _dist_version("scipy", "scipy"),
         "mujoco": _dist_version("mujoco", "mujoco", "mujoco-core"),
+        # the compiled kernels of large teams (their sums may be reordered for the CPU they were compiled on)
+        "numba": _dist_version("numba", "numba"),
+        "llvmlite": _dist_version("llvmlite", "llvmlite"),
+        "platform": f"{platform.system()} {platform.machine()}",
+        "cpu": _cpu(),
     }
     procs = _git or _start_git()
     if procs is not None:

@@ -151,6 +151,13 @@ class RunHeader:
 
         return parse_scenario(tomllib.loads(self.scenario_toml), source=self.scenario_file or "<run>")
 
+    def about(self) -> str:
+        """One line of what produced the run (:func:`.provenance.about`, with the versions it recorded)."""
+        from .provenance import about
+
+        details = f"seed {self.seed}, {self.plant} plant"
+        return about(self.scenario_name, self.scenario().sha256(), details, self.versions)
+
     def metadata(self) -> dict[str, str]:
         """String key/values for a log's metadata record (see :meth:`from_metadata`)."""
         return {

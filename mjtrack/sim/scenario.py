@@ -14,7 +14,9 @@ and the reason, e.g.::
 
 from __future__ import annotations
 
+import datetime
 import functools
+import hashlib
 import math
 import tomllib
 import warnings
@@ -34,6 +36,7 @@ from pydantic import (
 )
 
 from ..core.network import closest_pair
+from ..files import as_path
 from .tomltext import toml_text
 
 if TYPE_CHECKING:
@@ -625,6 +628,11 @@ class Scenario(_Section):
         """The scenario as TOML text, every default made explicit."""
         return toml_text(self.model_dump(mode="json", exclude_none=True))
 
+    def sha256(self) -> str:
+        """SHA-256 (hex) of :meth:`to_toml`: the same for the same settings, however the
+        file was written (``mjtrack scenario FILE [--set ...] | sha256sum`` gives it)."""
+        return hashlib.sha256(self.to_toml().encode()).hexdigest()
+
 
 # ------------------------------------------------------------ settings that do nothing
 class SettingWarning(UserWarning):
@@ -885,7 +893,10 @@ def _format_validation_error(err: ValidationError, source: str) -> ScenarioError
         msg = msg.removeprefix("Value error, ")
     inp = e.get("input")
     if e["type"] not in ("extra_forbidden", "missing") and not isinstance(inp, dict):
-        msg = f"{msg}, got {inp!r}"
+        # (a TOML date or time as written, not Python's datetime.date(1979, 5, 27))
+        timely = isinstance(inp, datetime.date | datetime.time)
+        shown = f"{inp.isoformat()} (a TOML {type(inp).__name__})" if timely else repr(inp)
+        msg = f"{msg}, got {shown}"
     return ScenarioError(source, key, msg)
 
 
@@ -911,7 +922,9 @@ def parse_scenario(raw: dict, source: str = "<memory>") -> Scenario:
 
 def load_scenario(path: str | Path, overrides: dict[str, Any] | list[str] | None = None) -> Scenario:
     """Load and validate a scenario file, with optional dotted overrides."""
-    path = Path(path)
+    if isinstance(path, str) and not path.strip():  # (Path("") is ".": "is a directory" would be the answer)
+        raise ScenarioError(repr(path), "", "an empty path: give a scenario file, e.g. scenarios/paper_example1.toml")
+    path = as_path(path, "load_scenario")
     source = str(path)
     try:
         data = path.read_bytes()

@@ -332,9 +332,11 @@ def summarize(
     K, T, wall = t.size, header.T, end.wall_time_s
     alive = getattr(team, "uavs_alive", None)  # (K,) UAVs alive per tick (absent: a log without faults)
     live_ticks = max(float(np.sum(alive)) if alive is not None else float(header.n * K), 1.0)
+    sc = scenario or header.scenario()  # (parsed from the header's text where not given: once)
     out: dict[str, Any] = {
         "scenario": header.scenario_name,
         "scenario_file": header.scenario_file,
+        "scenario_sha256": sc.sha256(),  # (what ran, whatever its file says now)
         "n_uav": header.n,
         "seed": header.seed,
         "plant": header.plant,
@@ -379,7 +381,6 @@ def summarize(
     for method, s in (shadows or {}).items():
         pre = f"shadow_{method}_"
         out |= summarize_estimate(t, header.n, s.mean_error, s.mean_state_error, s.mean_nees, pre, alive)
-    sc = scenario or header.scenario()  # (parsed from the header's text where not given: once)
     out |= summarize_guarantees(
         sc,
         header,
