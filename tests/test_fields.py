@@ -86,6 +86,7 @@ def test_a_log_of_mjtrack_0_1_still_reads():
         *("state_error", "nees", "mean_state_error", "mean_nees", "energy", "feedback_error_max"),
         *("safety_active", "safety_active_count", "uavs_alive", "detections", "delivery_ratio", "message_age"),
         *("min_failed_distance", "safety_unresolved", "safety_unresolved_count"),
+        *("pairs_within_r", "initial_links_beyond_R"),
     }
     assert set(log.fields) == {f.name for f in FIELDS if not f.optional} - newer
     for name in expected.files:
@@ -100,6 +101,8 @@ def test_a_log_of_mjtrack_0_1_still_reads():
     eta = log.x_hat - log.target[:, None, :]
     assert m["final_mean_state_error_m"] == pytest.approx(np.linalg.norm(eta[-1], axis=1).mean())
     assert m["guarantee_energy_initial"] == pytest.approx(3559.5, abs=0.1) and m["guarantee_applies"] is False
+    assert m["max_pairs_within_r"] is None and m["initial_links_beyond_R_at_end"] is None  # (not known: not 0)
+    assert m["kernel_compile_s"] is None  # (NaN in the end record: not recorded then)
 
 
 def test_the_readme_field_table_is_the_table():

@@ -214,14 +214,19 @@ def test_max_link_distance_equals_numpy(rng):
     q = rng.uniform(0, 2000, (5, 80, 2))
     g = _sparse_graph(q[0])
     d0 = q[:, g.b] - q[:, g.a]
-    np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b), np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
-    np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0]), np.zeros(5))
+    longest, beyond = kernels.max_link_distance(q, g.a, g.b, R=350.0)
+    np.testing.assert_allclose(longest, np.hypot(d0[..., 0], d0[..., 1]).max(axis=1))
+    np.testing.assert_array_equal(beyond, (np.hypot(d0[..., 0], d0[..., 1]) > 350.0).sum(axis=1))
+    assert beyond[0] == 0 < beyond[1:].min() and (kernels.max_link_distance(q, g.a, g.b)[1] == 0).all()  # (R = inf)
+    np.testing.assert_array_equal(kernels.max_link_distance(q, g.a[:0], g.b[:0], R=1.0), np.zeros((2, 5)))
     # with failed UAVs: only the links whose two ends are alive at that instant (0 where none is)
     alive = rng.random((5, 80)) < 0.7
     alive[4] = False
     lengths = np.where(alive[:, g.a] & alive[:, g.b], np.hypot(d0[..., 0], d0[..., 1]), 0.0)
-    np.testing.assert_allclose(kernels.max_link_distance(q, g.a, g.b, alive), lengths.max(axis=1))
-    assert kernels.max_link_distance(q, g.a, g.b, alive)[4] == 0.0
+    longest, beyond = kernels.max_link_distance(q, g.a, g.b, alive, 350.0)
+    np.testing.assert_allclose(longest, lengths.max(axis=1))
+    np.testing.assert_array_equal(beyond, (lengths > 350.0).sum(axis=1))
+    assert longest[4] == 0.0 and beyond[4] == 0
 
 
 def test_link_outcomes_equal_a_per_tick_reference(rng):
@@ -611,3 +616,64 @@ def test_a_run_with_the_neighbour_list_equals_one_that_searches_every_tick(monke
     assert {k: v for k, v in ours.summary.items() if k not in timing} == {
         k: v for k, v in fresh.summary.items() if k not in timing
     }
+
+
+def test_compile_time_counts_a_nested_compilation_once(monkeypatch):
+    """A kernel compiled inside another's compilation (one it calls) is part of the outer one: counted
+    once, and a display hears of the outer only (its note went blank while the outer still compiled)."""
+    import time
+
+    from mjtrack.core import compiling
+
+    heard: list[str | None] = []
+    monkeypatch.setattr(compiling, "listeners", [heard.append])
+    before = compiling.seconds()
+    compiling.started("outer")
+    compiling.started("inner")
+    time.sleep(0.02)
+    compiling.ended()
+    assert heard == ["outer"] and compiling.seconds() - before >= 0.02  # (still under way: counted so far)
+    compiling.ended()
+    took = compiling.seconds() - before
+    assert heard == ["outer", None] and 0.02 <= took < 1.0
+    time.sleep(0.01)
+    assert compiling.seconds() - before == took  # (nothing under way: the total stands)
+
+
+def test_a_runs_compile_time_is_measured_and_said(tmp_path):
+    """numba's compilations inside a run (a cache miss: here a kernel new to this process) are the run's
+    ``kernel_compile_s``, part of its loop time, kept in its log's end record and said beside the loop's
+    time; a run that compiles nothing says nothing of it."""
+    import math
+
+    import numba
+    from conftest import ROOT
+
+    import mjtrack
+    from mjtrack.cli.progress import times_line
+    from mjtrack.record import Recorders
+    from mjtrack.sim import Simulation
+    from mjtrack.sim.records import RunEnd
+
+    class CompilesOnce:
+        def start(self, header):
+            self.done = False
+
+        def __call__(self, rec):
+            if not self.done:
+                self.done = True
+                numba.njit(lambda x: x * 2.0 + 1.0)(float(rec.t))  # (a fresh function: compiled, not cached)
+
+        def finish(self, end):
+            pass
+
+    s = mjtrack.load_scenario(ROOT / "scenarios" / "paper_example1.toml")
+    sim = Simulation(s, "kinematic", duration_s=2.0)
+    summary = sim.run([CompilesOnce(), Recorders(tmp_path, ("mcap",))])
+    assert 0.0 < summary["kernel_compile_s"] == sim.end.compile_s < summary["wall_time_s"]
+    assert mjtrack.load_run(tmp_path / "run.mcap").end.compile_s == sim.end.compile_s
+    assert math.isnan(RunEnd.from_metadata({"completed": "true", "ticks": "3"}).compile_s)  # (a log from before)
+    line = times_line(2.0, 1.0, 3.0, 0.6)
+    assert "loop 1.00 s (2.0x real time, 0.600 s of it compiling the large-team kernels" in line, line
+    assert "compiling" not in times_line(2.0, 1.0, 3.0, 0.0) and "compiling" not in times_line(2.0, 1.0, 3.0, None)
+    assert Simulation(s, "kinematic", duration_s=2.0).run()["kernel_compile_s"] == 0.0

@@ -289,6 +289,25 @@ def test_team_series_equals_per_tick_reference(rng):
         one = team_tick(q[k], target[k], x_hat[k], M[k], graphs[k], g0, lam[k])
         assert all(np.array_equal(a, b) for a, b in zip(one, s.at(k)))
     assert graphs[3].n_links == 0  # the tree found the closest pair
+    assert s.pairs_within_r is None and s.initial_links_beyond_R is None  # (no r and R given: not counted)
+    # how far the two safety claims fail: pairs within r and initial links beyond R, tick by tick, against
+    # every pair; a small team (numpy) and a large one (the compiled pass), one UAV failed in the large one
+    for n, r, side in ((6, 150.0, 700.0), (40, 60.0, 1600.0)):
+        q = rng.uniform(0, side, (K, n, 2))
+        g0, graphs = proximity_graph(q[0], R), [proximity_graph(q[k], R) for k in range(K)]
+        alive = np.ones((K, n), bool)
+        if n > 6:
+            alive[4:, 7] = False
+            graphs = [proximity_graph(q[k], R, alive[k]) for k in range(K)]
+        x, P = rng.normal(300, 50, (K, n, 4)), np.broadcast_to(np.eye(4), (K, n, 4, 4))
+        s = team_series(q, target, x, P, graphs, g0, lam, alive if n > 6 else None, bands=(r, R))
+        for k in range(K):
+            live = alive[k]
+            pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if live[i] & live[j]]
+            near = sum(np.hypot(*(q[k, i] - q[k, j])) <= r for i, j in pairs)
+            far = sum(np.hypot(*(q[k, a] - q[k, b])) > R for a, b in zip(g0.a, g0.b) if live[a] & live[b])
+            assert (s.pairs_within_r[k], s.initial_links_beyond_R[k]) == (near, far), (n, k)
+        assert s.pairs_within_r.max() > 0 and s.initial_links_beyond_R.max() > 0  # (the case has both)
 
 
 def test_a_steps_records_team_is_over_the_live_uavs(example1):

@@ -212,6 +212,20 @@ def test_long_runs_need_an_explicit_flag(tmp_path, capsys):
     assert "--allow-large" in err and "min on this machine" in err and not (tmp_path / "v").exists()
 
 
+def test_the_memory_estimate_of_a_large_team_is_near_what_it_uses():
+    """Measured 2026-12-21 (proportional set sizes of the process tree, 5 s MuJoCo runs of swarm1024 resized):
+    258 / 337 MB at 1024 / 4096 UAVs, 591 / 1232 MB with the recorders. The estimate was 1.2 / 4.3 GB with or
+    without them (1 MB a UAV, from a scene composer long replaced): a 4096-UAV run that needed 0.34 GB was
+    refused on a machine with 4 GB free. Within 2x above, never below."""
+    from mjtrack.sim import budget
+
+    measured = {(1024, False): 258e6, (4096, False): 337e6, (1024, True): 591e6, (4096, True): 1232e6}
+    base = mjtrack.load_scenario(ROOT / "scenarios" / "swarm1024.toml")
+    for (n, rec), used in measured.items():
+        s = base.with_overrides({"uavs.random.count": n, "run.duration_s": 5.0})
+        assert used <= budget.estimate(s, "mujoco", rec).memory_bytes <= 2 * used, (n, rec)
+
+
 def test_the_time_estimate_counts_the_physics_steps(tmp_path, capsys):
     """A 1 us physics step is 100 000 mj_steps a tick (4 UAVs took 0.68 s a
     tick): 3000 s of it asks for --allow-large on the MuJoCo plant, and the

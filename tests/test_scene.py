@@ -212,3 +212,37 @@ def test_every_scenario_integrator_compiles_to_its_mujoco_integrator(name):
     data = mujoco.MjData(scene.model)
     mujoco.mj_step(scene.model, data, nstep=10)
     assert np.isfinite(data.qpos).all()
+
+
+@pytest.mark.slow
+def test_a_scene_of_8192_uavs_compiles_and_steps():
+    """MuJoCo's default arena grows with nv^2 (550 MB of address space at 1024 UAVs) and failed to
+    allocate at 8192 ("engine error: Could not allocate memory", the budget having let the run
+    through); the scene sizes it for its team: 16 MiB and 4 KiB a vehicle."""
+    n = 8192
+    m = S.build_scene(team_scenario(n), visuals=False).model
+    assert m.narena == (16 << 20) + (4 << 10) * (n + 1)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_step(m, d, 2)
+    assert 0 < d.maxuse_arena < m.narena / 8 and np.isfinite(d.qpos).all()
+
+
+def test_the_ground_reaches_beyond_a_team_larger_than_the_arena():
+    """A team near or beyond the 10 km plane's edge gets a ground reaching 3 km past it (and past the
+    file's plane), its 100 m squares kept; teams well inside keep the file's plane."""
+
+    def ground(s):
+        m = S.build_scene(s, visuals=False).model
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        mat = m.geom_matid[g]
+        return m.geom_pos[g][:2], m.geom_size[g][:2], m.mat_texrepeat[mat] / (2 * m.geom_size[g][:2])
+
+    pos, size, per_m = ground(team_scenario(16))
+    np.testing.assert_array_equal(size, [5000.0, 5000.0])
+    big = team_scenario(16).with_overrides({"uavs.grid.spacing_m": 3000.0})  # 0 .. 9 km
+    bpos, bsize, bper_m = ground(big)
+    q = np.vstack([big.uav_positions(), [big.target.initial_position_m]])
+    assert (bpos - bsize <= np.minimum(q.min(axis=0) - 3000.0, -5000.0)).all()
+    assert (bpos + bsize >= np.maximum(q.max(axis=0) + 3000.0, 5000.0)).all()
+    np.testing.assert_allclose(bper_m, per_m)  # (the same 100 m squares)

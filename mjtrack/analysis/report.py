@@ -45,7 +45,9 @@ _SHOWN = [
     ("min_pair_distance_m", "min pair distance (m)"),
     ("min_pair_distance_time_s", "... at time (s)"),
     ("min_pair", "... pair"),
+    ("max_pairs_within_r", "most pairs within r at once"),
     ("max_initial_link_distance_m", "max initial-link distance (m)"),
+    ("max_initial_links_beyond_R", "most initial links beyond R at once"),
     ("min_lambda2", "min lambda_2"),
     ("min_links", "min links"),
     ("mean_centre_target_distance_m", "mean centre-target distance (m)"),
@@ -144,6 +146,10 @@ def metric_notes(metrics: list[dict], runs: list[RunData]) -> dict[str, str]:
         f"the communication graph (the min pair distance does not count it); below r = {r_} it flew into it.",
         "detection_ratio": "Fraction of UAV-ticks at which the UAV measured the target (1: every UAV, every tick).",
         "min_pair_distance_m": f"How close two UAVs came; the collision claim needs more than r = {r_}.",
+        "max_pairs_within_r": f"How far the collision claim failed: the most pairs of UAVs at most r = {r_} apart "
+        "at one tick (the min pair distance is the worst pair only).",
+        "max_initial_links_beyond_R": f"How far the link claim failed: the most links of t = 0 longer than R = {R_} "
+        "at one tick, of the initial links.",
         "max_initial_link_distance_m": f"Longest distance between two UAVs linked at t = 0; below R = {R_} "
         "every initial link is kept.",
         "min_lambda2": "Smallest algebraic connectivity of the communication graph: above 0 the team stayed "

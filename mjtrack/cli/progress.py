@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
 from typing import Any
 
+from ..core import compiling
 from ..progress import Progress, sig
 
 __all__ = ["RunProgress", "command_seconds", "times_line", "video_frames"]
@@ -41,13 +43,21 @@ def _secs(x: float) -> str:
     return f"{sig(x, 3)} s"
 
 
-def times_line(sim_s: float, loop_s: float | None, command_s: float) -> str:
+#: A loop that spent this long compiling kernels says so beside its time, s.
+COMPILE_NOTE_S = 0.5
+
+
+def times_line(sim_s: float, loop_s: float | None, command_s: float, compile_s: float | None = None) -> str:
     """``loop 0.110 s (550x real time), whole command 1.90 s (32x)``: the loop's
     and the whole command's wall time, each with its real-time factor
-    (simulated / wall, two significant digits)."""
+    (simulated / wall, two significant digits); and how much of the loop was
+    ``compile_s``, numba compiling the large-team kernels, where it was long."""
     parts = []
     if loop_s is not None and loop_s > 0:
-        parts.append(f"loop {_secs(loop_s)} ({sig(sim_s / loop_s)}x real time)")
+        jit = ""
+        if compile_s is not None and compile_s >= COMPILE_NOTE_S:
+            jit = f", {_secs(compile_s)} of it compiling the large-team kernels, which later runs load from the cache"
+        parts.append(f"loop {_secs(loop_s)} ({sig(sim_s / loop_s)}x real time{jit})")
     parts.append(f"whole command {_secs(command_s)} ({sig(sim_s / command_s)}x real time)")
     return ", ".join(parts)
 
@@ -74,6 +84,11 @@ class RunProgress:
         self.n_frames = 1
         self.bar = Progress(desc, self.sim_time_s, counts=self._counts, mode=mode)
         self.bar.update(note="starting")
+        compiling.listeners.append(self._compiling)  # (a machine's first large run: tens of seconds)
+
+    def _compiling(self, kernel: str | None) -> None:
+        """Say what the bar waits for while numba compiles a kernel (None: done)."""
+        self.bar.update(note="" if kernel is None else "compiling the large-team kernels (a machine's first run)")
 
     def _counts(self, done: float, total: float) -> str:
         if self.frames is None:
@@ -111,6 +126,8 @@ class RunProgress:
 
     def close(self, note: str | None = None) -> None:
         """End the bar: ``note`` says how (default: done, at 100 %)."""
+        with contextlib.suppress(ValueError):
+            compiling.listeners.remove(self._compiling)
         if note is None:
             self.bar.update(self.sim_time_s)
         self.bar.close(note if note is not None else "done")

@@ -278,6 +278,15 @@ def _since(m: dict[str, Any], what: str) -> str:
     return f", first at {t:.1f} s, {m[f'ticks_{what}']} ticks"
 
 
+def _extent_line(m: dict[str, Any], extent: str, what: str) -> list[str]:
+    """How far a safety claim failed, below its line: "up to 31 pairs closer than r at once, 31 at the
+    end" (the summary's ``max_EXTENT`` and ``EXTENT_at_end``); nothing where it held or is not known."""
+    most, end = m.get(f"max_{extent}"), m.get(f"{extent}_at_end")
+    if not (_num(most) and _num(end)) or not most:
+        return []
+    return [f"  {'':<34}{'':>8}     up to {most} {what} at once, {end} at the end"]
+
+
 def _failed_line(m: dict[str, Any], r: float) -> list[str]:
     """How close a live UAV came to a failed one, which flies on outside G(q)
     (the closest pair above does not see it); nothing in a run without a failure."""
@@ -303,10 +312,11 @@ def print_summary(
     whole command's, see :func:`~.progress.times_line`), the paper's claims and
     the files written."""
     e10, final = m["mean_error_after_10s_m"], m["final_mean_error_m"]
+    whole = command_s if command_s is not None else m["wall_time_s"]
     lines = [
         f"{m['scenario']}: {m['n_uav']} UAV{'s' * (m['n_uav'] != 1)}, plant {m['plant']}, seed {m['seed']}, "
         f"{m['sim_time_s']:.1f} s simulated",
-        f"  {times_line(m['sim_time_s'], m['wall_time_s'], command_s if command_s is not None else m['wall_time_s'])}",
+        "  " + times_line(m["sim_time_s"], m["wall_time_s"], whole, m.get("kernel_compile_s")),
         "  mean estimation error after 10 s  "
         + (
             f"{readable(e10)} m   (final {readable(final).strip()} m)"
@@ -323,9 +333,11 @@ def print_summary(
             if _num(m["min_pair_distance_m"]) and math.isfinite(m["min_pair_distance_m"])
             else f"  {'min pair distance':<34}{'n/a':>8}   (never two live UAVs)"
         ),
+        *_extent_line(m, "pairs_within_r", "pairs of UAVs within r"),
         *_failed_line(m, r),
         f"  max initial-link distance         {m['max_initial_link_distance_m']:8.1f} m   "
         f"(<= R = {R:g} m: {_yes(m['initial_links_kept'])}{_since(m, 'initial_link_beyond_R')})",
+        *_extent_line(m, "initial_links_beyond_R", f"of the {m.get('initial_links')} initial links beyond R"),
         f"  min lambda_2                      {m['min_lambda2']:8.3f}",
         _claim_line(
             "centre-target after 10 s (mean)", m.get("mean_centre_target_distance_after_10s_m"),

@@ -40,7 +40,10 @@ from collections.abc import Callable
 from typing import Any, NamedTuple, TypeVar, cast
 
 import numba
+import numba.core.event
 import numpy as np
+
+from . import compiling
 
 __all__ = [
     "pairs_within",
@@ -70,6 +73,20 @@ F = TypeVar("F", bound=Callable[..., Any])
 _EVERY = np.empty(0, np.bool_)  # (no mask: every agent)
 #: The tick a link's chain was "drawn" before it was ever in range (``comms._NEVER``, the same value).
 NEVER_TICK = np.iinfo(np.int64).min // 4
+
+
+class _Compiles(numba.core.event.Listener):
+    """Forwards numba's compilations (cache misses) to :mod:`.compiling`."""
+
+    def on_start(self, event: Any) -> None:
+        d = event.data.get("dispatcher") if isinstance(event.data, dict) else None
+        compiling.started(getattr(getattr(d, "py_func", None), "__name__", "a kernel"))
+
+    def on_end(self, event: Any) -> None:
+        compiling.ended()
+
+
+numba.core.event.register("numba:compile", _Compiles())  # type: ignore[no-untyped-call]
 
 
 def _jit(f: F) -> F:
@@ -529,26 +546,35 @@ def potential_energy(
 
 
 @_jit
-def _max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray) -> np.ndarray:
+def _max_link_distance(
+    q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray, R: float
+) -> tuple[np.ndarray, np.ndarray]:
     K = q.shape[0]
     every = alive.size == 0
     out = np.zeros(K)
+    beyond = np.zeros(K, np.intp)
     for k in range(K):
         m2 = 0.0
         for e in range(a.size):
             if every or (alive[k, a[e]] and alive[k, b[e]]):
                 ex, ey = q[k, b[e], 0] - q[k, a[e], 0], q[k, b[e], 1] - q[k, a[e], 1]
-                m2 = max(m2, ex * ex + ey * ey)
+                d2 = ex * ex + ey * ey
+                m2 = max(m2, d2)
+                if d2 > R * R:
+                    beyond[k] += 1
         out[k] = math.sqrt(m2)
-    return out
+    return out, beyond
 
 
-def max_link_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
-    """max_e ||q_b - q_a|| over the links (a, b) at each of K instants:
-    q (K, N, 2) m -> (K,) m (0 without links); alive: (K, N) bool, only the
-    links whose two agents are marked at that instant (None: every link)."""
+def max_link_distance(
+    q: np.ndarray, a: np.ndarray, b: np.ndarray, alive: np.ndarray | None = None, R: float = math.inf
+) -> tuple[np.ndarray, np.ndarray]:
+    """max_e ||q_b - q_a|| over the links (a, b) at each of K instants, and how
+    many are longer than R: q (K, N, 2) m -> (K,) m (0 without links), (K,)
+    counts; alive: (K, N) bool, only the links whose two agents are marked at
+    that instant (None: every link)."""
     live = np.empty((0, 0), np.bool_) if alive is None else np.ascontiguousarray(alive, dtype=np.bool_)
-    out: np.ndarray = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b, live)
+    out: tuple[np.ndarray, np.ndarray] = _max_link_distance(np.ascontiguousarray(q, dtype=float), a, b, live, R)
     return out
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from statistics import NormalDist
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -237,6 +237,9 @@ class TeamTick(NamedTuple):
     centre_target_distance: ||mean_i q_i - q_xi||, m. n_links: links of G(q).
     state_error, nees: (N,) the full-state error and NEES (see
     :class:`EstimateSeries`); mean_state_error, mean_nees: their means.
+    pairs_within_r: pairs of UAVs at most r apart; initial_links_beyond_R: links
+    of G_0 longer than R (each claim's extent, where the closest pair and the
+    longest link give only its worst case; None where r and R were not given).
     """
 
     error: FloatArray
@@ -251,6 +254,8 @@ class TeamTick(NamedTuple):
     mean_state_error: float
     nees: FloatArray
     mean_nees: float
+    pairs_within_r: int | None = None
+    initial_links_beyond_R: int | None = None
 
 
 class TeamSeries(NamedTuple):
@@ -269,6 +274,8 @@ class TeamSeries(NamedTuple):
     mean_state_error: FloatArray
     nees: FloatArray
     mean_nees: FloatArray
+    pairs_within_r: IntArray | None = None
+    initial_links_beyond_R: IntArray | None = None
 
     def at(self, k: int) -> TeamTick:
         """Tick k as a :class:`TeamTick` (Python scalars)."""
@@ -285,6 +292,8 @@ class TeamSeries(NamedTuple):
             float(self.mean_state_error[k]),
             self.nees[k],
             float(self.mean_nees[k]),
+            None if self.pairs_within_r is None else int(self.pairs_within_r[k]),
+            None if self.initial_links_beyond_R is None else int(self.initial_links_beyond_R[k]),
         )
 
     @classmethod
@@ -293,7 +302,11 @@ class TeamSeries(NamedTuple):
         if not parts:
             e, e2 = np.empty(0), np.empty((0, 0))
             return cls(e2, e, e, np.empty((0, 2), np.intp), e, e, e, np.empty(0, np.intp), e2, e, e2, e)
-        return cls(*(np.concatenate([p[f] for p in parts]) for f in range(len(cls._fields))))
+        joined: list[Any] = [  # (a count some parts have not, as of a log from before it: None)
+            None if any(p[f] is None for p in parts) else np.concatenate([p[f] for p in parts])
+            for f in range(len(cls._fields))
+        ]
+        return cls(*joined)
 
 
 def live_mean(x: FloatArray, alive: np.ndarray | None) -> FloatArray:
@@ -317,6 +330,7 @@ def team_series(
     initial: Graph,
     lambda2: Sequence[float] | FloatArray,
     alive: np.ndarray | None = None,
+    bands: tuple[float, float] | None = None,
 ) -> TeamSeries:
     """:class:`TeamSeries` of K ticks at once, vectorised over ticks and UAVs.
 
@@ -327,7 +341,8 @@ def team_series(
     all). The team's quantities are over the live UAVs (the paper's claims
     are about them): the means of the errors, the closest pair, the initial
     links whose two UAVs are alive, the team's centre. The per-UAV errors
-    keep every UAV.
+    keep every UAV. bands: (r, R), m, for the counts of pairs within r and of
+    initial links beyond R (None: left out).
     """
     est = estimate_series(x_hat, M, target)
     err = est.error  # (K, N)
@@ -351,16 +366,19 @@ def team_series(
             pair[k] = ids[i], ids[j]
         else:
             dmin[k] = np.inf
+    R = math.inf if bands is None else bands[1]
+    beyond = np.zeros(K, np.intp)
     if initial.a.size and initial.scatter is None:  # a large team: one compiled pass
         from .kernels import max_link_distance
 
-        max_link = max_link_distance(q, initial.a, initial.b, alive)  # (a link to a failed UAV: see below)
+        max_link, beyond = max_link_distance(q, initial.a, initial.b, alive, R)  # (a link to a failed UAV: below)
     elif initial.a.size:
         d0 = q[:, initial.b] - q[:, initial.a]  # q_b - q_a over the links of G_0, kept or not
         lengths = np.hypot(d0[..., 0], d0[..., 1])
         if alive is not None:  # a link to a failed UAV is no longer the team's to keep
             lengths = np.where(alive[:, initial.a] & alive[:, initial.b], lengths, 0.0)
         max_link = lengths.max(axis=1)
+        beyond = np.count_nonzero(lengths > R, axis=1)
     else:
         max_link = np.zeros(K)
     cx, cy = live_mean(q[..., 0], alive), live_mean(q[..., 1], alive)
@@ -379,6 +397,8 @@ def team_series(
         est.mean_state_error,
         est.nees,
         est.mean_nees,
+        None if bands is None else np.array([np.count_nonzero(g.dist <= bands[0]) for g in graphs], np.intp),
+        None if bands is None else np.asarray(beyond, np.intp),
     )
 
 

@@ -809,7 +809,9 @@ KEY_METRICS = (
     "mean_state_error_after_10s_m",
     "nees_mean",
     "min_pair_distance_m",
+    "max_pairs_within_r",  # (how far each safety claim failed: the worst pair or link is not all of it)
     "max_initial_link_distance_m",
+    "max_initial_links_beyond_R",
     "min_lambda2",
     "mean_centre_target_distance_m",
     "saturated_fraction",

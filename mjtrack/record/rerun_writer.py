@@ -17,6 +17,7 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     plots/error/METHOD                  Scalars  a shadow estimator's mean error, m
     plots/distance/min_pair             Scalars  closest pair, m (with R and r)
     plots/distance/max_initial_link     Scalars  largest initial-link length, m
+    plots/claims/pairs_within_r, plots/claims/initial_links_beyond_R   Scalars  how far each safety claim fails
     plots/lambda2, plots/n_links, plots/centre_target_distance
     plots/network/delivery_ratio, plots/network/message_age   (runs with faults)
     plots/distance/min_failed           Scalars  closest approach of a live UAV to a failed one, m (runs with faults)
@@ -27,7 +28,8 @@ and at the end; the geometry (ellipses, link segments) is computed per batch of 
 Rerun writes the file through a pipe that a thread of ours copies into
 ``run.rrd`` (:class:`_FilePump`: Rerun's own file writer hangs on a full disk).
 The default blueprint opens on the map beside the error, distance,
-lambda_2, link-count and centre-target distance plots. Units: m, s.
+claims' extent (pairs within r, initial links beyond R), lambda_2, link-count
+and centre-target distance plots. Units: m, s.
 """
 
 from __future__ import annotations
@@ -76,6 +78,8 @@ ENTITIES = (
     "plots/error/uav",
     "plots/distance/min_pair",
     "plots/distance/max_initial_link",
+    "plots/claims/pairs_within_r",
+    "plots/claims/initial_links_beyond_R",
     "plots/lambda2",
     "plots/n_links",
     "plots/centre_target_distance",
@@ -109,6 +113,7 @@ def blueprint():
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="plots/error", name="Estimation error (m)"),
                 rrb.TimeSeriesView(origin="plots/distance", name="Distances (m)"),
+                rrb.TimeSeriesView(origin="plots/claims", name="Pairs within r, initial links beyond R"),
                 rrb.TimeSeriesView(origin="plots/lambda2", name="lambda_2"),
                 rrb.TimeSeriesView(origin="plots/n_links", name="Links of G(q)"),
                 rrb.TimeSeriesView(origin="plots/centre_target_distance", name="Centre-target distance (m)"),
@@ -193,6 +198,13 @@ class RerunSink:
         log("plots/distance/R", rr.SeriesLines(colors=[[120, 120, 120]], names=["R (comm range)"]), static=True)
         log("plots/distance/r", rr.SeriesLines(colors=[[200, 40, 40]], names=["r (safety)"]), static=True)
         log("plots/error/mean", rr.SeriesLines(colors=[[20, 20, 20]], names=["mean"], widths=[2.5]), static=True)
+        within = rr.SeriesLines(colors=[[200, 40, 40]], names=["pairs within r"])
+        log("plots/claims/pairs_within_r", within, static=True)
+        log(
+            "plots/claims/initial_links_beyond_R",
+            rr.SeriesLines(colors=[[120, 120, 120]], names=["initial links beyond R"]),
+            static=True,
+        )
         log("plots/error/uav", rr.SeriesLines(colors=self.colours[:, :3], names=self.labels), static=True)
         self._knots_t: list[float] = []
         self._knots: np.ndarray | None = None  # (N, <= 31, 2): the trails' 1 s knots
@@ -283,6 +295,8 @@ class RerunSink:
             ("plots/error/uav", tm.error),
             ("plots/distance/min_pair", tm.min_pair_distance),
             ("plots/distance/max_initial_link", tm.max_initial_link_distance),
+            ("plots/claims/pairs_within_r", tm.pairs_within_r),
+            ("plots/claims/initial_links_beyond_R", tm.initial_links_beyond_R),
             ("plots/lambda2", tm.lambda2),
             ("plots/n_links", tm.n_links),
             ("plots/centre_target_distance", tm.centre_target_distance),

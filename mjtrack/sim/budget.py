@@ -11,7 +11,11 @@ benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
   small teams). Measured 2026-12-21 evening, load average 1.8: 0.34-0.5 ms at
   N = 4, 0.61-0.72 at 16, 1.09 at 64, 2.55 at 256, 3.41 at 1024 (the
   coefficients before, 0.15 ms plus 3 us, were 1.9-3.4x low up to 256 UAVs);
-* MuJoCo plant: the composed scene holds about 1 MB per UAV; a tick costs
+* MuJoCo plant: 60 kB per UAV (the model, its data and the loop's arrays;
+  measured 2026-12-21, proportional set sizes of the whole process tree, 5 s
+  runs of ``swarm1024`` resized: 258 MB at 1024 UAVs, 337 MB at 4096; it was
+  1 MB per UAV, from a scene composer long replaced: 4.3 GB estimated at
+  4096); a tick costs
   the kinematic plant's loop plus, for each physics step in it, 5 us plus
   0.6 us per UAV (at the default 20 steps a tick 0.1 ms plus 12 us per UAV:
   N = 1024, 17.9 ms measured in that state, 11 ms on a quiet day; at 100 000
@@ -25,6 +29,8 @@ benchmark on the 2-core reference machine (``python -m mjtrack.bench``):
 * a team's links: up to 100 bytes each, for up to 64 neighbours per UAV;
 * tables over every pair of UAVs: 1 byte (G_0's membership), and 8 more
   with an imperfect network (17 with Gilbert-Elliott loss);
+* the recorders' workers and their batches: 150 MB plus 200 kB per UAV
+  (measured as above: 333 MB more at 1024 UAVs, 895 MB at 4096);
 * recordings: about 1 kB per UAV and tick for run.mcap and run.rrd together
   (Example 1: 0.8 kB; a 256-UAV grid: 0.6 kB for the MCAP alone);
 * a video: 60 ms a 640 x 480 frame (in proportion to its pixels) plus
@@ -53,7 +59,8 @@ LARGE_LOG_BYTES = 10e9
 #: with its recorders; a large team also loads scipy and numba). It was 400 MB, which a sweep multiplies by
 #: its workers: 64 workers of Example 1 asked for 26 GB where each used about 71 MB.
 _BASE_MEMORY = 200e6
-_PER_UAV_MEMORY = {"mujoco": 1e6, "kinematic": 50e3}
+_PER_UAV_MEMORY = {"mujoco": 60e3, "kinematic": 50e3}
+_RECORDER_MEMORY = (150e6, 200e3)  # the recorders' workers and batches: fixed, per UAV
 _PER_TICK_S = (0.5e-3, 4e-6)  # the loop's own work a tick: fixed, per UAV
 #: and per UAV of a team's first 64: such teams run the dense per-agent numpy paths (DENSE_MAX_N)
 _PER_SMALL_TEAM_UAV_S = 10e-6
@@ -102,6 +109,8 @@ def estimate(
         0.0 if not scenario.comms_faulty else 17.0 if scenario.comms.loss_model == "gilbert_elliott" else 8.0
     )
     memory = _BASE_MEMORY + n * _PER_UAV_MEMORY[kind] + links * 100.0 + per_pair * n * n
+    if recorders:
+        memory += _RECORDER_MEMORY[0] + _RECORDER_MEMORY[1] * n
     base, per_uav = _PER_TICK_S
     per_tick = base + per_uav * n + _PER_SMALL_TEAM_UAV_S * min(n, 64) + _PER_LINK_S * expected_links(scenario)
     if kind == "mujoco":

@@ -180,6 +180,8 @@ FIELDS: tuple[Field, ...] = (
     Field("min_pair_distance", "team", (), "m", "derived", "closest pair of UAVs"),
     Field("min_pair", "team", (2,), "", "derived", "the closest pair (i, j)", ("min_pair_i", "min_pair_j"), dtype="u4"),
     Field("max_initial_link_distance", "team", (), "m", "derived", "longest link of G_0, kept or not"),
+    Field("pairs_within_r", "team", (), "", "derived", "pairs of UAVs at most r apart", dtype="u4"),
+    Field("initial_links_beyond_R", "team", (), "", "derived", "links of G_0 longer than R", dtype="u4"),
     Field("lambda2", "team", (), "", "derived", "algebraic connectivity of G(q); NaN where not sampled"),
     Field("n_links", "team", (), "", "derived", "links of G(q)", dtype="u4"),
     Field("centre_target_distance", "team", (), "m", "derived", "distance of the team's centre from the target"),
@@ -443,7 +445,8 @@ class TickBatch:
         sp0, hd0 = np.concatenate([prev[0][None], speed[:-1]]), np.concatenate([prev[1][None], heading[:-1]])
         i, j = np.concatenate([x.a for x in g]), np.concatenate([x.b for x in g])
         alive = np.stack([r.faults.alive for r in recs if r.faults is not None]) if recs[0].faults else None
-        team = team_series(q, target, x_hat, M, g, recs[0].initial, [r.lambda2 for r in recs], alive)
+        bands = None if params is None else (params.r, params.R)  # (the counts of the safety claims, with energy)
+        team = team_series(q, target, x_hat, M, g, recs[0].initial, [r.lambda2 for r in recs], alive, bands)
         saturated = np.stack([c.saturated for c in cmd])
         no_filter = np.zeros(saturated.shape[1], bool)
         safety_active = np.stack([no_filter if c.filtered is None else c.filtered for c in cmd])
@@ -477,6 +480,11 @@ class TickBatch:
             "min_pair_distance": team.min_pair_distance,
             "min_pair": team.min_pair,
             "max_initial_link_distance": team.max_initial_link_distance,
+            **(
+                {}
+                if team.pairs_within_r is None
+                else {"pairs_within_r": team.pairs_within_r, "initial_links_beyond_R": team.initial_links_beyond_R}
+            ),
             "lambda2": team.lambda2,
             "n_links": team.n_links,
             "centre_target_distance": team.centre_target_distance,

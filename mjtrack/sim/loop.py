@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core import compiling
 from ..core.comms import LinkFailure, Network
 from ..core.control import ControlCommand, PotentialController
 from ..core.estimation import Estimator, make_estimator
@@ -426,7 +427,7 @@ class Simulation:
         started: list[Consumer] = []
         feed: BatchFeed | None = None
         bar = None
-        t0 = time.perf_counter()
+        t0, compiled0 = time.perf_counter(), compiling.seconds()
         # From the first start to the last finish a first stop signal is only noted: the loop stops at the next
         # tick, and the files are finished (a video's last frames, the recorders' flush) before the run stops;
         # after a first signal a second stops it at once, wherever it lands.
@@ -449,7 +450,7 @@ class Simulation:
                         total_s,
                         counts=lambda done, total: f"{sig(done)}/{sig(total)} s simulated",
                     )
-                t0 = time.perf_counter()
+                t0, compiled0 = time.perf_counter(), compiling.seconds()
                 # A diverging filter overflows (numpy's "overflow encountered in matmul") a tick before its
                 # estimate turns non-finite, which the loop then reports itself in one line (NonFiniteState)
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -478,7 +479,8 @@ class Simulation:
                 if bar is not None:
                     bar.close()
                 why = None if completed else reason
-                self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), why)
+                compiled = compiling.seconds() - compiled0  # (of the wall time: kernels compiled, not loaded)
+                self.end = RunEnd(completed, self.ticks_done, wall, self.plant.diagnostics(), why, compiled)
                 errors = []
                 held: BaseException | None = None  # (a second Ctrl-C as the last batch is handed over)
                 if feed is not None:  # the ticks since the last batch, to every taker before it finishes

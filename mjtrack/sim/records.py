@@ -256,6 +256,9 @@ class RunEnd:
     plant_warnings: the plant's warnings by name (MuJoCo's), or None for a
     plant that has none to report.
     reason: why a run that did not complete stopped (None if it completed).
+    compile_s: seconds of ``wall_time_s`` numba spent compiling the large-team
+    kernels (:mod:`mjtrack.core.compiling`: a machine's first run; 0 once they
+    are cached; NaN: a log written before it was recorded).
     """
 
     completed: bool
@@ -263,6 +266,7 @@ class RunEnd:
     wall_time_s: float
     plant_warnings: dict[str, int] | None = None
     reason: str | None = None
+    compile_s: float = 0.0
 
     @property
     def warning_count(self) -> int | None:
@@ -276,6 +280,7 @@ class RunEnd:
             "mujoco_warnings": json.dumps(self.warning_count),
             "plant_warnings": json.dumps(self.plant_warnings),
             "reason": self.reason or "",
+            "compile_s": repr(self.compile_s),
         }
 
     @classmethod
@@ -289,6 +294,7 @@ class RunEnd:
             float(md.get("wall_time_s", "nan")),
             warn,
             md.get("reason") or None,
+            float(md.get("compile_s", "nan")),
         )
 
 

@@ -298,6 +298,21 @@ def summarize_faults(n: int, team: Any, t: np.ndarray | None = None, r: float = 
     return out
 
 
+def _extents(t: np.ndarray, within: Any, beyond: Any) -> dict[str, Any]:
+    """How far each safety claim failed, where the closest pair and the longest
+    link give only its worst case: the most pairs within r at one tick (and
+    when) and at the end; the same of the initial links beyond R. None where
+    the series are unknown (a log written before them)."""
+    out: dict[str, Any] = {}
+    for name, v in (("pairs_within_r", within), ("initial_links_beyond_R", beyond)):
+        v = None if v is None or not t.size else np.asarray(v, np.int64)
+        k = None if v is None else int(np.argmax(v))
+        out[f"max_{name}"] = None if v is None or k is None else int(v[k])
+        out[f"max_{name}_time_s"] = None if v is None or k is None or not v[k] else float(t[k])
+        out[f"{name}_at_end"] = None if v is None else int(v[-1])
+    return out
+
+
 def _first(t: np.ndarray, when: np.ndarray) -> float | None:
     """The time of the first tick where ``when`` (K,) holds; None if none (it never failed)."""
     k = np.flatnonzero(when)
@@ -345,6 +360,7 @@ def summarize(
         "sim_time_s": K * T,
         "wall_time_s": wall,
         "real_time_factor": K * T / wall if wall > 0 else float("inf"),
+        "kernel_compile_s": end.compile_s,  # (of wall_time_s: numba compiling; NaN in a log from before it)
         "completed": end.completed,
         "estimator": header.estimator,
         "controller": header.controller,
@@ -366,6 +382,7 @@ def summarize(
         "ticks_closer_than_r": int(np.sum(min_d <= header.r)),
         "first_initial_link_beyond_R_time_s": _first(t, link > header.R),
         "ticks_initial_link_beyond_R": int(np.sum(link > header.R)),
+        **_extents(t, getattr(team, "pairs_within_r", None), getattr(team, "initial_links_beyond_R", None)),
         "min_lambda2": float(np.nanmin(lam)) if np.isfinite(lam).any() else float("nan"),
         "lambda2_every_ticks": header.lambda2_every,
         # (over the ticks with a live UAV: NaN where the whole team has failed)
@@ -447,7 +464,8 @@ class SummaryMetrics:
         self.saturated += int(batch.saturated_count.sum())
         self.safety_active += int(batch.safety_active_count.sum())
         self.safety_unresolved += int(batch.safety_unresolved_count.sum())
-        team = TeamSeries(*(getattr(batch, f) for f in TeamSeries._fields))
+        cols: list[Any] = [getattr(batch, f) if f in batch.fields else None for f in TeamSeries._fields]
+        team = TeamSeries(*cols)
         self._keep(
             batch.t, team, {k: getattr(batch, k) for k in FAULT_TEAM}, batch.speed, batch.a_cmd, batch.energy,
             batch.feedback_error_max, batch.target, {m: batch.estimator(m) for m in self._shadows},
@@ -463,8 +481,9 @@ class SummaryMetrics:
         q, target, x_hat = (np.stack(c) for c in zip(*((r.truth.q, r.truth.target, r.x_hat) for r in b)))
         graphs = [r.graph for r in b]
         team = team_series(
-            q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive
-        )
+            q, target, x_hat, np.stack([r.M for r in b]), graphs, b[0].initial, [r.lambda2 for r in b], alive,
+            (self.header.r, self.header.R),
+        )  # fmt: skip
         prm = self._params
         shadows = {
             m: estimate_series(

@@ -372,6 +372,11 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
     stat = _section(root, "statistic")
     stat.set("center", _nums(centre[0], centre[1], 0.0))
     stat.set("extent", _nums(float(np.ptp(everyone, axis=0).max()) + 500.0))
+    # MuJoCo's arena (mjData's stack; no contacts here): its default grows with nv^2 (550 MB of address space
+    # at N = 1024, 15 GB at 6144) and failed to allocate from 8192 UAVs on ("Could not allocate memory"). A
+    # step, and the compiler's mj_setConst, use about 320 bytes a UAV: 16 MiB and 4 KiB a vehicle is ten times that.
+    _section(root, "size").set("memory", str((16 << 20) + (4 << 10) * (n + 1)))
+    _cover(root, everyone)
 
     world = _section(root, "worldbody")
     dflt = root.find("default")
@@ -408,6 +413,36 @@ def compose_mjcf(scenario, keyframe: dict[str, np.ndarray] | None = None, visual
         )
     xml = ET.tostring(root, encoding="unicode")
     return xml.replace("<TEAM_BODIES />", "".join(bodies)).replace("<TEAM_ACTUATORS />", "".join(actuators))
+
+
+#: The ground is widened where the team or the target starts closer than this to its edge, m; it then
+#: reaches GROUND_MARGIN_M beyond them (they fly on from there).
+GROUND_EDGE_M, GROUND_MARGIN_M = 1000.0, 3000.0
+
+
+def _cover(root: ET.Element, points: np.ndarray) -> None:
+    """Widen the arena's ground plane (and its 100 m grid squares with it) where
+    ``points`` (P, 2) m start within GROUND_EDGE_M of its edge or beyond: a team
+    of thousands flew off the 10 km plane into the sky. The plane then covers
+    the file's and reaches GROUND_MARGIN_M beyond the points; otherwise it is
+    left as the file has it."""
+    ground = root.find("worldbody/geom[@name='ground']")
+    if ground is None:
+        return
+    size = [float(v) for v in ground.get("size", "5000 5000 1").split()]
+    pos = np.array([float(v) for v in ground.get("pos", "0 0 0").split()[:2]])
+    old_lo, old_hi = pos - size[:2], pos + size[:2]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    if (lo - GROUND_EDGE_M >= old_lo).all() and (hi + GROUND_EDGE_M <= old_hi).all():
+        return
+    lo, hi = np.minimum(old_lo, lo - GROUND_MARGIN_M), np.maximum(old_hi, hi + GROUND_MARGIN_M)
+    c, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max())
+    ground.set("pos", _nums(c[0], c[1], 0.0))
+    ground.set("size", _nums(half, half, *size[2:]))
+    material = root.find(f"asset/material[@name='{ground.get('material')}']")
+    if material is not None and "texrepeat" in material.attrib:  # (the file's squares, per metre of plane)
+        rx, ry = (float(v) for v in material.get("texrepeat", "1 1").split())
+        material.set("texrepeat", _nums(rx * half / size[0], ry * half / size[1]))
 
 
 def _predicted_index(n: int) -> SceneIndex:
