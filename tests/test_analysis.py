@@ -358,6 +358,16 @@ def test_analyze_into_an_earlier_analysis_leaves_no_mixed_set(real, tmp_path, ca
     assert main(["analyze", mj, "--out", str(out)]) != 0
     assert not (out / "metrics.json").exists() and not (out / "report.html").exists()
     assert (out / "notes.txt").read_text() == "mine"
+    monkeypatch.undo()
+    # a run into a directory its predecessor's analysis was written into: that analysis goes too
+    run_dir = tmp_path / "r"
+    args = ["run", str(EXAMPLES[0]), "--plant", "kinematic", "--duration", "2", "--no-rerun", "--out", str(run_dir)]
+    assert main(args) == 0
+    assert main(["analyze", str(run_dir / "run.mcap"), "--out", str(run_dir)]) == 0
+    assert (run_dir / "report.html").exists()
+    assert main(args) == 0
+    assert not (run_dir / "report.html").exists() and not (run_dir / "error.png").exists()
+    assert (run_dir / "summary.json").exists() and (run_dir / "run.mcap").exists()
 
 
 def test_export_tables(real, tmp_path):

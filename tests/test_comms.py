@@ -306,7 +306,7 @@ def test_everything_off_is_bit_identical(tmp_path):
         s = json.loads((out / "summary.json").read_text())
         # (the digest tells the two scenarios apart: the spelled one sets a loss model and a stale-state rule
         # that do nothing without loss, but are settings all the same)
-        other = ("wall_time_s", "real_time_factor", "scenario_file", "scenario_sha256")
+        other = ("wall_time_s", "real_time_factor", "kernel_compile_s", "scenario_file", "scenario_sha256")
         summaries.append({k2: v for k2, v in s.items() if k2 not in other})
     assert payloads[0] == payloads[1] and len(payloads[0]) > 100
     assert summaries[0] == summaries[1]

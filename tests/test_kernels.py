@@ -612,7 +612,7 @@ def test_a_run_with_the_neighbour_list_equals_one_that_searches_every_tick(monke
     fresh = mjtrack.run(s, plant="kinematic")
     for f in ("q", "p", "x_hat", "a_cmd", "w_cmd", "n_links", "min_pair_distance"):
         np.testing.assert_array_equal(getattr(ours.ticks, f), getattr(fresh.ticks, f), err_msg=f)
-    timing = {"wall_time_s", "real_time_factor"}
+    timing = {"wall_time_s", "real_time_factor", "kernel_compile_s"}
     assert {k: v for k, v in ours.summary.items() if k not in timing} == {
         k: v for k, v in fresh.summary.items() if k not in timing
     }
@@ -641,9 +641,10 @@ def test_compile_time_counts_a_nested_compilation_once(monkeypatch):
 
 
 def test_a_runs_compile_time_is_measured_and_said(tmp_path):
-    """numba's compilations inside a run (a cache miss: here a kernel new to this process) are the run's
-    ``kernel_compile_s``, part of its loop time, kept in its log's end record and said beside the loop's
-    time; a run that compiles nothing says nothing of it."""
+    """numba's compilations of mjtrack's kernels inside a run (a cache miss: here a kernel new to this
+    process) are the run's ``kernel_compile_s``, part of its loop time, kept in its log's end record and
+    said beside the loop's time; a user's own numba function does not count, and a run that compiles
+    nothing says nothing of it."""
     import math
 
     import numba
@@ -655,14 +656,25 @@ def test_a_runs_compile_time_is_measured_and_said(tmp_path):
     from mjtrack.sim import Simulation
     from mjtrack.sim.records import RunEnd
 
+    def fresh(ours: bool):
+        def twice_plus_one(x):
+            return x * 2.0 + 1.0
+
+        if ours:  # (one of mjtrack's kernels, as numba sees them, new to this process: compiled, not cached)
+            twice_plus_one.__module__ = kernels.__name__
+        return numba.njit(twice_plus_one)
+
     class CompilesOnce:
+        def __init__(self, ours: bool = True):
+            self.ours = ours
+
         def start(self, header):
             self.done = False
 
         def __call__(self, rec):
             if not self.done:
                 self.done = True
-                numba.njit(lambda x: x * 2.0 + 1.0)(float(rec.t))  # (a fresh function: compiled, not cached)
+                fresh(self.ours)(float(rec.t))
 
         def finish(self, end):
             pass
@@ -677,3 +689,4 @@ def test_a_runs_compile_time_is_measured_and_said(tmp_path):
     assert "loop 1.00 s (2.0x real time, 0.600 s of it compiling the large-team kernels" in line, line
     assert "compiling" not in times_line(2.0, 1.0, 3.0, 0.0) and "compiling" not in times_line(2.0, 1.0, 3.0, None)
     assert Simulation(s, "kinematic", duration_s=2.0).run()["kernel_compile_s"] == 0.0
+    assert Simulation(s, "kinematic", duration_s=2.0).run([CompilesOnce(ours=False)])["kernel_compile_s"] == 0.0

@@ -30,7 +30,7 @@ def test_same_seed_identical_different_seed_differs(example1):
     for f in ("q", "x_hat", "z", "target", "a_cmd", "w_cmd", "a_real", "w_real"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
     assert not np.allclose(a.z, c.z) and not np.allclose(a.target, c.target)
-    strip = lambda d: {k: v for k, v in d.items() if k not in ("wall_time_s", "real_time_factor")}
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("wall_time_s", "real_time_factor", "kernel_compile_s")}
     assert strip(a.summary) == strip(b.summary)
 
 
@@ -336,7 +336,7 @@ def test_run_with_progress_shows_simulated_time_and_changes_nothing(monkeypatch,
     shown = mjtrack.Simulation(s, "kinematic", duration_s=3.0).run(progress=True)
     err = capsys.readouterr().err.splitlines()
     assert err and err[-1].startswith("progress: paper_example1 [kinematic]  100%  3.0/3.0 s simulated")
-    same = {**quiet, "wall_time_s": shown["wall_time_s"], "real_time_factor": shown["real_time_factor"]}
+    same = {**quiet, **{k: shown[k] for k in ("wall_time_s", "real_time_factor", "kernel_compile_s")}}
     assert json.dumps(shown, sort_keys=True) == json.dumps(same, sort_keys=True)  # (NaN for "after 10 s" keys)
 
 
@@ -382,7 +382,7 @@ def test_the_summary_in_memory_is_summary_json_and_run_metrics(tmp_path):
     written = json.loads((tmp_path / "summary.json").read_text())
     again = mjtrack.run_metrics(tmp_path / "run.mcap")  # (a path: read whole, as load_run reads it)
     assert res.summary["mean_error_after_10s_m"] is None and res.summary["nees_mean"] is None
-    timing = {"wall_time_s", "real_time_factor"}
+    timing = {"wall_time_s", "real_time_factor", "kernel_compile_s"}
     for k, v in res.summary.items():
         if k not in timing:
             assert written[k] == v, k
@@ -589,7 +589,7 @@ def test_the_batch_consumers_share_one_batching_and_the_summary_is_the_same(monk
     assert "centralized/M" in with_m.ticks.columns and "centralized/M" not in without.ticks.columns
     assert shared.keys() == plain.keys()
     for k in plain:
-        if not k.startswith("wall") and k != "real_time_factor":
+        if not k.startswith("wall") and k not in ("real_time_factor", "kernel_compile_s"):
             assert shared[k] == plain[k] or (shared[k] != shared[k] and plain[k] != plain[k]), k  # (NaN = NaN)
     for f in plain_sim.team_series._fields:
         np.testing.assert_array_equal(getattr(sim.team_series, f), getattr(plain_sim.team_series, f), err_msg=f)

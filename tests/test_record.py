@@ -31,7 +31,7 @@ from mjtrack.sim.results import TickCollector
 
 DURATION = 12.0
 VIDEO = VideoOptions(width=160, height=120, fps=10, camera="topdown")
-TIMING_KEYS = {"wall_time_s", "real_time_factor"}
+TIMING_KEYS = {"wall_time_s", "real_time_factor", "kernel_compile_s"}
 
 
 @pytest.fixture(scope="module")

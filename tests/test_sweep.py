@@ -16,7 +16,7 @@ from mjtrack.experiments.sweep import Sweep, parse_grid, run_seed, run_sweep
 from mjtrack.sim import Simulation
 from mjtrack.sim.scenario import ScenarioError
 
-VOLATILE = ["run_wall_s", "worker_pid", "wall_time_s", "real_time_factor"]
+VOLATILE = ["run_wall_s", "worker_pid", "wall_time_s", "real_time_factor", "kernel_compile_s"]
 
 
 def small_sweep(seeds=3):
@@ -573,7 +573,7 @@ def test_a_ray_address_where_nothing_listens_is_one_line_at_once(tmp_path, capsy
 
 @pytest.mark.parametrize(
     ("address", "why"),
-    [("nope", "expected HOST:PORT, ray://HOST:PORT or auto"), ("localhost:abc", "expected HOST:PORT"),
+    [("nope", "expected HOST:PORT, ray://HOST:PORT, auto or local"), ("localhost:abc", "expected HOST:PORT"),
      ("::1:6379", "an IPv6 host goes in brackets"), ("host:70000", "expected HOST:PORT")],
 )  # fmt: skip
 def test_a_malformed_ray_address_is_a_usage_error(tmp_path, capsys, address, why):

@@ -9,6 +9,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
+from ..files import partial_path
 from ..sim.scenario import Scenario, ScenarioError, load_scenario
 
 app = typer.Typer(
@@ -61,11 +62,16 @@ def warn(message: str) -> None:
     print_line(f"warning: {message}")
 
 
-def file_path(value: str | Path) -> Path:
-    """A file argument's value as a path, refusing an empty one (which a Path would make '.', "a directory")."""
+def _path(value: str | Path, hint: str) -> Path:
+    """An argument's or option's value as a path, refusing an empty one (a Path makes it '.', "a directory")."""
     if not str(value).strip():
-        raise typer.BadParameter("an empty path; name a file")
+        raise typer.BadParameter(f"an empty path; {hint}")
     return Path(value)
+
+
+def file_path(value: str | Path) -> Path:
+    """A file argument's value (a scenario, a log) as a path."""
+    return _path(value, "name a file")
 
 
 ScenarioArg = Annotated[
@@ -101,17 +107,13 @@ CamOpt = Annotated[str, typer.Option(metavar="NAME", help="Video camera: overvie
 
 
 def out_path(value: str | Path) -> Path:
-    """``--out``'s value as a path, refusing an empty one (which a Path would make '.')."""
-    if not str(value).strip():
-        raise typer.BadParameter("an empty path; give a directory, e.g. --out out/run1")
-    return Path(value)
+    """``--out``'s value: a directory's path."""
+    return _path(value, "give a directory, e.g. --out out/run1")
 
 
 def video_path(value: str | Path) -> Path:
-    """``render --out``'s value: a video file's path (an empty one refused)."""
-    if not str(value).strip():
-        raise typer.BadParameter("an empty path; give a video file, e.g. --out out/top.mp4")
-    return Path(value)
+    """``render --out``'s value: a video file's path."""
+    return _path(value, "give a video file, e.g. --out out/top.mp4")
 
 
 def load(
@@ -130,7 +132,12 @@ def load(
             raise ScenarioError(option, "", f"{e.reason} (it sets {e.key} of {scenario})") from None
         sets = list(overrides or [])
         if sets and e.source == str(scenario) and not any(o.partition("=")[0].strip() == e.key for o in sets):
-            # (a check across keys names one the file may not set, e.g. the period against the --set physics step)
+            # (a check across keys names one the file may not set, e.g. the period against the --set physics
+            # step: said where the file alone passes, so the --set is what broke it)
+            try:
+                load_scenario(scenario)
+            except ScenarioError:
+                raise e from None
             raise ScenarioError(e.source, e.key, f"{e.reason} (with --set {', --set '.join(sets)})") from None
         raise
 
@@ -149,6 +156,35 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
     if not os.access(out, os.W_OK | os.X_OK):
         fail(f"{out}: {option}: not writable")
     return out
+
+
+def clear_earlier_analysis(out: Path) -> None:
+    """Remove an earlier ``analyze``'s outputs from ``out`` before an analysis or a
+    run writes its own: its figures, metrics.json and report.html would otherwise
+    stay beside the new outputs (another run's figures in a report that looks
+    whole, when the new analysis is stopped or has fewer runs; an analysis of the
+    run before beside a new run's summary). Only a directory an analysis wrote
+    (its metrics.json or report.html) is cleared, and in it only the names an
+    analysis writes (at the top and in its ``runK/``)."""
+    from ..analysis.figures import COMPARISON_FIGURES, FIGURES
+
+    if not ((out / "metrics.json").is_file() or (out / "report.html").is_file()):
+        return
+    figures = [f"{n}.{ext}" for n in (*FIGURES, *COMPARISON_FIGURES) for ext in ("png", "svg")]
+    names = [out / n for n in ("metrics.json", "report.html", *figures)]
+    runs = sorted(d for d in out.glob("run*") if d.is_dir() and d.name[3:].isdigit())
+    names += [d / n for d in runs for n in figures]
+    gone = 0
+    for f in names:
+        for g in (f, partial_path(f)):
+            if g.is_file():
+                g.unlink()
+                gone += 1
+    for d in runs:  # (emptied: an earlier analysis's; a directory with anything else in it stays)
+        if not any(d.iterdir()):
+            d.rmdir()
+    if gone:
+        warn(f"{out}: removed an earlier analysis's {gone} files (metrics.json, report.html, figures)")
 
 
 @contextlib.contextmanager

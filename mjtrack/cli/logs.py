@@ -16,6 +16,7 @@ from .common import (
     ResOpt,
     app,
     claimed,
+    clear_earlier_analysis,
     fail,
     file_path,
     out_path,
@@ -167,34 +168,6 @@ def render(
     )
 
 
-def _clear_earlier_analysis(out: Path) -> None:
-    """Remove an earlier ``analyze``'s outputs from ``out`` before this one writes
-    its own: its figures, metrics.json and report.html would otherwise stay beside
-    this analysis's (another run's figures in a report that looks whole, when this
-    one is stopped or has fewer runs). Only a directory an analysis wrote (its
-    metrics.json or report.html) is cleared, and in it only the names an analysis
-    writes (at the top and in its ``runK/``)."""
-    from ..analysis.figures import COMPARISON_FIGURES, FIGURES
-
-    if not ((out / "metrics.json").is_file() or (out / "report.html").is_file()):
-        return
-    figures = [f"{n}.{ext}" for n in (*FIGURES, *COMPARISON_FIGURES) for ext in ("png", "svg")]
-    names = [out / n for n in ("metrics.json", "report.html", *figures)]
-    runs = sorted(d for d in out.glob("run*") if d.is_dir() and d.name[3:].isdigit())
-    names += [d / n for d in runs for n in figures]
-    gone = 0
-    for f in names:
-        for g in (f, partial_path(f)):
-            if g.is_file():
-                g.unlink()
-                gone += 1
-    for d in runs:  # (emptied: an earlier analysis's; a directory with anything else in it stays)
-        if not any(d.iterdir()):
-            d.rmdir()
-    if gone:
-        warn(f"{out}: removed an earlier analysis's {gone} files (metrics.json, report.html, figures)")
-
-
 @app.command(short_help="Metrics, the paper's figures and report.html from logs.")
 def analyze(
     logs: Annotated[
@@ -237,7 +210,7 @@ def analyze(
             bar.update(k, note=f"reading {p.name}")
             runs += _load_logs([p])
         prepare_out(out)
-        _clear_earlier_analysis(out)
+        clear_earlier_analysis(out)
         metrics = [run_metrics(r) | {"log": str(r.path)} for r in runs]
         figures = []
         for k, r in enumerate(runs):

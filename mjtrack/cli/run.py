@@ -22,6 +22,7 @@ from .common import (
     check_budget,
     check_plants,
     claimed,
+    clear_earlier_analysis,
     fail,
     load,
     out_path,
@@ -105,6 +106,7 @@ def _run_into(s: Any, plant: str, out: Path | None, mcap: bool, rerun: bool, opt
     """The run command's run, with ``out`` (if any) created and held (see :func:`.common.claimed`)."""
     if out is not None:  # first: a run that is stopped or fails can be repeated from it (mjtrack run DIR/scenario.toml)
         _clear_earlier_run(out)
+        clear_earlier_analysis(out)  # (an analysis of the run before, written into its directory)
         repeat = f"# ran on the {plant} plant: mjtrack run THIS_FILE --plant {plant} repeats it\n"
         text = s.text  # (a scenario.toml run again: its own first line replaced, not piled up)
         text = text.split("\n", 1)[1] if text.startswith("# ran on the ") else text

@@ -52,7 +52,9 @@ def ended() -> None:
     """The innermost compilation under way ended."""
     global _depth, _total
     with _lock:
-        _depth = max(0, _depth - 1)
+        if _depth == 0:  # (an end whose start was not heard: a listener registered mid-compilation)
+            return
+        _depth -= 1
         done = _depth == 0
         if done:
             _total += time.perf_counter() - _t0

@@ -76,14 +76,23 @@ NEVER_TICK = np.iinfo(np.int64).min // 4
 
 
 class _Compiles(numba.core.event.Listener):
-    """Forwards numba's compilations (cache misses) to :mod:`.compiling`."""
+    """Forwards numba's compilations (cache misses) of this module's kernels to
+    :mod:`.compiling` (a user's own numba functions are not ours to count)."""
+
+    @staticmethod
+    def _ours(event: Any) -> Any:
+        d = event.data.get("dispatcher") if isinstance(event.data, dict) else None
+        f = getattr(d, "py_func", None)
+        return f if getattr(f, "__module__", None) == __name__ else None
 
     def on_start(self, event: Any) -> None:
-        d = event.data.get("dispatcher") if isinstance(event.data, dict) else None
-        compiling.started(getattr(getattr(d, "py_func", None), "__name__", "a kernel"))
+        f = self._ours(event)
+        if f is not None:
+            compiling.started(f.__name__)
 
     def on_end(self, event: Any) -> None:
-        compiling.ended()
+        if self._ours(event) is not None:
+            compiling.ended()
 
 
 numba.core.event.register("numba:compile", _Compiles())  # type: ignore[no-untyped-call]
@@ -560,7 +569,7 @@ def _max_link_distance(
                 ex, ey = q[k, b[e], 0] - q[k, a[e], 0], q[k, b[e], 1] - q[k, a[e], 1]
                 d2 = ex * ex + ey * ey
                 m2 = max(m2, d2)
-                if d2 > R * R:
+                if d2 > 0.5 * R * R and math.sqrt(d2) > R:  # (the length decides, as for the longest: to the bit)
                     beyond[k] += 1
         out[k] = math.sqrt(m2)
     return out, beyond

@@ -544,14 +544,14 @@ def probe_ray(address: str) -> None:
     where nothing listens, in one line and at once: Ray itself retries its
     connection for over 90 s before it gives up, and its errors for a
     malformed address are tracebacks. ``auto`` (the cluster this machine
-    runs) goes to Ray as it is."""
+    runs) and ``local`` (a new one) go to Ray as they are."""
     import socket
 
-    if address == "auto":
+    if address in ("auto", "local"):
         return
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ScenarioError("--address", address, "expected HOST:PORT, ray://HOST:PORT or auto")
+        raise ScenarioError("--address", address, "expected HOST:PORT, ray://HOST:PORT, auto or local")
     if ":" in host and not (host.startswith("[") and host.endswith("]")):
         raise ScenarioError("--address", address, "an IPv6 host goes in brackets: [HOST]:PORT")
     try:

@@ -295,8 +295,14 @@ class RerunSink:
             ("plots/error/uav", tm.error),
             ("plots/distance/min_pair", tm.min_pair_distance),
             ("plots/distance/max_initial_link", tm.max_initial_link_distance),
-            ("plots/claims/pairs_within_r", tm.pairs_within_r),
-            ("plots/claims/initial_links_beyond_R", tm.initial_links_beyond_R),
+            *(
+                (
+                    ("plots/claims/pairs_within_r", tm.pairs_within_r),
+                    ("plots/claims/initial_links_beyond_R", tm.initial_links_beyond_R),
+                )
+                if "pairs_within_r" in b.fields  # (a batch made without the potentials' parameters has none)
+                else ()
+            ),
             ("plots/lambda2", tm.lambda2),
             ("plots/n_links", tm.n_links),
             ("plots/centre_target_distance", tm.centre_target_distance),

@@ -12,6 +12,7 @@ workers and are written into, and read back from, every log).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
@@ -78,7 +79,9 @@ class StepRecord(NamedTuple):
 
     @property
     def team(self) -> TeamTick:
-        """Team-level metrics at t over the live UAVs (as the summary and the log have them), computed on access."""
+        """Team-level metrics at t over the live UAVs (as the summary and the log have them), computed on
+        access; without the counts of pairs within r and initial links beyond R (a record does not
+        carry r and R: the tick's batch, or the log, has them)."""
         alive = self.faults.alive if self.faults is not None else None
         return team_tick(
             self.truth.q, self.truth.target, self.x_hat, self.M, self.graph, self.initial, self.lambda2, alive
@@ -258,7 +261,8 @@ class RunEnd:
     reason: why a run that did not complete stopped (None if it completed).
     compile_s: seconds of ``wall_time_s`` numba spent compiling the large-team
     kernels (:mod:`mjtrack.core.compiling`: a machine's first run; 0 once they
-    are cached; NaN: a log written before it was recorded).
+    are cached; NaN where not known: a log written before it was recorded, a
+    run that did not say how it ended).
     """
 
     completed: bool
@@ -266,7 +270,7 @@ class RunEnd:
     wall_time_s: float
     plant_warnings: dict[str, int] | None = None
     reason: str | None = None
-    compile_s: float = 0.0
+    compile_s: float = math.nan
 
     @property
     def warning_count(self) -> int | None:

@@ -304,12 +304,14 @@ def _extents(t: np.ndarray, within: Any, beyond: Any) -> dict[str, Any]:
     when) and at the end; the same of the initial links beyond R. None where
     the series are unknown (a log written before them)."""
     out: dict[str, Any] = {}
-    for name, v in (("pairs_within_r", within), ("initial_links_beyond_R", beyond)):
-        v = None if v is None or not t.size else np.asarray(v, np.int64)
-        k = None if v is None else int(np.argmax(v))
-        out[f"max_{name}"] = None if v is None or k is None else int(v[k])
-        out[f"max_{name}_time_s"] = None if v is None or k is None or not v[k] else float(t[k])
-        out[f"{name}_at_end"] = None if v is None else int(v[-1])
+    for name, series in (("pairs_within_r", within), ("initial_links_beyond_R", beyond)):
+        if series is None or not t.size:
+            out |= {f"max_{name}": None, f"max_{name}_time_s": None, f"{name}_at_end": None}
+            continue
+        v = np.asarray(series, np.int64)
+        k = int(np.argmax(v))
+        out |= {f"max_{name}": int(v[k]), f"max_{name}_time_s": float(t[k]) if v[k] else None}
+        out[f"{name}_at_end"] = int(v[-1])
     return out
 
 
