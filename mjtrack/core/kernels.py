@@ -26,8 +26,11 @@ more than a cell list that emits the links already sorted.
 Only teams larger than :data:`~mjtrack.core.network.DENSE_MAX_N` use these
 (small teams are faster with the dense numpy path, which has no per-call
 set-up); the callers import this module lazily, so small runs never load
-numba. Compiled code is cached on disk (``cache=True``): a process pays the
-compilation once per machine, afterwards about 0.1 s to load.
+numba. Compiled code is cached on disk (``cache=True``): a machine's first
+large run compiles the kernels it uses (about 20 s for a 1024-UAV team;
+:mod:`.compiling` times it and tells the progress bar), and a process
+afterwards pays about 0.6 s to load numba and its first kernels (0.2 s the
+import, 0.36 s the first kernel measured; the others load as they are called).
 
 Every kernel has a numpy counterpart (the small-team path of its caller) and
 the tests compare the two on random graphs on both sides of the switch.
