@@ -250,8 +250,8 @@ class Progress:
                 self._draw()
                 self.stream.write("\n")
                 self.stream.flush()
-            elif self.mode == "lines" and self._printed:
-                self._line()
+            elif self.mode == "lines" and (self._printed or time.perf_counter() - self.t0 >= self.every):
+                self._line()  # (the last state, once it is time for a line: the drawing thread may not have had one)
             if self in _active:
                 _active.remove(self)
         if self._thread is not None and self._thread is not threading.current_thread():

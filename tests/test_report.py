@@ -273,6 +273,15 @@ def test_distances_of_a_big_team_say_what_colour_means(captured, tmp_path):
     figmod.run_figures(run, tmp_path)
     names = _legend(captured["distances"].axes[0])
     assert "colour: the pair's lower-numbered UAV" in names and "other pairs" in names
+    # the trajectories of a team too big to name: one collection of every UAV's path, one of the starts
+    from matplotlib.collections import LineCollection, PathCollection
+
+    ax = captured["trajectories"].axes[0]
+    paths = [c for c in ax.collections if isinstance(c, LineCollection)]
+    starts = [c for c in ax.collections if isinstance(c, PathCollection)]
+    assert len(paths) == len(starts) == 1 and len(paths[0].get_segments()) == len(starts[0].get_offsets()) == run.n
+    np.testing.assert_array_equal(paths[0].get_segments()[5], run.q[:, 5])
+    assert "UAVs (colour: UAV)" in _legend(ax)
 
 
 def test_coinciding_curves_are_noted(recorded, captured, tmp_path):

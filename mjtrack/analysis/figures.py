@@ -31,6 +31,7 @@ COMPARISON_FIGURES = ("comparison_error", "fidelity")
 #: Line colours of the estimators drawn beside the one that flew the team (shadows).
 _METHOD_COLOURS = {"kcf": "tab:blue", "centralized": "tab:green", "local": "tab:orange", "icf": "tab:purple"}
 _MAX_PAIRS = 120  # beyond this many pairs, distances shows initial links' envelope and the closest pair
+_NAMED_UAVS = 12  # up to this many UAVs, trajectories names each in the legend
 _NAMED_PAIRS = 10  # up to this many pairs, each is named in the legend
 
 
@@ -69,13 +70,21 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     # Fig. 5: trajectories.
     fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
     ax.plot(tg[:, 0], tg[:, 1], color="red", lw=2.2, label="target")
-    for i in range(run.n):
-        ax.plot(q[:, i, 0], q[:, i, 1], color=cols[i], lw=1.0, label=f"UAV {i}" if run.n <= 12 else None)
-        ax.plot(*q[0, i], "o", color=cols[i], ms=4)
+    if run.n <= _NAMED_UAVS:
+        for i in range(run.n):
+            ax.plot(q[:, i, 0], q[:, i, 1], color=cols[i], lw=1.0, label=f"UAV {i}")
+            ax.plot(*q[0, i], "o", color=cols[i], ms=4)
+    else:  # one artist each for the paths and the starts: a plot call a UAV took seconds at 4096, and
+        # full-size start markers hid the paths under a wall of dots
+        from matplotlib.collections import LineCollection
+
+        ax.add_collection(LineCollection(np.swapaxes(q, 0, 1), colors=cols, linewidths=1.0 if run.n <= 256 else 0.5))
+        ax.scatter(q[0, :, 0], q[0, :, 1], c=cols, s=16.0 if run.n <= 64 else 4.0 if run.n <= 1024 else 1.0, lw=0)
+        ax.autoscale_view()
     c = q.mean(axis=1)
     ax.plot(c[:, 0], c[:, 1], "k--", lw=1.4, label="group centre")
     ax.plot(*tg[0, :2], "s", color="red", ms=6)
-    if run.n > 12:
+    if run.n > _NAMED_UAVS:
         ax.plot([], [], color="grey", lw=1.0, label="UAVs (colour: UAV)")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Trajectories: {_title(run)}  (markers: t = 0)")
     ax.set_aspect("equal", adjustable="datalim")
