@@ -282,6 +282,8 @@ def test_distances_of_a_big_team_say_what_colour_means(captured, tmp_path):
     assert len(paths) == len(starts) == 1 and len(paths[0].get_segments()) == len(starts[0].get_offsets()) == run.n
     np.testing.assert_array_equal(paths[0].get_segments()[5], run.q[:, 5])
     assert "UAVs (colour: UAV)" in _legend(ax)
+    est = [c for c in captured["estimates"].axes[0].collections if isinstance(c, LineCollection)]
+    assert len(est) == 1 and len(est[0].get_segments()) == run.n and not est[0].get_rasterized()  # (16: vectors)
 
 
 def test_coinciding_curves_are_noted(recorded, captured, tmp_path):
@@ -294,3 +296,17 @@ def test_coinciding_curves_are_noted(recorded, captured, tmp_path):
     assert coinciding([x, x + 1e-4, x + 0.5, x[:50] + 0.2]) == [None, (0, pytest.approx(1e-4)), None, None]
     # a curve over the first part of another (a log cut short beside its whole run) hides under it: noted
     assert coinciding([x, x[:50]]) == [None, (0, 0.0)] and coinciding([x[:50], x]) == [None, (0, 0.0)]
+
+
+def test_the_estimates_of_a_team_beyond_64_are_an_image_in_the_svg(captured, tmp_path):
+    """Each UAV's noisy estimate path as vectors made a 7.8 MB estimates.svg at 1024 UAVs (0.3 MB as an
+    image inside it); the smooth trajectories stay vectors."""
+    from matplotlib.collections import LineCollection
+
+    from mjtrack.experiments.bench import team_scenario
+
+    run = mjtrack.run(team_scenario(80, 2.0), plant="kinematic")
+    figmod.run_figures(run, tmp_path)
+    (est,) = [c for c in captured["estimates"].axes[0].collections if isinstance(c, LineCollection)]
+    (path,) = [c for c in captured["trajectories"].axes[0].collections if isinstance(c, LineCollection)]
+    assert est.get_rasterized() and not path.get_rasterized() and len(est.get_segments()) == 80

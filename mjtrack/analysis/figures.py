@@ -31,7 +31,8 @@ COMPARISON_FIGURES = ("comparison_error", "fidelity")
 #: Line colours of the estimators drawn beside the one that flew the team (shadows).
 _METHOD_COLOURS = {"kcf": "tab:blue", "centralized": "tab:green", "local": "tab:orange", "icf": "tab:purple"}
 _MAX_PAIRS = 120  # beyond this many pairs, distances shows initial links' envelope and the closest pair
-_NAMED_UAVS = 12  # up to this many UAVs, trajectories names each in the legend
+_NAMED_UAVS = 12  # up to this many UAVs, trajectories and estimates name each in the legend
+_VECTOR_UAVS = 64  # beyond this many, their estimates are drawn as an image inside the SVG (the PNG is alike)
 _NAMED_PAIRS = 10  # up to this many pairs, each is named in the legend
 
 
@@ -60,6 +61,8 @@ def _title(run: RunData) -> str:
 def run_figures(run: RunData, out: Path) -> dict[str, Path]:
     """The per-run figures (:data:`FIGURES`) into ``out``; returns name -> PNG path."""
     plt = _plt()
+    from matplotlib.collections import LineCollection  # (after _plt: the Agg backend first)
+
     out.mkdir(parents=True, exist_ok=True)
     cols = uav_colours(run.n)
     h = run.header
@@ -76,8 +79,6 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
             ax.plot(*q[0, i], "o", color=cols[i], ms=4)
     else:  # one artist each for the paths and the starts: a plot call a UAV took seconds at 4096, and
         # full-size start markers hid the paths under a wall of dots
-        from matplotlib.collections import LineCollection
-
         ax.add_collection(LineCollection(np.swapaxes(q, 0, 1), colors=cols, linewidths=1.0 if run.n <= 256 else 0.5))
         ax.scatter(q[0, :, 0], q[0, :, 1], c=cols, s=16.0 if run.n <= 64 else 4.0 if run.n <= 1024 else 1.0, lw=0)
         ax.autoscale_view()
@@ -141,17 +142,20 @@ def run_figures(run: RunData, out: Path) -> dict[str, Path]:
 
     # Fig. 7: target and estimated trajectories.
     fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
-    for i in range(run.n):
-        ax.plot(
-            run.x_hat[:, i, 0],
-            run.x_hat[:, i, 1],
-            color=cols[i],
-            lw=0.8,
-            alpha=0.8,
-            label=f"estimate of UAV {i}" if run.n <= 12 else None,
+    if run.n <= _NAMED_UAVS:
+        for i in range(run.n):
+            ax.plot(
+                run.x_hat[:, i, 0], run.x_hat[:, i, 1], color=cols[i], lw=0.8, alpha=0.8, label=f"estimate of UAV {i}"
+            )
+    else:  # (one artist; an image inside the SVG for large teams: 1024 UAVs' noisy estimates were 7.8 MB of
+        # vectors, 0.3 MB so; the smooth trajectories above stay vectors, which matplotlib simplifies)
+        paths = np.swapaxes(run.x_hat[..., :2], 0, 1)
+        ax.add_collection(
+            LineCollection(paths, colors=cols, linewidths=0.8, alpha=0.8, rasterized=run.n > _VECTOR_UAVS)
         )
+        ax.autoscale_view()
     ax.plot(tg[:, 0], tg[:, 1], color="red", lw=2.0, label="target (true)")
-    if run.n > 12:
+    if run.n > _NAMED_UAVS:
         ax.plot([], [], color="grey", lw=0.8, label="estimates (colour: UAV)")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Target and estimated trajectories: {_title(run)}")
     ax.set_aspect("equal", adjustable="datalim")
