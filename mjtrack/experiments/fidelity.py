@@ -229,7 +229,7 @@ def fidelity_report(
     return out, ol
 
 
-def plot_fidelity(ol: dict, path: str | Path, about: str = "") -> Path:
+def plot_fidelity(ol: dict, path: str | Path, about: str) -> Path:
     """Figure comparing the plants under the same commands, written atomically (PNG/SVG by suffix);
     ``about``: what produced it, for its metadata (:func:`~mjtrack.sim.provenance.about`)."""
     import matplotlib
