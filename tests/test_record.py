@@ -260,6 +260,31 @@ def test_rrd_geometry_equals_the_records(recorded):
             np.testing.assert_allclose(m2, 4.0, rtol=1e-3)
 
 
+def test_rrd_trails_are_their_knots_then_a_head(recorded):
+    """A trail as the viewer shows it at a tick: the knots last sent (the
+    positions at each whole second, sent only at those ticks) then the head
+    (sent every tick) from the newest knot to the UAV; so is the target's path."""
+    out, _, traj, *_ = recorded
+    path = out / "run.rrd"
+    t_ns = np.round(traj.t * 1e9).astype(np.int64)
+    knots = _rrd_rows(path, "/world/uavs/trails", "LineStrips2D:strips")
+    heads = _rrd_rows(path, "/world/uavs/trails/head", "LineStrips2D:strips")
+    path_knots = _rrd_rows(path, "/world/target/path", "LineStrips2D:strips")
+    path_heads = _rrd_rows(path, "/world/target/path/head", "LineStrips2D:strips")
+    every_second = [int(t) for t in t_ns[::10]]  # (T = 0.1 s)
+    assert sorted(knots) == sorted(path_knots) == every_second
+    assert sorted(heads) == sorted(path_heads) == t_ns.tolist()
+    for k in (0, 9, 37, traj.t.size - 1):
+        last = 10 * (k // 10)  # the tick of the newest knot
+        trail = np.array(knots[int(t_ns[last])])  # (N, knots, 2)
+        np.testing.assert_allclose(trail, traj.q[: last + 1 : 10].transpose(1, 0, 2), rtol=1e-6)
+        head = np.array(heads[int(t_ns[k])])  # (N, 2, 2)
+        np.testing.assert_allclose(head, np.stack([traj.q[last], traj.q[k]], axis=1), rtol=1e-6)
+        target_path = np.array(path_knots[int(t_ns[last])])[0]  # (knots, 2)
+        np.testing.assert_allclose(target_path, traj.target[: last + 1 : 10, :2], rtol=1e-6)
+        np.testing.assert_allclose(np.array(path_heads[int(t_ns[k])])[0], traj.target[[last, k], :2], rtol=1e-6)
+
+
 def test_log_batches_equal_the_records(recorded):
     """Every field of every tick read back from run.mcap in batches (concatenated) equals the in-memory batch."""
     from mjtrack.sim.fields import FIELDS, TickBatch

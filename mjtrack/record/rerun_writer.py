@@ -3,9 +3,11 @@
 Entities (timeline ``sim_time``, a duration in seconds from 0):
 
     world/target            Points2D   true target (red)
-    world/target/path       LineStrips2D  the target's true path so far (1 s knots)
+    world/target/path       LineStrips2D  the target's true path so far, its 1 s knots (sent each second)
+    world/target/path/head  LineStrips2D  from its newest knot to the target (each tick)
     world/uavs              Points2D   UAVs, one colour each, labelled uav{i}
-    world/uavs/trails       LineStrips2D  last 30 s of each UAV's path (1 s knots)
+    world/uavs/trails       LineStrips2D  last 30 s of each UAV's path, its 1 s knots (sent each second)
+    world/uavs/trails/head  LineStrips2D  from each trail's newest knot to the UAV (each tick)
     world/links/initial     LineStrips2D  links of G_0 (blue, thick)
     world/links/other       LineStrips2D  links formed later (grey, thin)
     world/links/lost        LineStrips2D  links whose packet did not get through this tick (orange; faults)
@@ -68,8 +70,10 @@ _PATH_KNOTS = 200  # the target's path is drawn with 200-400 knots, however long
 ENTITIES = (
     "world/target",
     "world/target/path",
+    "world/target/path/head",
     "world/uavs",
     "world/uavs/trails",
+    "world/uavs/trails/head",
     "world/links/initial",
     "world/links/other",
     "world/estimates",
@@ -172,13 +176,15 @@ class RerunSink:
         )
         # Styles are static; per-tick data are only positions and strips.
         log("world/target", rr.Points2D.from_fields(colors=[_u8(TARGET_RGBA)], radii=[8.0]), static=True)
-        log("world/target/path", rr.LineStrips2D.from_fields(colors=[_u8(TARGET_RGBA)], radii=[0.8]), static=True)
+        for key in ("world/target/path", "world/target/path/head"):
+            log(key, rr.LineStrips2D.from_fields(colors=[_u8(TARGET_RGBA)], radii=[0.8]), static=True)
         log(
             "world/uavs",
             rr.Points2D.from_fields(colors=self.colours, radii=[7.0], labels=self.labels, show_labels=False),
             static=True,
         )
-        log("world/uavs/trails", rr.LineStrips2D.from_fields(colors=self.colours, radii=[0.8]), static=True)
+        for key in ("world/uavs/trails", "world/uavs/trails/head"):
+            log(key, rr.LineStrips2D.from_fields(colors=self.colours, radii=[0.8]), static=True)
         log("world/estimates", rr.Points2D.from_fields(colors=self.colours, radii=[3.0]), static=True)
         log("world/estimates/ellipses", rr.LineStrips2D.from_fields(colors=self.colours, radii=[1.0]), static=True)
         log(
@@ -222,12 +228,15 @@ class RerunSink:
         self._points: dict[str, list] = {"world/target": [], "world/uavs": [], "world/estimates": []}
         # Per entity: (strips (S, P, 2), per-tick strip counts) pieces.
         self._strips: dict[str, list] = {
-            "world/target/path": [],
-            "world/uavs/trails": [],
+            "world/target/path/head": [],
+            "world/uavs/trails/head": [],
             "world/estimates/ellipses": [],
             "world/links/initial": [],
             "world/links/other": [],
         }
+        # The trails' and the path's knots, sent at the ticks that add one (their own times): (S, P, 2) a tick.
+        self._knot_times: list[float] = []
+        self._knot_strips: dict[str, list[np.ndarray]] = {"world/target/path": [], "world/uavs/trails": []}
         self._buffered = 0
 
     def write(self, b: TickBatch) -> None:
@@ -271,7 +280,9 @@ class RerunSink:
             kk = tick_of_link[sel]
             seg = np.stack([q32[kk, b.link_i[sel]], q32[kk, b.link_j[sel]]], axis=1)  # (L, 2, 2)
             S.setdefault(f"world/links/{name}", []).append((seg, np.bincount(kk, minlength=K)))
-        # Trails: 1 s knots plus the current point (a loop over the batch's ticks).
+        # Trails and the target's path: 1 s knots, sent only at the tick that adds one, and each tick a head from
+        # the newest knot to where each is now (a loop over the batch's ticks). Sending each trail whole every
+        # tick (31 points a UAV) made it half of run.rrd at N = 1024; the head is 2 points a UAV.
         keep = int(TRAIL_S) + 1
         for k in range(K):
             t, q = float(b.t[k]), b.q[k]
@@ -285,10 +296,11 @@ class RerunSink:
                 self._knots_target.append(b.target[k, :2].copy())
                 if len(self._knots_target) > 2 * _PATH_KNOTS:  # a long run's path: keep every other knot
                     self._knots_target = self._knots_target[::2]
-            S["world/uavs/trails"].append((np.concatenate([self._knots, q[:, None]], axis=1), [n]))
-            S["world/target/path"].append(
-                (np.vstack([np.asarray(self._knots_target), b.target[k, None, :2]])[None], [1])
-            )
+                self._knot_times.append(t)
+                self._knot_strips["world/uavs/trails"].append(self._knots)
+                self._knot_strips["world/target/path"].append(np.asarray(self._knots_target)[None])
+            S["world/uavs/trails/head"].append((np.stack([self._knots[:, -1], q], axis=1), [n]))
+            S["world/target/path/head"].append((np.stack([self._knots_target[-1], b.target[k, :2]])[None], [1]))
         tm = b
         for key, v in (
             ("plots/error/mean", tm.mean_error),
@@ -352,6 +364,11 @@ class RerunSink:
                     np.concatenate([np.asarray(c) for _, c in pieces])
                 ),
             )
+        if self._knot_times:
+            knot_times = [rr.TimeColumn(TIMELINE, duration=np.array(self._knot_times))]
+            for key, rows in self._knot_strips.items():
+                strips = rr.LineStrips2D.columns(strips=_strip_array(rows))
+                send(key, indexes=knot_times, columns=strips.partition([r.shape[0] for r in rows]))
         for key, vals in self._series.items():
             arr = np.concatenate(vals)
             if key in ("plots/lambda2", "plots/network/delivery_ratio", "plots/network/message_age"):
