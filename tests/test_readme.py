@@ -115,8 +115,8 @@ def test_readme_shell_blocks_run_in_order(tmp_path):
     slowest = max((float(e) - float(s), expected[int(k)][0]) for k, _, s, e in got)
     print(f"README shell blocks: {len(got)} commands in {took:.0f} s; slowest {slowest[0]:.1f} s: {slowest[1]}")
     # What they made, read back.
-    for name in ("e2/run.mcap", "e2m/run.mcap", "cmp/report.html", "r1/run.mp4", "r1/top.mp4", "k1/run.mcap",
-                 "f1/fidelity.json", "s1/results.parquet", "s1r/results.parquet"):  # fmt: skip
+    for name in ("e2/run.mcap", "e2m/run.mcap", "cmp/report.html", "r1/run.mp4", "r1/top.mp4", "r1/part.mp4",
+                 "k1/run.mcap", "f1/fidelity.json", "s1/results.parquet", "s1r/results.parquet"):  # fmt: skip
         assert (tmp_path / name).stat().st_size > 0, name
     assert (ROOT / "out" / "paper_example1" / "summary.json").exists()
 

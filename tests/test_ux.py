@@ -237,6 +237,37 @@ def test_render_counts_frames(tmp_path, monkeypatch, capsys):
     assert "100%" in last and "done" in last, last
 
 
+@pytest.mark.video
+def test_render_a_window_of_the_run(tmp_path, capsys):
+    """--from / --to render a part of the log: the frames at t = f / fps within it,
+    counted by an MP4 reader; its last frame is the full video's frame at that time to
+    the bit (the trails and the camera ran through the frames before it); a window
+    that is not one, or starts after the run, is one line and exit 2, writing nothing."""
+    import av
+    from PIL import Image
+
+    mjtrack.Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=3.0).run(
+        [Recorders(tmp_path, ("mcap",))]
+    )
+    log, opts = str(tmp_path / "run.mcap"), ["--resolution", "160x120", "--fps", "10", "--no-progress"]
+    assert main(["render", log, *opts, "--from", "1.25", "--to", "2", "--out", str(tmp_path / "w.mp4")]) == 0
+    assert "8 frames from t = 1.25 s to 2 s at 10 fps" in capsys.readouterr().out  # t = 1.3 ... 2.0
+    with av.open(str(tmp_path / "w.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 8
+    assert main(["render", log, *opts, "--to", "2", "--out", str(tmp_path / "f.mp4")]) == 0
+    assert "21 frames from t = 0 s to 2 s" in capsys.readouterr().out
+    window, full = (np.asarray(Image.open(tmp_path / f"{n}.png")) for n in ("w", "f"))
+    np.testing.assert_array_equal(window, full)
+    for bad, why in (
+        (["--from", "2", "--to", "1"], "--to: 1 s is not after the video's start (2 s)"),
+        (["--from", "-1"], "--from: -1 s is not a time of the run (t >= 0 s)"),
+        (["--from", "3"], "--from 3: the run ends at t = 2.9 s"),
+    ):
+        assert main(["render", log, *opts, *bad, "--out", str(tmp_path / "bad.mp4")]) == 2
+        assert capsys.readouterr().err.strip() == f"error: {why}"
+        assert not list(tmp_path.glob("bad*"))
+
+
 def test_sweep_counts_runs_finished_and_failed(tmp_path, monkeypatch, capsys):
     from mjtrack.experiments.sweep import Sweep, parse_grid, run_seed, run_sweep
     from mjtrack.sim.loop import Simulation

@@ -2,6 +2,7 @@
 
 import contextlib
 import fcntl
+import math
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -289,14 +290,15 @@ def check_budget(
         fail(f"{s.source}: this run " + "; it ".join(issues) + "; pass --allow-large to run it anyway")
 
 
-def video_options(fps: int, resolution: str, camera: str) -> Any:
+def video_options(fps: int, resolution: str, camera: str, start_s: float = 0.0, end_s: float | None = None) -> Any:
     from ..record.video import VideoOptions
 
     try:
         w, h = (int(x) for x in resolution.lower().split("x"))
     except ValueError:
         fail(f"--resolution: {resolution!r} is not WIDTHxHEIGHT, e.g. 640x480")
-    opts = VideoOptions(width=w, height=h, fps=fps, camera=camera)
+    end = math.inf if end_s is None else end_s
+    opts = VideoOptions(width=w, height=h, fps=fps, camera=camera, start_s=start_s, end_s=end)
     try:
         opts.check()
     except ValueError as e:

@@ -3,6 +3,7 @@
 import itertools
 import signal
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -61,6 +62,15 @@ def _beside(log: Path, suffix: str) -> Path:
     return log.with_name(base + suffix)
 
 
+def _until(batches: Iterator[Any], end_s: float) -> Iterator[Any]:
+    """The batches up to the first that reaches ``end_s`` (the video's window ends
+    there: the rest of the log is not read)."""
+    for b in batches:
+        yield b
+        if b.t[-1] >= end_s - 1e-9:
+            return
+
+
 @app.command(short_help="Re-render a video from a log (no re-simulation).")
 def render(
     log: LogArg,
@@ -76,18 +86,32 @@ def render(
     fps: FpsOpt = 30,
     resolution: ResOpt = "640x480",
     camera: CamOpt = "overview",
+    start: Annotated[
+        float,
+        typer.Option(
+            "--from",
+            metavar="S",
+            help="Start the video at this simulated time, s (the trails and the camera still follow the run from "
+            "t = 0, so its first frame is the full video's frame at that time).",
+        ),
+    ] = 0.0,
+    stop: Annotated[
+        float | None,
+        typer.Option("--to", metavar="S", help="End the video at this simulated time, s.  [default: the log's end]"),
+    ] = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Re-render a video from a recorded run, without re-simulating.
 
-    Writes the video (default: RUN_render.mp4 beside the log, so the run's own run.mp4 and
-    run.png stay) and its last frame as a PNG beside it.
+    Writes the video (default: RUN_render.mp4 beside the log, so the run's own
+    run.mp4 and run.png stay) and its last frame as a PNG beside it; --from and
+    --to render a part of the run.
     """
     from ..analysis.logs import LogError, iter_batches, read_end, read_header
     from ..progress import Progress
     from ..record.video import VideoError, render_ticks
 
-    opts = video_options(fps, resolution, camera)
+    opts = video_options(fps, resolution, camera, start, stop)
     if out is not None and out.suffix.lower() != ".mp4":
         fail(f"--out: {out}: must end in .mp4")
     with warnings.catch_warnings(record=True) as caught:
@@ -120,7 +144,10 @@ def render(
         except LogError:
             end = None
     ticks = end.ticks if end is not None and end.ticks else header.n_ticks  # a log cut short: as planned
-    total = video_frames(ticks, header.T, opts.fps)
+    last = (ticks - 1) * header.T
+    if start > last + 1e-9:
+        fail(f"--from {start:g}: the run {'ends' if end is not None else 'was planned to end'} at t = {last:g} s")
+    total = video_frames(ticks, header.T, opts.fps, opts.start_s, opts.end_s)
     bar = Progress(
         f"render {log.name} ({opts.width}x{opts.height}, {opts.camera})",
         total,
@@ -132,8 +159,9 @@ def render(
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             n = render_ticks(
-                itertools.chain([first], batches), header, opts, out, still, on_frame=lambda f: bar.update(f, note="")
-            )
+                _until(itertools.chain([first], batches), opts.end_s), header, opts, out, still,
+                on_frame=lambda f: bar.update(f, note=""),
+            )  # fmt: skip
         for w in caught:
             warn(str(w.message))
     except (LogError, VideoError) as e:
@@ -156,13 +184,22 @@ def render(
     except BaseException:
         bar.close("stopped")
         raise
+    if n == 0:  # (a log cut short before the window: an empty video is not one)
+        bar.close("failed")
+        out.unlink(missing_ok=True)
+        fail(f"--from {start:g}: {log} has no tick from there (it was cut short); nothing rendered")
     if end is None:  # a log cut short: the total was the run as planned, so the bar ends where the log did
         bar.total = max(float(n), 1.0)
         bar.update(n)
     bar.close("done")
     secs = command_seconds()
+    window = (
+        ""
+        if (start, stop) == (0.0, None)
+        else f" from t = {start:g} s to {'the end' if stop is None else f'{stop:g} s'}"
+    )
     typer.echo(
-        f"{log}: {n} frames at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}; "
+        f"{log}: {n} frames{window} at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}; "
         f"{n / secs:.1f} frames/s over the whole command ({secs:.1f} s)\n"
         f"  wrote {out} and {still}"
     )

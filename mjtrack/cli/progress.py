@@ -33,10 +33,14 @@ def command_seconds() -> float:
     return time.perf_counter() - _IMPORTED
 
 
-def video_frames(n_ticks: int, T: float, fps: int) -> int:
+def video_frames(n_ticks: int, T: float, fps: int, start_s: float = 0.0, end_s: float = math.inf) -> int:
     """Frames of a video of ``n_ticks`` ticks of period ``T`` at ``fps``: one at
-    each t = f / fps from 0 up to the last tick's time."""
-    return math.floor((n_ticks - 1) * T * fps + 1e-9) + 1
+    each t = f / fps from ``start_s`` up to the last tick's time or ``end_s``
+    (:class:`~mjtrack.record.video.VideoOptions`' window), whichever is first."""
+    last = math.floor((n_ticks - 1) * T * fps + 1e-9)
+    if end_s < math.inf:
+        last = min(last, math.floor((end_s + 1e-9) * fps))
+    return max(0, last - math.ceil((start_s - 1e-9) * fps) + 1)
 
 
 def _secs(x: float) -> str:

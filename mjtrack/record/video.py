@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import signal
 import socket
@@ -47,7 +48,11 @@ MIN_WIDTH, MIN_HEIGHT = 160, 120
 class VideoOptions:
     """width, height: pixels (even, within the model's offscreen buffer);
     fps: frames per second of simulated time; camera: one of CAMERAS;
-    trail_s: trail length, s; crf/preset: x264 quality and speed."""
+    trail_s: trail length, s; crf/preset: x264 quality and speed; start_s,
+    end_s: the simulated time the video shows, s (its frames at t = f / fps
+    within [start_s, end_s]; the frames before start_s are not drawn, but the
+    trails and the camera move on through them, so the first frame is the one a
+    video from t = 0 has at start_s)."""
 
     width: int = 640
     height: int = 480
@@ -56,6 +61,8 @@ class VideoOptions:
     trail_s: float = 20.0
     crf: int = 23
     preset: str = "veryfast"
+    start_s: float = 0.0
+    end_s: float = math.inf
 
     def check(self) -> None:
         if self.camera not in CAMERAS:
@@ -69,6 +76,14 @@ class VideoOptions:
             raise ValueError(f"resolution: {self.width}x{self.height} exceeds the offscreen buffer 1920x1080")
         if not 1 <= self.fps <= 240:
             raise ValueError(f"fps: {self.fps} must be within 1..240")
+        if not self.start_s >= 0.0:  # (NaN fails too: the window's start_s and end_s are render's --from and --to)
+            raise ValueError(f"from: {self.start_s:g} s is not a time of the run (t >= 0 s)")
+        if not self.end_s > self.start_s:
+            raise ValueError(f"to: {self.end_s:g} s is not after the video's start ({self.start_s:g} s)")
+
+    def in_window(self, t: float) -> bool:
+        """Whether the frame at t (s) is one the video shows."""
+        return self.start_s - 1e-9 <= t <= self.end_s + 1e-9
 
 
 class VideoError(RuntimeError):
@@ -87,11 +102,16 @@ def _render_worker(rank: int, workers: int, tick_conn, frame_conn, header, opts)
         from .frames import FrameRenderer, frame_states  # (imports mujoco: a bad MUJOCO_GL fails here, said below)
 
         fr = FrameRenderer(header, opts)
-        for f, st in enumerate(frame_states(_iter_conn(tick_conn), opts.fps)):
-            if f % workers == rank:
+        shown = 0  # frames of the video so far (those in its window)
+        for st in frame_states(_iter_conn(tick_conn), opts.fps):
+            if not opts.in_window(st.t):  # (before the window: trails and camera move on; after: nothing to do)
+                fr.advance(st)
+                continue
+            if shown % workers == rank:
                 frame_conn.send_bytes(fr.frame(st).tobytes())
             else:
                 fr.advance(st)
+            shown += 1
         frame_conn.send_bytes(b"")
     except Exception as e:
         hint = ""
