@@ -180,6 +180,14 @@ def test_missing_file_and_bad_override(tmp_path, capsys):
     assert "control.c9: unknown key" in capsys.readouterr().err
     assert main(["run", str(EXAMPLES[0]), "--set", "nokey"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+    # a video option out of range is an error with or without --video (it was a warning of no effect)
+    assert main(["run", str(EXAMPLES[0]), "--fps", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "error: --fps: 0 must be within 1..240"
+    (tmp_path / "sw").mkdir()
+    (tmp_path / "sw" / "sweep.json").write_text("{}")  # (a sweep's directory)
+    assert main(["run", str(EXAMPLES[0]), "--out", str(tmp_path / "sw")]) == 2
+    assert "holds a study or sweep (sweep.json)" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "sw").iterdir()) == ["sweep.json"]
 
 
 def test_console_script_exits_nonzero_without_traceback(tmp_path):

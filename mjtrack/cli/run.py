@@ -86,11 +86,15 @@ def run(
         fail(f"--plant: unknown plant {plant!r}, choose one of: {', '.join(PLANTS)}")
     if video and out is None:
         fail("--video: needs --out DIR")
-    if not video and (fps, resolution, camera) != (30, "640x480", "overview"):
-        warn("--fps, --resolution and --camera have no effect without --video")
+    if out is not None and (out / "sweep.json").is_file():  # (its runs/ and tables would sit beside this run's files)
+        fail(f"--out: {out} holds a study or sweep (sweep.json): give this run a directory of its own")
+    opts = video_options(fps, resolution, camera)  # (checked with or without --video: a bad value is an error)
+    if not video:
+        if (fps, resolution, camera) != (30, "640x480", "overview"):
+            warn("--fps, --resolution and --camera have no effect without --video")
+        opts = None
     if out is None and not (mcap and rerun):
         warn("--no-mcap and --no-rerun have no effect without --out")
-    opts = video_options(fps, resolution, camera) if video else None
     s = load(scenario, set_, duration, seed)
     check_plants([s], [plant])
     recording = out is not None and (mcap or rerun or video)
