@@ -468,23 +468,20 @@ def test_the_filter_predicts_ground_paths_in_a_wind(kind):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", LAYERS)
-@pytest.mark.parametrize("plant", ["kinematic", "mujoco"])
-def test_the_safety_layer_keeps_r_on_the_16_uav_grid(plant, kind):
+def test_the_safety_layer_keeps_r_on_the_16_uav_grid(tmp_path):
     """scenarios/grid16.toml: the paper's controller alone brings pairs within r;
-    with either safety filter at least 19 of 20 seeds keep every pair above r."""
-    from mjtrack.experiments.sweep import run_seed
+    with either safety filter at least 19 of 20 seeds keep every pair above r, on
+    both plants (the 80 runs as a sweep on two workers, the seeds a sweep runs)."""
+    from mjtrack.experiments.sweep import Sweep, parse_grid, run_sweep
 
     s = mjtrack.load_scenario(ROOT / "scenarios" / "grid16.toml")
-    bare = mjtrack.run(s, plant=plant).summary
-    assert not bare["safety_distance_kept"]
-    kept = [
-        mjtrack.run(s.with_overrides({"control.safety": kind}), plant=plant, seed=run_seed(1, i)).summary[
-            "safety_distance_kept"
-        ]
-        for i in range(20)
-    ]
-    assert sum(kept) >= 19, kept
+    for plant in ("kinematic", "mujoco"):
+        assert not mjtrack.run(s, plant=plant).summary["safety_distance_kept"], plant
+    sweep = Sweep(s, 20, parse_grid([f"control.safety={','.join(LAYERS)}"]), ["kinematic", "mujoco"])
+    rows = run_sweep(sweep, tmp_path, engine="local", workers=2, progress=False)["rows"]
+    assert (rows.status == "ok").all() and len(rows) == 80
+    kept = rows.groupby(["param.control.safety", "plant"])["safety_distance_kept"].agg(["sum", "size"])
+    assert (kept["size"] == 20).all() and (kept["sum"] >= 19).all(), kept
 
 
 def test_the_safety_layer_says_where_it_acted(tmp_path):

@@ -237,7 +237,7 @@ def test_a_stopped_sweep_stops_writes_its_tables_and_resumes(tmp_path, sig):
     import time
 
     out = tmp_path / "s"
-    cmd = [sys.executable, "-m", "mjtrack", "sweep", str(EXAMPLES[0]), "--seeds", "8", "--duration", "600",
+    cmd = [sys.executable, "-m", "mjtrack", "sweep", str(EXAMPLES[0]), "--seeds", "8", "--duration", "300",
            "--plant", "kinematic", "--out", str(out), "--no-progress"]  # fmt: skip
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 120
