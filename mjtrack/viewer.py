@@ -69,7 +69,8 @@ class ViewerError(RuntimeError):
 @dataclass(frozen=True)
 class ViewOptions:
     """speed: simulated seconds per wall second; camera: ``overview``,
-    ``group`` or ``topdown`` (followed until moved by hand); pause_at: pause
+    ``group``, ``topdown`` or ``target`` (:class:`~mjtrack.record.frames.CameraRig`;
+    followed until moved by hand); pause_at: pause
     when the run reaches this time, s (None: never); close_at_end: close the
     window when the run ends (otherwise it stays until closed)."""
 
@@ -176,10 +177,11 @@ class _Window:
         self.data = mujoco.MjData(m)
         if m.nkey:
             mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.poser = Poser(m, header)
+        self.poser = Poser(m, header, close=opts.camera == "target")
         self.idx = self.poser.idx
+        m.vis.global_.fovy = CameraRig.fovy_of(opts.camera, float(m.vis.global_.fovy))
         self.fovy = float(m.vis.global_.fovy)
-        self.overlays = Overlays(header)
+        self.overlays = Overlays(header, close=opts.camera == "target")
         # The viewer's C++ side installs its own SIGINT and SIGTERM handlers (they close the
         # window quietly); Python's are put back, so Ctrl-C and SIGTERM stop a view as they
         # stop a run (one line, exit 130 / 143) and the window is closed on the way out.

@@ -50,7 +50,13 @@ def _in(box, uv, pad=0.0):
     return u0 - pad <= uv[0] <= u1 + pad and v0 - pad <= uv[1] <= v1 + pad
 
 
-CASES = [("topdown", 640, 480), ("overview", 1280, 720), ("overview", 640, 480), ("group", 640, 480)]
+CASES = [
+    ("topdown", 640, 480),
+    ("overview", 1280, 720),
+    ("overview", 640, 480),
+    ("group", 640, 480),
+    ("target", 640, 480),
+]
 
 
 @pytest.mark.parametrize("camera,width,height", CASES)
@@ -180,15 +186,52 @@ def test_the_scale_bar_measures_the_distances_between_uavs(example1):
     assert bar == pytest.approx(length * ppm, rel=0.04), (bar, length, ppm)
 
 
-def _longest_run(row: np.ndarray) -> int:
-    best = cur = 0
+def test_the_target_camera_frames_every_estimate_from_high_above(example1):
+    """camera "target": every UAV's 2-sigma ellipse whole in frame (its bounding
+    box, the points the rig keeps in view, checked above), the camera at least
+    TARGET_HEIGHTS altitudes up through its narrow lens, so the team's plane is
+    within 25 % of the ground's scale; the scale bar measures on the ground."""
+    from mjtrack.record.frames import _nice
+
+    header, ticks = example1
+    width, height = 640, 480
+    fr = FrameRenderer(header, VideoOptions(width=width, height=height, fps=10, camera="target"))
+    assert fr.fovy == CameraRig.FOVY["target"] and fr.model.vis.global_.fovy == CameraRig.FOVY["target"]
+    for f in frame_states(ticks[:300], 10):
+        fr.advance(f)
+        assert fr.view.distance >= CameraRig.TARGET_HEIGHTS * header.altitude_m
+    img = fr.frame(f)
+    tk = f.tick
+    for i in range(header.n):  # an ellipse's extreme points, each inside the image
+        w, v = np.linalg.eigh(tk.M[i, :2, :2])
+        ends = tk.x_hat[i, :2] + 2.0 * np.sqrt(w)[:, None] * v.T * np.array([[1.0], [-1.0]])[:, :, None]
+        uv = fr.view.project(np.column_stack([ends.reshape(-1, 2), np.zeros(4)]))
+        assert ((uv >= 0) & (uv <= [width, height])).all(), (i, uv)
+    ground = fr.view.project([[*f.target[:2], 0.0], [f.target[0] + 10.0, f.target[1], 0.0]])
+    ppm = np.linalg.norm(ground[1] - ground[0]) / 10.0  # the ground's scale at the target
+    plane = fr.view.project([[*f.target[:2], header.altitude_m], [f.target[0] + 10.0, f.target[1], header.altitude_m]])
+    assert 1.0 < np.linalg.norm(plane[1] - plane[0]) / 10.0 / ppm <= 1.25
+    length = _nice(0.2 * width / ppm)
+    strip = img[int(0.8 * height) :, int(0.55 * width) :]
+    bar = max(_longest_run(row, gap=3) for row in _white(strip))  # (a trail below may cross the bar)
+    assert bar == pytest.approx(length * ppm, rel=0.04), (bar, length, ppm)
+
+
+def _longest_run(row: np.ndarray, gap: int = 0) -> int:
+    """The longest run of True in ``row``, bridging gaps of up to ``gap`` False."""
+    best = cur = off = 0
     for x in row:
-        cur = cur + 1 if x else 0
+        if x:
+            cur, off = cur + 1 + off, 0
+        elif cur and off < gap:
+            off += 1
+        else:
+            cur = off = 0
         best = max(best, cur)
     return best
 
 
-@pytest.mark.parametrize("camera", ["overview", "group", "topdown"])
+@pytest.mark.parametrize("camera", ["overview", "group", "topdown", "target"])
 @pytest.mark.parametrize("size", [(160, 120), (320, 240), (640, 480), (1280, 720)])
 def test_the_target_is_visible_at_every_camera_and_size(example1, camera, size):
     header, ticks = example1

@@ -104,7 +104,13 @@ AllowLargeOpt = Annotated[
 ]
 FpsOpt = Annotated[int, typer.Option(metavar="N", help="Video frames per second of simulated time.")]
 ResOpt = Annotated[str, typer.Option(metavar="WxH", help="Video size WIDTHxHEIGHT (even numbers, at most 1920x1080).")]
-CamOpt = Annotated[str, typer.Option(metavar="NAME", help="Video camera: overview, group (chase view) or topdown.")]
+CamOpt = Annotated[
+    str,
+    typer.Option(
+        metavar="NAME",
+        help="Video camera: overview, group (chase view), topdown or target (down on the target and the estimates).",
+    ),
+]
 
 
 def out_path(value: str | Path) -> Path:

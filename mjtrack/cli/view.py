@@ -44,7 +44,9 @@ def view(
     camera: Annotated[
         str,
         typer.Option(
-            metavar="NAME", help="Camera to start with: overview, group (chase view) or topdown; it follows the team."
+            metavar="NAME",
+            help="Camera to start with: overview, group (chase view), topdown or target (down on the target and "
+            "the estimates); it follows the team.",
         ),
     ] = "overview",
     pause_at: Annotated[

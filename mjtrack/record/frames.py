@@ -23,8 +23,11 @@ them); the camera keeps the team and the target in the rest of the image
 (:class:`CameraRig`), so the boxes never cover them. Markers are scaled with
 the view so a 3 m airframe stays visible on a kilometre-wide scene. Cameras:
 ``overview`` (oblique, fitted to the team and target), ``group`` (chase view
-behind the team's mean heading) and ``topdown``; all keep every UAV and
-the target in frame and follow smoothly.
+behind the team's mean heading) and ``topdown`` keep every UAV and the
+target in frame; ``target`` looks straight down on the target and every
+UAV's estimate of it with its 2-sigma ellipse, through a narrow lens from
+high above (so the team's plane, which it may show only in part, is drawn at
+nearly the ground's scale). All follow smoothly.
 
 The process pipeline that runs this beside the simulation and encodes
 the frames is :mod:`.video`.
@@ -80,7 +83,7 @@ _LABEL_CHAR_PX = 12.0  # width of a character of MuJoCo's label font, about, px
 _SCALE_LABEL_PX = 45.0  # the scale bar's label and its offset above the bar, px
 SCALE_BAR_AT = 0.94  # the scale bar's row, as a fraction of the frame's height
 #: The camera frames at least twice this across, m (a chase view comes closer).
-_MIN_HALF_EXTENT_M = {"overview": 150.0, "topdown": 150.0, "group": 80.0}
+_MIN_HALF_EXTENT_M = {"overview": 150.0, "topdown": 150.0, "group": 80.0, "target": 15.0}
 LABELS_MIN_WIDTH = 320  # frames narrower than this, px, get no text labels in the scene
 #: Teams larger than this get no UAV numbers in the scene: at 1024 UAVs they were a solid block of text
 #: over the team, its links and the target.
@@ -203,7 +206,9 @@ class CameraRig:
     Args:
         mode: ``overview`` (oblique from the south, team and target),
             ``group`` (chase view behind the team's mean heading) or
-            ``topdown`` (north up); each keeps the team and the target in view.
+            ``topdown`` (north up), each keeping the team and the target in
+            view; or ``target`` (north up, down on the target and the team's
+            estimates of it, their 2-sigma ellipses whole).
         fps: frames per second (the smoothing is about 1 s).
         fovy: vertical field of view, deg; width, height: image size, px.
         altitude: the team's altitude, m.
@@ -216,7 +221,18 @@ class CameraRig:
     the fitted one.
     """
 
-    ELEVATION: ClassVar[dict[str, float]] = {"overview": -55.0, "group": -30.0, "topdown": -89.9}
+    ELEVATION: ClassVar[dict[str, float]] = {"overview": -55.0, "group": -30.0, "topdown": -89.9, "target": -89.9}
+    #: Vertical fields of view, deg, of the cameras that have their own (the others: the model's, 45).
+    #: ``target`` frames tens of metres of ground from over the team's plane: from at least
+    #: TARGET_HEIGHTS altitudes up, through a lens this narrow, the plane is drawn within 25 % of the
+    #: ground's scale (from just above it, the links crossed the frame as bars).
+    FOVY: ClassVar[dict[str, float]] = {"target": 4.0}
+    TARGET_HEIGHTS = 5.0
+
+    @classmethod
+    def fovy_of(cls, mode: str, default: float) -> float:
+        """The vertical field of view camera ``mode`` is drawn with, deg (``default``: the model's)."""
+        return cls.FOVY.get(mode, default)
 
     def __init__(self, mode: str, fps: float, fovy: float, width: int, height: int, altitude: float, rect):
         self.mode, self.fps, self.fovy, self.w, self.h, self.alt = mode, fps, fovy, width, height, altitude
@@ -224,9 +240,20 @@ class CameraRig:
         self.state: np.ndarray | None = None  # (x, y, distance, azimuth)
 
     def points(self, f: FrameState) -> np.ndarray:
-        """(P, 3) the points to keep in view: UAVs at altitude, the target on the ground."""
+        """(P, 3) the points to keep in view: UAVs at altitude and the target on
+        the ground; for ``target``, the target and the corners of the box round
+        each finite estimate's 2-sigma ellipse (+-2 sqrt(M_xx), +-2 sqrt(M_yy):
+        the ellipse's own bounding box), on the ground."""
+        target = np.array([[f.target[0], f.target[1], 0.0]])
+        if self.mode == "target":
+            tk = f.tick
+            xy, M = tk.x_hat[:, :2], tk.M[:, :2, :2]
+            half = 2.0 * np.sqrt(np.abs(np.stack([M[:, 0, 0], M[:, 1, 1]], axis=1)))
+            ok = np.isfinite(xy).all(axis=1) & np.isfinite(half).all(axis=1)
+            corners = np.vstack([xy[ok] - half[ok], xy[ok] + half[ok]])
+            return np.vstack([target, np.column_stack([corners, np.zeros(len(corners))])])
         uavs = np.column_stack([f.q, np.full(len(f.q), self.alt)])
-        return np.vstack([uavs, [[f.target[0], f.target[1], 0.0]]])
+        return np.vstack([uavs, target])
 
     def _view(self, s: np.ndarray) -> View:
         z = self.alt if self.mode == "group" else 0.0
@@ -249,6 +276,8 @@ class CameraRig:
         half = max(float(np.max(hi - lo)) / 2, least)
         tan = math.tan(math.radians(self.fovy) / 2)
         d_min = least / tan * self.h / min(rw, rh)  # at least 2 * least across the rectangle
+        if self.mode == "target":  # (high above the team's plane: see FOVY)
+            d_min = max(d_min, self.TARGET_HEIGHTS * self.alt)
         if start is None:
             s = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, half / tan * self.h / rh + 100.0, azimuth])
         else:
@@ -318,8 +347,13 @@ class Overlays:
     renderer (or the viewer) has already filled.
     """
 
-    def __init__(self, header: RunHeader, trail_s: float = 20.0):
-        self.h, self.trail_s = header, trail_s
+    def __init__(self, header: RunHeader, trail_s: float = 20.0, close: bool = False):
+        """``close``: for the ``target`` camera, metres from the ground: the scale bar
+        measures on the ground, and the estimates' dots and the target's ring are
+        sized in pixels alone (their floors in metres, made to show at a
+        kilometre's scale, hid the ellipses)."""
+        self.h, self.trail_s, self.close = header, trail_s, close
+        self.scale_z = 0.0 if close else header.altitude_m
         self.colours = uav_colours(header.n)
         self._trail: list[np.ndarray] = []
         self._trail_t: list[float] = []
@@ -442,7 +476,7 @@ class Overlays:
                 self._line(scn, np.array([*path[k], 0.5]), np.array([*path[k + 1], 0.5]), TARGET_RGBA, 2.0)
         # Estimates and 2-sigma ellipses on the ground.
         ax, ay, ang = cov_ellipses(tk.M[:, :2, :2], 2.0)
-        r_dot = 2.5 * marker_scale
+        r_dot = 3.0 / ppm if self.close else 2.5 * marker_scale
         for i in range(self.h.n):
             x, y = tk.x_hat[i, :2]
             c, s = math.cos(ang[i]), math.sin(ang[i])
@@ -455,7 +489,7 @@ class Overlays:
             self._geom(scn, mujoco.mjtGeom.mjGEOM_SPHERE, [r_dot] * 3, [x, y, 2.0], np.eye(3), (*col, 1.0))
         # The target: a ring on the ground, a line up to the team's altitude, its name.
         tx, ty = f.target[:2]
-        ring_r = max(1.1 * MARKER_PX / ppm, 12.0)
+        ring_r = 1.1 * MARKER_PX / ppm if self.close else max(1.1 * MARKER_PX / ppm, 12.0)
         phi = np.linspace(0, 2 * np.pi, _RING_SEGMENTS + 1)
         ring = np.column_stack([tx + ring_r * np.cos(phi), ty + ring_r * np.sin(phi), np.full(phi.size, 1.5)])
         for k in range(_RING_SEGMENTS):
@@ -475,11 +509,11 @@ class Overlays:
             self._scale_bar(scn, view)
 
     def _scale_bar(self, scn: Any, view: View) -> None:
-        """A bar near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled, in the team's
-        plane (its altitude: on the ground, 100 m further from a top-down camera, it read the
-        distances between UAVs 17-21 % short)."""
+        """A bar near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled, in the plane
+        at ``scale_z``: by default the team's (its altitude: on the ground, 100 m further from a
+        top-down camera, it read the distances between UAVs 17-21 % short)."""
         pad = 0.04 * view.width
-        end = view.ground_point(view.width - pad, SCALE_BAR_AT * view.height, self.h.altitude_m)
+        end = view.ground_point(view.width - pad, SCALE_BAR_AT * view.height, self.scale_z)
         if end is None:
             return
         _, _, right = view.axes()
@@ -644,11 +678,15 @@ class Poser:
     MARKER_PX long on screen, the airframes banked (:class:`Banking`), then
     the kinematics. Shared by the video frames and the live viewer."""
 
-    def __init__(self, m: mujoco.MjModel, header: RunHeader):
+    def __init__(self, m: mujoco.MjModel, header: RunHeader, close: bool = False):
+        """``close``: for the ``target`` camera, whose view of tens of metres the
+        target's marker (a 10 m disc, to show it at a kilometre's scale) would cover: it is hidden."""
         n = header.n
         self.model, self.idx = m, resolve_index(m, n)
         self.marker_ids = np.array([m.geom(UAV_PREFIX.format(i=i) + g).id for i in range(n) for g in UAV_MARKERS])
         self.target_marker = m.geom(TARGET_PREFIX + "marker").id
+        if close:
+            m.geom_rgba[self.target_marker, 3] = 0.0
         self.marker_size0 = m.geom_size[self.marker_ids].copy()
         self.target_size0 = m.geom_size[self.target_marker].copy()
         self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
@@ -725,11 +763,12 @@ class FrameRenderer:
         self.data = mujoco.MjData(m)
         if m.nkey:
             mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.poser = Poser(m, header)
+        self.poser = Poser(m, header, close=opts.camera == "target")
         self.idx = self.poser.idx
         n = header.n
         self.colours = uav_colours(n)
         max_geom = 2000 + n * (_TRAIL_POINTS + 10) + 4 * n * n
+        m.vis.global_.fovy = CameraRig.fovy_of(opts.camera, float(m.vis.global_.fovy))
         self.renderer = mujoco.Renderer(m, opts.height, opts.width, max_geom=min(max_geom, 200_000))
         self.cam = mujoco.MjvCamera()
         self.fovy = float(m.vis.global_.fovy)
@@ -741,7 +780,7 @@ class FrameRenderer:
         self.rig = CameraRig(
             opts.camera, opts.fps, self.fovy, opts.width, opts.height, header.altitude_m, self.layout.rect
         )
-        self.overlays = Overlays(header, opts.trail_s)
+        self.overlays = Overlays(header, opts.trail_s, close=opts.camera == "target")
         self.view: View | None = None
         self._marker_scale = 1.0
         self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name

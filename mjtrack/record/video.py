@@ -39,7 +39,7 @@ from ..sim.records import RunEnd, RunHeader
 __all__ = ["VideoOptions", "VideoRecorder", "VideoPipeline", "render_ticks", "CAMERAS", "VideoError"]
 
 
-CAMERAS = ("overview", "group", "topdown")
+CAMERAS = ("overview", "group", "topdown", "target")
 #: The smallest frame: the status line alone is about 30 px high, and the scene needs room beside it.
 MIN_WIDTH, MIN_HEIGHT = 160, 120
 
