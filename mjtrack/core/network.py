@@ -426,10 +426,11 @@ DENSE_LAMBDA2_MAX_N = 64
 _FIEDLER_MAX_BLOCK = 4
 
 #: The preconditioner's factor is incomplete: SuperLU's ILU drops what is
-#: below this (relative) in a column. At N = 1024 on the 150 m grid it keeps
-#: half the exact factor's entries (22 000 of 46 000) for 7 iterations a sample
-#: against 6, and the 60 m grid's exact factor (142 000) cost twice its
-#: incomplete one's solve (measured: ``python -m mjtrack.bench --only 12``).
+#: below this (relative) in a column. At N = 1024 on the 150 m grid, in the
+#: factor's reverse Cuthill-McKee order, it keeps a fifth of the exact factor's
+#: entries (13 400 of 67 000) for 7.1 iterations a sample against 5.6, and a
+#: sample cost 1.5 against 2.2 ms; 3e-2 took 8.9 iterations (1.6 ms), 1e-1 29
+#: (measured as ``python -m mjtrack.bench --only 12`` measures them).
 PRECONDITIONER_DROP_TOL = 1e-2
 
 #: Graphs of a mean degree above this go unpreconditioned: their plain
@@ -450,21 +451,26 @@ REFACTOR_AFTER_EXTRA_ITERATIONS = 40
 
 
 def ldl_preconditioner(graph: Graph, shift: float) -> kernels.LDLFactor | None:
-    """An incomplete L D L^T factor of L_G + shift I (SuperLU's ILU with a
-    symmetric fill-reducing order and diagonal pivots, dropping below
+    """An incomplete L D L^T factor of L_G + shift I (SuperLU's ILU in reverse
+    Cuthill-McKee order with diagonal pivots, dropping below
     :data:`PRECONDITIONER_DROP_TOL`), as :func:`.kernels.fiedler`'s
     preconditioner; None where it has no positive D (an ILU of a
     near-singular matrix can lose it) or SuperLU fails: the solve goes
     unpreconditioned. shift > 0 makes the Laplacian definite."""
     from scipy import sparse
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
     from scipy.sparse.linalg import spilu
 
     from . import kernels
 
-    A = (laplacian(graph) + shift * sparse.identity(graph.n, format="csr")).tocsc()
+    A = (laplacian(graph) + shift * sparse.identity(graph.n, format="csr")).tocsr()
+    # Ordered by reverse Cuthill-McKee (bandwidth), not SuperLU's minimum degree (fill): the triangular
+    # solves, most of an iteration's time, then walk neighbouring rows, and a sample cost 10 % less at
+    # N = 1024 on the 150 m grid (1.46-1.50 against 1.62-1.64 ms; 7.1 iterations against 6.7).
+    rcm = reverse_cuthill_mckee(A, symmetric_mode=True)
     try:
         f = spilu(
-            A, drop_tol=PRECONDITIONER_DROP_TOL, fill_factor=10, permc_spec="MMD_AT_PLUS_A",
+            A[rcm][:, rcm].tocsc(), drop_tol=PRECONDITIONER_DROP_TOL, fill_factor=10, permc_spec="NATURAL",
             diag_pivot_thresh=0.0, options={"SymmetricMode": True},
         )  # fmt: skip
     except RuntimeError:  # ("Factor is exactly singular")
@@ -472,11 +478,14 @@ def ldl_preconditioner(graph: Graph, shift: float) -> kernels.LDLFactor | None:
     d = f.U.diagonal()
     if not np.array_equal(f.perm_r, f.perm_c) or not (np.isfinite(d).all() and (d > 0).all()):
         return None
+    inv = np.empty_like(rcm)  # row i of L_G is row inv[i] of the reordered matrix, perm_c[inv[i]] of the factor
+    inv[rcm] = np.arange(rcm.size)
+    perm = f.perm_c[inv]
     L = sparse.tril(f.L, -1, format="csc")  # (the unit diagonal is implied)
     R = L.tocsr()
     i64 = np.int64
     return kernels.LDLFactor(
-        f.perm_c.astype(i64), L.indptr.astype(i64), L.indices.astype(i64), L.data.astype(float),
+        perm.astype(i64), L.indptr.astype(i64), L.indices.astype(i64), L.data.astype(float),
         R.indptr.astype(i64), R.indices.astype(i64), R.data.astype(float), 1.0 / d,
     )  # fmt: skip
 
