@@ -95,8 +95,4 @@ def save_figure(fig, path: Path, about: str, dpi: int = 120, close: bool = True)
         fig.savefig(tmp, dpi=dpi, format=fmt, metadata=meta)
     if close:
         plt.close(fig)
-    elif fig.get_layout_engine() is not None:
-        # The layout (constrained: a third of a save's time) is placed once: the figure saved again in another
-        # format keeps these positions (fractions of the figure, the same in any format) instead of redoing them.
-        fig.set_layout_engine("none")
     return path

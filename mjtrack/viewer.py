@@ -45,6 +45,7 @@ from .record.frames import (
     Overlays,
     Poser,
     View,
+    error_text,
     lambda2_text,
     latest_lambda2,
     legend_entries,
@@ -331,7 +332,7 @@ def view_ticks(
             state = "paused" if paused else "ended" if player.ended else f"{_speed(speed)} real time"
             status = [
                 ("t", f"{f.t:.1f} s of {(header.n_ticks - 1) * header.T:.1f} s"),  # (the last tick's time)
-                ("mean error", f"{tk.mean_error:.2f} m"),
+                ("mean error", f"{error_text(tk.mean_error)} m"),
                 ("lambda_2", lam),
                 ("links", f"{tk.n_links}, {uavs_text(tk, header.n)}"),
                 ("speed", state),

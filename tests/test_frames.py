@@ -217,6 +217,36 @@ def test_the_target_camera_frames_every_estimate_from_high_above(example1):
     assert bar == pytest.approx(length * ppm, rel=0.04), (bar, length, ppm)
 
 
+def test_the_target_camera_leaves_out_failed_and_far_estimates(example1):
+    """A failed UAV's stale estimate (its covariance growing) and a diverged one
+    km away are left out of the target camera's fit, which stays on the target
+    (they took it out to 50 km, a frame of sky); the others' boxes stay in."""
+    header, ticks = example1
+    f = next(frame_states(ticks[100:102], 10))
+
+    class Tick:  # (what the rig reads of a tick)
+        x_hat = f.tick.x_hat.copy()
+        M = f.tick.M.copy()
+        alive = np.array([True, False, True, True])
+
+        def has(self, name: str) -> bool:
+            return name == "alive"
+
+    tk = Tick()
+    tk.x_hat[2, :2] += 5000.0  # diverged
+    tk.M[1, :2, :2] *= 1e6  # failed: its covariance grows, stale
+    g = type(f)(f.t, f.q, f.heading, f.target, tk, f.lambda2)  # type: ignore[arg-type]
+    rig = CameraRig("target", 10, CameraRig.FOVY["target"], 640, 480, header.altitude_m, (200, 40, 630, 440))
+    pts = rig.points(g)
+    assert len(pts) == 1 + 2 * 2  # the target, and the two corners of UAVs 0 and 3's boxes
+    np.testing.assert_allclose(pts[0, :2], f.target[:2])
+    for i in (0, 3):
+        half = 2.0 * np.sqrt(np.diag(tk.M[i, :2, :2]))
+        assert any(np.allclose(p[:2], tk.x_hat[i, :2] - half) for p in pts)
+    s = rig.fit(pts, 90.0)
+    assert CameraRig.TARGET_HEIGHTS * header.altitude_m <= s[2] < 2000.0
+
+
 def _longest_run(row: np.ndarray, gap: int = 0) -> int:
     """The longest run of True in ``row``, bridging gaps of up to ``gap`` False."""
     best = cur = off = 0

@@ -285,6 +285,32 @@ def test_rrd_trails_are_their_knots_then_a_head(recorded):
         np.testing.assert_allclose(np.array(path_heads[int(t_ns[k])])[0], traj.target[[last, k], :2], rtol=1e-6)
 
 
+def test_rrd_trails_keep_their_last_30_s_across_flushes(tmp_path):
+    """A 45 s run sent in batches of 13 ticks, flushed every 7 (mid-interval): from
+    t = 30 s a trail holds the last 31 knots (30 s), and knots then head still
+    give the UAV's path at every tick."""
+    from mjtrack.record.rerun_writer import RerunSink
+
+    run = mjtrack.run(mjtrack.load_scenario(EXAMPLES[0]), plant="kinematic", duration_s=45.0, covariances=True)
+    sink = RerunSink(tmp_path / "run.rrd", run.header, flush_ticks=7)
+    K = len(run.ticks)
+    for lo in range(0, K, 13):
+        sink.write(run.ticks.slice(lo, min(lo + 13, K)))
+    sink.close(run.end)
+    q, t_ns = run.ticks.q, np.round(run.ticks.t * 1e9).astype(np.int64)
+    knots = _rrd_rows(tmp_path / "run.rrd", "/world/uavs/trails", "LineStrips2D:strips")
+    heads = _rrd_rows(tmp_path / "run.rrd", "/world/uavs/trails/head", "LineStrips2D:strips")
+    assert len(knots) == (K - 1) // 10 + 1 and len(heads) == K  # (a knot at ticks 0, 10, ...)
+    for k in range(0, K, 7):
+        last = 10 * (k // 10)
+        first = max(0, last - 300)  # 30 s of knots before the newest
+        np.testing.assert_allclose(
+            np.array(knots[int(t_ns[last])]), q[first : last + 1 : 10].transpose(1, 0, 2), rtol=1e-6
+        )
+        np.testing.assert_allclose(np.array(heads[int(t_ns[k])]), np.stack([q[last], q[k]], axis=1), rtol=1e-6)
+    assert np.array(knots[int(t_ns[10 * ((K - 1) // 10)])]).shape[1] == 31
+
+
 def test_log_batches_equal_the_records(recorded):
     """Every field of every tick read back from run.mcap in batches (concatenated) equals the in-memory batch."""
     from mjtrack.sim.fields import FIELDS, TickBatch

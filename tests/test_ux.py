@@ -261,11 +261,31 @@ def test_render_a_window_of_the_run(tmp_path, capsys):
     for bad, why in (
         (["--from", "2", "--to", "1"], "--to: 1 s is not after the video's start (2 s)"),
         (["--from", "-1"], "--from: -1 s is not a time of the run (t >= 0 s)"),
+        (["--from", "inf"], "--from: inf s is not a time of the run (t >= 0 s)"),
         (["--from", "3"], "--from 3: the run ends at t = 2.9 s"),
+        (
+            ["--from", "2.01", "--to", "2.05"],
+            "--from 2.01: no frame at 10 fps from t = 2.01 s to 2.05 s: nothing to render",
+        ),
     ):
         assert main(["render", log, *opts, *bad, "--out", str(tmp_path / "bad.mp4")]) == 2
         assert capsys.readouterr().err.strip() == f"error: {why}"
         assert not list(tmp_path.glob("bad*"))
+    # a log cut short before the window: found out only as it is read; the video already there stays
+    (tmp_path / "long").mkdir()
+    mjtrack.Simulation(mjtrack.load_scenario(EXAMPLES[0]), "kinematic", duration_s=20.0).run(
+        [Recorders(tmp_path / "long", ("mcap",))]
+    )
+    data = (tmp_path / "long" / "run.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    assert main(["render", str(tmp_path / "cut.mcap"), *opts, "--from", "15", "--out", str(tmp_path / "w.mp4")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert (
+        err == f"error: {tmp_path / 'w.mp4'}: no frame to write: the ticks end before t = 15 s, where the video starts"
+    )
+    with av.open(str(tmp_path / "w.mp4")) as c:  # (the earlier window's, untouched)
+        assert sum(1 for _ in c.decode(video=0)) == 8
+    assert not list(tmp_path.glob("*.partial"))
 
 
 def test_sweep_counts_runs_finished_and_failed(tmp_path, monkeypatch, capsys):

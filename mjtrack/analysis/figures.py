@@ -49,6 +49,9 @@ def _save(fig, out: Path, name: str, about: str) -> list[Path]:
     """``out/name.png`` and ``.svg``, ``about`` (what produced them) in their metadata."""
     paths = [out / f"{name}.{ext}" for ext in ("png", "svg")]
     save_figure(fig, paths[0], about, close=False)
+    # The layout (constrained: a third of a save's time) is placed once: the SVG keeps the PNG's positions
+    # (fractions of the figure, the same in any format) instead of placing them again.
+    fig.set_layout_engine("none")
     save_figure(fig, paths[1], about)
     return paths
 

@@ -148,6 +148,9 @@ def render(
     if start > last + 1e-9:
         fail(f"--from {start:g}: the run {'ends' if end is not None else 'was planned to end'} at t = {last:g} s")
     total = video_frames(ticks, header.T, opts.fps, opts.start_s, opts.end_s)
+    if total == 0:  # (a window narrower than a frame's period, or past the last frame)
+        to = f"{min(opts.end_s, last):g} s" + (" (the run's end)" if opts.end_s >= last else "")
+        fail(f"--from {start:g}: no frame at {opts.fps} fps from t = {start:g} s to {to}: nothing to render")
     bar = Progress(
         f"render {log.name} ({opts.width}x{opts.height}, {opts.camera})",
         total,
@@ -184,10 +187,6 @@ def render(
     except BaseException:
         bar.close("stopped")
         raise
-    if n == 0:  # (a log cut short before the window: an empty video is not one)
-        bar.close("failed")
-        out.unlink(missing_ok=True)
-        fail(f"--from {start:g}: {log} has no tick from there (it was cut short); nothing rendered")
     if end is None:  # a log cut short: the total was the run as planned, so the bar ends where the log did
         bar.total = max(float(n), 1.0)
         bar.update(n)
@@ -199,7 +198,8 @@ def render(
         else f" from t = {start:g} s to {'the end' if stop is None else f'{stop:g} s'}"
     )
     typer.echo(
-        f"{log}: {n} frames{window} at {opts.fps} fps, {opts.width}x{opts.height}, camera {opts.camera}; "
+        f"{log}: {n} frame{'' if n == 1 else 's'}{window} at {opts.fps} fps, {opts.width}x{opts.height}, "
+        f"camera {opts.camera}; "
         f"{n / secs:.1f} frames/s over the whole command ({secs:.1f} s)\n"
         f"  wrote {out} and {still}"
     )

@@ -228,6 +228,8 @@ class CameraRig:
     #: ground's scale (from just above it, the links crossed the frame as bars).
     FOVY: ClassVar[dict[str, float]] = {"target": 4.0}
     TARGET_HEIGHTS = 5.0
+    #: ``target`` frames at most this far round the target, m (600 m across: a view of the target still).
+    TARGET_MAX_HALF_EXTENT_M = 300.0
 
     @classmethod
     def fovy_of(cls, mode: str, default: float) -> float:
@@ -242,14 +244,20 @@ class CameraRig:
     def points(self, f: FrameState) -> np.ndarray:
         """(P, 3) the points to keep in view: UAVs at altitude and the target on
         the ground; for ``target``, the target and the corners of the box round
-        each finite estimate's 2-sigma ellipse (+-2 sqrt(M_xx), +-2 sqrt(M_yy):
-        the ellipse's own bounding box), on the ground."""
+        each live UAV's estimate's 2-sigma ellipse (+-2 sqrt(M_xx), +-2
+        sqrt(M_yy): the ellipse's own bounding box), on the ground, for the
+        boxes within TARGET_MAX_HALF_EXTENT_M of the target (a failed UAV's
+        stale, growing estimate, or a diverged one km away, would take the
+        camera out to a view of nothing: those are left out of frame)."""
         target = np.array([[f.target[0], f.target[1], 0.0]])
         if self.mode == "target":
             tk = f.tick
             xy, M = tk.x_hat[:, :2], tk.M[:, :2, :2]
             half = 2.0 * np.sqrt(np.abs(np.stack([M[:, 0, 0], M[:, 1, 1]], axis=1)))
-            ok = np.isfinite(xy).all(axis=1) & np.isfinite(half).all(axis=1)
+            reach = np.abs(xy - f.target[:2]) + half  # (N, 2) how far each box reaches from the target, m
+            ok = np.isfinite(reach).all(axis=1) & (reach <= self.TARGET_MAX_HALF_EXTENT_M).all(axis=1)
+            if tk.has("alive"):
+                ok &= tk.alive
             corners = np.vstack([xy[ok] - half[ok], xy[ok] + half[ok]])
             return np.vstack([target, np.column_stack([corners, np.zeros(len(corners))])])
         uavs = np.column_stack([f.q, np.full(len(f.q), self.alt)])
@@ -558,13 +566,19 @@ def latest_lambda2(held: tuple[float, float], tk: Tick) -> tuple[float, float]:
     return held if math.isnan(tk.lambda2) else (float(tk.lambda2), float(tk.t))
 
 
+def error_text(metres: float, digits: int = 2) -> str:
+    """An estimation error for the status: fixed-point, or to 3 significant
+    digits from 10 km (a diverged filter's 1e168 m ran off the frame as digits)."""
+    return f"{metres:.{digits}f}" if abs(metres) < 1e4 or not math.isfinite(metres) else f"{metres:.3g}"
+
+
 def status_lines(t: float, tk: Tick, n: int, held: tuple[float, float] = (math.nan, math.nan)) -> list[str]:
     """The status box: time, mean estimation error, lambda_2 (or its latest
     sample, ``held``), links and UAVs (alive of all, once one has failed)."""
     lam = lambda2_text(tk, held)
     return [
         f"t = {t:6.1f} s",
-        f"mean error {tk.mean_error:6.2f} m",
+        f"mean error {error_text(tk.mean_error):>6} m",
         f"lambda_2 {lam}",
         f"links {tk.n_links}   {uavs_text(tk, n)}",
     ]
@@ -830,7 +844,7 @@ class FrameRenderer:
         if self.layout.column:
             lines = tuple(status_lines(f.t, tk, self.h.n, f.lambda2))
         else:
-            lines = (f"t = {f.t:5.1f} s  err {tk.mean_error:.1f} m",)
+            lines = (f"t = {f.t:5.1f} s  err {error_text(tk.mean_error, 1)} m",)
         if self._status_key != lines:  # text changes every few frames only
             self._status_key = lines
             self._status = panel_image([(x, None, None) for x in lines], self._font)
@@ -885,7 +899,7 @@ class _Widest:
     ``faults``: a run with faults, whose last line counts the UAVs alive; ``held``: a
     team whose lambda_2 is sampled every few ticks (shown held between samples)."""
 
-    mean_error = 9999.99
+    mean_error = 1.11e111  # (error_text: the widest a diverged filter shows)
     n_links = 99999
 
     def __init__(self, n: int = 1, faults: bool = False, held: bool = False):

@@ -76,7 +76,7 @@ class VideoOptions:
             raise ValueError(f"resolution: {self.width}x{self.height} exceeds the offscreen buffer 1920x1080")
         if not 1 <= self.fps <= 240:
             raise ValueError(f"fps: {self.fps} must be within 1..240")
-        if not self.start_s >= 0.0:  # (NaN fails too: the window's start_s and end_s are render's --from and --to)
+        if not 0.0 <= self.start_s < math.inf:  # (NaN fails too: start_s and end_s are render's --from and --to)
             raise ValueError(f"from: {self.start_s:g} s is not a time of the run (t >= 0 s)")
         if not self.end_s > self.start_s:
             raise ValueError(f"to: {self.end_s:g} s is not after the video's start ({self.start_s:g} s)")
@@ -288,6 +288,11 @@ class VideoPipeline:
             c.close()
         if self.error is not None:
             raise VideoError(self.error)
+        if not self.frames:  # (ticks that all end before the window: an empty file is not a video, nor replaces one)
+            self.tmp.unlink(missing_ok=True)
+            raise VideoError(
+                f"no frame to write: the ticks end before t = {self.opts.start_s:g} s, where the video starts"
+            )
         try:
             os.replace(self.tmp, self.path)
         except OSError as e:  # (a directory in the way since the run started: the video is whole, under .partial)
