@@ -51,6 +51,7 @@ from .record.frames import (
     legend_entries,
     panel_image,
     render_model,
+    team_marker_px,
     uavs_text,
 )
 from .sim.records import RunHeader
@@ -257,7 +258,7 @@ class _Window:
         mj = self.mj
         with self.handle.lock():
             view = self._camera(f)
-            s = self.poser(self.data, f, view.px_per_m())
+            s = self.poser(self.data, f, view.px_per_m(), team_marker_px(self.h.n, view.width, view.height))
             scn = self.handle.user_scn
             scn.ngeom = 0
             self.overlays.remember(f)

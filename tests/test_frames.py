@@ -247,6 +247,31 @@ def test_the_target_camera_leaves_out_failed_and_far_estimates(example1):
     assert CameraRig.TARGET_HEIGHTS * header.altitude_m <= s[2] < 2000.0
 
 
+def test_a_large_teams_markers_and_lines_are_smaller_so_they_stay_apart():
+    """16 px markers and 3 px links drew 1024 UAVs as one slab: a team's markers get
+    at most 0.6 of their spacing over 0.8 of the frame's shorter side (4 px at least),
+    its lines as much thinner (1 px at least); small teams are as they were."""
+    from mjtrack.record.frames import MIN_MARKER_PX, team_marker_px
+
+    assert team_marker_px(4, 640, 480) == team_marker_px(207, 640, 480) == MARKER_PX
+    assert team_marker_px(1024, 640, 480) == pytest.approx(0.6 * 0.8 * 480 / 32)  # 7.2 px, 9 px apart
+    assert team_marker_px(4096, 640, 480) == team_marker_px(10**5, 1920, 1080) == MIN_MARKER_PX
+    sizes = [team_marker_px(n, 1280, 720) for n in (16, 256, 1024, 4096)]
+    assert sizes == sorted(sizes, reverse=True)
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"uavs.grid": {"count": 1024, "spacing_m": 150.0}})
+    run = mjtrack.run(s, plant="kinematic", duration_s=0.2, covariances=True)
+    fr = FrameRenderer(run.header, VideoOptions(width=640, height=480, fps=10, camera="overview"))
+    f = next(frame_states(list(run.ticks), 10))
+    fr.frame(f)
+    scn = fr.renderer.scene
+    z = run.header.altitude_m
+    team = [scn.geoms[g] for g in range(scn.ngeom) if scn.geoms[g].type == 103 and abs(scn.geoms[g].pos[2] - z) < 1]
+    widths = [round(float(g.size[0]), 2) for g in team]  # (103: mjGEOM_LINE, its width in size[0], px)
+    initial = int(run.ticks.link_initial[: run.ticks.link_offsets[1]].sum())
+    assert fr._marker_px == pytest.approx(7.2) and widths.count(1.35) == initial > 1000  # 3 px * 7.2 / 16
+    assert sum(w > 1.35 for w in widths) <= 3, sorted(set(widths))  # (the scale bar and its two ticks)
+
+
 def _longest_run(row: np.ndarray, gap: int = 0) -> int:
     """The longest run of True in ``row``, bridging gaps of up to ``gap`` False."""
     best = cur = off = 0

@@ -74,7 +74,8 @@ __all__ = [
     "panel_image",
 ]
 
-MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels
+MARKER_PX = 16.0  # on-screen length of a UAV marker, pixels (a large team's are shorter: team_marker_px)
+MIN_MARKER_PX = 4.0  # ... but at least this long
 _TRAIL_POINTS = 40  # trail knots kept per UAV (each is one line geom to draw)
 _RING_SEGMENTS = 24  # segments of the target's ring
 _HALO_SEGMENTS = 12  # segments of the ring around a UAV whose safety layer gave up
@@ -442,6 +443,13 @@ class Overlays:
         z = self.h.altitude_m
         tk = f.tick
         ppm = view.px_per_m()
+        # A large team's lines are thinner, as its markers are shorter (team_marker_px): 3 px links
+        # 9 px apart (1024 UAVs at 640x480) drew a white slab. At least 1 px.
+        mpx = team_marker_px(self.h.n, view.width, view.height)
+
+        def px(width: float) -> float:
+            return max(1.0, width * mpx / MARKER_PX)
+
         # Links at UAV altitude; with faults, a link that lost a packet this tick (either way) is
         # dashed orange, and a failed UAV gets a grey cross over its airframe.
         delivered = tk.link_delivered if tk.has("link_delivered") else None  # (L,) directions through, 0-2
@@ -449,36 +457,36 @@ class Overlays:
         for a, b, ini, gone in zip(tk.link_i, tk.link_j, tk.link_initial, lost):
             pa, pb = np.array([*f.q[a], z]), np.array([*f.q[b], z])
             if gone:
-                self._dashed(scn, pa, pb, LOST_LINK_RGBA, 3.0 if ini else 2.0, ppm)
+                self._dashed(scn, pa, pb, LOST_LINK_RGBA, px(3.0 if ini else 2.0), ppm)
             elif ini:
-                self._line(scn, pa, pb, INITIAL_LINK_RGBA, 3.0)
+                self._line(scn, pa, pb, INITIAL_LINK_RGBA, px(3.0))
             else:
-                self._line(scn, pa, pb, OTHER_LINK_RGBA, 1.5)
+                self._line(scn, pa, pb, OTHER_LINK_RGBA, px(1.5))
         alive = tk.alive if tk.has("alive") else None
         if alive is not None and not alive.all():
-            arm = 1.2 * MARKER_PX / ppm
+            arm = 1.2 * mpx / ppm
             for i in (~alive).nonzero()[0]:
                 centre = np.array([*f.q[i], z + 1.0])
                 for d in (np.array([arm, arm, 0.0]), np.array([arm, -arm, 0.0])):
-                    self._line(scn, centre - d, centre + d, FAILED_UAV_RGBA, 4.0)
+                    self._line(scn, centre - d, centre + d, FAILED_UAV_RGBA, px(4.0))
         # A yellow ring round a UAV whose safety layer found no command that keeps every barrier.
         stuck = tk.safety_unresolved if tk.has("safety_unresolved") else None
         if stuck is not None and stuck.any():
-            halo = 1.0 * MARKER_PX / ppm
+            halo = 1.0 * mpx / ppm
             phi = np.linspace(0.0, 2.0 * np.pi, _HALO_SEGMENTS + 1)
             for i in stuck.nonzero()[0]:
                 ring = np.column_stack(
                     [f.q[i, 0] + halo * np.cos(phi), f.q[i, 1] + halo * np.sin(phi), np.full(phi.size, z + 1.0)]
                 )
                 for k in range(_HALO_SEGMENTS):
-                    self._line(scn, ring[k], ring[k + 1], SAFETY_UNRESOLVED_RGBA, 2.5)
+                    self._line(scn, ring[k], ring[k + 1], SAFETY_UNRESOLVED_RGBA, px(2.5))
         # Trails (plus the segment to the current position) and the target's path.
         if self._trail:
             tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
             for i in range(tr.shape[1]):
                 rgba = (*self.colours[i, :3], 0.8)
                 for k in range(tr.shape[0] - 1):
-                    self._line(scn, np.array([*tr[k, i], z]), np.array([*tr[k + 1, i], z]), rgba, 1.5)
+                    self._line(scn, np.array([*tr[k, i], z]), np.array([*tr[k + 1, i], z]), rgba, px(1.5))
             path = np.vstack(self._path + [f.target[None, :2]])
             for k in range(path.shape[0] - 1):
                 self._line(scn, np.array([*path[k], 0.5]), np.array([*path[k + 1], 0.5]), TARGET_RGBA, 2.0)
@@ -686,6 +694,15 @@ class Layout:
         return cls(width, height, font, 0, (margin, font * 1.6 + margin, width - margin, height - bottom))
 
 
+def team_marker_px(n: int, width: int, height: int) -> float:
+    """On-screen length of the UAV markers of a team of ``n`` in a frame of
+    ``width`` x ``height`` px: MARKER_PX, or shorter in a large team, so that
+    neighbours' markers stay apart: 0.6 of the spacing the team has spread over
+    0.8 of the frame's shorter side, at least MIN_MARKER_PX (at 640x480: 16 px up
+    to 207 UAVs, 7.2 at 1024, 4 from 3300; 16 px markers made 1024 UAVs one slab)."""
+    return float(min(MARKER_PX, max(MIN_MARKER_PX, 0.48 * min(width, height) / math.sqrt(max(n, 1)))))
+
+
 class Poser:
     """Puts a run's state into its drawing model (``render_model``): UAV and
     target poses from a :class:`FrameState`, the markers scaled to stay
@@ -706,8 +723,9 @@ class Poser:
         self.marker_len = float(2 * m.geom_size[self.marker_ids[0], 0])  # body marker length, m
         self.bank = Banking(m, self.idx, header)  # (bank-to-turn runs: the airframes bank)
 
-    def __call__(self, d: mujoco.MjData, f: FrameState, px_per_m: float) -> float:
-        """Pose ``d`` at ``f`` for a view of ``px_per_m``; returns the markers' scale."""
+    def __call__(self, d: mujoco.MjData, f: FrameState, px_per_m: float, marker_px: float = MARKER_PX) -> float:
+        """Pose ``d`` at ``f`` for a view of ``px_per_m``, the UAV markers at least
+        ``marker_px`` long on screen (:func:`team_marker_px`); returns their scale."""
         m, ix = self.model, self.idx
         d.qpos[ix.uav_qpos[:, 0]] = f.q[:, 0] - ix.uav_origin[:, 0]
         d.qpos[ix.uav_qpos[:, 1]] = f.q[:, 1] - ix.uav_origin[:, 1]
@@ -716,7 +734,7 @@ class Poser:
         d.qpos[ix.target_qpos[1]] = f.target[1] - ix.target_origin[1]
         if f.target[2] or f.target[3]:
             d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
-        s = max(1.0, MARKER_PX / (px_per_m * self.marker_len))
+        s = max(1.0, marker_px / (px_per_m * self.marker_len))
         m.geom_size[self.marker_ids] = self.marker_size0 * s
         m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
         self.bank(m, f.tick)
@@ -797,6 +815,7 @@ class FrameRenderer:
         self.overlays = Overlays(header, opts.trail_s, close=opts.camera == "target")
         self.view: View | None = None
         self._marker_scale = 1.0
+        self._marker_px = team_marker_px(n, opts.width, opts.height)
         self.labels = opts.width >= LABELS_MIN_WIDTH  # UAV numbers and the target's name
 
     def _layout(self) -> Layout:
@@ -823,7 +842,7 @@ class FrameRenderer:
 
     # -- state -> render data ---------------------------------------------------
     def _pose(self, f: FrameState) -> None:
-        self._marker_scale = self.poser(self.data, f, self.px_per_m())
+        self._marker_scale = self.poser(self.data, f, self.px_per_m(), self._marker_px)
 
     def _aim(self, f: FrameState) -> None:
         self.view = self.rig.aim(f)
