@@ -357,10 +357,10 @@ class Overlays:
     """
 
     def __init__(self, header: RunHeader, trail_s: float = 20.0, close: bool = False):
-        """``close``: for the ``target`` camera, metres from the ground: the scale bar
-        measures on the ground, and the estimates' dots and the target's ring are
-        sized in pixels alone (their floors in metres, made to show at a
-        kilometre's scale, hid the ellipses)."""
+        """``close``: the drawing of the ``target`` camera, tens of metres of
+        ground: its scale bar measures on the ground, and the estimates' dots and
+        the target's ring are sized in pixels alone (their floors in metres, made
+        to show at a kilometre's scale, hid the ellipses)."""
         self.h, self.trail_s, self.close = header, trail_s, close
         self.scale_z = 0.0 if close else header.altitude_m
         self.colours = uav_colours(header.n)
