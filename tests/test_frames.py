@@ -272,6 +272,42 @@ def test_a_large_teams_markers_and_lines_are_smaller_so_they_stay_apart():
     assert sum(w > 1.35 for w in widths) <= 3, sorted(set(widths))  # (the scale bar and its two ticks)
 
 
+def test_trails_are_thinned_not_the_target_where_the_scene_is_full(example1):
+    """With room for fewer geoms than every trail segment (4096 UAVs' trails and links
+    filled the renderer's 200 000), the trails keep every other knot or fewer and are
+    drawn last: the target's ring and the scale bar are drawn whole, the trails still
+    reach each UAV."""
+    import mujoco
+
+    from mjtrack.record.frames import _RING_SEGMENTS
+
+    header, ticks = example1
+    fr = FrameRenderer(header, VideoOptions(width=640, height=480, fps=10, camera="topdown"))
+    for f in frame_states(ticks[:300], 10):
+        fr.advance(f)
+
+    def lines(scn, rgba):
+        return [
+            scn.geoms[g] for g in range(scn.ngeom) if scn.geoms[g].type == 103 and np.allclose(scn.geoms[g].rgba, rgba)
+        ]
+
+    full = mujoco.MjvScene(fr.model, maxgeom=20_000)
+    fr.overlays.draw(full, f, fr.view)
+    trail = (*fr.overlays.colours[0, :3], 0.8)
+    had = lines(full, trail)
+    assert len(had) >= 30
+    small = mujoco.MjvScene(fr.model, maxgeom=full.ngeom - 2 * len(had))  # (room for about half the trails)
+    fr.overlays.draw(small, f, fr.view)
+    assert small.ngeom <= small.maxgeom
+
+    red = np.array(TARGET_RGBA, np.float32)
+    assert len(lines(small, red)) == len(lines(full, red)) >= _RING_SEGMENTS  # the ring and path, whole
+    got = lines(small, trail)
+    assert 0 < len(got) <= len(had) // 2 + 1
+    # a segment still reaches the UAV (one within its own length of it)
+    assert any(np.linalg.norm(np.asarray(g.pos)[:2] - f.q[0]) <= float(g.size[2]) + 1.0 for g in got)
+
+
 def _longest_run(row: np.ndarray, gap: int = 0) -> int:
     """The longest run of True in ``row``, bridging gaps of up to ``gap`` False."""
     best = cur = off = 0

@@ -259,7 +259,7 @@ def test_render_a_window_of_the_run(tmp_path, capsys):
     window, full = (np.asarray(Image.open(tmp_path / f"{n}.png")) for n in ("w", "f"))
     np.testing.assert_array_equal(window, full)
     for bad, why in (
-        (["--from", "2", "--to", "1"], "--to: 1 s is not after the video's start (2 s)"),
+        (["--from", "2", "--to", "1"], "--to: 1 s is before the video's start (2 s)"),
         (["--from", "-1"], "--from: -1 s is not a time of the run (t >= 0 s)"),
         (["--from", "inf"], "--from: inf s is not a time of the run (t >= 0 s)"),
         (["--from", "3"], "--from 3: the run ends at t = 2.9 s"),
@@ -280,9 +280,8 @@ def test_render_a_window_of_the_run(tmp_path, capsys):
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     assert main(["render", str(tmp_path / "cut.mcap"), *opts, "--from", "15", "--out", str(tmp_path / "w.mp4")]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert (
-        err == f"error: {tmp_path / 'w.mp4'}: no frame to write: the ticks end before t = 15 s, where the video starts"
-    )
+    assert err.startswith(f"error: {tmp_path / 'w.mp4'}: no frame to write: the ticks end at t = ")
+    assert err.endswith(" s, before t = 15 s, where the video starts")
     with av.open(str(tmp_path / "w.mp4")) as c:  # (the earlier window's, untouched)
         assert sum(1 for _ in c.decode(video=0)) == 8
     assert not list(tmp_path.glob("*.partial"))

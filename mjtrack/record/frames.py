@@ -480,16 +480,6 @@ class Overlays:
                 )
                 for k in range(_HALO_SEGMENTS):
                     self._line(scn, ring[k], ring[k + 1], SAFETY_UNRESOLVED_RGBA, px(2.5))
-        # Trails (plus the segment to the current position) and the target's path.
-        if self._trail:
-            tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
-            for i in range(tr.shape[1]):
-                rgba = (*self.colours[i, :3], 0.8)
-                for k in range(tr.shape[0] - 1):
-                    self._line(scn, np.array([*tr[k, i], z]), np.array([*tr[k + 1, i], z]), rgba, px(1.5))
-            path = np.vstack(self._path + [f.target[None, :2]])
-            for k in range(path.shape[0] - 1):
-                self._line(scn, np.array([*path[k], 0.5]), np.array([*path[k + 1], 0.5]), TARGET_RGBA, 2.0)
         # Estimates and 2-sigma ellipses on the ground.
         ax, ay, ang = cov_ellipses(tk.M[:, :2, :2], 2.0)
         r_dot = 3.0 / ppm if self.close else 2.5 * marker_scale
@@ -505,7 +495,8 @@ class Overlays:
             self._geom(scn, mujoco.mjtGeom.mjGEOM_SPHERE, [r_dot] * 3, [x, y, 2.0], np.eye(3), (*col, 1.0))
         # The target: a ring on the ground, a line up to the team's altitude, its name.
         tx, ty = f.target[:2]
-        ring_r = 1.1 * MARKER_PX / ppm if self.close else max(1.1 * MARKER_PX / ppm, 12.0)
+        # (close: at least round the vehicle, 4.5 m long; otherwise at least 12 m, seen from a kilometre)
+        ring_r = max(1.1 * MARKER_PX / ppm, 3.0 if self.close else 12.0)
         phi = np.linspace(0, 2 * np.pi, _RING_SEGMENTS + 1)
         ring = np.column_stack([tx + ring_r * np.cos(phi), ty + ring_r * np.sin(phi), np.full(phi.size, 1.5)])
         for k in range(_RING_SEGMENTS):
@@ -523,6 +514,21 @@ class Overlays:
                 self._label(scn, np.array([*f.q[i], z]) + off, str(i))
         if scale_bar:
             self._scale_bar(scn, view)
+        # Trails (plus the segment to the current position) and the target's path, drawn last: a scene
+        # with no room for every segment (4096 UAVs' 40 knots and their links fill the renderer's 200 000
+        # geoms) keeps every other knot, or fewer, instead of dropping the target and the scale bar.
+        if self._trail:
+            path = np.vstack(self._path + [f.target[None, :2]])
+            for k in range(path.shape[0] - 1):
+                self._line(scn, np.array([*path[k], 0.5]), np.array([*path[k + 1], 0.5]), TARGET_RGBA, 2.0)
+            tr = np.stack(self._trail + [f.q], axis=0)  # (K, N, 2)
+            room = max(scn.maxgeom - scn.ngeom, 0)
+            step = max(1, math.ceil((tr.shape[0] - 1) * tr.shape[1] / max(room, 1)))
+            tr = tr[::-step][::-1]  # (every step-th back from the newest: the trail still reaches the UAV)
+            for i in range(tr.shape[1]):
+                rgba = (*self.colours[i, :3], 0.8)
+                for k in range(tr.shape[0] - 1):
+                    self._line(scn, np.array([*tr[k, i], z]), np.array([*tr[k + 1, i], z]), rgba, px(1.5))
 
     def _scale_bar(self, scn: Any, view: View) -> None:
         """A bar near the image's bottom right, 1, 2 or 5 x 10^k m long, labelled, in the plane
@@ -576,8 +582,8 @@ def latest_lambda2(held: tuple[float, float], tk: Tick) -> tuple[float, float]:
 
 def error_text(metres: float, digits: int = 2) -> str:
     """An estimation error for the status: fixed-point, or to 3 significant
-    digits from 10 km (a diverged filter's 1e168 m ran off the frame as digits)."""
-    return f"{metres:.{digits}f}" if abs(metres) < 1e4 or not math.isfinite(metres) else f"{metres:.3g}"
+    digits from 10 km, 1.00e+04 (a diverged filter's 1e168 m ran off the frame as digits)."""
+    return f"{metres:.{digits}f}" if abs(metres) < 1e4 or not math.isfinite(metres) else f"{metres:.2e}"
 
 
 def status_lines(t: float, tk: Tick, n: int, held: tuple[float, float] = (math.nan, math.nan)) -> list[str]:
@@ -599,7 +605,8 @@ def uavs_text(tk: Tick, n: int) -> str:
 
 
 def legend_entries(n: int, faults: bool = False, safety: bool = False) -> list[tuple[str, str, Any]]:
-    """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it;
+    """(text, swatch kind, colours) of the legend, each swatch drawn as the scene draws it (at a
+    small team's widths: a large team's lines are thinner, see :func:`team_marker_px`);
     ``faults``: a run with network or UAV faults (lost links, failed UAVs); ``safety``: a run
     with a safety layer (the ring round a UAV for which it found no command keeping every barrier)."""
     cols = uav_colours(n)[: min(n, 5)]
@@ -736,7 +743,8 @@ class Poser:
             d.qpos[ix.target_qpos[2]] = math.atan2(f.target[3], f.target[2])
         s = max(1.0, marker_px / (px_per_m * self.marker_len))
         m.geom_size[self.marker_ids] = self.marker_size0 * s
-        m.geom_size[self.target_marker] = self.target_size0 * [s, 1.0, 1.0]
+        s_target = max(1.0, MARKER_PX / (px_per_m * self.marker_len))  # (one target: never crowded, never smaller)
+        m.geom_size[self.target_marker] = self.target_size0 * [s_target, 1.0, 1.0]
         self.bank(m, f.tick)
         mujoco.mj_kinematics(m, d)
         return s

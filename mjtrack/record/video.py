@@ -78,8 +78,8 @@ class VideoOptions:
             raise ValueError(f"fps: {self.fps} must be within 1..240")
         if not 0.0 <= self.start_s < math.inf:  # (NaN fails too: start_s and end_s are render's --from and --to)
             raise ValueError(f"from: {self.start_s:g} s is not a time of the run (t >= 0 s)")
-        if not self.end_s > self.start_s:
-            raise ValueError(f"to: {self.end_s:g} s is not after the video's start ({self.start_s:g} s)")
+        if not self.end_s >= self.start_s:  # (equal: the one frame at that time, if it is on the frames' grid)
+            raise ValueError(f"to: {self.end_s:g} s is before the video's start ({self.start_s:g} s)")
 
     def in_window(self, t: float) -> bool:
         """Whether the frame at t (s) is one the video shows."""
@@ -195,6 +195,7 @@ class VideoPipeline:
             self.frame_conns.append(Connection(f_parent.detach()))
             self.procs.append(p)
         self.frames = 0
+        self._last_t = math.nan  # (the last tick's time fed, s)
         self.aborted = False
         self.error: str | None = None
         self.last: np.ndarray | None = None
@@ -251,6 +252,7 @@ class VideoPipeline:
             self.enc_thread.start()
         if ticks is None or not len(ticks) or self.error is not None:  # (the encoder stopped: close() says why)
             return
+        self._last_t = float(ticks.t[-1])
         data = ForkingPickler.dumps(("ticks", ticks))  # pickled once for every worker
         for c in self.tick_conns:
             try:
@@ -291,7 +293,8 @@ class VideoPipeline:
         if not self.frames:  # (ticks that all end before the window: an empty file is not a video, nor replaces one)
             self.tmp.unlink(missing_ok=True)
             raise VideoError(
-                f"no frame to write: the ticks end before t = {self.opts.start_s:g} s, where the video starts"
+                f"no frame to write: the ticks end at t = {self._last_t:g} s, before t = {self.opts.start_s:g} s, "
+                "where the video starts"
             )
         try:
             os.replace(self.tmp, self.path)
