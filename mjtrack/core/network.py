@@ -466,7 +466,7 @@ def ldl_preconditioner(graph: Graph, shift: float) -> kernels.LDLFactor | None:
     A = (laplacian(graph) + shift * sparse.identity(graph.n, format="csr")).tocsr()
     # Ordered by reverse Cuthill-McKee (bandwidth), not SuperLU's minimum degree (fill): the triangular
     # solves, most of an iteration's time, then walk neighbouring rows, and a sample cost 10 % less at
-    # N = 1024 on the 150 m grid (1.46-1.50 against 1.62-1.64 ms; 7.1 iterations against 6.7).
+    # N = 1024 on the 150 m grid (1.37-1.50 against 1.55-1.64 ms alternating; 7.1 iterations against 6.7).
     rcm = reverse_cuthill_mckee(A, symmetric_mode=True)
     try:
         f = spilu(

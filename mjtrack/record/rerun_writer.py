@@ -282,7 +282,8 @@ class RerunSink:
             S.setdefault(f"world/links/{name}", []).append((seg, np.bincount(kk, minlength=K)))
         # Trails and the target's path: 1 s knots, sent only at the tick that adds one, and each tick a head from
         # the newest knot to where each is now (a loop over the batch's ticks). Sending each trail whole every
-        # tick (31 points a UAV) made it half of run.rrd at N = 1024; the head is 2 points a UAV.
+        # tick (31 points a UAV) was a fifth of a 30 s run.rrd at N = 1024 (161 -> 129 MB), more of a longer
+        # one; the head is 2 points a UAV.
         keep = int(TRAIL_S) + 1
         for k in range(K):
             t, q = float(b.t[k]), b.q[k]
