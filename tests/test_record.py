@@ -311,6 +311,27 @@ def test_rrd_trails_keep_their_last_30_s_across_flushes(tmp_path):
     assert np.array(knots[int(t_ns[10 * ((K - 1) // 10)])]).shape[1] == 31
 
 
+def test_rrd_ellipses_of_a_large_team_have_16_sides(tmp_path):
+    """Beyond 64 UAVs each 2-sigma ellipse is a closed 16-gon (17 points, within 1.9 %
+    of the ellipse: half the bytes of 32 sides), its vertices on the ellipse."""
+    from mjtrack.record.rerun_writer import RerunSink
+
+    s = mjtrack.load_scenario(EXAMPLES[0]).with_overrides({"uavs.grid": {"count": 100, "spacing_m": 150.0}})
+    run = mjtrack.run(s, plant="kinematic", duration_s=0.5, covariances=True)
+    sink = RerunSink(tmp_path / "run.rrd", run.header)
+    sink.write(run.ticks)
+    sink.close(run.end)
+    ells = _rrd_rows(tmp_path / "run.rrd", "/world/estimates/ellipses", "LineStrips2D:strips")
+    k = len(run.ticks) - 1
+    strips = ells[round(float(run.ticks.t[k]) * 1e9)]
+    assert len(strips) == 100 and {len(x) for x in strips} == {17}
+    for i in (0, 57, 99):
+        d = np.array(strips[i]) - run.ticks.x_hat[k, i, :2]
+        m2 = np.einsum("pi,ij,pj->p", d, np.linalg.inv(run.ticks.M[k, i, :2, :2]), d)
+        np.testing.assert_allclose(m2, 4.0, rtol=1e-3)
+        np.testing.assert_allclose(strips[i][0], strips[i][-1], rtol=1e-6)  # (closed)
+
+
 def test_log_batches_equal_the_records(recorded):
     """Every field of every tick read back from run.mcap in batches (concatenated) equals the in-memory batch."""
     from mjtrack.sim.fields import FIELDS, TickBatch

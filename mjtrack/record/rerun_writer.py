@@ -14,7 +14,7 @@ Entities (timeline ``sim_time``, a duration in seconds from 0):
     world/uavs/failed       Points2D   failed UAVs (grey; faults)
     world/uavs/unresolved   Points2D   yellow halo: the safety layer found no command keeping every barrier
     world/estimates         Points2D   each UAV's estimate of the target
-    world/estimates/ellipses  LineStrips2D  their 2-sigma ellipses
+    world/estimates/ellipses  LineStrips2D  their 2-sigma ellipses (32-gons; 16-gons beyond 64 UAVs)
     plots/error/mean, plots/error/uav   Scalars  estimation error, m
     plots/error/METHOD                  Scalars  a shadow estimator's mean error, m
     plots/distance/min_pair             Scalars  closest pair, m (with R and r)
@@ -88,7 +88,9 @@ ENTITIES = (
     "plots/n_links",
     "plots/centre_target_distance",
 )
-_ELLIPSE_PTS = 33
+#: Points of a 2-sigma ellipse (closed: the first repeated), and of a large team's: 16 sides stay within
+#: 1.9 % of the ellipse (32: 0.5 %), and halve the ellipses' share of run.rrd, most of a large team's.
+_ELLIPSE_PTS, _ELLIPSE_PTS_LARGE, _ELLIPSE_LARGE_N = 33, 17, 64
 
 
 def _u8(rgba) -> np.ndarray:
@@ -215,7 +217,7 @@ class RerunSink:
         self._knots_t: list[float] = []
         self._knots: np.ndarray | None = None  # (N, <= 31, 2): the trails' 1 s knots
         self._knots_target: list[np.ndarray] = []
-        th = np.linspace(0, 2 * np.pi, _ELLIPSE_PTS)
+        th = np.linspace(0, 2 * np.pi, _ELLIPSE_PTS if n <= _ELLIPSE_LARGE_N else _ELLIPSE_PTS_LARGE)
         self._circle = np.stack([np.cos(th), np.sin(th)], axis=1).astype(np.float32)
         self._reset_buffers()
         self._styled: set[str] = set()
@@ -258,7 +260,7 @@ class RerunSink:
         ax, ay, ang = cov_ellipses(b.M[:, :, :2, :2].reshape(-1, 2, 2), 2.0)
         c, s_ = np.cos(ang), np.sin(ang)
         centre = b.x_hat[:, :, :2].reshape(-1, 2).astype(np.float32)
-        ell = np.empty((ax.size, _ELLIPSE_PTS, 2), np.float32)
+        ell = np.empty((ax.size, self._circle.shape[0], 2), np.float32)
         for d, (u, v) in enumerate(((c * ax, -s_ * ay), (s_ * ax, c * ay))):  # x, then y, of every point
             np.multiply(u.astype(np.float32)[:, None], self._circle[:, 0], out=ell[:, :, d])
             ell[:, :, d] += v.astype(np.float32)[:, None] * self._circle[:, 1]
