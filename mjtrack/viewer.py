@@ -42,15 +42,13 @@ from .record.frames import (
     CameraRig,
     FrameState,
     Layout,
-    Overlays,
-    Poser,
     View,
+    drawing,
     error_text,
     lambda2_text,
     latest_lambda2,
     legend_entries,
     panel_image,
-    render_model,
     team_marker_px,
     uavs_text,
 )
@@ -175,15 +173,10 @@ class _Window:
 
         self.mj = mujoco
         self.h, self.o = header, opts
-        self.model = m = render_model(header)
-        self.data = mujoco.MjData(m)
-        if m.nkey:
-            mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.poser = Poser(m, header, close=opts.camera == "target")
+        self.model, self.data, self.poser, self.overlays = drawing(header, opts.camera)
+        m = self.model
         self.idx = self.poser.idx
-        m.vis.global_.fovy = CameraRig.fovy_of(opts.camera, float(m.vis.global_.fovy))
         self.fovy = float(m.vis.global_.fovy)
-        self.overlays = Overlays(header, close=opts.camera == "target")
         # The viewer's C++ side installs its own SIGINT and SIGTERM handlers (they close the
         # window quietly); Python's are put back, so Ctrl-C and SIGTERM stop a view as they
         # stop a run (one line, exit 130 / 143) and the window is closed on the way out.

@@ -68,6 +68,7 @@ __all__ = [
     "Overlays",
     "Layout",
     "render_model",
+    "drawing",
     "legend_entries",
     "status_lines",
     "uavs_text",
@@ -710,6 +711,20 @@ def team_marker_px(n: int, width: int, height: int) -> float:
     return float(min(MARKER_PX, max(MIN_MARKER_PX, 0.48 * min(width, height) / math.sqrt(max(n, 1)))))
 
 
+def drawing(header: RunHeader, camera: str, trail_s: float = 20.0) -> tuple[Any, Any, Poser, Overlays]:
+    """What the video and the live viewer draw a run with, for ``camera``: the
+    drawing model (:func:`render_model`, its field of view the camera's:
+    :meth:`CameraRig.fovy_of`) and its data at the keyframe, the :class:`Poser`
+    and the :class:`Overlays` (the ``target`` camera's close drawing)."""
+    m = render_model(header)
+    m.vis.global_.fovy = CameraRig.fovy_of(camera, float(m.vis.global_.fovy))
+    d = mujoco.MjData(m)
+    if m.nkey:
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+    close = camera == "target"
+    return m, d, Poser(m, header, close=close), Overlays(header, trail_s, close=close)
+
+
 class Poser:
     """Puts a run's state into its drawing model (``render_model``): UAV and
     target poses from a :class:`FrameState`, the markers scaled to stay
@@ -799,16 +814,12 @@ class FrameRenderer:
 
     def __init__(self, header: RunHeader, opts: VideoOptions):
         self.h, self.o = header, opts
-        self.model = m = render_model(header)
-        self.data = mujoco.MjData(m)
-        if m.nkey:
-            mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        self.poser = Poser(m, header, close=opts.camera == "target")
+        self.model, self.data, self.poser, self.overlays = drawing(header, opts.camera, opts.trail_s)
+        m = self.model
         self.idx = self.poser.idx
         n = header.n
         self.colours = uav_colours(n)
         max_geom = 2000 + n * (_TRAIL_POINTS + 10) + 4 * n * n
-        m.vis.global_.fovy = CameraRig.fovy_of(opts.camera, float(m.vis.global_.fovy))
         self.renderer = mujoco.Renderer(m, opts.height, opts.width, max_geom=min(max_geom, 200_000))
         self.cam = mujoco.MjvCamera()
         self.fovy = float(m.vis.global_.fovy)
@@ -820,7 +831,6 @@ class FrameRenderer:
         self.rig = CameraRig(
             opts.camera, opts.fps, self.fovy, opts.width, opts.height, header.altitude_m, self.layout.rect
         )
-        self.overlays = Overlays(header, opts.trail_s, close=opts.camera == "target")
         self.view: View | None = None
         self._marker_scale = 1.0
         self._marker_px = team_marker_px(n, opts.width, opts.height)
